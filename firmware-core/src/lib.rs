@@ -1,0 +1,43 @@
+//! # firmware-core
+//!
+//! The deterministic core of the TF-DDQN target-following controller
+//! (Bhagat & Sujit, "Target-Following Double Deep Q-Networks for UAVs"): a
+//! `#![no_std]`, allocation-free, panic-free crate that runs the same on a
+//! Cortex-M4F and on the host, so the simulator evaluates exactly what flies.
+//!
+//! ## Layers
+//!
+//! - [`geometry`]: world types in ENU metres, altitude levels, field of view,
+//!   line of sight, collision, visibility, geofence;
+//! - [`action`]: the six actions and the motion they command;
+//! - [`safety`]: the hard safety filter over the six actions;
+//! - [`config`]: the one validated configuration, with the paper's Table 1
+//!   defaults.
+//!
+//! ## Guarantees
+//!
+//! - No function panics on any input: values are validated once, at the type
+//!   that holds them, and every failure is a typed error.
+//! - Every capacity is a named constant ([`geometry::MAX_OBSTACLES`],
+//!   [`geometry::MAX_ALTITUDE_LEVELS`], ...).
+//! - Same inputs, same bits: `f32` arithmetic in a fixed order, transcendental
+//!   functions from `libm`; the QEMU harness in `cortex-m4/` checks the
+//!   Cortex-M4's results against the host's bit for bit.
+//! - The crate owns no clock and no randomness source: callers pass them in.
+
+#![no_std]
+#![deny(missing_docs)]
+#![cfg_attr(
+    test,
+    allow(
+        clippy::unwrap_used,
+        clippy::expect_used,
+        clippy::panic,
+        clippy::indexing_slicing
+    )
+)]
+
+pub mod action;
+pub mod config;
+pub mod geometry;
+pub mod safety;

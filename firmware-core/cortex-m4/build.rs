@@ -1,0 +1,262 @@
+//! Generates the parity vectors on the host and, for the Cortex-M4 build,
+//! puts `memory.x` on the linker's search path.
+//!
+//! The inputs come from a fixed-seed ChaCha8 stream plus hand-picked edge
+//! cases; the expected outputs are what firmware-core computes on the host
+//! (this build script runs on the host). The image recomputes them on the
+//! target and compares bit for bit.
+
+#[path = "src/cases.rs"]
+#[allow(dead_code)]
+mod cases;
+
+use cases::{evaluate, Case, Kind, INPUT_WORDS};
+use rand_chacha::rand_core::{RngCore, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use std::fmt::Write as _;
+use std::path::PathBuf;
+
+/// Seed of the generated inputs: fixed, so the vectors are the same every build.
+const SEED: u64 = 0x7F_DD_0E_5E;
+/// Random cases per kind.
+const RANDOM_CASES_PER_KIND: usize = 120;
+
+struct Inputs {
+    rng: ChaCha8Rng,
+}
+
+impl Inputs {
+    fn uniform(&mut self, lo: f32, hi: f32) -> f32 {
+        let unit = (self.rng.next_u32() >> 8) as f32 / (1u32 << 24) as f32;
+        lo + (hi - lo) * unit
+    }
+
+    fn below(&mut self, n: u32) -> u32 {
+        self.rng.next_u32() % n
+    }
+
+    fn case(&mut self, kind: Kind) -> Vec<f32> {
+        match kind {
+            Kind::LineOfSight => vec![
+                self.uniform(-60.0, 60.0),
+                self.uniform(-60.0, 60.0),
+                self.uniform(0.0, 60.0),
+                self.uniform(-60.0, 60.0),
+                self.uniform(-60.0, 60.0),
+                self.uniform(-30.0, 30.0),
+                self.uniform(-30.0, 30.0),
+                self.uniform(0.5, 12.0),
+                self.uniform(1.0, 50.0),
+            ],
+            Kind::FieldOfView => vec![
+                self.uniform(1.0, 80.0),
+                self.below(2) as f32,
+                self.uniform(-100.0, 100.0),
+                self.uniform(-100.0, 100.0),
+                self.uniform(0.0, 60.0),
+                self.uniform(-100.0, 100.0),
+                self.uniform(-100.0, 100.0),
+            ],
+            Kind::Collision => vec![
+                self.uniform(-20.0, 20.0),
+                self.uniform(-20.0, 20.0),
+                self.uniform(0.0, 60.0),
+                self.uniform(-10.0, 10.0),
+                self.uniform(-10.0, 10.0),
+                self.uniform(0.5, 12.0),
+                self.uniform(1.0, 50.0),
+                self.uniform(0.0, 5.0),
+            ],
+            Kind::Altitude => vec![
+                self.uniform(0.5, 10.0),
+                self.uniform(10.5, 60.0),
+                (2 + self.below(31)) as f32,
+                self.below(40) as f32,
+                self.uniform(-10.0, 80.0),
+            ],
+            Kind::SafetyFilter => {
+                let mut v = vec![
+                    self.uniform(-10.0, 110.0),
+                    self.uniform(-10.0, 110.0),
+                    self.below(6) as f32,
+                    self.uniform(0.0, 4.0),
+                    self.uniform(1.0, 10.0),
+                ];
+                for _ in 0..cases::SAFETY_OBSTACLES {
+                    let (x, y) = (v[0], v[1]);
+                    v.extend([
+                        x + self.uniform(-15.0, 15.0),
+                        y + self.uniform(-15.0, 15.0),
+                        self.uniform(0.5, 8.0),
+                        self.uniform(1.0, 40.0),
+                    ]);
+                }
+                v
+            }
+        }
+    }
+}
+
+/// Words of an input: floats as their bits, except the integer slots.
+fn words(kind: Kind, values: &[f32]) -> [u32; INPUT_WORDS] {
+    let integer_slots: &[usize] = match kind {
+        Kind::FieldOfView => &[1],
+        Kind::Altitude => &[2, 3],
+        Kind::SafetyFilter => &[2],
+        _ => &[],
+    };
+    let mut out = [0u32; INPUT_WORDS];
+    for (i, v) in values.iter().enumerate() {
+        out[i] = if integer_slots.contains(&i) {
+            *v as u32
+        } else {
+            v.to_bits()
+        };
+    }
+    out
+}
+
+/// Edge cases the paper's formulas or a careless implementation get wrong.
+fn edge_cases() -> Vec<(Kind, Vec<f32>)> {
+    let nan = f32::NAN;
+    vec![
+        // Vertical plane x_T = x_D (the paper divides by zero).
+        (
+            Kind::LineOfSight,
+            vec![5.0, 0.0, 10.0, 5.0, 20.0, 5.0, 10.0, 2.0, 30.0],
+        ),
+        // Straight down, beside a tower and onto a roof.
+        (
+            Kind::LineOfSight,
+            vec![0.0, 0.0, 10.0, 0.0, 0.0, 3.0, 0.0, 2.0, 30.0],
+        ),
+        (
+            Kind::LineOfSight,
+            vec![0.0, 0.0, 30.0, 0.0, 0.0, 0.0, 0.0, 5.0, 20.0],
+        ),
+        // Above a roof looking far away, and just past its edge.
+        (
+            Kind::LineOfSight,
+            vec![0.0, 0.0, 30.0, 40.0, 0.0, 0.0, 0.0, 5.0, 20.0],
+        ),
+        (
+            Kind::LineOfSight,
+            vec![0.0, 0.0, 30.0, 6.0, 0.0, 0.0, 0.0, 5.0, 20.0],
+        ),
+        // Target inside an obstacle's footprint; obstacle behind the target.
+        (
+            Kind::LineOfSight,
+            vec![30.0, 0.0, 10.0, 1.0, 0.0, 0.0, 0.0, 2.0, 5.0],
+        ),
+        (
+            Kind::LineOfSight,
+            vec![0.0, 0.0, 10.0, 20.0, 0.0, 30.0, 0.0, 2.0, 20.0],
+        ),
+        // UAV on the ground; rejected inputs.
+        (
+            Kind::LineOfSight,
+            vec![-5.0, 0.0, 0.0, 5.0, 0.0, 0.0, 0.0, 2.0, 10.0],
+        ),
+        (
+            Kind::LineOfSight,
+            vec![nan, 0.0, 10.0, 5.0, 0.0, 0.0, 0.0, 2.0, 10.0],
+        ),
+        (
+            Kind::LineOfSight,
+            vec![0.0, 0.0, 10.0, 5.0, 0.0, 0.0, 0.0, 0.0, 10.0],
+        ),
+        (
+            Kind::FieldOfView,
+            vec![45.0, 0.0, 0.0, 0.0, 20.0, 15.0, 15.0],
+        ),
+        (
+            Kind::FieldOfView,
+            vec![45.0, 1.0, 0.0, 0.0, 20.0, 15.0, 15.0],
+        ),
+        (
+            Kind::FieldOfView,
+            vec![90.0, 0.0, 0.0, 0.0, 20.0, 15.0, 15.0],
+        ),
+        (Kind::FieldOfView, vec![30.0, 0.0, 0.0, 0.0, -2.0, 0.0, 0.0]),
+        (
+            Kind::Collision,
+            vec![5.0, 0.0, 20.0, 0.0, 0.0, 5.0, 20.0, 0.0],
+        ),
+        (
+            Kind::Collision,
+            vec![5.5, 0.0, 10.0, 0.0, 0.0, 5.0, 20.0, -3.0],
+        ),
+        (Kind::Altitude, vec![5.0, 30.0, 6.0, 200.0, nan]),
+        (Kind::Altitude, vec![10.0, 10.0, 6.0, 0.0, 10.0]),
+        (Kind::Altitude, vec![1.0, 60.0, 32.0, 31.0, 60.0]),
+        (
+            Kind::SafetyFilter,
+            vec![
+                50.0, 108.0, 5.0, 2.0, 5.0, 58.0, 50.0, 2.0, 40.0, 0.0, 0.0, 0.0, 0.0,
+            ],
+        ),
+        (
+            Kind::SafetyFilter,
+            vec![
+                50.0, 50.0, 5.0, 1.0, 5.0, 50.0, 50.0, 10.0, 24.5, 55.0, 50.0, 1.0, 100.0,
+            ],
+        ),
+    ]
+}
+
+fn main() {
+    let out_dir = PathBuf::from(std::env::var_os("OUT_DIR").expect("cargo sets OUT_DIR"));
+
+    if std::env::var("CARGO_CFG_TARGET_OS").as_deref() == Ok("none") {
+        std::fs::copy("memory.x", out_dir.join("memory.x")).expect("copy memory.x");
+        println!("cargo:rustc-link-search={}", out_dir.display());
+    }
+    println!("cargo:rerun-if-changed=memory.x");
+    println!("cargo:rerun-if-changed=src/cases.rs");
+
+    let mut inputs = Inputs {
+        rng: ChaCha8Rng::seed_from_u64(SEED),
+    };
+    let mut cases: Vec<Case> = Vec::new();
+    let mut push = |kind, values: &[f32]| {
+        let input = words(kind, values);
+        cases.push(Case {
+            kind,
+            input,
+            expected: evaluate(kind, &input),
+        });
+    };
+    for (kind, values) in edge_cases() {
+        push(kind, &values);
+    }
+    for kind in [
+        Kind::LineOfSight,
+        Kind::FieldOfView,
+        Kind::Collision,
+        Kind::Altitude,
+        Kind::SafetyFilter,
+    ] {
+        for _ in 0..RANDOM_CASES_PER_KIND {
+            let values = inputs.case(kind);
+            push(kind, &values);
+        }
+    }
+
+    let mut src = String::new();
+    writeln!(
+        src,
+        "/// Generated by build.rs: inputs and the host's outputs."
+    )
+    .unwrap();
+    writeln!(src, "pub static CASES: [Case; {}] = [", cases.len()).unwrap();
+    for case in &cases {
+        writeln!(
+            src,
+            "    Case {{ kind: Kind::{:?}, input: {:?}, expected: {:?} }},",
+            case.kind, case.input, case.expected
+        )
+        .unwrap();
+    }
+    writeln!(src, "];").unwrap();
+    std::fs::write(out_dir.join("vectors.rs"), src).expect("write vectors.rs");
+}

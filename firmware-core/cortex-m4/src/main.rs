@@ -1,0 +1,139 @@
+//! On-target checks of firmware-core on a Cortex-M4F under QEMU.
+//!
+//! Every case in `vectors.rs` (generated on the host by `build.rs`) is
+//! evaluated again here and its output words compared with the host's. The
+//! image prints each mismatch, then `N passed, N failed`, and exits through
+//! semihosting with a non-zero code on any failure, which QEMU passes on:
+//!
+//! ```text
+//! cargo run -p firmware-m4 --release --target thumbv7em-none-eabihf
+//! ```
+//!
+//! Built for the host, the same program runs the same comparison natively, a
+//! check of the harness itself.
+
+#![cfg_attr(target_os = "none", no_std, no_main)]
+
+mod cases;
+
+use cases::{evaluate, Case, Kind};
+
+mod vectors {
+    use super::cases::{Case, Kind};
+    include!(concat!(env!("OUT_DIR"), "/vectors.rs"));
+}
+
+/// Where the report goes: semihosting on the target, stdout on the host.
+trait Report {
+    fn mismatch(&mut self, index: usize, case: &Case, word: usize, got: u32);
+    fn summary(&mut self, passed: usize, failed: usize);
+}
+
+/// Mismatches printed in full; the rest are only counted.
+const MAX_PRINTED_MISMATCHES: usize = 20;
+
+/// Runs every case; returns whether all passed.
+fn run(report: &mut impl Report) -> bool {
+    let (mut passed, mut failed) = (0, 0);
+    for (index, case) in vectors::CASES.iter().enumerate() {
+        let got = evaluate(case.kind, &case.input);
+        match got
+            .iter()
+            .zip(case.expected.iter())
+            .position(|(g, e)| g != e)
+        {
+            None => passed += 1,
+            Some(word) => {
+                if failed < MAX_PRINTED_MISMATCHES {
+                    report.mismatch(index, case, word, got.get(word).copied().unwrap_or(0));
+                }
+                failed += 1;
+            }
+        }
+    }
+    report.summary(passed, failed);
+    failed == 0
+}
+
+fn kind_name(kind: Kind) -> &'static str {
+    match kind {
+        Kind::LineOfSight => "line-of-sight",
+        Kind::FieldOfView => "field-of-view",
+        Kind::Collision => "collision",
+        Kind::Altitude => "altitude",
+        Kind::SafetyFilter => "safety-filter",
+    }
+}
+
+#[cfg(target_os = "none")]
+mod target {
+    use super::{kind_name, run, Case, Report};
+    // Links cortex-m's single-core critical section, which semihosting output needs.
+    use cortex_m as _;
+    use cortex_m_rt::entry;
+    use cortex_m_semihosting::{debug, hprintln};
+
+    struct Semihosting;
+
+    impl Report for Semihosting {
+        fn mismatch(&mut self, index: usize, case: &Case, word: usize, got: u32) {
+            hprintln!(
+                "MISMATCH case {} ({}) word {}: target {:#010x}, host {:#010x}",
+                index,
+                kind_name(case.kind),
+                word,
+                got,
+                case.expected.get(word).copied().unwrap_or(0)
+            );
+        }
+
+        fn summary(&mut self, passed: usize, failed: usize) {
+            hprintln!("cortex-m4 parity: {} passed, {} failed", passed, failed);
+        }
+    }
+
+    #[entry]
+    fn main() -> ! {
+        let ok = run(&mut Semihosting);
+        debug::exit(if ok {
+            debug::EXIT_SUCCESS
+        } else {
+            debug::EXIT_FAILURE
+        });
+        #[allow(clippy::empty_loop)]
+        loop {}
+    }
+
+    #[panic_handler]
+    fn panic(info: &core::panic::PanicInfo) -> ! {
+        hprintln!("panic on target: {}", info);
+        debug::exit(debug::EXIT_FAILURE);
+        #[allow(clippy::empty_loop)]
+        loop {}
+    }
+}
+
+#[cfg(not(target_os = "none"))]
+fn main() -> std::process::ExitCode {
+    struct Stdout;
+
+    impl Report for Stdout {
+        fn mismatch(&mut self, index: usize, case: &Case, word: usize, got: u32) {
+            println!(
+                "MISMATCH case {index} ({}) word {word}: here {got:#010x}, build script {:#010x}",
+                kind_name(case.kind),
+                case.expected.get(word).copied().unwrap_or(0)
+            );
+        }
+
+        fn summary(&mut self, passed: usize, failed: usize) {
+            println!("host parity: {passed} passed, {failed} failed");
+        }
+    }
+
+    if run(&mut Stdout) {
+        std::process::ExitCode::SUCCESS
+    } else {
+        std::process::ExitCode::FAILURE
+    }
+}

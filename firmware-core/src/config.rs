@@ -33,6 +33,11 @@ pub const MAX_EPISODE_STEPS: u32 = 100_000;
 
 /// The target's world: the square it drives in and the obstacles in it.
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(default, deny_unknown_fields)
+)]
 pub struct WorldConfig {
     /// Side `s` of the square the target drives in, metres. Paper: 100–200.
     pub side_m: f32,
@@ -52,6 +57,11 @@ pub struct WorldConfig {
 
 /// The UAV: altitude band, step, camera and safety margin.
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(default, deny_unknown_fields)
+)]
 pub struct VehicleConfig {
     /// Lowest altitude `h_D^min`, metres. Paper: 1–10.
     pub h_min_m: f32,
@@ -75,6 +85,11 @@ pub struct VehicleConfig {
 
 /// How the not-visible penalty of Algorithm 1 depends on `t_nv`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(rename_all = "snake_case")
+)]
 pub enum NotVisiblePenalty {
     /// `R_nv·(1 − e^{−t_nv/β})`: grows towards `R_nv` the longer the target
     /// stays lost, as the paper's text asks ("penalising not being able to
@@ -89,6 +104,11 @@ pub enum NotVisiblePenalty {
 /// Reward constants of Algorithm 1 (paper, Appendix B). Penalties are
 /// negative numbers.
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(default, deny_unknown_fields)
+)]
 pub struct RewardConfig {
     /// Collision reward `R_c`. Paper: |R_c| 1000–2000.
     pub collision: f32,
@@ -112,6 +132,11 @@ pub struct RewardConfig {
 
 /// Exploration (paper, Appendices A and C).
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(default, deny_unknown_fields)
+)]
 pub struct ExplorationConfig {
     /// Episode constant `α` of `p = (1 − p_sat)·e^{−α k} + p_sat`. Paper: 0.1–5.
     pub alpha: f32,
@@ -128,6 +153,11 @@ pub struct ExplorationConfig {
 
 /// Episode length.
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(default, deny_unknown_fields)
+)]
 pub struct EpisodeConfig {
     /// `t_max`, steps. Paper: 500.
     pub max_steps: u32,
@@ -135,6 +165,11 @@ pub struct EpisodeConfig {
 
 /// Everything the controller and its simulated world are configured by.
 #[derive(Clone, Copy, Debug, PartialEq, Default)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(default, deny_unknown_fields)
+)]
 pub struct Config {
     /// The world.
     pub world: WorldConfig,
@@ -169,7 +204,7 @@ impl Default for VehicleConfig {
             h_max_m: 30.0,
             altitude_levels: 6,
             step_m: 5.0,
-            fov_half_angle_deg: 40.0,
+            fov_half_angle_deg: 30.0,
             fov_shape: FovShape::Circle,
             safety_margin_m: 2.0,
         }

@@ -14,6 +14,11 @@ pub const MAX_FOV_HALF_ANGLE_DEG: f32 = 80.0;
 
 /// Footprint shape on the ground.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(rename_all = "snake_case")
+)]
 pub enum FovShape {
     /// Disc of radius `z·tan θ` (a round lens; our default).
     #[default]

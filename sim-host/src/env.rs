@@ -1,0 +1,327 @@
+//! One episode of the urban target-tracking world.
+//!
+//! Each step: the UAV flies the commanded action with firmware-core's
+//! [`Motion`](firmware_core::action::Motion) (the same transition the device
+//! uses), the wind drifts it, the target drives on; then firmware-core's
+//! geometry says whether the UAV collides and what its camera sees, and
+//! Algorithm 1 gives the reward. `step` allocates nothing.
+//!
+//! Randomness: episode `k` of seed `s` draws its obstacles, target and wind
+//! from ChaCha8 streams keyed by `(s, k, purpose)`, so any episode can be
+//! replayed alone and the streams do not disturb each other.
+
+use crate::obstacles::{obstacle_map, ObstacleError};
+use crate::percept::{Percept, Sighted};
+use crate::reward::{classify, reward, RewardKind};
+use crate::roads::RoadGrid;
+use crate::settings::ValidSettings;
+use crate::target::{JunctionEvent, Target};
+use crate::wind::Wind;
+use firmware_core::action::UavState;
+use firmware_core::geometry::{collides_with_any, ObstacleMap, Sighting, TargetPosition};
+use firmware_core::safety::Command;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+/// What a ChaCha8 stream of an episode is for.
+#[derive(Clone, Copy)]
+enum Stream {
+    Obstacles = 0,
+    Target = 1,
+    Wind = 2,
+}
+
+/// The ChaCha8 stream of `purpose` in episode `episode` of `seed`.
+fn stream(seed: u64, episode: u64, purpose: Stream) -> ChaCha8Rng {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    rng.set_stream(episode.wrapping_mul(4).wrapping_add(purpose as u64));
+    rng
+}
+
+/// What happened in one step.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StepOutcome {
+    /// Algorithm 1's reward.
+    pub reward: f32,
+    /// Its branch.
+    pub kind: RewardKind,
+    /// What the camera saw from the new position.
+    pub sighting: Sighting,
+    /// The UAV is inside an obstacle (no margin: the paper's `C^i`).
+    pub collision: bool,
+    /// The junction the target passed, if any.
+    pub junction: Option<JunctionEvent>,
+    /// The episode is over (`t_max` reached, or a collision when configured).
+    pub done: bool,
+}
+
+/// The world of one episode.
+#[derive(Clone, Debug)]
+pub struct Env {
+    settings: ValidSettings,
+    grid: RoadGrid,
+    seed: u64,
+    obstacles: ObstacleMap,
+    target: Target,
+    target_rng: ChaCha8Rng,
+    wind: Wind,
+    wind_rng: ChaCha8Rng,
+    uav: UavState,
+    step: u32,
+    steps_not_visible: u32,
+    last_seen: Option<Sighted>,
+    sighting: Sighting,
+    done: bool,
+}
+
+impl Env {
+    /// Episode `episode` of `seed`.
+    pub fn new(settings: &ValidSettings, seed: u64, episode: u64) -> Result<Self, ObstacleError> {
+        let raw = settings.raw();
+        let grid = RoadGrid::new(raw.world.side_m, raw.roads.spacing_m);
+        let map_episode = if raw.run.new_obstacles_each_episode {
+            episode
+        } else {
+            0
+        };
+        let obstacles = obstacle_map(
+            settings,
+            &grid,
+            &mut stream(seed, map_episode, Stream::Obstacles),
+        )?;
+        let mut target_rng = stream(seed, episode, Stream::Target);
+        let target = Target::random_start(&grid, &mut target_rng);
+        let mut wind_rng = stream(seed, episode, Stream::Wind);
+        let wind = Wind::new(&raw.wind, &mut wind_rng);
+        let start = target.position(&grid);
+        let uav = UavState::new(
+            start.x,
+            start.y,
+            raw.run.start_level,
+            settings.core().levels(),
+        )
+        .expect("the target's start lies inside the validated square");
+        let mut env = Self {
+            settings: settings.clone(),
+            grid,
+            seed,
+            obstacles,
+            target,
+            target_rng,
+            wind,
+            wind_rng,
+            uav,
+            step: 0,
+            steps_not_visible: 0,
+            last_seen: None,
+            sighting: Sighting {
+                in_fov: false,
+                line_of_sight_clear: true,
+            },
+            done: false,
+        };
+        env.sighting = env.look();
+        if env.sighting.visible() {
+            env.last_seen = Some(Sighted {
+                position: env.target_position(),
+                step: 0,
+            });
+        } else {
+            env.steps_not_visible = 1;
+        }
+        Ok(env)
+    }
+
+    fn look(&self) -> Sighting {
+        let core = self.settings.core();
+        Sighting::assess(
+            &self.uav.position(),
+            &self.target_position(),
+            &self.obstacles,
+            core.fov(),
+        )
+    }
+
+    /// What the UAV knows now: the input of every policy.
+    pub fn percept(&self) -> Percept<'_> {
+        Percept {
+            step: self.step,
+            uav: self.uav,
+            obstacles: &self.obstacles,
+            target_report: self.sighting.visible().then(|| self.target_position()),
+            last_seen: self.last_seen,
+            steps_not_visible: self.steps_not_visible,
+        }
+    }
+
+    /// Flies `command` for one step.
+    pub fn step(&mut self, command: Command) -> StepOutcome {
+        let core = self.settings.core();
+        let raw = self.settings.raw();
+        if let Command::Move(action) = command {
+            self.uav = core.motion().apply(&self.uav, action);
+        }
+        let drift = self.wind.drift(&mut self.wind_rng);
+        self.uav = self.uav.moved_to(self.uav.position().horizontal() + drift);
+        let junction =
+            self.target
+                .advance(&self.grid, raw.roads.target_speed_m, &mut self.target_rng);
+        self.step += 1;
+
+        let uav = self.uav.position();
+        let collision = collides_with_any(&uav, &self.obstacles, 0.0);
+        self.sighting = self.look();
+        let kind = classify(
+            collision,
+            self.sighting.line_of_sight_clear,
+            self.sighting.in_fov,
+        );
+        let target = self.target_position();
+        if kind.sees_target() {
+            self.steps_not_visible = 0;
+            self.last_seen = Some(Sighted {
+                position: target,
+                step: self.step,
+            });
+        } else {
+            self.steps_not_visible = self.steps_not_visible.saturating_add(1);
+        }
+        let distance = (uav.horizontal() - target.horizontal()).norm();
+        let reward = reward(&raw.reward, kind, distance, uav.z(), self.steps_not_visible);
+        self.done = self.step >= raw.episode.max_steps || collision && raw.run.end_on_collision;
+        StepOutcome {
+            reward,
+            kind,
+            sighting: self.sighting,
+            collision,
+            junction,
+            done: self.done,
+        }
+    }
+
+    /// Whether the episode is over.
+    pub fn is_done(&self) -> bool {
+        self.done
+    }
+
+    /// Steps flown so far.
+    pub fn steps(&self) -> u32 {
+        self.step
+    }
+
+    /// The UAV's state.
+    pub fn uav(&self) -> UavState {
+        self.uav
+    }
+
+    /// Where the target truly is.
+    pub fn target_position(&self) -> TargetPosition {
+        self.target.report(&self.grid)
+    }
+
+    /// The obstacles.
+    pub fn obstacles(&self) -> &ObstacleMap {
+        &self.obstacles
+    }
+
+    /// The road grid.
+    pub fn grid(&self) -> &RoadGrid {
+        &self.grid
+    }
+
+    /// The settings.
+    pub fn settings(&self) -> &ValidSettings {
+        &self.settings
+    }
+
+    /// The seed of the run.
+    pub fn seed(&self) -> u64 {
+        self.seed
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::settings::SimConfig;
+    use firmware_core::action::Action;
+
+    fn run(seed: u64, episode: u64) -> Vec<(f32, f32, f32, f32, f32)> {
+        let settings = SimConfig::default().validate().unwrap();
+        let mut env = Env::new(&settings, seed, episode).unwrap();
+        let mut out = Vec::new();
+        let mut k = 0;
+        while !env.is_done() {
+            let action = Action::ALL[k % 6];
+            k += 1;
+            let o = env.step(Command::Move(action));
+            let (u, t) = (env.uav().position(), env.target_position());
+            out.push((
+                u.horizontal().x,
+                u.horizontal().y,
+                t.horizontal().x,
+                t.horizontal().y,
+                o.reward,
+            ));
+        }
+        out
+    }
+
+    #[test]
+    fn same_seed_same_trajectory_and_other_seeds_differ() {
+        let a = run(7, 3);
+        assert_eq!(a.len(), 500);
+        assert_eq!(a, run(7, 3));
+        assert_ne!(a, run(8, 3));
+        assert_ne!(a, run(7, 4));
+    }
+
+    #[test]
+    fn the_uav_starts_above_the_target_at_the_start_level() {
+        let settings = SimConfig::default().validate().unwrap();
+        let env = Env::new(&settings, 1, 0).unwrap();
+        let (u, t) = (env.uav().position(), env.target_position());
+        assert_eq!(u.horizontal(), t.horizontal());
+        assert_eq!(env.uav().level(), 1);
+        assert!(
+            env.percept().target_report.is_some(),
+            "directly below is visible"
+        );
+    }
+
+    #[test]
+    fn wind_drift_moves_the_uav_by_the_configured_amount() {
+        let mut c = SimConfig::default();
+        c.world.obstacle_count = 0;
+        c.wind.strength = 4.0;
+        let settings = c.validate().unwrap();
+        let mut env = Env::new(&settings, 5, 0).unwrap();
+        for _ in 0..100 {
+            let before = env.uav().position();
+            // Up and down cancel, leaving only the drift.
+            let a = if env.steps() % 2 == 0 {
+                Action::Up
+            } else {
+                Action::Down
+            };
+            env.step(Command::Move(a));
+            let moved = (env.uav().position().horizontal() - before.horizontal()).norm();
+            assert!((moved - 2.0).abs() < 1e-4, "{moved}");
+        }
+    }
+
+    #[test]
+    fn collision_can_end_the_episode() {
+        let mut c = SimConfig::from_toml(
+            "[[obstacles]]\nx = 0.0\ny = 0.0\nradius = 200.0\nheight = 100.0\n",
+            "t",
+        )
+        .unwrap();
+        c.run.end_on_collision = true;
+        let settings = c.validate().unwrap();
+        let mut env = Env::new(&settings, 1, 0).unwrap();
+        let o = env.step(Command::Hold);
+        assert!(o.collision && o.done && o.kind == RewardKind::Collision);
+        assert_eq!(o.reward, settings.raw().reward.collision);
+    }
+}

@@ -1,0 +1,116 @@
+//! Running a policy over episodes and seeds, and the computation metrics.
+//!
+//! Every episode is a pure function of (settings, seed, episode index, policy
+//! state after `begin_episode`), so runs are reproducible and can be split
+//! across processes by seed.
+
+use crate::aggregate::Summary;
+use crate::env::Env;
+use crate::metrics::{episode_metrics, EpisodeMetrics};
+use crate::obstacles::ObstacleError;
+use crate::policy::Policy;
+use crate::settings::ValidSettings;
+use crate::trajectory::Trajectory;
+use serde::Serialize;
+use std::time::Instant;
+
+/// Flies one episode.
+pub fn run_episode(
+    settings: &ValidSettings,
+    policy: &mut dyn Policy,
+    seed: u64,
+    episode: u64,
+) -> Result<Trajectory, ObstacleError> {
+    let started = Instant::now();
+    let mut env = Env::new(settings, seed, episode)?;
+    policy.begin_episode(seed, episode);
+    let mut trajectory = Trajectory::start(&env, episode);
+    while !env.is_done() {
+        let command = policy.act(&env.percept());
+        let outcome = env.step(command);
+        trajectory.push(&env, command, &outcome);
+    }
+    trajectory.wall_seconds = started.elapsed().as_secs_f64();
+    Ok(trajectory)
+}
+
+/// The paper's computation-based metrics.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Computation {
+    /// Learnable parameters.
+    pub parameters: usize,
+    /// Training time `t_tr`, hours (`None`: not trained).
+    pub training_hours: Option<f64>,
+    /// Evaluation time `t_ev`, seconds per episode.
+    pub eval_seconds_per_episode: f64,
+    /// `CT = t_tr[h] · t_ev[s]^r` with `r = 1` (`None` when not trained, as
+    /// in the paper).
+    pub computation_time: Option<f64>,
+}
+
+/// One episode's result.
+#[derive(Clone, Debug)]
+pub struct EpisodeResult {
+    /// Seed.
+    pub seed: u64,
+    /// Episode index.
+    pub episode: u64,
+    /// Its metrics.
+    pub metrics: EpisodeMetrics,
+    /// Its record.
+    pub trajectory: Trajectory,
+}
+
+/// A policy evaluated over seeds and episodes.
+#[derive(Clone, Debug)]
+pub struct Evaluation {
+    /// The policy's name.
+    pub policy: String,
+    /// Every episode.
+    pub episodes: Vec<EpisodeResult>,
+    /// The aggregate.
+    pub summary: Summary,
+    /// Computation metrics.
+    pub computation: Computation,
+}
+
+/// Evaluates `policy` on `episodes` episodes for each seed; `on_episode` is
+/// called after each (for progress).
+pub fn evaluate(
+    settings: &ValidSettings,
+    policy: &mut dyn Policy,
+    seeds: &[u64],
+    episodes: u64,
+    mut on_episode: impl FnMut(&EpisodeResult),
+) -> Result<Evaluation, ObstacleError> {
+    let mut results = Vec::with_capacity(seeds.len() * episodes as usize);
+    for &seed in seeds {
+        for episode in 0..episodes {
+            let trajectory = run_episode(settings, policy, seed, episode)?;
+            let metrics = episode_metrics(&trajectory, &settings.raw().evaluation);
+            let result = EpisodeResult {
+                seed,
+                episode,
+                metrics,
+                trajectory,
+            };
+            on_episode(&result);
+            results.push(result);
+        }
+    }
+    let metrics: Vec<EpisodeMetrics> = results.iter().map(|r| r.metrics).collect();
+    let summary = Summary::of(&metrics);
+    let t_ev = summary.eval_seconds.mean;
+    let training_hours = policy.training_hours();
+    Ok(Evaluation {
+        policy: policy.name(),
+        episodes: results,
+        summary,
+        computation: Computation {
+            parameters: policy.parameter_count(),
+            training_hours,
+            eval_seconds_per_episode: t_ev,
+            computation_time: training_hours.map(|h| h * t_ev),
+        },
+    })
+}

@@ -1,0 +1,32 @@
+//! # sim-host
+//!
+//! The urban target-tracking simulator of the TF-DDQN paper, its evaluation
+//! scheme, the baselines, and (in later issues) training, export and reports.
+//! Geometry, motion and the safety filter are firmware-core's: one
+//! implementation for the simulator and the device.
+//!
+//! - [`settings`]: the TOML configuration, validated;
+//! - [`roads`], [`target`], [`obstacles`], [`wind`]: the world;
+//! - [`reward`]: Algorithm 1;
+//! - [`env`]: one episode, step by step; [`percept`]: what the UAV knows;
+//! - [`policy`]: the [`policy::Policy`] trait and the baselines;
+//! - [`trajectory`], [`metrics`], [`aggregate`]: the evaluation scheme;
+//! - [`evaluate`]: running policies over episodes and seeds;
+//! - [`output`], [`table`], [`render`]: files, markdown tables, pictures.
+
+pub mod aggregate;
+pub mod env;
+pub mod evaluate;
+pub mod metrics;
+pub mod obstacles;
+pub mod output;
+pub mod percept;
+pub mod policy;
+pub mod render;
+pub mod reward;
+pub mod roads;
+pub mod settings;
+pub mod table;
+pub mod target;
+pub mod trajectory;
+pub mod wind;

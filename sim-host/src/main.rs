@@ -1,0 +1,325 @@
+//! `sim-host`: the simulator's command line.
+//!
+//! ```text
+//! sim-host eval   --policy vision,pursuit --obstacles 3,5,7 --wind 2 --episodes 100 --seed 7 --out results/
+//! sim-host render --policy pursuit --obstacles 5 --seed 7 --episode 0 --out docs/trajectory.png
+//! sim-host config > my.toml
+//! ```
+
+use anyhow::{bail, Context, Result};
+use clap::{Parser, Subcommand};
+use indicatif::{ProgressBar, ProgressStyle};
+use sim_host::evaluate::{evaluate, run_episode, Evaluation};
+use sim_host::output::{write_atomic, write_text};
+use sim_host::policy::{Policy, PursuitBaseline, VisionBaseline};
+use sim_host::render::{render, Scene};
+use sim_host::roads::RoadGrid;
+use sim_host::settings::{SimConfig, ValidSettings};
+use sim_host::table::{markdown, Row};
+use std::path::{Path, PathBuf};
+
+#[derive(Parser)]
+#[command(
+    version,
+    about = "Urban target-tracking simulator and the TF-DDQN evaluation scheme"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+/// Options shared by the commands that fly episodes.
+#[derive(clap::Args)]
+struct WorldArgs {
+    /// TOML configuration (defaults: the paper's Table 1; see `sim-host config`).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Override `world.obstacle_count`; a list runs each.
+    #[arg(long, value_delimiter = ',')]
+    obstacles: Vec<u8>,
+    /// Override `wind.strength`; a list runs each.
+    #[arg(long, value_delimiter = ',')]
+    wind: Vec<f32>,
+    /// Override `vehicle.fov_half_angle_deg`; a list runs each (the paper's
+    /// vision-baseline variants by FOV).
+    #[arg(long, value_delimiter = ',')]
+    fov_deg: Vec<f32>,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Evaluate policies with the paper's full metric set.
+    Eval {
+        #[command(flatten)]
+        world: WorldArgs,
+        /// Policies: vision, pursuit.
+        #[arg(long, value_delimiter = ',', default_value = "vision,pursuit")]
+        policy: Vec<String>,
+        /// Episodes per seed.
+        #[arg(long, default_value_t = 100)]
+        episodes: u64,
+        /// Seeds; episodes of all seeds are pooled.
+        #[arg(long, value_delimiter = ',', default_value = "7")]
+        seed: Vec<u64>,
+        /// Output directory.
+        #[arg(long, default_value = "results")]
+        out: PathBuf,
+        /// Do not write per-episode trajectory CSVs.
+        #[arg(long)]
+        no_trajectories: bool,
+    },
+    /// Fly one episode and draw it.
+    Render {
+        #[command(flatten)]
+        world: WorldArgs,
+        /// Policy: vision or pursuit.
+        #[arg(long, default_value = "pursuit")]
+        policy: String,
+        /// Seed.
+        #[arg(long, default_value_t = 7)]
+        seed: u64,
+        /// Episode index.
+        #[arg(long, default_value_t = 0)]
+        episode: u64,
+        /// PNG to write.
+        #[arg(long, default_value = "trajectory.png")]
+        out: PathBuf,
+    },
+    /// Print the default configuration as TOML.
+    Config,
+}
+
+/// One setting of the sweep: the settings and the values that made them.
+struct Setting {
+    settings: ValidSettings,
+    obstacles: u8,
+    wind: f32,
+    fov_deg: f32,
+}
+
+impl WorldArgs {
+    /// Every combination of the overrides, validated before anything runs.
+    fn settings(&self) -> Result<Vec<Setting>> {
+        let base = match &self.config {
+            Some(path) => {
+                let text = std::fs::read_to_string(path)
+                    .with_context(|| format!("cannot read {}", path.display()))?;
+                SimConfig::from_toml(&text, &path.display().to_string())?
+            }
+            None => SimConfig::default(),
+        };
+        base.clone().validate()?;
+        let or_base = |list: &[f32], value: f32| {
+            if list.is_empty() {
+                vec![value]
+            } else {
+                list.to_vec()
+            }
+        };
+        let counts: Vec<u8> = if self.obstacles.is_empty() {
+            vec![base.world.obstacle_count]
+        } else {
+            self.obstacles.clone()
+        };
+        let mut out = Vec::new();
+        for &n in &counts {
+            for &w in &or_base(&self.wind, base.wind.strength) {
+                for &fov in &or_base(&self.fov_deg, base.vehicle.fov_half_angle_deg) {
+                    let mut c = base.clone();
+                    c.world.obstacle_count = n;
+                    c.wind.strength = w;
+                    c.vehicle.fov_half_angle_deg = fov;
+                    out.push(Setting {
+                        settings: c.validate()?,
+                        obstacles: n,
+                        wind: w,
+                        fov_deg: fov,
+                    });
+                }
+            }
+        }
+        Ok(out)
+    }
+}
+
+fn make_policy(name: &str, settings: &ValidSettings) -> Result<Box<dyn Policy>> {
+    let raw = settings.raw();
+    Ok(match name {
+        "vision" => Box::new(VisionBaseline::new(settings.core())),
+        "pursuit" => Box::new(PursuitBaseline::new(
+            settings.core(),
+            raw.world.side_m,
+            raw.roads.target_speed_m,
+        )),
+        other => bail!("unknown policy {other:?}: expected vision or pursuit"),
+    })
+}
+
+fn progress(total: u64) -> ProgressBar {
+    let bar = ProgressBar::new(total);
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} episodes (eta {eta}) {msg}",
+        )
+        .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    bar
+}
+
+fn label(model: &str, s: &Setting, several_fov: bool) -> String {
+    if several_fov {
+        format!("{model}_fov{}_n{}_w{}", s.fov_deg, s.obstacles, s.wind)
+    } else {
+        format!("{model}_n{}_w{}", s.obstacles, s.wind)
+    }
+}
+
+fn write_run(dir: &Path, evaluation: &Evaluation, trajectories: bool) -> Result<()> {
+    write_atomic(&dir.join("episodes.csv"), |w| {
+        let mut csv = csv::Writer::from_writer(w);
+        for e in &evaluation.episodes {
+            csv.serialize(e.metrics)?;
+        }
+        csv.flush()?;
+        Ok(())
+    })?;
+    if trajectories {
+        for e in &evaluation.episodes {
+            let path = dir
+                .join("trajectories")
+                .join(format!("seed{}_ep{}.csv", e.seed, e.episode));
+            write_atomic(&path, |w| Ok(e.trajectory.write_csv(w)?))?;
+        }
+    }
+    Ok(())
+}
+
+#[allow(clippy::too_many_arguments)]
+fn eval(
+    world: &WorldArgs,
+    policies: &[String],
+    episodes: u64,
+    seeds: &[u64],
+    out: &Path,
+    trajectories: bool,
+) -> Result<()> {
+    let settings = world.settings()?;
+    for s in &settings {
+        for p in policies {
+            make_policy(p, &s.settings)?;
+        }
+    }
+    let several_fov = world.fov_deg.len() > 1;
+    let total = (settings.len() * policies.len()) as u64 * episodes * seeds.len() as u64;
+    let bar = progress(total);
+    let mut rows = Vec::new();
+    let mut json = Vec::new();
+    for s in &settings {
+        for p in policies {
+            let mut policy = make_policy(p, &s.settings)?;
+            let name = label(p, s, several_fov);
+            bar.set_message(name.clone());
+            let evaluation = evaluate(&s.settings, policy.as_mut(), seeds, episodes, |_| {
+                bar.inc(1)
+            })?;
+            write_run(&out.join(&name), &evaluation, trajectories)?;
+            let model = if several_fov {
+                format!("{p} (FOV {}°)", s.fov_deg)
+            } else {
+                p.clone()
+            };
+            json.push(serde_json::json!({
+                "name": name,
+                "model": model,
+                "obstacles": s.obstacles,
+                "wind": s.wind,
+                "fov_half_angle_deg": s.fov_deg,
+                "episodes_per_seed": episodes,
+                "seeds": seeds,
+                "summary": evaluation.summary,
+                "computation": evaluation.computation,
+            }));
+            rows.push(Row {
+                obstacles: s.obstacles,
+                wind: s.wind,
+                model,
+                summary: evaluation.summary,
+                computation: evaluation.computation,
+            });
+        }
+    }
+    bar.finish_and_clear();
+    let caption = format!(
+        "{} episodes per seed, seeds {:?}, `sim-host eval --policy {} --episodes {episodes}`.",
+        episodes,
+        seeds,
+        policies.join(",")
+    );
+    let table = markdown(&rows, &caption);
+    write_text(
+        &out.join("summary.json"),
+        &serde_json::to_string_pretty(&json)?,
+    )?;
+    write_text(&out.join("table.md"), &table)?;
+    if let Some(first) = settings.first() {
+        write_text(
+            &out.join("config.toml"),
+            &toml::to_string(first.settings.raw())?,
+        )?;
+    }
+    println!("{table}");
+    println!("wrote {}", out.display());
+    Ok(())
+}
+
+fn render_one(world: &WorldArgs, policy: &str, seed: u64, episode: u64, out: &Path) -> Result<()> {
+    let settings = world.settings()?;
+    let Some(s) = settings.first() else {
+        bail!("no setting to render");
+    };
+    if settings.len() > 1 {
+        bail!("render draws one setting: give one value each to --obstacles, --wind and --fov-deg");
+    }
+    let mut p = make_policy(policy, &s.settings)?;
+    let trajectory = run_episode(&s.settings, p.as_mut(), seed, episode)?;
+    let metrics = sim_host::metrics::episode_metrics(&trajectory, &s.settings.raw().evaluation);
+    let raw = s.settings.raw();
+    let grid = RoadGrid::new(raw.world.side_m, raw.roads.spacing_m);
+    let scene = Scene {
+        grid: &grid,
+        side_m: raw.world.side_m,
+        ceiling_m: raw.vehicle.h_max_m,
+        fov: s.settings.core().fov(),
+        title: format!(
+            "{policy}: n = {}, wind {}, seed {seed}, episode {episode} (TIME {:.0}%, DIS {:.1} m, collisions {})",
+            s.obstacles, s.wind, metrics.time_pct, metrics.dis, metrics.collisions
+        ),
+    };
+    render(&trajectory, &scene, out)?;
+    println!("wrote {}", out.display());
+    Ok(())
+}
+
+fn main() -> Result<()> {
+    match Cli::parse().command {
+        Command::Eval {
+            world,
+            policy,
+            episodes,
+            seed,
+            out,
+            no_trajectories,
+        } => eval(&world, &policy, episodes, &seed, &out, !no_trajectories),
+        Command::Render {
+            world,
+            policy,
+            seed,
+            episode,
+            out,
+        } => render_one(&world, &policy, seed, episode, &out),
+        Command::Config => {
+            print!("{}", toml::to_string(&SimConfig::default())?);
+            Ok(())
+        }
+    }
+}

@@ -1,0 +1,118 @@
+//! The paper's vision-based baseline ("Baselines"): moves toward the target
+//! while it is in the field of view, randomly otherwise, and steps around the
+//! obstacles it can see.
+//!
+//! It sees only the obstacles whose base reaches into its footprint, so it
+//! can hit one it has not seen, as the paper's baseline does. Variants by FOV
+//! radius are runs with another `vehicle.fov_half_angle_deg`.
+
+use super::Policy;
+use crate::percept::Percept;
+use firmware_core::action::Action;
+use firmware_core::config::ValidConfig;
+use firmware_core::geometry::ObstacleMap;
+use firmware_core::safety::{ActionMask, Command};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+/// Stream offset of the baseline's own random choices.
+const VISION_STREAM: u64 = 1 << 40;
+
+/// The vision baseline.
+#[derive(Clone, Debug)]
+pub struct VisionBaseline {
+    config: ValidConfig,
+    rng: ChaCha8Rng,
+}
+
+impl VisionBaseline {
+    /// A baseline for `config`.
+    pub fn new(config: &ValidConfig) -> Self {
+        Self {
+            config: *config,
+            rng: ChaCha8Rng::seed_from_u64(0),
+        }
+    }
+
+    /// The obstacles within sight: their base reaches into the footprint.
+    fn seen_obstacles(&self, percept: &Percept<'_>) -> ObstacleMap {
+        let uav = percept.uav.position();
+        let reach = self.config.fov().footprint_radius(uav.z());
+        let mut seen = ObstacleMap::new();
+        for o in percept.obstacles.as_slice() {
+            if (o.centre() - uav.horizontal()).norm() <= reach + o.radius() {
+                // `seen` has the capacity of `percept.obstacles`.
+                let _ = seen.push(*o);
+            }
+        }
+        seen
+    }
+}
+
+impl Policy for VisionBaseline {
+    fn name(&self) -> String {
+        "vision".into()
+    }
+
+    fn begin_episode(&mut self, seed: u64, episode: u64) {
+        self.rng = ChaCha8Rng::seed_from_u64(seed);
+        self.rng.set_stream(VISION_STREAM + episode);
+    }
+
+    fn act(&mut self, percept: &Percept<'_>) -> Command {
+        let mask = self
+            .config
+            .safety()
+            .mask(&percept.uav, &self.seen_obstacles(percept));
+        let Some(target) = percept.target_report else {
+            return random_allowed(mask, &mut self.rng);
+        };
+        let offset = target.horizontal() - percept.uav.position().horizontal();
+        let step = self.config.motion().step_m();
+        // Toward the target in the horizontal plane; altitude changes only
+        // when no horizontal move is allowed.
+        mask.best_by(|action| match action {
+            Action::Up | Action::Down => -offset.norm() - 2.0 * step,
+            _ => -(offset - action.direction() * step).norm(),
+        })
+    }
+}
+
+/// A uniformly random allowed action, or `Hold` when none is.
+fn random_allowed(mask: ActionMask, rng: &mut impl Rng) -> Command {
+    let count = mask.count() as usize;
+    if count == 0 {
+        return Command::Hold;
+    }
+    let pick = rng.random_range(0..count);
+    mask.iter().nth(pick).map_or(Command::Hold, Command::Move)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::env::Env;
+    use crate::settings::SimConfig;
+
+    #[test]
+    fn moves_toward_a_visible_target() {
+        let settings = SimConfig::default().validate().unwrap();
+        let mut env = Env::new(&settings, 3, 0).unwrap();
+        let mut policy = VisionBaseline::new(settings.core());
+        policy.begin_episode(3, 0);
+        // Step until the target moved off the point below, then check the
+        // chosen horizontal action reduces the offset.
+        for _ in 0..50 {
+            let p = env.percept();
+            let command = policy.act(&p);
+            if let (Some(t), Command::Move(a)) = (p.target_report, command) {
+                let offset = t.horizontal() - p.uav.position().horizontal();
+                if offset.norm() > 5.0 && a.direction().norm() > 0.0 {
+                    let after = offset - a.direction() * 5.0;
+                    assert!(after.norm() < offset.norm());
+                }
+            }
+            env.step(command);
+        }
+    }
+}

@@ -1,0 +1,241 @@
+//! Pictures of an episode (PNG, `plotters`): the 2-D map with roads,
+//! obstacles, the target's and the UAV's tracks and the camera footprint,
+//! and the altitude and distance over time with the steps the target was
+//! visible.
+
+use crate::roads::RoadGrid;
+use crate::trajectory::Trajectory;
+use anyhow::{anyhow, Context, Result};
+use firmware_core::geometry::FieldOfView;
+use plotters::prelude::*;
+use std::path::Path;
+
+/// Steps between two drawn camera footprints.
+const FOOTPRINT_EVERY: usize = 25;
+/// Points on a drawn circle.
+const CIRCLE_POINTS: usize = 48;
+
+const ROAD: RGBColor = RGBColor(200, 200, 200);
+const TARGET: RGBColor = RGBColor(30, 90, 200);
+const UAV: RGBColor = RGBColor(210, 40, 40);
+const TALL: RGBColor = RGBColor(60, 60, 60);
+const LOW: RGBColor = RGBColor(240, 160, 40);
+const SEEN: RGBColor = RGBColor(40, 170, 80);
+
+fn circle(cx: f64, cy: f64, r: f64) -> Vec<(f64, f64)> {
+    (0..=CIRCLE_POINTS)
+        .map(|i| {
+            let a = std::f64::consts::TAU * i as f64 / CIRCLE_POINTS as f64;
+            (cx + r * a.cos(), cy + r * a.sin())
+        })
+        .collect()
+}
+
+/// What the picture needs besides the trajectory.
+pub struct Scene<'a> {
+    /// The road grid.
+    pub grid: &'a RoadGrid,
+    /// Side of the square, metres.
+    pub side_m: f32,
+    /// The UAV's ceiling, metres (obstacles above it are drawn dark).
+    pub ceiling_m: f32,
+    /// The camera.
+    pub fov: &'a FieldOfView,
+    /// Title.
+    pub title: String,
+}
+
+/// Draws `trajectory` to the PNG `path` (written whole or not at all).
+pub fn render(trajectory: &Trajectory, scene: &Scene<'_>, path: &Path) -> Result<()> {
+    let partial = path.with_extension("partial.png");
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    }
+    draw(trajectory, scene, &partial).map_err(|e| {
+        let _ = std::fs::remove_file(&partial);
+        anyhow!("cannot draw {}: {e}", path.display())
+    })?;
+    std::fs::rename(&partial, path).with_context(|| format!("cannot write {}", path.display()))
+}
+
+fn draw(
+    trajectory: &Trajectory,
+    scene: &Scene<'_>,
+    path: &Path,
+) -> std::result::Result<(), Box<dyn std::error::Error>> {
+    let root = BitMapBackend::new(path, (1600, 820)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let root = root.titled(&scene.title, ("sans-serif", 26))?;
+    let (map_area, right) = root.split_horizontally(800);
+    let (altitude_area, distance_area) = right.split_vertically(400);
+
+    let lo = -0.15 * f64::from(scene.side_m);
+    let hi = 1.15 * f64::from(scene.side_m);
+    let mut map = ChartBuilder::on(&map_area)
+        .margin(15)
+        .x_label_area_size(35)
+        .y_label_area_size(45)
+        .build_cartesian_2d(lo..hi, lo..hi)?;
+    map.configure_mesh()
+        .x_desc("east (m)")
+        .y_desc("north (m)")
+        .disable_mesh()
+        .draw()?;
+
+    let extent = f64::from(scene.grid.road(scene.grid.blocks()));
+    for k in 0..=scene.grid.blocks() {
+        let c = f64::from(scene.grid.road(k));
+        map.draw_series(LineSeries::new(
+            [(c, 0.0), (c, extent)],
+            ROAD.stroke_width(3),
+        ))?;
+        map.draw_series(LineSeries::new(
+            [(0.0, c), (extent, c)],
+            ROAD.stroke_width(3),
+        ))?;
+    }
+    for o in &trajectory.obstacles {
+        let colour = if o.height() > scene.ceiling_m {
+            TALL
+        } else {
+            LOW
+        };
+        let outline = circle(
+            f64::from(o.centre().x),
+            f64::from(o.centre().y),
+            f64::from(o.radius()),
+        );
+        map.draw_series([Polygon::new(outline, colour.mix(0.75).filled())])?;
+        map.draw_series([Text::new(
+            format!("{:.0} m", o.height()),
+            (f64::from(o.centre().x) - 3.0, f64::from(o.centre().y)),
+            ("sans-serif", 13).into_font().color(&WHITE),
+        )])?;
+    }
+    for s in trajectory.steps.iter().step_by(FOOTPRINT_EVERY) {
+        let r = f64::from(scene.fov.footprint_radius(s.uav_z));
+        map.draw_series([PathElement::new(
+            circle(f64::from(s.uav_x), f64::from(s.uav_y), r),
+            UAV.mix(0.35),
+        )])?;
+    }
+    map.draw_series(LineSeries::new(
+        trajectory
+            .steps
+            .iter()
+            .map(|s| (f64::from(s.target_x), f64::from(s.target_y))),
+        TARGET.stroke_width(2),
+    ))?
+    .label("target")
+    .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], TARGET.stroke_width(2)));
+    map.draw_series(LineSeries::new(
+        trajectory
+            .steps
+            .iter()
+            .map(|s| (f64::from(s.uav_x), f64::from(s.uav_y))),
+        UAV.stroke_width(2),
+    ))?
+    .label("UAV (circles: camera footprint)")
+    .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], UAV.stroke_width(2)));
+    if let (Some(first), Some(last)) = (trajectory.steps.first(), trajectory.steps.last()) {
+        map.draw_series([
+            Circle::new(
+                (f64::from(first.target_x), f64::from(first.target_y)),
+                6,
+                TARGET.filled(),
+            ),
+            Circle::new(
+                (f64::from(last.target_x), f64::from(last.target_y)),
+                6,
+                TARGET,
+            ),
+            Circle::new((f64::from(last.uav_x), f64::from(last.uav_y)), 6, UAV),
+        ])?;
+    }
+    map.configure_series_labels()
+        .position(SeriesLabelPosition::UpperRight)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .draw()?;
+
+    let steps = trajectory.steps.len().max(2) as f64;
+    let top = f64::from(scene.ceiling_m) * 1.15;
+    let mut altitude = ChartBuilder::on(&altitude_area)
+        .margin(15)
+        .caption(
+            "altitude (green: target visible, black: collision)",
+            ("sans-serif", 18),
+        )
+        .x_label_area_size(30)
+        .y_label_area_size(45)
+        .build_cartesian_2d(0.0..steps, 0.0..top)?;
+    altitude
+        .configure_mesh()
+        .x_desc("step")
+        .y_desc("z (m)")
+        .draw()?;
+    altitude.draw_series(trajectory.steps.iter().filter(|s| s.visible()).map(|s| {
+        let t = f64::from(s.t);
+        Rectangle::new([(t, 0.0), (t + 1.0, top * 0.04)], SEEN.filled())
+    }))?;
+    altitude.draw_series(trajectory.steps.iter().filter(|s| s.collision).map(|s| {
+        let t = f64::from(s.t);
+        Rectangle::new([(t, top * 0.05), (t + 1.0, top * 0.09)], BLACK.filled())
+    }))?;
+    altitude.draw_series(LineSeries::new(
+        trajectory
+            .steps
+            .iter()
+            .map(|s| (f64::from(s.t), f64::from(s.uav_z))),
+        UAV.stroke_width(2),
+    ))?;
+
+    let far = trajectory
+        .steps
+        .iter()
+        .map(|s| f64::from(s.horizontal_distance()))
+        .fold(10.0, f64::max);
+    let mut distance = ChartBuilder::on(&distance_area)
+        .margin(15)
+        .caption(
+            "horizontal distance UAV-target and footprint radius",
+            ("sans-serif", 18),
+        )
+        .x_label_area_size(30)
+        .y_label_area_size(45)
+        .build_cartesian_2d(0.0..steps, 0.0..far * 1.05)?;
+    distance
+        .configure_mesh()
+        .x_desc("step")
+        .y_desc("m")
+        .draw()?;
+    distance
+        .draw_series(LineSeries::new(
+            trajectory
+                .steps
+                .iter()
+                .map(|s| (f64::from(s.t), f64::from(s.horizontal_distance()))),
+            TARGET.stroke_width(2),
+        ))?
+        .label("distance")
+        .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], TARGET.stroke_width(2)));
+    distance
+        .draw_series(LineSeries::new(
+            trajectory.steps.iter().map(|s| {
+                (
+                    f64::from(s.t),
+                    f64::from(scene.fov.footprint_radius(s.uav_z)),
+                )
+            }),
+            UAV.mix(0.6).stroke_width(1),
+        ))?
+        .label("footprint radius")
+        .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], UAV.mix(0.6)));
+    distance
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .draw()?;
+    root.present()?;
+    Ok(())
+}

@@ -1,0 +1,396 @@
+//! The simulator's configuration file: the core's [`Config`] sections plus
+//! what only the simulated world needs (roads, target, wind, evaluation).
+//!
+//! Read from TOML with every field optional (defaults are the paper's Table 1
+//! and the values documented here); unknown keys are errors, and every value
+//! is range-checked before anything runs, with an error naming the field and
+//! its allowed range.
+
+use firmware_core::config::{
+    Config, ConfigError, EpisodeConfig, ExplorationConfig, RewardConfig, ValidConfig,
+    VehicleConfig, WorldConfig,
+};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// How the wind's direction varies (paper, "Urban Simulator": "the direction
+/// of this drift is arbitrary and unknown").
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum WindMode {
+    /// A new uniformly random direction every step (gusts).
+    #[default]
+    PerStep,
+    /// One random direction per episode (a steady wind).
+    PerEpisode,
+}
+
+/// Wind drift added to the UAV's horizontal motion each step.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct WindSettings {
+    /// Strength `w` in the paper's units (its experiments use 2).
+    pub strength: f32,
+    /// Drift per step per unit of strength, metres. With the default 0.5 a
+    /// strength of 2 drifts the UAV 1 m per step, a fifth of a step.
+    pub drift_m_per_unit: f32,
+    /// How the direction varies.
+    pub mode: WindMode,
+}
+
+impl Default for WindSettings {
+    fn default() -> Self {
+        Self {
+            strength: 2.0,
+            drift_m_per_unit: 0.5,
+            mode: WindMode::PerStep,
+        }
+    }
+}
+
+impl WindSettings {
+    /// Drift per step, metres.
+    pub fn drift_m(&self) -> f32 {
+        self.strength * self.drift_m_per_unit
+    }
+}
+
+/// The road grid and the target on it.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RoadSettings {
+    /// Distance between parallel roads, metres; roads run along x and y at
+    /// every multiple of it from 0 to the side (paper's simulator: 25 m).
+    pub spacing_m: f32,
+    /// Target speed along the road, metres per step. At most the UAV's step.
+    pub target_speed_m: f32,
+    /// Least gap between an obstacle's wall and a road's centre line, metres.
+    pub obstacle_clearance_m: f32,
+}
+
+impl Default for RoadSettings {
+    fn default() -> Self {
+        Self {
+            spacing_m: 25.0,
+            target_speed_m: 4.0,
+            obstacle_clearance_m: 1.0,
+        }
+    }
+}
+
+/// Episode options the core does not need.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EpisodeSettings {
+    /// Altitude level the UAV starts at, above the target's start.
+    pub start_level: u8,
+    /// End the episode at the first collision (the paper continues, with the
+    /// penalty).
+    pub end_on_collision: bool,
+    /// Draw a new obstacle map every episode (otherwise one map per seed).
+    pub new_obstacles_each_episode: bool,
+}
+
+impl Default for EpisodeSettings {
+    fn default() -> Self {
+        Self {
+            start_level: 1,
+            end_on_collision: false,
+            new_obstacles_each_episode: true,
+        }
+    }
+}
+
+/// Checkpoints of the evaluation scheme.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EvaluationSettings {
+    /// Radius within which the UAV is at a checkpoint, metres (horizontal).
+    pub checkpoint_radius_m: f32,
+    /// Dense checkpoints per episode, evenly spaced in time (paper: 15).
+    pub dense_checkpoints: u32,
+    /// Sparse checkpoints per episode at corners, junctions and extremities
+    /// of the target's path (paper: 10).
+    pub sparse_checkpoints: u32,
+}
+
+impl Default for EvaluationSettings {
+    fn default() -> Self {
+        Self {
+            checkpoint_radius_m: 10.0,
+            dense_checkpoints: 15,
+            sparse_checkpoints: 10,
+        }
+    }
+}
+
+/// A fixed obstacle from the configuration file.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ObstacleSpec {
+    /// Centre, east, metres.
+    pub x: f32,
+    /// Centre, north, metres.
+    pub y: f32,
+    /// Radius, metres.
+    pub radius: f32,
+    /// Height, metres.
+    pub height: f32,
+}
+
+/// The whole simulator configuration, as in a TOML file.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, Default)]
+#[serde(default, deny_unknown_fields)]
+pub struct SimConfig {
+    /// The square and the obstacle distribution.
+    pub world: WorldConfig,
+    /// The UAV.
+    pub vehicle: VehicleConfig,
+    /// Algorithm 1's constants.
+    pub reward: RewardConfig,
+    /// Exploration constants.
+    pub exploration: ExplorationConfig,
+    /// Episode length.
+    pub episode: EpisodeConfig,
+    /// Roads and target.
+    pub roads: RoadSettings,
+    /// Wind.
+    pub wind: WindSettings,
+    /// Episode options.
+    pub run: EpisodeSettings,
+    /// Evaluation checkpoints.
+    pub evaluation: EvaluationSettings,
+    /// Fixed obstacles; when given they replace the generated ones and
+    /// `world.obstacle_count` is ignored.
+    pub obstacles: Vec<ObstacleSpec>,
+}
+
+/// A configuration that cannot be used.
+#[derive(Debug, thiserror::Error)]
+pub enum SettingsError {
+    /// The file could not be read.
+    #[error("cannot read {path}: {source}")]
+    Read {
+        /// The file.
+        path: String,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// Not valid TOML, a wrong type, or an unknown key.
+    #[error("{path}: {message}")]
+    Parse {
+        /// The file.
+        path: String,
+        /// The parser's message, with line and key.
+        message: String,
+    },
+    /// A core field out of its range.
+    #[error("{0}")]
+    Core(ConfigError),
+    /// A simulator field out of its range.
+    #[error("{field} = {value} is out of range: allowed {allowed}")]
+    Range {
+        /// TOML path of the field.
+        field: String,
+        /// The rejected value.
+        value: f64,
+        /// The accepted values.
+        allowed: String,
+    },
+}
+
+fn check(field: &str, value: f64, min: f64, max: f64) -> Result<(), SettingsError> {
+    if value >= min && value <= max {
+        Ok(())
+    } else {
+        Err(SettingsError::Range {
+            field: field.to_string(),
+            value,
+            allowed: format!("[{min}, {max}]"),
+        })
+    }
+}
+
+/// A checked configuration, ready to run.
+#[derive(Clone, Debug)]
+pub struct ValidSettings {
+    raw: SimConfig,
+    core: ValidConfig,
+}
+
+impl SimConfig {
+    /// Reads and checks a TOML file.
+    pub fn load(path: &Path) -> Result<ValidSettings, SettingsError> {
+        let text = std::fs::read_to_string(path).map_err(|source| SettingsError::Read {
+            path: path.display().to_string(),
+            source,
+        })?;
+        Self::from_toml(&text, &path.display().to_string())?.validate()
+    }
+
+    /// Parses TOML text (`origin` names it in errors).
+    pub fn from_toml(text: &str, origin: &str) -> Result<Self, SettingsError> {
+        toml::from_str(text).map_err(|e| SettingsError::Parse {
+            path: origin.to_string(),
+            message: e.to_string(),
+        })
+    }
+
+    /// The core's part.
+    pub fn core(&self) -> Config {
+        Config {
+            world: self.world,
+            vehicle: self.vehicle,
+            reward: self.reward,
+            exploration: self.exploration,
+            episode: self.episode,
+        }
+    }
+
+    /// Checks every field.
+    pub fn validate(self) -> Result<ValidSettings, SettingsError> {
+        let core = self.core().validate().map_err(SettingsError::Core)?;
+        let side = f64::from(self.world.side_m);
+        let r = &self.roads;
+        check("roads.spacing_m", r.spacing_m.into(), 1.0, side)?;
+        check(
+            "roads.target_speed_m",
+            r.target_speed_m.into(),
+            0.0,
+            self.vehicle.step_m.into(),
+        )?;
+        check(
+            "roads.obstacle_clearance_m",
+            r.obstacle_clearance_m.into(),
+            0.0,
+            f64::from(r.spacing_m) / 2.0,
+        )?;
+        check("wind.strength", self.wind.strength.into(), 0.0, 100.0)?;
+        check(
+            "wind.drift_m_per_unit",
+            self.wind.drift_m_per_unit.into(),
+            0.0,
+            10.0,
+        )?;
+        check(
+            "run.start_level",
+            self.run.start_level.into(),
+            0.0,
+            f64::from(core.levels().top()),
+        )?;
+        let e = &self.evaluation;
+        check(
+            "evaluation.checkpoint_radius_m",
+            e.checkpoint_radius_m.into(),
+            0.0,
+            side,
+        )?;
+        let steps = f64::from(self.episode.max_steps);
+        check(
+            "evaluation.dense_checkpoints",
+            e.dense_checkpoints.into(),
+            1.0,
+            steps,
+        )?;
+        check(
+            "evaluation.sparse_checkpoints",
+            e.sparse_checkpoints.into(),
+            1.0,
+            steps,
+        )?;
+        check(
+            "obstacles",
+            self.obstacles.len() as f64,
+            0.0,
+            firmware_core::geometry::MAX_OBSTACLES as f64,
+        )?;
+        for (i, o) in self.obstacles.iter().enumerate() {
+            firmware_core::geometry::Obstacle::new(o.x, o.y, o.radius, o.height).map_err(|e| {
+                SettingsError::Range {
+                    field: format!("obstacles[{i}]"),
+                    value: f64::NAN,
+                    allowed: format!("finite centre, radius and height in (0, 1000] ({e})"),
+                }
+            })?;
+        }
+        Ok(ValidSettings { raw: self, core })
+    }
+}
+
+impl ValidSettings {
+    /// The checked values.
+    pub fn raw(&self) -> &SimConfig {
+        &self.raw
+    }
+
+    /// The core's validated configuration and geometry.
+    pub fn core(&self) -> &ValidConfig {
+        &self.core
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn empty_file_gives_the_defaults() {
+        let c = SimConfig::from_toml("", "test").unwrap();
+        assert_eq!(c, SimConfig::default());
+        assert!(c.validate().is_ok());
+    }
+
+    #[test]
+    fn a_partial_file_overrides_only_its_fields() {
+        let c = SimConfig::from_toml(
+            "[vehicle]\nh_max_m = 40.0\n[wind]\nmode = \"per_episode\"",
+            "t",
+        )
+        .unwrap();
+        assert_eq!(c.vehicle.h_max_m, 40.0);
+        assert_eq!(c.vehicle.h_min_m, VehicleConfig::default().h_min_m);
+        assert_eq!(c.wind.mode, WindMode::PerEpisode);
+    }
+
+    #[test]
+    fn unknown_keys_and_wrong_types_are_errors_naming_the_key() {
+        let e = SimConfig::from_toml("[vehicle]\nh_maxx = 4.0", "cfg.toml").unwrap_err();
+        assert!(e.to_string().contains("h_maxx"), "{e}");
+        let e = SimConfig::from_toml("[wind]\nstrength = \"strong\"", "cfg.toml").unwrap_err();
+        assert!(e.to_string().contains("strength"), "{e}");
+    }
+
+    #[test]
+    fn range_errors_name_the_field_and_range() {
+        let mut c = SimConfig::default();
+        c.roads.target_speed_m = 6.0;
+        let e = c.validate().unwrap_err().to_string();
+        assert_eq!(
+            e,
+            "roads.target_speed_m = 6 is out of range: allowed [0, 5]"
+        );
+        let mut c = SimConfig::default();
+        c.vehicle.fov_half_angle_deg = 95.0;
+        let e = c.validate().unwrap_err().to_string();
+        assert!(e.starts_with("vehicle.fov_half_angle_deg = 95"), "{e}");
+        let mut c = SimConfig::default();
+        c.run.start_level = 9;
+        assert!(c
+            .validate()
+            .unwrap_err()
+            .to_string()
+            .starts_with("run.start_level"));
+        let mut c = SimConfig::default();
+        c.obstacles.push(ObstacleSpec {
+            x: 1.0,
+            y: 1.0,
+            radius: -1.0,
+            height: 3.0,
+        });
+        assert!(c
+            .validate()
+            .unwrap_err()
+            .to_string()
+            .starts_with("obstacles[0]"));
+    }
+}

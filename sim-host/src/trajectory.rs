@@ -1,0 +1,147 @@
+//! The record of one episode: every step's positions, command, reward and
+//! what the camera saw. The metrics are computed from it and it is written
+//! as CSV.
+
+use crate::env::{Env, StepOutcome};
+use crate::reward::RewardKind;
+use crate::target::JunctionPass;
+use firmware_core::geometry::Obstacle;
+use firmware_core::safety::Command;
+use serde::Serialize;
+
+/// One step, after it was flown. Step 0 is the start.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct StepRecord {
+    /// Step index.
+    pub t: u32,
+    /// UAV east, metres.
+    pub uav_x: f32,
+    /// UAV north, metres.
+    pub uav_y: f32,
+    /// UAV altitude, metres.
+    pub uav_z: f32,
+    /// UAV altitude level.
+    pub level: u8,
+    /// Target east, metres.
+    pub target_x: f32,
+    /// Target north, metres.
+    pub target_y: f32,
+    /// Action index flown to get here (−1: hold, or the start).
+    pub action: i8,
+    /// Algorithm 1's reward (0 at the start).
+    pub reward: f32,
+    /// Its branch.
+    pub kind: RewardKind,
+    /// Target in the footprint.
+    pub in_fov: bool,
+    /// Sight line clear.
+    pub line_of_sight_clear: bool,
+    /// UAV inside an obstacle.
+    pub collision: bool,
+    /// Junction the target passed this step: "", "straight" or "turn".
+    pub junction: &'static str,
+}
+
+impl StepRecord {
+    /// Target in view: in the footprint and unobstructed.
+    pub fn visible(&self) -> bool {
+        self.in_fov && self.line_of_sight_clear
+    }
+
+    /// Horizontal distance UAV–target.
+    pub fn horizontal_distance(&self) -> f32 {
+        (self.uav_x - self.target_x).hypot(self.uav_y - self.target_y)
+    }
+
+    /// 3-D distance UAV–target (the target is on the ground).
+    pub fn distance(&self) -> f32 {
+        self.horizontal_distance().hypot(self.uav_z)
+    }
+}
+
+/// A whole episode.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Trajectory {
+    /// Seed of the run.
+    pub seed: u64,
+    /// Episode index.
+    pub episode: u64,
+    /// The obstacles.
+    pub obstacles: Vec<Obstacle>,
+    /// Step 0 (the start) then one record per step.
+    pub steps: Vec<StepRecord>,
+    /// Wall time of the episode, seconds (policy and simulator).
+    pub wall_seconds: f64,
+}
+
+impl Trajectory {
+    /// A trajectory starting at the environment's current state.
+    pub fn start(env: &Env, episode: u64) -> Self {
+        let mut steps = Vec::with_capacity(env.settings().raw().episode.max_steps as usize + 1);
+        let percept = env.percept();
+        let visible = percept.target_report.is_some();
+        steps.push(record(env, Command::Hold, None, visible));
+        Self {
+            seed: env.seed(),
+            episode,
+            obstacles: env.obstacles().as_slice().to_vec(),
+            steps,
+            wall_seconds: 0.0,
+        }
+    }
+
+    /// Appends the step just flown.
+    pub fn push(&mut self, env: &Env, command: Command, outcome: &StepOutcome) {
+        self.steps.push(record(
+            env,
+            command,
+            Some(outcome),
+            outcome.sighting.visible(),
+        ));
+    }
+
+    /// Writes the steps as CSV.
+    pub fn write_csv(&self, out: impl std::io::Write) -> csv::Result<()> {
+        let mut writer = csv::Writer::from_writer(out);
+        for step in &self.steps {
+            writer.serialize(step)?;
+        }
+        writer.flush()?;
+        Ok(())
+    }
+}
+
+fn record(env: &Env, command: Command, outcome: Option<&StepOutcome>, visible: bool) -> StepRecord {
+    let uav = env.uav().position();
+    let target = env.target_position().horizontal();
+    StepRecord {
+        t: env.steps(),
+        uav_x: uav.horizontal().x,
+        uav_y: uav.horizontal().y,
+        uav_z: uav.z(),
+        level: env.uav().level(),
+        target_x: target.x,
+        target_y: target.y,
+        action: match command {
+            Command::Move(a) => a.index() as i8,
+            Command::Hold => -1,
+        },
+        reward: outcome.map_or(0.0, |o| o.reward),
+        kind: outcome.map_or(
+            if visible {
+                RewardKind::Visible
+            } else {
+                RewardKind::NotVisible
+            },
+            |o| o.kind,
+        ),
+        in_fov: outcome.map_or(visible, |o| o.sighting.in_fov),
+        line_of_sight_clear: outcome.map_or(true, |o| o.sighting.line_of_sight_clear),
+        collision: outcome.is_some_and(|o| o.collision),
+        junction: match outcome.and_then(|o| o.junction).map(|j| j.pass) {
+            None => "",
+            Some(JunctionPass::Straight) => "straight",
+            Some(JunctionPass::Turn) => "turn",
+        },
+    }
+}

@@ -21,6 +21,10 @@ const UAV: RGBColor = RGBColor(210, 40, 40);
 const TALL: RGBColor = RGBColor(60, 60, 60);
 const LOW: RGBColor = RGBColor(240, 160, 40);
 const SEEN: RGBColor = RGBColor(40, 170, 80);
+/// Noisy tracks (the UAV's) are drawn one pixel wide: plotters joins wider
+/// strokes with miters that spike across the picture at sharp reversals
+/// (plotters-rs/plotters#549).
+const NOISY_TRACK_WIDTH: u32 = 1;
 
 fn circle(cx: f64, cy: f64, r: f64) -> Vec<(f64, f64)> {
     (0..=CIRCLE_POINTS)
@@ -133,7 +137,7 @@ fn draw(
             .steps
             .iter()
             .map(|s| (f64::from(s.uav_x), f64::from(s.uav_y))),
-        UAV.stroke_width(2),
+        UAV.stroke_width(NOISY_TRACK_WIDTH),
     ))?
     .label("UAV (circles: camera footprint)")
     .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], UAV.stroke_width(2)));
@@ -215,7 +219,7 @@ fn draw(
                 .steps
                 .iter()
                 .map(|s| (f64::from(s.t), f64::from(s.horizontal_distance()))),
-            TARGET.stroke_width(2),
+            TARGET.stroke_width(NOISY_TRACK_WIDTH),
         ))?
         .label("distance")
         .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], TARGET.stroke_width(2)));

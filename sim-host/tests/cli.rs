@@ -1,0 +1,110 @@
+//! The command line end to end: a tiny evaluation and render write their
+//! files; a bad configuration fails with the field named and writes nothing.
+
+use std::path::PathBuf;
+use std::process::Command;
+
+fn sim_host() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_sim-host"))
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("sim-host-cli-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    dir
+}
+
+#[test]
+fn eval_writes_tables_json_and_trajectories() {
+    let out = scratch("eval");
+    let status = sim_host()
+        .args([
+            "eval",
+            "--policy",
+            "vision,pursuit",
+            "--obstacles",
+            "3",
+            "--episodes",
+            "2",
+        ])
+        .args(["--seed", "1,2", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(
+        status.status.success(),
+        "{}",
+        String::from_utf8_lossy(&status.stderr)
+    );
+    let table = std::fs::read_to_string(out.join("table.md")).unwrap();
+    for heading in [
+        "Generalized",
+        "Success-based",
+        "Error-based",
+        "Computation-based",
+    ] {
+        assert!(table.contains(heading), "{table}");
+    }
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(json.as_array().unwrap().len(), 2);
+    assert_eq!(json[1]["summary"]["dis"]["n"], 4, "2 episodes × 2 seeds");
+    let episodes = std::fs::read_to_string(out.join("pursuit_n3_w2/episodes.csv")).unwrap();
+    assert_eq!(episodes.lines().count(), 5, "header and four episodes");
+    let trajectory = out.join("pursuit_n3_w2/trajectories/seed2_ep1.csv");
+    assert_eq!(
+        std::fs::read_to_string(trajectory).unwrap().lines().count(),
+        502
+    );
+    std::fs::remove_dir_all(&out).unwrap();
+}
+
+#[test]
+fn render_writes_a_png() {
+    let out = scratch("render");
+    let png = out.join("t.png");
+    let status = sim_host()
+        .args(["render", "--policy", "vision", "--episode", "1", "--out"])
+        .arg(&png)
+        .output()
+        .unwrap();
+    assert!(
+        status.status.success(),
+        "{}",
+        String::from_utf8_lossy(&status.stderr)
+    );
+    let bytes = std::fs::read(&png).unwrap();
+    assert_eq!(&bytes[1..4], b"PNG");
+    std::fs::remove_dir_all(&out).unwrap();
+}
+
+#[test]
+fn a_bad_config_names_the_field_and_writes_nothing() {
+    let out = scratch("bad");
+    std::fs::create_dir_all(&out).unwrap();
+    let config = out.join("bad.toml");
+    std::fs::write(&config, "[vehicle]\nh_min_m = 5.0\nh_max_m = 2.0\n").unwrap();
+    let result = sim_host()
+        .args(["eval", "--episodes", "1", "--config"])
+        .arg(&config)
+        .arg("--out")
+        .arg(out.join("results"))
+        .output()
+        .unwrap();
+    assert!(!result.status.success());
+    let stderr = String::from_utf8_lossy(&result.stderr);
+    assert!(
+        stderr.contains("vehicle.h_max_m = 2 is out of range: allowed (5, 1000]"),
+        "{stderr}"
+    );
+    assert!(!out.join("results").exists());
+    let unknown = sim_host()
+        .args(["eval", "--policy", "dqn?", "--out"])
+        .arg(out.join("r2"))
+        .output()
+        .unwrap();
+    assert!(!unknown.status.success());
+    assert!(String::from_utf8_lossy(&unknown.stderr).contains("unknown policy"));
+    assert!(!out.join("r2").exists());
+    std::fs::remove_dir_all(&out).unwrap();
+}

@@ -11,6 +11,9 @@
 //!   line of sight, collision, visibility, geofence;
 //! - [`action`]: the six actions and the motion they command;
 //! - [`safety`]: the hard safety filter over the six actions;
+//! - [`track`]: what the controller knows of the target (last report,
+//!   velocity, `t_nv`);
+//! - [`observe`]: the Q-network's input, an egocentric grid and scalars;
 //! - [`config`]: the one validated configuration, with the paper's Table 1
 //!   defaults.
 //!
@@ -40,4 +43,6 @@
 pub mod action;
 pub mod config;
 pub mod geometry;
+pub mod observe;
 pub mod safety;
+pub mod track;

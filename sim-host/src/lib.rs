@@ -12,6 +12,8 @@
 //! - [`policy`]: the [`policy::Policy`] trait and the baselines;
 //! - [`trajectory`], [`metrics`], [`aggregate`]: the evaluation scheme;
 //! - [`evaluate`]: running policies over episodes and seeds;
+//! - [`qnet`], [`replay`], [`train`]: the Q-network (candle), the replay
+//!   buffer and TF-DQN / TF-DDQN training;
 //! - [`output`], [`table`], [`render`]: files, markdown tables, pictures.
 
 pub mod aggregate;
@@ -22,11 +24,14 @@ pub mod obstacles;
 pub mod output;
 pub mod percept;
 pub mod policy;
+pub mod qnet;
+pub mod replay;
 pub mod render;
 pub mod reward;
 pub mod roads;
 pub mod settings;
 pub mod table;
 pub mod target;
+pub mod train;
 pub mod trajectory;
 pub mod wind;

@@ -16,6 +16,7 @@ use sim_host::render::{render, Scene};
 use sim_host::roads::RoadGrid;
 use sim_host::settings::{SimConfig, ValidSettings};
 use sim_host::table::{markdown, Row};
+use sim_host::train::{load_policy, train, TrainArgs};
 use std::path::{Path, PathBuf};
 
 #[derive(Parser)]
@@ -52,7 +53,7 @@ enum Command {
     Eval {
         #[command(flatten)]
         world: WorldArgs,
-        /// Policies: vision, pursuit.
+        /// Policies: vision, pursuit, or a trained model's `.safetensors` file.
         #[arg(long, value_delimiter = ',', default_value = "vision,pursuit")]
         policy: Vec<String>,
         /// Episodes per seed.
@@ -72,7 +73,7 @@ enum Command {
     Render {
         #[command(flatten)]
         world: WorldArgs,
-        /// Policy: vision or pursuit.
+        /// Policy: vision, pursuit, or a trained model's `.safetensors` file.
         #[arg(long, default_value = "pursuit")]
         policy: String,
         /// Seed.
@@ -84,6 +85,22 @@ enum Command {
         /// PNG to write.
         #[arg(long, default_value = "trajectory.png")]
         out: PathBuf,
+    },
+    /// Train TF-DQN or TF-DDQN, then evaluate it with the full metric set.
+    Train {
+        #[command(flatten)]
+        world: WorldArgs,
+        #[command(flatten)]
+        args: TrainArgs,
+        /// Run directory: model.safetensors, checkpoint.json, curve.csv/png, eval/.
+        #[arg(long)]
+        out: PathBuf,
+        /// Continue the run in --out from its last checkpoint.
+        #[arg(long)]
+        resume: bool,
+        /// Start from these weights (lifelong learning, curriculum).
+        #[arg(long)]
+        init_from: Option<PathBuf>,
     },
     /// Print the default configuration as TOML.
     Config,
@@ -151,7 +168,8 @@ fn make_policy(name: &str, settings: &ValidSettings) -> Result<Box<dyn Policy>> 
             raw.world.side_m,
             raw.roads.target_speed_m,
         )),
-        other => bail!("unknown policy {other:?}: expected vision or pursuit"),
+        path if path.ends_with(".safetensors") => Box::new(load_policy(Path::new(path), settings)?),
+        other => bail!("unknown policy {other:?}: expected vision, pursuit or a .safetensors file"),
     })
 }
 
@@ -300,7 +318,122 @@ fn render_one(world: &WorldArgs, policy: &str, seed: u64, episode: u64, out: &Pa
     Ok(())
 }
 
+fn train_run(
+    world: &WorldArgs,
+    args: &TrainArgs,
+    out: &Path,
+    resume: bool,
+    init_from: Option<&Path>,
+) -> Result<()> {
+    let settings = world.settings()?;
+    let [s] = settings.as_slice() else {
+        bail!("train runs one setting: give one value each to --obstacles, --wind and --fov-deg");
+    };
+    if !resume && out.join("checkpoint.json").exists() {
+        bail!("{} holds a run already: pass --resume to continue it, or another --out", out.display());
+    }
+    write_text(&out.join("config.toml"), &toml::to_string(s.settings.raw())?)?;
+    let bar = progress(args.episodes);
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{spinner} [{elapsed_precise}] {bar:25} {pos}/{len} episodes (eta {eta}) {msg}",
+        )
+        .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    let (checkpoint, curve) = train(&s.settings, args, out, resume, init_from, |p| {
+        bar.set_message(format!(
+            "eps {:.2} REW {:.0} TIME {:.0}% loss {:.3} {:.0} env steps/s {:.0} grad steps/s",
+            p.epsilon, p.rew, p.time_pct, p.loss, p.env_steps_per_s, p.gradient_steps_per_s
+        ));
+        bar.inc(1);
+    })?;
+    bar.finish_and_clear();
+    let full_curve = std::fs::read_to_string(out.join("curve.csv")).unwrap_or_default();
+    let all: Vec<sim_host::train::CurvePoint> = if resume {
+        parse_curve(&full_curve).unwrap_or(curve)
+    } else {
+        curve
+    };
+    let name = args.algo.paper_name();
+    sim_host::render::render_curve(
+        &all,
+        &format!("{name}: n = {}, wind {}, seed {}", s.obstacles, s.wind, args.seed),
+        &out.join("curve.png"),
+    )?;
+    println!(
+        "trained {} episodes ({} env steps, {} gradient steps) in {:.1} min",
+        checkpoint.episodes_done,
+        checkpoint.env_steps,
+        checkpoint.gradient_steps,
+        checkpoint.training_seconds / 60.0
+    );
+    let mut policy = load_policy(&out.join("model.safetensors"), &s.settings)?;
+    let eval_seed = args.seed + 1000;
+    let bar = progress(args.eval_episodes);
+    let evaluation = evaluate(&s.settings, &mut policy, &[eval_seed], args.eval_episodes, |_| bar.inc(1))?;
+    bar.finish_and_clear();
+    let eval_dir = out.join("eval");
+    write_run(&eval_dir, &evaluation, false)?;
+    let rows = [Row {
+        obstacles: s.obstacles,
+        wind: s.wind,
+        model: name.to_string(),
+        summary: evaluation.summary,
+        computation: evaluation.computation,
+    }];
+    let table = markdown(
+        &rows,
+        &format!("{} evaluation episodes, seed {eval_seed} (unseen in training).", args.eval_episodes),
+    );
+    write_text(&eval_dir.join("table.md"), &table)?;
+    write_text(
+        &eval_dir.join("summary.json"),
+        &serde_json::to_string_pretty(&serde_json::json!({
+            "model": name,
+            "obstacles": s.obstacles,
+            "wind": s.wind,
+            "seed": eval_seed,
+            "episodes": args.eval_episodes,
+            "summary": evaluation.summary,
+            "computation": evaluation.computation,
+            "training": checkpoint,
+        }))?,
+    )?;
+    println!("{table}");
+    Ok(())
+}
+
+/// Reads a training curve CSV back (for the picture of a resumed run).
+fn parse_curve(text: &str) -> Option<Vec<sim_host::train::CurvePoint>> {
+    text.lines()
+        .skip(1)
+        .map(|line| {
+            let f: Vec<f64> = line.split(',').map(|v| v.parse().unwrap_or(f64::NAN)).collect();
+            Some(sim_host::train::CurvePoint {
+                episode: *f.first()? as u64,
+                epsilon: *f.get(1)?,
+                rew: *f.get(2)?,
+                time_pct: *f.get(3)?,
+                collisions: *f.get(4)? as u32,
+                loss: *f.get(5)?,
+                env_steps_per_s: *f.get(6)?,
+                gradient_steps_per_s: *f.get(7)?,
+            })
+        })
+        .collect()
+}
+
+/// Threads of candle's CPU kernels when `RAYON_NUM_THREADS` is not set: on
+/// this network's small tensors one thread is faster than two (a TF-DDQN
+/// forward and backward at batch 64: 11.2 ms against 15.3 ms), and it leaves
+/// the other core for a second run.
+const DEFAULT_KERNEL_THREADS: &str = "1";
+
 fn main() -> Result<()> {
+    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
+        // Before any thread exists, so no other thread reads the environment.
+        std::env::set_var("RAYON_NUM_THREADS", DEFAULT_KERNEL_THREADS);
+    }
     match Cli::parse().command {
         Command::Eval {
             world,
@@ -317,6 +450,9 @@ fn main() -> Result<()> {
             episode,
             out,
         } => render_one(&world, &policy, seed, episode, &out),
+        Command::Train { world, args, out, resume, init_from } => {
+            train_run(&world, &args, &out, resume, init_from.as_deref())
+        }
         Command::Config => {
             print!("{}", toml::to_string(&SimConfig::default())?);
             Ok(())

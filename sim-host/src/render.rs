@@ -243,3 +243,86 @@ fn draw(
     root.present()?;
     Ok(())
 }
+
+/// Draws the training curve (REW, TIME % and exploration per episode) to
+/// the PNG `path`.
+pub fn render_curve(curve: &[crate::train::CurvePoint], title: &str, path: &Path) -> Result<()> {
+    let partial = path.with_extension("partial.png");
+    draw_curve(curve, title, &partial).map_err(|e| {
+        let _ = std::fs::remove_file(&partial);
+        anyhow!("cannot draw {}: {e}", path.display())
+    })?;
+    std::fs::rename(&partial, path).with_context(|| format!("cannot write {}", path.display()))
+}
+
+/// Episodes averaged in the smoothed curves.
+const CURVE_WINDOW: usize = 10;
+
+fn smoothed(values: &[f64]) -> Vec<f64> {
+    (0..values.len())
+        .map(|i| {
+            let from = i.saturating_sub(CURVE_WINDOW - 1);
+            let window = &values[from..=i];
+            window.iter().sum::<f64>() / window.len() as f64
+        })
+        .collect()
+}
+
+fn draw_curve(
+    curve: &[crate::train::CurvePoint],
+    title: &str,
+    path: &Path,
+) -> std::result::Result<(), Box<dyn std::error::Error>> {
+    let root = BitMapBackend::new(path, (1200, 800)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let root = root.titled(title, ("sans-serif", 24))?;
+    let (top, bottom) = root.split_vertically(400);
+    let n = curve.len().max(2) as f64;
+    let episodes: Vec<f64> = curve.iter().map(|p| p.episode as f64).collect();
+    let first = episodes.first().copied().unwrap_or(0.0);
+    let rew: Vec<f64> = curve.iter().map(|p| p.rew).collect();
+    let time: Vec<f64> = curve.iter().map(|p| p.time_pct).collect();
+    let (lo, hi) = rew.iter().fold((0.0f64, 1.0f64), |(l, h), v| (l.min(*v), h.max(*v)));
+    let mut reward = ChartBuilder::on(&top)
+        .margin(15)
+        .caption(format!("REW per episode (thin) and {CURVE_WINDOW}-episode mean"), ("sans-serif", 18))
+        .x_label_area_size(30)
+        .y_label_area_size(55)
+        .build_cartesian_2d(first..first + n, lo..hi * 1.05)?;
+    reward.configure_mesh().x_desc("episode").y_desc("mean reward per step").draw()?;
+    reward.draw_series(LineSeries::new(episodes.iter().copied().zip(rew.iter().copied()), TARGET.mix(0.3)))?;
+    reward.draw_series(LineSeries::new(
+        episodes.iter().copied().zip(smoothed(&rew)),
+        TARGET.stroke_width(NOISY_TRACK_WIDTH + 1),
+    ))?;
+    let mut share = ChartBuilder::on(&bottom)
+        .margin(15)
+        .caption("TIME % (target visible) and exploration probability", ("sans-serif", 18))
+        .x_label_area_size(30)
+        .y_label_area_size(55)
+        .build_cartesian_2d(first..first + n, 0.0..100.0)?;
+    share.configure_mesh().x_desc("episode").y_desc("%").draw()?;
+    share.draw_series(LineSeries::new(episodes.iter().copied().zip(time.iter().copied()), SEEN.mix(0.3)))?;
+    share
+        .draw_series(LineSeries::new(
+            episodes.iter().copied().zip(smoothed(&time)),
+            SEEN.stroke_width(NOISY_TRACK_WIDTH + 1),
+        ))?
+        .label("TIME %")
+        .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], SEEN.stroke_width(2)));
+    share
+        .draw_series(LineSeries::new(
+            curve.iter().map(|p| (p.episode as f64, 100.0 * p.epsilon)),
+            UAV.stroke_width(1),
+        ))?
+        .label("exploration probability × 100")
+        .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], UAV));
+    share
+        .configure_series_labels()
+        .position(SeriesLabelPosition::LowerRight)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .draw()?;
+    root.present()?;
+    Ok(())
+}

@@ -3,12 +3,14 @@
 //! The baselines here and the learned TF-DQN / TF-DDQN policies implement
 //! the one [`Policy`] trait, so the evaluation scheme treats them alike.
 
+pub mod learned;
 pub mod pursuit;
 pub mod vision;
 
 use crate::percept::Percept;
 use firmware_core::safety::Command;
 
+pub use learned::LearnedPolicy;
 pub use pursuit::PursuitBaseline;
 pub use vision::VisionBaseline;
 

@@ -1,0 +1,119 @@
+//! The learned TF-DQN / TF-DDQN policy (paper, Appendices A and C) around
+//! the f32 Q-network.
+//!
+//! Each decision: the target track takes this step's sighting, firmware-core
+//! encodes the observation and computes the safety mask; then
+//! - with probability `epsilon` (training's exploration schedule), or with
+//!   `p_SS` once `t_nv > t_nv^threshold` (search-space exploration), a
+//!   uniformly random allowed action;
+//! - otherwise the allowed action of highest Q-value, lowest index on ties;
+//! - `Hold` when the safety filter allows nothing.
+
+use super::Policy;
+use crate::percept::Percept;
+use crate::qnet::QNet;
+use candle_core::Device;
+use firmware_core::config::ValidConfig;
+use firmware_core::observe::{encode, Observation};
+use firmware_core::safety::{ActionMask, Command};
+use firmware_core::track::TargetTrack;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+/// Stream offset of the policy's own random choices.
+const LEARNED_STREAM: u64 = 2 << 40;
+
+/// How a decision was made.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Choice {
+    /// Highest Q-value.
+    Greedy,
+    /// Random, from the exploration schedule or the search space.
+    Explored,
+}
+
+/// The learned policy.
+#[derive(Debug)]
+pub struct LearnedPolicy {
+    name: String,
+    net: QNet,
+    device: Device,
+    config: ValidConfig,
+    track: TargetTrack,
+    rng: ChaCha8Rng,
+    /// Probability of a random action (training only; 0 in evaluation).
+    pub epsilon: f64,
+    training_hours: Option<f64>,
+}
+
+impl LearnedPolicy {
+    /// A policy around `net`.
+    pub fn new(name: &str, net: QNet, config: &ValidConfig, training_hours: Option<f64>) -> Self {
+        Self {
+            name: name.into(),
+            net,
+            device: Device::Cpu,
+            config: *config,
+            track: TargetTrack::new(),
+            rng: ChaCha8Rng::seed_from_u64(0),
+            epsilon: 0.0,
+            training_hours,
+        }
+    }
+
+    /// The network.
+    pub fn net(&self) -> &QNet {
+        &self.net
+    }
+
+    /// The track after this step's sighting, the observation and the mask.
+    pub fn observe(&mut self, percept: &Percept<'_>) -> (Observation, ActionMask) {
+        self.track.update(percept.step, percept.target_report);
+        let obs = encode(&self.config, &percept.uav, percept.obstacles, &self.track, percept.step);
+        (obs, self.config.safety().mask(&percept.uav, percept.obstacles))
+    }
+
+    /// The decision for an observation already made.
+    pub fn choose(&mut self, obs: &Observation, mask: ActionMask) -> (Command, Choice) {
+        let e = &self.config.config().exploration;
+        let lost = self.track.steps_not_visible() > u32::from(e.search_space_threshold_steps);
+        let explore = self.rng.random_bool(self.epsilon.clamp(0.0, 1.0))
+            || lost && self.rng.random_bool(f64::from(e.p_search_space));
+        if explore && !mask.is_empty() {
+            let pick = self.rng.random_range(0..mask.count() as usize);
+            if let Some(action) = mask.iter().nth(pick) {
+                return (Command::Move(action), Choice::Explored);
+            }
+        }
+        let q = self
+            .net
+            .q_values(obs, &self.device)
+            .unwrap_or([f32::NAN; crate::qnet::OUTPUTS]);
+        (mask.best_by(|a| q[a.index()]), Choice::Greedy)
+    }
+}
+
+impl Policy for LearnedPolicy {
+    fn name(&self) -> String {
+        self.name.clone()
+    }
+
+    fn begin_episode(&mut self, seed: u64, episode: u64) {
+        self.track = TargetTrack::new();
+        self.rng = ChaCha8Rng::seed_from_u64(seed);
+        self.rng.set_stream(LEARNED_STREAM + episode);
+    }
+
+    fn act(&mut self, percept: &Percept<'_>) -> Command {
+        let (obs, mask) = self.observe(percept);
+        self.choose(&obs, mask).0
+    }
+
+    fn parameter_count(&self) -> usize {
+        crate::qnet::parameter_count()
+    }
+
+    fn training_hours(&self) -> Option<f64> {
+        self.training_hours
+    }
+}

@@ -1,0 +1,496 @@
+//! TF-DQN and TF-DDQN training (paper, "Proposed Approach" and Appendices),
+//! one readable path in the manner of CleanRL's `dqn.py`.
+//!
+//! Per episode `k` the exploration probability is
+//! `p = (1 − p_sat)·e^{−α k} + p_sat` (Appendix A); search-space
+//! exploration acts randomly with `p_SS` once `t_nv` passes the threshold
+//! (Appendix C). Every `train_every` environment steps, one Adam step on a
+//! replay batch:
+//!
+//! ```text
+//! TF-DQN  (Eq. q_learning_target):  y = r + γ(1 − done)·max_a' Q_θ⁻(s', a')
+//! TF-DDQN (Eq. target_ddqn):        a* = argmax_a' Q_θ(s', a')
+//!                                   y = r + γ(1 − done)·Q_θ⁻(s', a*)
+//! loss = mean Huber_1(Q_θ(s, a) − y)
+//! ```
+//!
+//! `max` and `argmax` run over the actions the safety filter allows at `s'`;
+//! the target network `θ⁻` is copied from `θ` every `target_sync` gradient
+//! steps. The paper's loss is the squared error (Eq. of L_i); we use Huber,
+//! which is the squared error for |error| ≤ 1 and linear beyond, so a
+//! collision's −1000 does not swamp the gradient (DQN, Mnih et al. 2015,
+//! clips the error the same way).
+
+use crate::metrics::episode_metrics;
+use crate::output::{write_atomic, write_text};
+use crate::policy::learned::{Choice, LearnedPolicy};
+use crate::policy::Policy;
+use crate::qnet::{copy_vars, QNet};
+use crate::replay::{Batch, ReplayBuffer};
+use crate::env::Env;
+use crate::settings::ValidSettings;
+use anyhow::{Context, Result};
+use candle_core::{DType, Device, Tensor, D};
+use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarMap};
+use firmware_core::observe::OBSERVATION_LEN;
+use firmware_core::safety::Command;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// Which bootstrap target.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum Algorithm {
+    /// TF-DQN: the target network picks and evaluates `max_a'`.
+    Dqn,
+    /// TF-DDQN: the online network picks `argmax_a'`, the target network evaluates it.
+    Ddqn,
+}
+
+impl Algorithm {
+    /// The paper's name.
+    pub fn paper_name(self) -> &'static str {
+        match self {
+            Algorithm::Dqn => "TF-DQN",
+            Algorithm::Ddqn => "TF-DDQN",
+        }
+    }
+}
+
+/// Training hyperparameters (the world's are in the TOML settings).
+#[derive(Clone, Debug, Serialize, Deserialize, clap::Args)]
+pub struct TrainArgs {
+    /// Bootstrap target: dqn (TF-DQN) or ddqn (TF-DDQN).
+    #[arg(long, value_enum, default_value = "ddqn")]
+    pub algo: Algorithm,
+    /// Training episodes (each a new world: obstacles, target path, wind).
+    #[arg(long, default_value_t = 300)]
+    pub episodes: u64,
+    /// Discount γ. The paper's Table 1 gives 0.1, a horizon of about one
+    /// step; 0.9 lets the value of keeping the target in view ten steps
+    /// ahead shape the policy.
+    #[arg(long, default_value_t = 0.9)]
+    pub gamma: f64,
+    /// Adam learning rate. The paper's 0.01 diverged in our runs at this
+    /// reward scale; 1e-3 is Adam's usual default.
+    #[arg(long, default_value_t = 1e-3)]
+    pub learning_rate: f64,
+    /// Replay batch size.
+    #[arg(long, default_value_t = 64)]
+    pub batch_size: usize,
+    /// Replay buffer capacity, transitions.
+    #[arg(long, default_value_t = 50_000)]
+    pub buffer_size: usize,
+    /// Environment steps before the first gradient step.
+    #[arg(long, default_value_t = 2_000)]
+    pub learning_starts: u64,
+    /// Environment steps per gradient step.
+    #[arg(long, default_value_t = 4)]
+    pub train_every: u64,
+    /// Gradient steps between target-network syncs (τ).
+    #[arg(long, default_value_t = 500)]
+    pub target_sync: u64,
+    /// Rewards are multiplied by this before learning (Algorithm 1's values
+    /// reach ±1000; Q-values near unit size train better).
+    #[arg(long, default_value_t = 0.01)]
+    pub reward_scale: f32,
+    /// Seed of the run: worlds, exploration, initial weights, sampling.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Episodes between checkpoints.
+    #[arg(long, default_value_t = 50)]
+    pub checkpoint_every: u64,
+    /// Episodes of the final evaluation (seed + 1000, unseen worlds).
+    #[arg(long, default_value_t = 100)]
+    pub eval_episodes: u64,
+}
+
+/// Exploration probability of episode `k` (Appendix A).
+pub fn exploration_probability(k: u64, alpha: f64, p_sat: f64) -> f64 {
+    (1.0 - p_sat) * (-alpha * k as f64).exp() + p_sat
+}
+
+/// Huber loss with threshold 1, averaged.
+pub fn huber(error: &Tensor) -> candle_core::Result<Tensor> {
+    let abs = error.abs()?;
+    let quadratic = abs.clamp(0.0f32, 1.0f32)?;
+    let linear = (&abs - &quadratic)?;
+    ((quadratic.sqr()? * 0.5)? + linear)?.mean_all()
+}
+
+/// Bootstrap targets `y` `(B,)` from the next states' Q-values `(B, 6)` of
+/// the online and the target network; `next_mask` holds 0 for allowed
+/// actions and `MASKED_Q` for masked ones.
+pub fn bootstrap(
+    algo: Algorithm,
+    q_online_next: &Tensor,
+    q_target_next: &Tensor,
+    next_mask: &Tensor,
+    rewards: &Tensor,
+    terminal: &Tensor,
+    gamma: f64,
+) -> candle_core::Result<Tensor> {
+    let q_target = (q_target_next + next_mask)?;
+    let next_value = match algo {
+        Algorithm::Dqn => q_target.max(D::Minus1)?,
+        Algorithm::Ddqn => {
+            let best = (q_online_next + next_mask)?.argmax_keepdim(D::Minus1)?;
+            q_target.gather(&best, D::Minus1)?.squeeze(D::Minus1)?
+        }
+    };
+    let not_done = terminal.affine(-1.0, 1.0)?;
+    Ok((rewards + (next_value * not_done)?.affine(gamma, 0.0)?)?.detach())
+}
+
+/// What the run directory records between sessions.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Checkpoint {
+    /// The hyperparameters.
+    pub args: TrainArgs,
+    /// Episodes trained so far (the exploration schedule's `k`).
+    pub episodes_done: u64,
+    /// Environment steps so far.
+    pub env_steps: u64,
+    /// Gradient steps so far.
+    pub gradient_steps: u64,
+    /// Wall-clock training time so far, seconds.
+    pub training_seconds: f64,
+    /// Weights the run started from, if fine-tuned.
+    pub init_from: Option<PathBuf>,
+}
+
+/// One line of the training curve.
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct CurvePoint {
+    /// Episode index.
+    pub episode: u64,
+    /// Exploration probability.
+    pub epsilon: f64,
+    /// Mean per-step reward (REW).
+    pub rew: f64,
+    /// Steps with the target visible, %.
+    pub time_pct: f64,
+    /// Collisions.
+    pub collisions: u32,
+    /// Mean loss of the episode's gradient steps.
+    pub loss: f64,
+    /// Environment steps per second in this episode.
+    pub env_steps_per_s: f64,
+    /// Gradient steps per second in this episode.
+    pub gradient_steps_per_s: f64,
+}
+
+/// The networks and optimiser of a run.
+pub struct Learner {
+    /// Online variables.
+    pub online_vars: VarMap,
+    /// Online network θ.
+    pub online: QNet,
+    target_vars: VarMap,
+    target: QNet,
+    optimizer: AdamW,
+    device: Device,
+    batch: Batch,
+}
+
+impl Learner {
+    /// Fresh networks, seeded by candle's global RNG through `seed`, or the
+    /// weights of `init`.
+    pub fn new(args: &TrainArgs, init: Option<&Path>) -> Result<Self> {
+        let device = Device::Cpu;
+        device.set_seed(args.seed).ok();
+        let mut online_vars = VarMap::new();
+        let online = QNet::new(&online_vars, &device)?;
+        if let Some(path) = init {
+            online_vars
+                .load(path)
+                .with_context(|| format!("cannot load weights from {}", path.display()))?;
+        }
+        let target_vars = VarMap::new();
+        let target = QNet::new(&target_vars, &device)?;
+        copy_vars(&online_vars, &target_vars)?;
+        let trainable = online_vars
+            .data()
+            .lock()
+            .map_err(|_| anyhow::anyhow!("poisoned var map"))?
+            .iter()
+            .filter(|(name, _)| !name.contains("running"))
+            .map(|(_, v)| v.clone())
+            .collect();
+        let optimizer = AdamW::new(
+            trainable,
+            ParamsAdamW {
+                lr: args.learning_rate,
+                weight_decay: 0.0,
+                ..Default::default()
+            },
+        )?;
+        Ok(Self {
+            online_vars,
+            online,
+            target_vars,
+            target,
+            optimizer,
+            device,
+            batch: Batch::default(),
+        })
+    }
+
+    /// One Adam step on a batch from `buffer`; returns the loss.
+    pub fn gradient_step(
+        &mut self,
+        args: &TrainArgs,
+        buffer: &ReplayBuffer,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<f32> {
+        buffer.sample(args.batch_size, rng, &mut self.batch);
+        let b = self.batch.actions.len();
+        let d = &self.device;
+        let obs = Tensor::from_slice(&self.batch.observations, (b, OBSERVATION_LEN), d)?;
+        let next = Tensor::from_slice(&self.batch.next_observations, (b, OBSERVATION_LEN), d)?;
+        let mask = Tensor::from_slice(&self.batch.next_mask, (b, crate::qnet::OUTPUTS), d)?;
+        let rewards = Tensor::from_slice(&self.batch.rewards, b, d)?;
+        let terminal = Tensor::from_slice(&self.batch.terminal, b, d)?;
+        let actions = Tensor::from_slice(&self.batch.actions, (b, 1), d)?;
+        let q_online_next = match args.algo {
+            Algorithm::Ddqn => self.online.forward_t(&next, false)?,
+            // DQN's target does not use the online network at s'.
+            Algorithm::Dqn => Tensor::zeros((b, crate::qnet::OUTPUTS), DType::F32, d)?,
+        };
+        let q_target_next = self.target.forward_t(&next, false)?;
+        let y = bootstrap(
+            args.algo,
+            &q_online_next,
+            &q_target_next,
+            &mask,
+            &rewards,
+            &terminal,
+            args.gamma,
+        )?;
+        let q = self.online.forward_t(&obs, true)?;
+        let q_taken = q.gather(&actions, D::Minus1)?.squeeze(D::Minus1)?;
+        let loss = huber(&(q_taken - y)?)?;
+        self.optimizer.backward_step(&loss)?;
+        Ok(loss.to_dtype(DType::F32)?.to_scalar::<f32>()?)
+    }
+
+    /// θ⁻ ← θ.
+    pub fn sync_target(&self) -> Result<()> {
+        Ok(copy_vars(&self.online_vars, &self.target_vars)?)
+    }
+
+    /// Saves θ atomically.
+    pub fn save(&self, path: &Path) -> Result<()> {
+        let partial = path.with_extension("partial.safetensors");
+        self.online_vars.save(&partial)?;
+        std::fs::rename(&partial, path).with_context(|| format!("cannot write {}", path.display()))
+    }
+}
+
+/// Loads a trained network for evaluation.
+pub fn load_policy(path: &Path, settings: &ValidSettings) -> Result<LearnedPolicy> {
+    let mut vars = VarMap::new();
+    let net = QNet::new(&vars, &Device::Cpu)?;
+    vars.load(path)
+        .with_context(|| format!("cannot load weights from {}", path.display()))?;
+    let dir = path.parent().unwrap_or(Path::new("."));
+    let checkpoint: Option<Checkpoint> = std::fs::read_to_string(dir.join("checkpoint.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok());
+    let name = checkpoint
+        .as_ref()
+        .map_or("learned".to_string(), |c| c.args.algo.paper_name().to_string());
+    Ok(LearnedPolicy::new(
+        &name,
+        net,
+        settings.core(),
+        checkpoint.map(|c| c.training_seconds / 3600.0),
+    ))
+}
+
+/// Trains in `settings` for `args.episodes` more episodes, writing into
+/// `out`; `resume` continues the run found there, `init` starts from other
+/// weights (lifelong learning / curriculum). `on_episode` reports progress.
+pub fn train(
+    settings: &ValidSettings,
+    args: &TrainArgs,
+    out: &Path,
+    resume: bool,
+    init: Option<&Path>,
+    mut on_episode: impl FnMut(&CurvePoint),
+) -> Result<(Checkpoint, Vec<CurvePoint>)> {
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    let model_path = out.join("model.safetensors");
+    let checkpoint_path = out.join("checkpoint.json");
+    let mut checkpoint = if resume {
+        let text = std::fs::read_to_string(&checkpoint_path)
+            .with_context(|| format!("no run to resume in {}", out.display()))?;
+        serde_json::from_str(&text).context("checkpoint.json")?
+    } else {
+        Checkpoint {
+            args: args.clone(),
+            episodes_done: 0,
+            env_steps: 0,
+            gradient_steps: 0,
+            training_seconds: 0.0,
+            init_from: init.map(Path::to_path_buf),
+        }
+    };
+    let weights = if resume { Some(model_path.as_path()) } else { init };
+    let mut learner = Learner::new(args, weights)?;
+    let mut buffer = ReplayBuffer::new(args.buffer_size);
+    let mut rng = ChaCha8Rng::seed_from_u64(args.seed);
+    rng.set_stream(3 << 40);
+    let core = settings.core();
+    let exploration = &core.config().exploration;
+    let mut policy = LearnedPolicy::new("training", learner.online.clone(), core, None);
+    let mut curve = Vec::new();
+    let first = checkpoint.episodes_done;
+    let curve_path = out.join("curve.csv");
+    let mut unsaved = 0;
+    for k in first..first + args.episodes {
+        let started = Instant::now();
+        let epsilon =
+            exploration_probability(k, f64::from(exploration.alpha), f64::from(exploration.p_sat));
+        policy.epsilon = epsilon;
+        policy.begin_episode(args.seed, k);
+        let mut env = Env::new(settings, args.seed, k)?;
+        let (mut obs, mut mask) = policy.observe(&env.percept());
+        let (mut loss_sum, mut losses) = (0.0f64, 0u64);
+        let grads_before = checkpoint.gradient_steps;
+        let mut trajectory = crate::trajectory::Trajectory::start(&env, k);
+        let steps_before = checkpoint.env_steps;
+        while !env.is_done() {
+            let (command, _choice): (Command, Choice) = policy.choose(&obs, mask);
+            let outcome = env.step(command);
+            trajectory.push(&env, command, &outcome);
+            let (next_obs, next_mask) = policy.observe(&env.percept());
+            if let Command::Move(action) = command {
+                let terminal = outcome.done && outcome.collision || next_mask.is_empty();
+                buffer.push(
+                    &obs,
+                    action.index(),
+                    outcome.reward * args.reward_scale,
+                    &next_obs,
+                    next_mask,
+                    terminal,
+                );
+            }
+            (obs, mask) = (next_obs, next_mask);
+            checkpoint.env_steps += 1;
+            if checkpoint.env_steps >= args.learning_starts
+                && checkpoint.env_steps % args.train_every == 0
+            {
+                loss_sum += f64::from(learner.gradient_step(args, &buffer, &mut rng)?);
+                losses += 1;
+                checkpoint.gradient_steps += 1;
+                if checkpoint.gradient_steps % args.target_sync == 0 {
+                    learner.sync_target()?;
+                }
+                // The acting policy shares θ's storage: it sees every update.
+            }
+        }
+        let seconds = started.elapsed().as_secs_f64();
+        checkpoint.training_seconds += seconds;
+        checkpoint.episodes_done = k + 1;
+        let metrics = episode_metrics(&trajectory, &settings.raw().evaluation);
+        let point = CurvePoint {
+            episode: k,
+            epsilon,
+            rew: metrics.rew,
+            time_pct: metrics.time_pct,
+            collisions: metrics.collisions,
+            loss: if losses > 0 { loss_sum / losses as f64 } else { f64::NAN },
+            env_steps_per_s: (checkpoint.env_steps - steps_before) as f64 / seconds,
+            gradient_steps_per_s: (checkpoint.gradient_steps - grads_before) as f64 / seconds,
+        };
+        on_episode(&point);
+        curve.push(point);
+        unsaved += 1;
+        let last = k + 1 == first + args.episodes;
+        if (k + 1) % args.checkpoint_every.max(1) == 0 || last {
+            // The curve, the weights and the counters describe the same episode.
+            let fresh = !resume && curve.len() == unsaved;
+            append_curve(&curve_path, &curve[curve.len() - unsaved..], fresh)?;
+            unsaved = 0;
+            learner.save(&model_path)?;
+            write_text(&checkpoint_path, &serde_json::to_string_pretty(&checkpoint)?)?;
+        }
+    }
+    Ok((checkpoint, curve))
+}
+
+/// Writes (or extends, on resume) the training curve CSV.
+fn append_curve(path: &Path, curve: &[CurvePoint], fresh: bool) -> Result<()> {
+    let mut rows: Vec<String> = if fresh {
+        Vec::new()
+    } else {
+        std::fs::read_to_string(path)
+            .map(|t| t.lines().skip(1).map(str::to_string).collect())
+            .unwrap_or_default()
+    };
+    let mut writer = csv::WriterBuilder::new().has_headers(false).from_writer(vec![]);
+    for p in curve {
+        writer.serialize(p)?;
+    }
+    let text = String::from_utf8(writer.into_inner().map_err(|e| anyhow::anyhow!("{e}"))?)?;
+    rows.extend(text.lines().map(str::to_string));
+    write_atomic(path, |w| {
+        writeln!(w, "episode,epsilon,rew,time_pct,collisions,loss,env_steps_per_s,gradient_steps_per_s")?;
+        for r in &rows {
+            writeln!(w, "{r}")?;
+        }
+        Ok(())
+    })
+}
+
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn exploration_schedule_values() {
+        assert_eq!(exploration_probability(0, 2.5, 0.1), 1.0);
+        let p1 = exploration_probability(1, 2.5, 0.1);
+        assert!((p1 - (0.9 * (-2.5f64).exp() + 0.1)).abs() < 1e-12);
+        assert!((exploration_probability(1000, 2.5, 0.1) - 0.1).abs() < 1e-12);
+        assert!(exploration_probability(3, 0.1, 0.2) > exploration_probability(4, 0.1, 0.2));
+    }
+
+    fn t(rows: &[[f32; 6]]) -> Tensor {
+        Tensor::new(rows, &Device::Cpu).unwrap()
+    }
+
+    #[test]
+    fn dqn_and_ddqn_targets_by_hand() {
+        // Two transitions. The online network prefers action 1 in the first
+        // next state, the target network action 0; action 2 is masked.
+        let online = t(&[[1.0, 5.0, 9.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0, 0.0, 2.0]]);
+        let target = t(&[[4.0, 2.0, 8.0, 0.0, 0.0, 0.0], [1.0, 1.0, 1.0, 1.0, 1.0, 3.0]]);
+        let m = crate::replay::MASKED_Q;
+        let mask = t(&[[0.0, 0.0, m, 0.0, 0.0, 0.0], [0.0; 6]]);
+        let rewards = Tensor::new(&[1.0f32, 0.5], &Device::Cpu).unwrap();
+        let terminal = Tensor::new(&[0.0f32, 1.0], &Device::Cpu).unwrap();
+        let y = |algo| {
+            bootstrap(algo, &online, &target, &mask, &rewards, &terminal, 0.5)
+                .unwrap()
+                .to_vec1::<f32>()
+                .unwrap()
+        };
+        // DQN: max over allowed target values = 4 → 1 + 0.5·4; the second is terminal.
+        assert_eq!(y(Algorithm::Dqn), vec![3.0, 0.5]);
+        // DDQN: online argmax over allowed = action 1 → target value 2 → 1 + 0.5·2.
+        assert_eq!(y(Algorithm::Ddqn), vec![2.0, 0.5]);
+    }
+
+    #[test]
+    fn huber_is_quadratic_then_linear() {
+        let e = Tensor::new(&[0.5f32, -2.0, 3.0], &Device::Cpu).unwrap();
+        let l = huber(&e).unwrap().to_scalar::<f32>().unwrap();
+        assert!((l - (0.125 + 1.5 + 2.5) / 3.0).abs() < 1e-6);
+    }
+}

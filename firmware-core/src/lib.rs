@@ -42,7 +42,10 @@
 
 pub mod action;
 pub mod config;
+pub mod controller;
 pub mod geometry;
+pub mod model;
 pub mod observe;
+pub mod qnet;
 pub mod safety;
 pub mod track;

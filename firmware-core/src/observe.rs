@@ -58,9 +58,9 @@ const TARGET: usize = 2;
 const FOOTPRINT: usize = 3;
 
 /// The network input.
-pub type Observation = [f32; OBSERVATION_LEN];
+pub type NetworkInput = [f32; OBSERVATION_LEN];
 
-fn set(obs: &mut Observation, channel: usize, row: usize, col: usize, value: f32) {
+fn set(obs: &mut NetworkInput, channel: usize, row: usize, col: usize, value: f32) {
     if let Some(v) = obs.get_mut((channel * GRID_SIZE + row) * GRID_SIZE + col) {
         *v = value;
     }
@@ -69,10 +69,7 @@ fn set(obs: &mut Observation, channel: usize, row: usize, col: usize, value: f32
 /// Horizontal offset of the centre of cell `(row, col)` from the UAV.
 fn cell_offset(row: usize, col: usize) -> Vec2 {
     let half = (GRID_SIZE as f32 - 1.0) / 2.0;
-    Vec2::new(
-        (col as f32 - half) * CELL_M,
-        (half - row as f32) * CELL_M,
-    )
+    Vec2::new((col as f32 - half) * CELL_M, (half - row as f32) * CELL_M)
 }
 
 /// The cell holding horizontal offset `offset`, clamped to the border.
@@ -100,7 +97,7 @@ pub fn encode(
     obstacles: &ObstacleMap,
     track: &TargetTrack,
     step: u32,
-) -> Observation {
+) -> NetworkInput {
     let mut obs = [0.0f32; OBSERVATION_LEN];
     let uav = state.position();
     let z = uav.z();
@@ -141,7 +138,13 @@ pub fn encode(
     if let (Some(report), Some(age)) = (track.last(), track.age(step)) {
         let offset = report.position.horizontal() - uav.horizontal();
         let (row, col) = cell_of(offset);
-        set(&mut obs, TARGET, row, col, libm::expf(-(age as f32) / TARGET_FADE_STEPS));
+        set(
+            &mut obs,
+            TARGET,
+            row,
+            col,
+            libm::expf(-(age as f32) / TARGET_FADE_STEPS),
+        );
         scalars[1] = if age == 0 { 1.0 } else { 0.0 };
         scalars[2] = clamp_unit(offset.x / OFFSET_SCALE_M, 2.0);
         scalars[3] = clamp_unit(offset.y / OFFSET_SCALE_M, 2.0);
@@ -161,7 +164,7 @@ mod tests {
     use crate::config::Config;
     use crate::geometry::{Obstacle, TargetPosition};
 
-    fn grid(obs: &Observation, channel: usize, row: usize, col: usize) -> f32 {
+    fn grid(obs: &NetworkInput, channel: usize, row: usize, col: usize) -> f32 {
         obs[(channel * GRID_SIZE + row) * GRID_SIZE + col]
     }
 
@@ -170,8 +173,8 @@ mod tests {
         let config = Config::default().validate().unwrap();
         let state = UavState::new(50.0, 50.0, 1, config.levels()).unwrap();
         // A tall tower 9 m east: column 5.5 + 3 = 8.5 → cells 8 and 9.
-        let map = ObstacleMap::from_slice(&[Obstacle::new(59.0, 50.0, 3.0, 40.0).unwrap()])
-            .unwrap();
+        let map =
+            ObstacleMap::from_slice(&[Obstacle::new(59.0, 50.0, 3.0, 40.0).unwrap()]).unwrap();
         let mut track = TargetTrack::new();
         track.update(0, TargetPosition::new(50.0, 56.0).ok());
         track.update(1, TargetPosition::new(50.0, 60.0).ok());
@@ -204,7 +207,9 @@ mod tests {
         assert_eq!(grid(&unknown, BLOCKED, 5, 0), 1.0);
         assert_eq!(grid(&unknown, BLOCKED, 5, 11), 0.0);
         assert_eq!(unknown[GRID_LEN + 6], 1.0, "never seen");
-        assert!(unknown[GRID_LEN + 2..GRID_LEN + 6].iter().all(|v| *v == 0.0));
+        assert!(unknown[GRID_LEN + 2..GRID_LEN + 6]
+            .iter()
+            .all(|v| *v == 0.0));
         track.update(0, TargetPosition::new(200.0, 50.0).ok());
         track.update(1, None);
         let far = encode(&config, &state, &ObstacleMap::new(), &track, 1);

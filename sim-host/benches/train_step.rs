@@ -1,6 +1,7 @@
 //! One gradient step of TF-DDQN at the default batch size, and one acting
 //! forward pass: `cargo bench -p sim-host --bench train_step`.
 
+use clap::Parser;
 use criterion::{criterion_group, criterion_main, Criterion};
 use firmware_core::observe::OBSERVATION_LEN;
 use firmware_core::safety::ActionMask;
@@ -8,7 +9,6 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use sim_host::replay::ReplayBuffer;
 use sim_host::train::{Learner, TrainArgs};
-use clap::Parser;
 
 #[derive(Parser)]
 struct Args {
@@ -23,10 +23,21 @@ fn train_step(c: &mut Criterion) {
     let mut buffer = ReplayBuffer::new(4096);
     for _ in 0..4096 {
         let obs: [f32; OBSERVATION_LEN] = std::array::from_fn(|_| rng.random_range(0.0..1.0));
-        buffer.push(&obs, rng.random_range(0..6), rng.random_range(-1.0..1.0), &obs, ActionMask::ALL, false);
+        buffer.push(
+            &obs,
+            rng.random_range(0..6),
+            rng.random_range(-1.0..1.0),
+            &obs,
+            ActionMask::ALL,
+            false,
+        );
     }
     c.bench_function(&format!("gradient_step_batch{}", args.batch_size), |b| {
-        b.iter(|| learner.gradient_step(&args, &buffer, &mut rng).expect("step"))
+        b.iter(|| {
+            learner
+                .gradient_step(&args, &buffer, &mut rng)
+                .expect("step")
+        })
     });
     let obs = [0.5f32; OBSERVATION_LEN];
     let device = candle_core::Device::Cpu;

@@ -19,14 +19,15 @@
 pub mod aggregate;
 pub mod env;
 pub mod evaluate;
+pub mod export;
 pub mod metrics;
 pub mod obstacles;
 pub mod output;
 pub mod percept;
 pub mod policy;
 pub mod qnet;
-pub mod replay;
 pub mod render;
+pub mod replay;
 pub mod reward;
 pub mod roads;
 pub mod settings;

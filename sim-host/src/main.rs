@@ -11,7 +11,7 @@ use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 use sim_host::evaluate::{evaluate, run_episode, Evaluation};
 use sim_host::output::{write_atomic, write_text};
-use sim_host::policy::{Policy, PursuitBaseline, VisionBaseline};
+use sim_host::policy::{Policy, PursuitBaseline, QuantizedPolicy, VisionBaseline};
 use sim_host::render::{render, Scene};
 use sim_host::roads::RoadGrid;
 use sim_host::settings::{SimConfig, ValidSettings};
@@ -102,6 +102,26 @@ enum Command {
         #[arg(long)]
         init_from: Option<PathBuf>,
     },
+    /// Quantize a trained run to the int8 `.tfdq` file firmware-core runs,
+    /// with its metadata (agreement with f32, metrics of both).
+    Export {
+        /// Training run directory (model.safetensors, config.toml, checkpoint.json).
+        #[arg(long)]
+        run: PathBuf,
+        /// The `.tfdq` to write; the metadata goes beside it as `.json`.
+        #[arg(long)]
+        out: PathBuf,
+        /// Episodes recorded to calibrate activation ranges.
+        #[arg(long, default_value_t = 10)]
+        calibration_episodes: u64,
+        /// Episodes of recorded states for the int8/f32 argmax agreement
+        /// (500 states each).
+        #[arg(long, default_value_t = 20)]
+        agreement_episodes: u64,
+        /// Episodes evaluating each of the f32 and int8 policies.
+        #[arg(long, default_value_t = 100)]
+        eval_episodes: u64,
+    },
     /// Print the default configuration as TOML.
     Config,
 }
@@ -169,6 +189,13 @@ fn make_policy(name: &str, settings: &ValidSettings) -> Result<Box<dyn Policy>> 
             raw.roads.target_speed_m,
         )),
         path if path.ends_with(".safetensors") => Box::new(load_policy(Path::new(path), settings)?),
+        path if path.ends_with(".tfdq") => {
+            let bytes = std::fs::read(path).with_context(|| format!("cannot read {path}"))?;
+            Box::new(
+                QuantizedPolicy::new("TF-DDQN int8", bytes, settings.core(), None)
+                    .map_err(|e| anyhow::anyhow!("{path}: invalid model: {e:?}"))?,
+            )
+        }
         other => bail!("unknown policy {other:?}: expected vision, pursuit or a .safetensors file"),
     })
 }
@@ -330,9 +357,15 @@ fn train_run(
         bail!("train runs one setting: give one value each to --obstacles, --wind and --fov-deg");
     };
     if !resume && out.join("checkpoint.json").exists() {
-        bail!("{} holds a run already: pass --resume to continue it, or another --out", out.display());
+        bail!(
+            "{} holds a run already: pass --resume to continue it, or another --out",
+            out.display()
+        );
     }
-    write_text(&out.join("config.toml"), &toml::to_string(s.settings.raw())?)?;
+    write_text(
+        &out.join("config.toml"),
+        &toml::to_string(s.settings.raw())?,
+    )?;
     let bar = progress(args.episodes);
     bar.set_style(
         ProgressStyle::with_template(
@@ -357,7 +390,10 @@ fn train_run(
     let name = args.algo.paper_name();
     sim_host::render::render_curve(
         &all,
-        &format!("{name}: n = {}, wind {}, seed {}", s.obstacles, s.wind, args.seed),
+        &format!(
+            "{name}: n = {}, wind {}, seed {}",
+            s.obstacles, s.wind, args.seed
+        ),
         &out.join("curve.png"),
     )?;
     println!(
@@ -370,7 +406,13 @@ fn train_run(
     let mut policy = load_policy(&out.join("model.safetensors"), &s.settings)?;
     let eval_seed = args.seed + 1000;
     let bar = progress(args.eval_episodes);
-    let evaluation = evaluate(&s.settings, &mut policy, &[eval_seed], args.eval_episodes, |_| bar.inc(1))?;
+    let evaluation = evaluate(
+        &s.settings,
+        &mut policy,
+        &[eval_seed],
+        args.eval_episodes,
+        |_| bar.inc(1),
+    )?;
     bar.finish_and_clear();
     let eval_dir = out.join("eval");
     write_run(&eval_dir, &evaluation, false)?;
@@ -383,7 +425,10 @@ fn train_run(
     }];
     let table = markdown(
         &rows,
-        &format!("{} evaluation episodes, seed {eval_seed} (unseen in training).", args.eval_episodes),
+        &format!(
+            "{} evaluation episodes, seed {eval_seed} (unseen in training).",
+            args.eval_episodes
+        ),
     );
     write_text(&eval_dir.join("table.md"), &table)?;
     write_text(
@@ -408,7 +453,10 @@ fn parse_curve(text: &str) -> Option<Vec<sim_host::train::CurvePoint>> {
     text.lines()
         .skip(1)
         .map(|line| {
-            let f: Vec<f64> = line.split(',').map(|v| v.parse().unwrap_or(f64::NAN)).collect();
+            let f: Vec<f64> = line
+                .split(',')
+                .map(|v| v.parse().unwrap_or(f64::NAN))
+                .collect();
             Some(sim_host::train::CurvePoint {
                 episode: *f.first()? as u64,
                 epsilon: *f.get(1)?,
@@ -428,6 +476,147 @@ fn parse_curve(text: &str) -> Option<Vec<sim_host::train::CurvePoint>> {
 /// forward and backward at batch 64: 11.2 ms against 15.3 ms), and it leaves
 /// the other core for a second run.
 const DEFAULT_KERNEL_THREADS: &str = "1";
+
+/// Observations the f32 policy meets in `episodes` episodes of `seed`.
+fn record_states(
+    settings: &ValidSettings,
+    policy: &mut sim_host::policy::LearnedPolicy,
+    seed: u64,
+    episodes: u64,
+) -> Result<
+    Vec<(
+        firmware_core::observe::NetworkInput,
+        firmware_core::safety::ActionMask,
+    )>,
+> {
+    let mut states = Vec::new();
+    for episode in 0..episodes {
+        let mut env = sim_host::env::Env::new(settings, seed, episode)?;
+        policy.begin_episode(seed, episode);
+        while !env.is_done() {
+            let (obs, mask) = policy.observe(&env.percept());
+            states.push((obs, mask));
+            let (command, _) = policy.choose(&obs, mask);
+            env.step(command);
+        }
+    }
+    Ok(states)
+}
+
+fn export(
+    run: &Path,
+    out: &Path,
+    calibration: u64,
+    agreement: u64,
+    eval_episodes: u64,
+) -> Result<()> {
+    use sha2::Digest;
+    let settings = SimConfig::load(&run.join("config.toml"))?;
+    let weights = run.join("model.safetensors");
+    let checkpoint: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(run.join("checkpoint.json"))
+            .with_context(|| format!("{} is not a training run", run.display()))?,
+    )?;
+    let folded = sim_host::export::FoldedNet::load(&weights)?;
+    let mut f32_policy = load_policy(&weights, &settings)?;
+    println!("recording {calibration} calibration episodes");
+    let calibration_states: Vec<_> = record_states(&settings, &mut f32_policy, 5000, calibration)?
+        .into_iter()
+        .map(|(o, _)| o)
+        .collect();
+    let bytes = sim_host::export::quantize(&folded, &calibration_states)?;
+    let model = firmware_core::model::Model::parse(&bytes)
+        .map_err(|e| anyhow::anyhow!("exported model does not parse: {e:?}"))?;
+    let qnet = firmware_core::qnet::QNet::new(model);
+    let mut arena = firmware_core::qnet::Arena::new();
+
+    println!("comparing int8 and f32 on {agreement} episodes of recorded states");
+    let states = record_states(&settings, &mut f32_policy, 6000, agreement)?;
+    let device = candle_core::Device::Cpu;
+    let (mut same, mut folded_same) = (0usize, 0usize);
+    for (obs, mask) in &states {
+        let q32 = f32_policy.net().q_values(obs, &device)?;
+        let q8 = qnet.forward(obs, &mut arena);
+        let qf = folded.q_values(obs);
+        let pick = |q: &dyn Fn(usize) -> f32| mask.best_by(|a| q(a.index()));
+        let reference = pick(&|i| q32[i]);
+        same += usize::from(pick(&|i| q8[i]) == reference);
+        folded_same += usize::from(pick(&|i| qf[i]) == reference);
+    }
+    let agreement_pct = 100.0 * same as f64 / states.len().max(1) as f64;
+    let folded_pct = 100.0 * folded_same as f64 / states.len().max(1) as f64;
+    println!("argmax agreement int8/f32: {agreement_pct:.2}% of {} states (folded f32: {folded_pct:.2}%)", states.len());
+
+    let mut int8_policy =
+        QuantizedPolicy::new("TF-DDQN int8", bytes.clone(), settings.core(), None)
+            .map_err(|e| anyhow::anyhow!("exported model fails its self-test: {e:?}"))?;
+    let bar = progress(2 * eval_episodes);
+    let f32_eval = evaluate(&settings, &mut f32_policy, &[7000], eval_episodes, |_| {
+        bar.inc(1)
+    })?;
+    let int8_eval = evaluate(&settings, &mut int8_policy, &[7000], eval_episodes, |_| {
+        bar.inc(1)
+    })?;
+    bar.finish_and_clear();
+
+    let git = std::process::Command::new("git")
+        .args(["rev-parse", "HEAD"])
+        .output()
+        .ok()
+        .filter(|o| o.status.success())
+        .map_or("unknown".into(), |o| {
+            String::from_utf8_lossy(&o.stdout).trim().to_string()
+        });
+    let sha256 = format!("{:x}", sha2::Sha256::digest(&bytes));
+    let metadata = serde_json::json!({
+        "file": out.file_name().map(|f| f.to_string_lossy().to_string()),
+        "format_version": firmware_core::model::FORMAT_VERSION,
+        "bytes": bytes.len(),
+        "sha256": sha256,
+        "git_revision": git,
+        "run": run.display().to_string(),
+        "training": checkpoint,
+        "config": settings.raw(),
+        "network": {
+            "parameters": sim_host::qnet::parameter_count(),
+            "macs_per_forward": sim_host::qnet::macs_per_forward(),
+            "weight_bytes": qnet.model().weight_bytes(),
+            "arena_bytes": firmware_core::qnet::ARENA_BYTES,
+            "controller_bytes": std::mem::size_of::<firmware_core::controller::Controller<'static>>(),
+        },
+        "agreement": {
+            "states": states.len(),
+            "int8_vs_f32_argmax_pct": agreement_pct,
+            "folded_f32_vs_f32_argmax_pct": folded_pct,
+        },
+        "evaluation": {
+            "seed": 7000,
+            "episodes": eval_episodes,
+            "f32": f32_eval.summary,
+            "int8": int8_eval.summary,
+            "delta_time_pct": int8_eval.summary.time_pct.mean - f32_eval.summary.time_pct.mean,
+            "delta_dis": int8_eval.summary.dis.mean - f32_eval.summary.dis.mean,
+        },
+    });
+    write_atomic(out, |w| Ok(w.write_all(&bytes)?))?;
+    write_text(
+        &out.with_extension("json"),
+        &serde_json::to_string_pretty(&metadata)?,
+    )?;
+    println!(
+        "f32: TIME {:.1}% DIS {:.1}; int8: TIME {:.1}% DIS {:.1}",
+        f32_eval.summary.time_pct.mean,
+        f32_eval.summary.dis.mean,
+        int8_eval.summary.time_pct.mean,
+        int8_eval.summary.dis.mean
+    );
+    println!(
+        "wrote {} ({} bytes, sha256 {sha256})",
+        out.display(),
+        bytes.len()
+    );
+    Ok(())
+}
 
 fn main() -> Result<()> {
     if std::env::var_os("RAYON_NUM_THREADS").is_none() {
@@ -450,9 +639,26 @@ fn main() -> Result<()> {
             episode,
             out,
         } => render_one(&world, &policy, seed, episode, &out),
-        Command::Train { world, args, out, resume, init_from } => {
-            train_run(&world, &args, &out, resume, init_from.as_deref())
-        }
+        Command::Train {
+            world,
+            args,
+            out,
+            resume,
+            init_from,
+        } => train_run(&world, &args, &out, resume, init_from.as_deref()),
+        Command::Export {
+            run,
+            out,
+            calibration_episodes,
+            agreement_episodes,
+            eval_episodes,
+        } => export(
+            &run,
+            &out,
+            calibration_episodes,
+            agreement_episodes,
+            eval_episodes,
+        ),
         Command::Config => {
             print!("{}", toml::to_string(&SimConfig::default())?);
             Ok(())

@@ -17,8 +17,8 @@
 
 use candle_core::{DType, Device, Module, ModuleT, Result, Tensor, D};
 use candle_nn::{
-    batch_norm, conv2d, linear, BatchNorm, BatchNormConfig, Conv2dConfig, Linear,
-    VarBuilder, VarMap,
+    batch_norm, conv2d, linear, BatchNorm, BatchNormConfig, Conv2dConfig, Linear, VarBuilder,
+    VarMap,
 };
 use firmware_core::observe::{GRID_CHANNELS, GRID_LEN, GRID_SIZE, OBSERVATION_LEN, SCALARS};
 
@@ -68,7 +68,13 @@ pub struct Conv3x3 {
 }
 
 impl Conv3x3 {
-    fn new(inputs: usize, outputs: usize, in_side: usize, stride: usize, vb: VarBuilder) -> Result<Self> {
+    fn new(
+        inputs: usize,
+        outputs: usize,
+        in_side: usize,
+        stride: usize,
+        vb: VarBuilder,
+    ) -> Result<Self> {
         let reference = conv2d(
             inputs,
             outputs,
@@ -92,7 +98,11 @@ impl Conv3x3 {
                 }
             }
         }
-        let gather = Tensor::from_vec(index, out_side * out_side * KERNEL * KERNEL, reference.weight().device())?;
+        let gather = Tensor::from_vec(
+            index,
+            out_side * out_side * KERNEL * KERNEL,
+            reference.weight().device(),
+        )?;
         Ok(Self {
             weight: reference.weight().clone(),
             bias: reference
@@ -179,9 +189,12 @@ impl QNet {
     /// Q-values `(B, 6)` of observations `(B, OBSERVATION_LEN)`.
     pub fn forward_t(&self, observations: &Tensor, train: bool) -> Result<Tensor> {
         let batch = observations.dim(0)?;
-        let grid = observations
-            .narrow(1, 0, GRID_LEN)?
-            .reshape((batch, GRID_CHANNELS, GRID_SIZE, GRID_SIZE))?;
+        let grid = observations.narrow(1, 0, GRID_LEN)?.reshape((
+            batch,
+            GRID_CHANNELS,
+            GRID_SIZE,
+            GRID_SIZE,
+        ))?;
         let scalars = observations.narrow(1, GRID_LEN, SCALARS)?;
         let mut x = grid;
         for (conv, norm) in self.convs.iter().zip(&self.norms) {
@@ -192,7 +205,11 @@ impl QNet {
     }
 
     /// Q-values of one observation.
-    pub fn q_values(&self, observation: &[f32; OBSERVATION_LEN], device: &Device) -> Result<[f32; OUTPUTS]> {
+    pub fn q_values(
+        &self,
+        observation: &[f32; OBSERVATION_LEN],
+        device: &Device,
+    ) -> Result<[f32; OUTPUTS]> {
         let input = Tensor::from_slice(observation, (1, OBSERVATION_LEN), device)?;
         let q: Vec<f32> = self.forward_t(&input, false)?.flatten_all()?.to_vec1()?;
         let mut out = [0.0f32; OUTPUTS];
@@ -279,13 +296,24 @@ mod tests {
             let varmap = VarMap::new();
             let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
             let ours = Conv3x3::new(3, 5, side, stride, vb.pp("c")).unwrap();
-            let cfg = Conv2dConfig { padding: 1, stride, ..Default::default() };
+            let cfg = Conv2dConfig {
+                padding: 1,
+                stride,
+                ..Default::default()
+            };
             let candles = Conv2d::new(ours.weight.clone(), Some(ours.bias.clone()), cfg);
             let x = Tensor::randn(0f32, 1.0, (2, 3, side, side), &Device::Cpu).unwrap();
             let a = ours.forward(&x).unwrap();
             let b = candles.forward(&x).unwrap();
             assert_eq!(a.dims(), b.dims());
-            let diff = (a - b).unwrap().abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
+            let diff = (a - b)
+                .unwrap()
+                .abs()
+                .unwrap()
+                .max_all()
+                .unwrap()
+                .to_scalar::<f32>()
+                .unwrap();
             assert!(diff < 1e-4, "{diff}");
         }
     }

@@ -282,27 +282,49 @@ fn draw_curve(
     let first = episodes.first().copied().unwrap_or(0.0);
     let rew: Vec<f64> = curve.iter().map(|p| p.rew).collect();
     let time: Vec<f64> = curve.iter().map(|p| p.time_pct).collect();
-    let (lo, hi) = rew.iter().fold((0.0f64, 1.0f64), |(l, h), v| (l.min(*v), h.max(*v)));
+    let (lo, hi) = rew
+        .iter()
+        .fold((0.0f64, 1.0f64), |(l, h), v| (l.min(*v), h.max(*v)));
     let mut reward = ChartBuilder::on(&top)
         .margin(15)
-        .caption(format!("REW per episode (thin) and {CURVE_WINDOW}-episode mean"), ("sans-serif", 18))
+        .caption(
+            format!("REW per episode (thin) and {CURVE_WINDOW}-episode mean"),
+            ("sans-serif", 18),
+        )
         .x_label_area_size(30)
         .y_label_area_size(55)
         .build_cartesian_2d(first..first + n, lo..hi * 1.05)?;
-    reward.configure_mesh().x_desc("episode").y_desc("mean reward per step").draw()?;
-    reward.draw_series(LineSeries::new(episodes.iter().copied().zip(rew.iter().copied()), TARGET.mix(0.3)))?;
+    reward
+        .configure_mesh()
+        .x_desc("episode")
+        .y_desc("mean reward per step")
+        .draw()?;
+    reward.draw_series(LineSeries::new(
+        episodes.iter().copied().zip(rew.iter().copied()),
+        TARGET.mix(0.3),
+    ))?;
     reward.draw_series(LineSeries::new(
         episodes.iter().copied().zip(smoothed(&rew)),
         TARGET.stroke_width(NOISY_TRACK_WIDTH + 1),
     ))?;
     let mut share = ChartBuilder::on(&bottom)
         .margin(15)
-        .caption("TIME % (target visible) and exploration probability", ("sans-serif", 18))
+        .caption(
+            "TIME % (target visible) and exploration probability",
+            ("sans-serif", 18),
+        )
         .x_label_area_size(30)
         .y_label_area_size(55)
         .build_cartesian_2d(first..first + n, 0.0..100.0)?;
-    share.configure_mesh().x_desc("episode").y_desc("%").draw()?;
-    share.draw_series(LineSeries::new(episodes.iter().copied().zip(time.iter().copied()), SEEN.mix(0.3)))?;
+    share
+        .configure_mesh()
+        .x_desc("episode")
+        .y_desc("%")
+        .draw()?;
+    share.draw_series(LineSeries::new(
+        episodes.iter().copied().zip(time.iter().copied()),
+        SEEN.mix(0.3),
+    ))?;
     share
         .draw_series(LineSeries::new(
             episodes.iter().copied().zip(smoothed(&time)),

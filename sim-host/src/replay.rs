@@ -91,7 +91,8 @@ impl ReplayBuffer {
             .iter_mut()
             .enumerate()
         {
-            let allowed = firmware_core::action::Action::from_index(k).is_some_and(|a| next_mask.allows(a));
+            let allowed =
+                firmware_core::action::Action::from_index(k).is_some_and(|a| next_mask.allows(a));
             *slot = if allowed { 0.0 } else { MASKED_Q };
         }
         self.terminal[i] = if terminal { 1.0 } else { 0.0 };
@@ -113,8 +114,12 @@ impl ReplayBuffer {
         for _ in 0..size {
             let i = rng.random_range(0..self.len);
             let row = i * OBSERVATION_LEN..(i + 1) * OBSERVATION_LEN;
-            batch.observations.extend_from_slice(&self.observations[row.clone()]);
-            batch.next_observations.extend_from_slice(&self.next_observations[row]);
+            batch
+                .observations
+                .extend_from_slice(&self.observations[row.clone()]);
+            batch
+                .next_observations
+                .extend_from_slice(&self.next_observations[row]);
             batch.actions.push(self.actions[i]);
             batch.rewards.push(self.rewards[i]);
             batch
@@ -140,7 +145,14 @@ mod tests {
     fn wraps_around_overwriting_the_oldest() {
         let mut buffer = ReplayBuffer::new(3);
         for k in 0..5 {
-            buffer.push(&obs(k as f32), k % 6, k as f32, &obs(k as f32 + 0.5), ActionMask::ALL, false);
+            buffer.push(
+                &obs(k as f32),
+                k % 6,
+                k as f32,
+                &obs(k as f32 + 0.5),
+                ActionMask::ALL,
+                false,
+            );
         }
         assert_eq!(buffer.len(), 3);
         let mut batch = Batch::default();
@@ -163,7 +175,10 @@ mod tests {
         buffer.push(&obs(0.0), 1, 0.0, &obs(0.0), mask, true);
         let mut batch = Batch::default();
         buffer.sample(1, &mut ChaCha8Rng::seed_from_u64(0), &mut batch);
-        assert_eq!(batch.next_mask, vec![MASKED_Q, MASKED_Q, MASKED_Q, 0.0, 0.0, MASKED_Q]);
+        assert_eq!(
+            batch.next_mask,
+            vec![MASKED_Q, MASKED_Q, MASKED_Q, 0.0, 0.0, MASKED_Q]
+        );
         assert_eq!(batch.terminal, vec![1.0]);
     }
 }

@@ -21,13 +21,13 @@
 //! collision's −1000 does not swamp the gradient (DQN, Mnih et al. 2015,
 //! clips the error the same way).
 
+use crate::env::Env;
 use crate::metrics::episode_metrics;
 use crate::output::{write_atomic, write_text};
 use crate::policy::learned::{Choice, LearnedPolicy};
 use crate::policy::Policy;
 use crate::qnet::{copy_vars, QNet};
 use crate::replay::{Batch, ReplayBuffer};
-use crate::env::Env;
 use crate::settings::ValidSettings;
 use anyhow::{Context, Result};
 use candle_core::{DType, Device, Tensor, D};
@@ -67,7 +67,7 @@ pub struct TrainArgs {
     #[arg(long, value_enum, default_value = "ddqn")]
     pub algo: Algorithm,
     /// Training episodes (each a new world: obstacles, target path, wind).
-    #[arg(long, default_value_t = 300)]
+    #[arg(long, default_value_t = 250)]
     pub episodes: u64,
     /// Discount γ. The paper's Table 1 gives 0.1, a horizon of about one
     /// step; 0.9 lets the value of keeping the target in view ten steps
@@ -300,9 +300,9 @@ pub fn load_policy(path: &Path, settings: &ValidSettings) -> Result<LearnedPolic
     let checkpoint: Option<Checkpoint> = std::fs::read_to_string(dir.join("checkpoint.json"))
         .ok()
         .and_then(|t| serde_json::from_str(&t).ok());
-    let name = checkpoint
-        .as_ref()
-        .map_or("learned".to_string(), |c| c.args.algo.paper_name().to_string());
+    let name = checkpoint.as_ref().map_or("learned".to_string(), |c| {
+        c.args.algo.paper_name().to_string()
+    });
     Ok(LearnedPolicy::new(
         &name,
         net,
@@ -339,7 +339,11 @@ pub fn train(
             init_from: init.map(Path::to_path_buf),
         }
     };
-    let weights = if resume { Some(model_path.as_path()) } else { init };
+    let weights = if resume {
+        Some(model_path.as_path())
+    } else {
+        init
+    };
     let mut learner = Learner::new(args, weights)?;
     let mut buffer = ReplayBuffer::new(args.buffer_size);
     let mut rng = ChaCha8Rng::seed_from_u64(args.seed);
@@ -353,8 +357,11 @@ pub fn train(
     let mut unsaved = 0;
     for k in first..first + args.episodes {
         let started = Instant::now();
-        let epsilon =
-            exploration_probability(k, f64::from(exploration.alpha), f64::from(exploration.p_sat));
+        let epsilon = exploration_probability(
+            k,
+            f64::from(exploration.alpha),
+            f64::from(exploration.p_sat),
+        );
         policy.epsilon = epsilon;
         policy.begin_episode(args.seed, k);
         let mut env = Env::new(settings, args.seed, k)?;
@@ -403,7 +410,11 @@ pub fn train(
             rew: metrics.rew,
             time_pct: metrics.time_pct,
             collisions: metrics.collisions,
-            loss: if losses > 0 { loss_sum / losses as f64 } else { f64::NAN },
+            loss: if losses > 0 {
+                loss_sum / losses as f64
+            } else {
+                f64::NAN
+            },
             env_steps_per_s: (checkpoint.env_steps - steps_before) as f64 / seconds,
             gradient_steps_per_s: (checkpoint.gradient_steps - grads_before) as f64 / seconds,
         };
@@ -417,7 +428,10 @@ pub fn train(
             append_curve(&curve_path, &curve[curve.len() - unsaved..], fresh)?;
             unsaved = 0;
             learner.save(&model_path)?;
-            write_text(&checkpoint_path, &serde_json::to_string_pretty(&checkpoint)?)?;
+            write_text(
+                &checkpoint_path,
+                &serde_json::to_string_pretty(&checkpoint)?,
+            )?;
         }
     }
     Ok((checkpoint, curve))
@@ -432,21 +446,25 @@ fn append_curve(path: &Path, curve: &[CurvePoint], fresh: bool) -> Result<()> {
             .map(|t| t.lines().skip(1).map(str::to_string).collect())
             .unwrap_or_default()
     };
-    let mut writer = csv::WriterBuilder::new().has_headers(false).from_writer(vec![]);
+    let mut writer = csv::WriterBuilder::new()
+        .has_headers(false)
+        .from_writer(vec![]);
     for p in curve {
         writer.serialize(p)?;
     }
     let text = String::from_utf8(writer.into_inner().map_err(|e| anyhow::anyhow!("{e}"))?)?;
     rows.extend(text.lines().map(str::to_string));
     write_atomic(path, |w| {
-        writeln!(w, "episode,epsilon,rew,time_pct,collisions,loss,env_steps_per_s,gradient_steps_per_s")?;
+        writeln!(
+            w,
+            "episode,epsilon,rew,time_pct,collisions,loss,env_steps_per_s,gradient_steps_per_s"
+        )?;
         for r in &rows {
             writeln!(w, "{r}")?;
         }
         Ok(())
     })
 }
-
 
 #[cfg(test)]
 mod tests {
@@ -461,7 +479,7 @@ mod tests {
         assert!(exploration_probability(3, 0.1, 0.2) > exploration_probability(4, 0.1, 0.2));
     }
 
-    fn t(rows: &[[f32; 6]]) -> Tensor {
+    fn t(rows: &[[f32; 6]; 2]) -> Tensor {
         Tensor::new(rows, &Device::Cpu).unwrap()
     }
 
@@ -469,8 +487,14 @@ mod tests {
     fn dqn_and_ddqn_targets_by_hand() {
         // Two transitions. The online network prefers action 1 in the first
         // next state, the target network action 0; action 2 is masked.
-        let online = t(&[[1.0, 5.0, 9.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0, 0.0, 2.0]]);
-        let target = t(&[[4.0, 2.0, 8.0, 0.0, 0.0, 0.0], [1.0, 1.0, 1.0, 1.0, 1.0, 3.0]]);
+        let online = t(&[
+            [1.0, 5.0, 9.0, 0.0, 0.0, 0.0],
+            [0.0, 0.0, 0.0, 0.0, 0.0, 2.0],
+        ]);
+        let target = t(&[
+            [4.0, 2.0, 8.0, 0.0, 0.0, 0.0],
+            [1.0, 1.0, 1.0, 1.0, 1.0, 3.0],
+        ]);
         let m = crate::replay::MASKED_Q;
         let mask = t(&[[0.0, 0.0, m, 0.0, 0.0, 0.0], [0.0; 6]]);
         let rewards = Tensor::new(&[1.0f32, 0.5], &Device::Cpu).unwrap();

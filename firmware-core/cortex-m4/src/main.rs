@@ -15,17 +15,28 @@
 #![cfg_attr(target_os = "none", no_std, no_main)]
 
 mod cases;
+mod trace;
 
 use cases::{evaluate, Case, Kind};
 
 mod vectors {
     use super::cases::{Case, Kind};
     include!(concat!(env!("OUT_DIR"), "/vectors.rs"));
+    include!(concat!(env!("OUT_DIR"), "/trace.rs"));
 }
+
+const _: () = assert!(vectors::TRACE_OBSERVATIONS.len() == trace::TRACE_STEPS);
+
+/// The shipped model, linked into flash.
+static MODEL: &[u8] = include_bytes!(concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/../../models/tfddqn.tfdq"
+));
 
 /// Where the report goes: semihosting on the target, stdout on the host.
 trait Report {
     fn mismatch(&mut self, index: usize, case: &Case, word: usize, got: u32);
+    fn decision_mismatch(&mut self, step: usize, word: usize, got: u32, expected: u32);
     fn summary(&mut self, passed: usize, failed: usize);
 }
 
@@ -49,6 +60,26 @@ fn run(report: &mut impl Report) -> bool {
                 }
                 failed += 1;
             }
+        }
+    }
+    let controller = trace::config().and_then(|config| {
+        firmware_core::controller::Controller::new(MODEL, &config, trace::obstacles()).ok()
+    });
+    match controller {
+        None => failed += vectors::TRACE_DECISIONS.len(),
+        Some(mut controller) => {
+            trace::replay(&mut controller, &vectors::TRACE_OBSERVATIONS, |i, got| {
+                let expected = vectors::TRACE_DECISIONS.get(i).copied().unwrap_or_default();
+                match got.iter().zip(expected.iter()).position(|(g, e)| g != e) {
+                    None => passed += 1,
+                    Some(word) => {
+                        if failed < MAX_PRINTED_MISMATCHES {
+                            report.decision_mismatch(i, word, got[word], expected[word]);
+                        }
+                        failed += 1;
+                    }
+                }
+            })
         }
     }
     report.summary(passed, failed);
@@ -84,6 +115,16 @@ mod target {
                 word,
                 got,
                 case.expected.get(word).copied().unwrap_or(0)
+            );
+        }
+
+        fn decision_mismatch(&mut self, step: usize, word: usize, got: u32, expected: u32) {
+            hprintln!(
+                "MISMATCH controller step {} word {}: target {:#010x}, host {:#010x}",
+                step,
+                word,
+                got,
+                expected
             );
         }
 
@@ -124,6 +165,10 @@ fn main() -> std::process::ExitCode {
                 kind_name(case.kind),
                 case.expected.get(word).copied().unwrap_or(0)
             );
+        }
+
+        fn decision_mismatch(&mut self, step: usize, word: usize, got: u32, expected: u32) {
+            println!("MISMATCH controller step {step} word {word}: here {got:#010x}, build script {expected:#010x}");
         }
 
         fn summary(&mut self, passed: usize, failed: usize) {

@@ -14,7 +14,7 @@ use crate::percept::Percept;
 use crate::qnet::QNet;
 use candle_core::Device;
 use firmware_core::config::ValidConfig;
-use firmware_core::observe::{encode, Observation};
+use firmware_core::observe::{encode, NetworkInput};
 use firmware_core::safety::{ActionMask, Command};
 use firmware_core::track::TargetTrack;
 use rand::{Rng, SeedableRng};
@@ -67,14 +67,23 @@ impl LearnedPolicy {
     }
 
     /// The track after this step's sighting, the observation and the mask.
-    pub fn observe(&mut self, percept: &Percept<'_>) -> (Observation, ActionMask) {
+    pub fn observe(&mut self, percept: &Percept<'_>) -> (NetworkInput, ActionMask) {
         self.track.update(percept.step, percept.target_report);
-        let obs = encode(&self.config, &percept.uav, percept.obstacles, &self.track, percept.step);
-        (obs, self.config.safety().mask(&percept.uav, percept.obstacles))
+        let obs = encode(
+            &self.config,
+            &percept.uav,
+            percept.obstacles,
+            &self.track,
+            percept.step,
+        );
+        (
+            obs,
+            self.config.safety().mask(&percept.uav, percept.obstacles),
+        )
     }
 
     /// The decision for an observation already made.
-    pub fn choose(&mut self, obs: &Observation, mask: ActionMask) -> (Command, Choice) {
+    pub fn choose(&mut self, obs: &NetworkInput, mask: ActionMask) -> (Command, Choice) {
         let e = &self.config.config().exploration;
         let lost = self.track.steps_not_visible() > u32::from(e.search_space_threshold_steps);
         let explore = self.rng.random_bool(self.epsilon.clamp(0.0, 1.0))

@@ -5,6 +5,7 @@
 
 pub mod learned;
 pub mod pursuit;
+pub mod quantized;
 pub mod vision;
 
 use crate::percept::Percept;
@@ -12,6 +13,7 @@ use firmware_core::safety::Command;
 
 pub use learned::LearnedPolicy;
 pub use pursuit::PursuitBaseline;
+pub use quantized::QuantizedPolicy;
 pub use vision::VisionBaseline;
 
 /// A controller under evaluation.

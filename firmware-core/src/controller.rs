@@ -1,0 +1,210 @@
+//! The controller: one decision per call, as in the design brief.
+//!
+//! ```text
+//! step(now_ms, observation)
+//!   1. validate: finite, in range, clock not going back      else Hold(reason)
+//!   2. own state: position, nearest altitude level
+//!   3. target report gated by the own visibility check (FOV ∧ line of sight); t_nv
+//!   4. encode the observation (observe::encode)
+//!   5. int8 Q-network → 6 Q-values
+//!   6. safety mask; search-space exploration (p_SS, ChaCha8) once t_nv > threshold,
+//!      else the allowed action of highest Q (lowest index on ties); Hold if none
+//!   7. Decision { command, setpoint, q, flags }
+//! ```
+//!
+//! The controller reads no clock and allocates nothing; its size is fixed
+//! (`core::mem::size_of::<Controller>()`).
+
+use crate::action::{UavState, ACTION_COUNT};
+use crate::config::ValidConfig;
+use crate::geometry::{ObstacleMap, Sighting, TargetPosition, UavPosition, WorldError};
+use crate::model::{Model, ModelError};
+use crate::observe::encode;
+use crate::qnet::{Arena, QNet};
+use crate::safety::{ActionMask, Command};
+use crate::track::TargetTrack;
+use rand_chacha::ChaCha8Rng;
+use rand_core::{RngCore, SeedableRng};
+
+/// What the controller is told each step, in ENU metres.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Observation {
+    /// The UAV's position (east, north, up).
+    pub uav: [f32; 3],
+    /// The target's reported position (east, north), if a report arrived.
+    pub target: Option<[f32; 2]>,
+}
+
+/// Why the controller holds.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum HoldReason {
+    /// The UAV position is not finite or out of range.
+    InvalidPosition(WorldError),
+    /// `now_ms` went backwards.
+    ClockWentBackwards,
+    /// The safety filter allows no action.
+    NoSafeAction,
+}
+
+/// One decision.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Decision {
+    /// The action, or Hold.
+    pub command: Command,
+    /// Why it holds, when it does.
+    pub hold_reason: Option<HoldReason>,
+    /// Where to fly: the commanded state's position, or the current one on Hold
+    /// (`None` when the position itself was invalid).
+    pub setpoint: Option<UavPosition>,
+    /// Q-values of the six actions (NaN when no inference ran).
+    pub q: [f32; ACTION_COUNT],
+    /// The target report passed the visibility check.
+    pub target_visible: bool,
+    /// The action was drawn at random (search-space exploration).
+    pub exploring: bool,
+    /// The actions the safety filter allowed.
+    pub mask: ActionMask,
+    /// Decision index, from 0.
+    pub step: u32,
+}
+
+/// The TF-DDQN controller over a model in `&'a [u8]`.
+#[derive(Clone, Debug)]
+pub struct Controller<'a> {
+    config: ValidConfig,
+    net: QNet<'a>,
+    arena: Arena,
+    obstacles: ObstacleMap,
+    track: TargetTrack,
+    rng: ChaCha8Rng,
+    step: u32,
+    last_ms: Option<u64>,
+}
+
+/// `p` as a threshold on a uniform `u32`.
+fn threshold(p: f32) -> u64 {
+    (f64::from(p.clamp(0.0, 1.0)) * 4_294_967_296.0) as u64
+}
+
+impl<'a> Controller<'a> {
+    /// Parses and self-tests the model; the obstacle map is the one the
+    /// controller plans against.
+    pub fn new(
+        model_bytes: &'a [u8],
+        config: &ValidConfig,
+        obstacles: ObstacleMap,
+    ) -> Result<Self, ModelError> {
+        let net = QNet::new(Model::parse(model_bytes)?);
+        let mut arena = Arena::new();
+        let (input, expected) = net.model().self_test();
+        let q = net.forward(&input, &mut arena);
+        if q.map(f32::to_bits) != expected {
+            return Err(ModelError::SelfTestFailed);
+        }
+        Ok(Self {
+            config: *config,
+            net,
+            arena,
+            obstacles,
+            track: TargetTrack::new(),
+            rng: ChaCha8Rng::seed_from_u64(config.config().exploration.seed),
+            step: 0,
+            last_ms: None,
+        })
+    }
+
+    /// The network.
+    pub fn net(&self) -> &QNet<'a> {
+        &self.net
+    }
+
+    /// Replaces the obstacle map.
+    pub fn set_obstacles(&mut self, obstacles: ObstacleMap) {
+        self.obstacles = obstacles;
+    }
+
+    /// Starts a new episode: forgets the target and reseeds exploration.
+    pub fn reset(&mut self, seed: u64) {
+        self.track = TargetTrack::new();
+        self.rng = ChaCha8Rng::seed_from_u64(seed);
+        self.step = 0;
+        self.last_ms = None;
+    }
+
+    fn hold(&self, reason: HoldReason, setpoint: Option<UavPosition>) -> Decision {
+        Decision {
+            command: Command::Hold,
+            hold_reason: Some(reason),
+            setpoint,
+            q: [f32::NAN; ACTION_COUNT],
+            target_visible: false,
+            exploring: false,
+            mask: ActionMask::NONE,
+            step: self.step,
+        }
+    }
+
+    /// One decision at time `now_ms`.
+    pub fn step(&mut self, now_ms: u64, observation: &Observation) -> Decision {
+        if self.last_ms.is_some_and(|last| now_ms < last) {
+            return self.hold(HoldReason::ClockWentBackwards, None);
+        }
+        let [x, y, z] = observation.uav;
+        let position = match UavPosition::new(x, y, z) {
+            Ok(p) => p,
+            Err(e) => return self.hold(HoldReason::InvalidPosition(e), None),
+        };
+        self.last_ms = Some(now_ms);
+        let levels = self.config.levels();
+        let level = levels.nearest_level(position.z());
+        let state = match UavState::new(x, y, level, levels) {
+            Ok(s) => s,
+            Err(e) => return self.hold(HoldReason::InvalidPosition(e), None),
+        };
+        let report = observation
+            .target
+            .and_then(|[tx, ty]| TargetPosition::new(tx, ty).ok());
+        let seen = report.filter(|t| {
+            Sighting::assess(&position, t, &self.obstacles, self.config.fov()).visible()
+        });
+        self.track.update(self.step, seen);
+        let input = encode(
+            &self.config,
+            &state,
+            &self.obstacles,
+            &self.track,
+            self.step,
+        );
+        let q = self.net.forward(&input, &mut self.arena);
+        let mask = self.config.safety().mask(&state, &self.obstacles);
+        let e = &self.config.config().exploration;
+        let lost = self.track.steps_not_visible() > u32::from(e.search_space_threshold_steps);
+        let exploring = lost
+            && !mask.is_empty()
+            && u64::from(self.rng.next_u32()) < threshold(e.p_search_space);
+        let command = if exploring {
+            let pick = (u64::from(self.rng.next_u32()) * u64::from(mask.count())) >> 32;
+            mask.iter()
+                .nth(pick as usize)
+                .map_or(Command::Hold, Command::Move)
+        } else {
+            mask.best_by(|a| q.get(a.index()).copied().unwrap_or(f32::NAN))
+        };
+        let (setpoint, hold_reason) = match command {
+            Command::Move(a) => (self.config.motion().apply(&state, a).position(), None),
+            Command::Hold => (state.position(), Some(HoldReason::NoSafeAction)),
+        };
+        let decision = Decision {
+            command,
+            hold_reason,
+            setpoint: Some(setpoint),
+            q,
+            target_visible: seen.is_some(),
+            exploring,
+            mask,
+            step: self.step,
+        };
+        self.step = self.step.saturating_add(1);
+        decision
+    }
+}

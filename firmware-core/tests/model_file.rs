@@ -1,6 +1,12 @@
-#![allow(clippy::unwrap_used, clippy::expect_used, clippy::indexing_slicing, clippy::panic)]
 //! The shipped `.tfdq` file and corrupt variants of it: every defect is a
 //! typed error, never a panic.
+
+#![allow(
+    clippy::unwrap_used,
+    clippy::expect_used,
+    clippy::indexing_slicing,
+    clippy::panic
+)]
 
 use firmware_core::config::Config;
 use firmware_core::controller::{Controller, Observation};

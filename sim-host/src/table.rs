@@ -24,84 +24,106 @@ fn setting(row: &Row) -> String {
     format!("{} | {}", row.obstacles, row.wind)
 }
 
+/// One markdown table: a heading, column names after `n | wind | Model`,
+/// and the cells of each row.
+fn section(
+    out: &mut String,
+    title: &str,
+    columns: &[&str],
+    rows: &[Row],
+    cells: impl Fn(&Row) -> Vec<String>,
+) {
+    let _ = writeln!(out, "\n### {title}\n");
+    let _ = writeln!(out, "| n | wind | Model | {} |", columns.join(" | "));
+    let _ = writeln!(out, "|---|---|---|{}", "---|".repeat(columns.len()));
+    for r in rows {
+        let _ = writeln!(
+            out,
+            "| {} | {} | {} |",
+            setting(r),
+            r.model,
+            cells(r).join(" | ")
+        );
+    }
+}
+
 /// All four tables, with a header naming the episode count and seeds.
 pub fn markdown(rows: &[Row], caption: &str) -> String {
     let mut s = String::new();
     let _ = writeln!(
         s,
-        "{caption}\n\nValues are mean ± 95% confidence half-width over episodes.\n"
+        "{caption}\n\nValues are mean ± 95% confidence half-width over episodes."
     );
-    let _ = writeln!(s, "### Generalized metrics\n");
-    let _ = writeln!(s, "| n | wind | Model | DIS ↓ | TIME ↑ | TIME % ↑ | REW ↑ | collisions/ep | obstructed steps/ep |");
-    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|");
-    for r in rows {
-        let m = &r.summary;
-        let _ = writeln!(
-            s,
-            "| {} | {} | {} | {} | {} | {} | {} | {} |",
-            setting(r),
-            r.model,
-            m.dis.display(1),
-            m.time_steps.display(1),
-            m.time_pct.display(1),
-            m.rew.display(1),
-            m.collisions.display(2),
-            m.obstructed_steps.display(1)
-        );
-    }
-    let _ = writeln!(s, "\n### Success-based metrics\n");
-    let _ = writeln!(
-        s,
-        "| n | wind | Model | Tracking Time (%) ↑ | Tracking Success (%) ↑ |"
+    section(
+        &mut s,
+        "Generalized metrics",
+        &[
+            "DIS ↓",
+            "TIME ↑",
+            "TIME % ↑",
+            "REW ↑",
+            "collisions/ep",
+            "obstructed steps/ep",
+        ],
+        rows,
+        |r| {
+            let m = &r.summary;
+            vec![
+                m.dis.display(1),
+                m.time_steps.display(1),
+                m.time_pct.display(1),
+                m.rew.display(1),
+                m.collisions.display(2),
+                m.obstructed_steps.display(1),
+            ]
+        },
     );
-    let _ = writeln!(s, "|---|---|---|---|---|");
-    for r in rows {
-        let m = &r.summary;
-        let _ = writeln!(
-            s,
-            "| {} | {} | {} | {} |",
-            setting(r),
-            r.model,
-            m.tracking_time_pct.display(1),
-            m.tracking_success_pct.display(1)
-        );
-    }
-    let _ = writeln!(s, "\n### Error-based metrics\n");
-    let _ = writeln!(s, "| n | wind | Model | RMSE ↓ | AEE ↓ | AHE ↓ | AGE ↓ |");
-    let _ = writeln!(s, "|---|---|---|---|---|---|---|");
-    for r in rows {
-        let m = &r.summary;
-        let _ = writeln!(
-            s,
-            "| {} | {} | {} | {} | {} | {} |",
-            setting(r),
-            r.model,
-            m.rmse.display(1),
-            m.aee.display(1),
-            m.ahe.display(1),
-            m.age.display(1)
-        );
-    }
-    let _ = writeln!(s, "\n### Computation-based metrics\n");
-    let _ = writeln!(
-        s,
-        "| n | wind | Model | parameters | t_tr (h) | t_ev (s/episode) | CT = t_tr·t_ev |"
+    section(
+        &mut s,
+        "Success-based metrics",
+        &["Tracking Time (%) ↑", "Tracking Success (%) ↑"],
+        rows,
+        |r| {
+            vec![
+                r.summary.tracking_time_pct.display(1),
+                r.summary.tracking_success_pct.display(1),
+            ]
+        },
     );
-    let _ = writeln!(s, "|---|---|---|---|---|---|---|");
-    for r in rows {
-        let c = &r.computation;
-        let hours = c.training_hours.map_or("–".into(), |h| format!("{h:.3}"));
-        let ct = c.computation_time.map_or("–".into(), |v| format!("{v:.4}"));
-        let _ = writeln!(
-            s,
-            "| {} | {} | {} | {} | {:.4} | {} |",
-            setting(r),
-            r.model,
-            c.parameters,
-            hours,
-            c.eval_seconds_per_episode,
-            ct
-        );
-    }
+    section(
+        &mut s,
+        "Error-based metrics",
+        &["RMSE ↓", "AEE ↓", "AHE ↓", "AGE ↓"],
+        rows,
+        |r| {
+            let m = &r.summary;
+            vec![
+                m.rmse.display(1),
+                m.aee.display(1),
+                m.ahe.display(1),
+                m.age.display(1),
+            ]
+        },
+    );
+    section(
+        &mut s,
+        "Computation-based metrics",
+        &[
+            "parameters",
+            "t_tr (h)",
+            "t_ev (s/episode)",
+            "CT = t_tr·t_ev",
+        ],
+        rows,
+        |r| {
+            let c = &r.computation;
+            vec![
+                c.parameters.to_string(),
+                c.training_hours.map_or("–".into(), |h| format!("{h:.3}")),
+                format!("{:.4}", c.eval_seconds_per_episode),
+                c.computation_time.map_or("–".into(), |v| format!("{v:.4}")),
+            ]
+        },
+    );
     s
 }

@@ -11,7 +11,7 @@
 //! replayed alone and the streams do not disturb each other.
 
 use crate::obstacles::{obstacle_map, ObstacleError};
-use crate::percept::{Percept, Sighted};
+use crate::percept::Percept;
 use crate::reward::{classify, reward, RewardKind};
 use crate::roads::RoadGrid;
 use crate::settings::ValidSettings;
@@ -20,6 +20,7 @@ use crate::wind::Wind;
 use firmware_core::action::UavState;
 use firmware_core::geometry::{collides_with_any, ObstacleMap, Sighting, TargetPosition};
 use firmware_core::safety::Command;
+use firmware_core::track::TargetTrack;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
@@ -68,8 +69,8 @@ pub struct Env {
     wind_rng: ChaCha8Rng,
     uav: UavState,
     step: u32,
-    steps_not_visible: u32,
-    last_seen: Option<Sighted>,
+    /// Sightings as Algorithm 1 counts them: the last one and `t_nv`.
+    track: TargetTrack,
     sighting: Sighting,
     done: bool,
 }
@@ -112,8 +113,7 @@ impl Env {
             wind_rng,
             uav,
             step: 0,
-            steps_not_visible: 0,
-            last_seen: None,
+            track: TargetTrack::new(),
             sighting: Sighting {
                 in_fov: false,
                 line_of_sight_clear: true,
@@ -121,14 +121,8 @@ impl Env {
             done: false,
         };
         env.sighting = env.look();
-        if env.sighting.visible() {
-            env.last_seen = Some(Sighted {
-                position: env.target_position(),
-                step: 0,
-            });
-        } else {
-            env.steps_not_visible = 1;
-        }
+        let seen = env.sighting.visible().then(|| env.target_position());
+        env.track.update(0, seen);
         Ok(env)
     }
 
@@ -148,9 +142,12 @@ impl Env {
             step: self.step,
             uav: self.uav,
             obstacles: &self.obstacles,
-            target_report: self.sighting.visible().then(|| self.target_position()),
-            last_seen: self.last_seen,
-            steps_not_visible: self.steps_not_visible,
+            target_report: self
+                .track
+                .last()
+                .filter(|r| r.step == self.step)
+                .map(|r| r.position),
+            track: self.track,
         }
     }
 
@@ -177,17 +174,11 @@ impl Env {
             self.sighting.in_fov,
         );
         let target = self.target_position();
-        if kind.sees_target() {
-            self.steps_not_visible = 0;
-            self.last_seen = Some(Sighted {
-                position: target,
-                step: self.step,
-            });
-        } else {
-            self.steps_not_visible = self.steps_not_visible.saturating_add(1);
-        }
+        self.track
+            .update(self.step, kind.sees_target().then_some(target));
         let distance = (uav.horizontal() - target.horizontal()).norm();
-        let reward = reward(&raw.reward, kind, distance, uav.z(), self.steps_not_visible);
+        let t_nv = self.track.steps_not_visible();
+        let reward = reward(&raw.reward, kind, distance, uav.z(), t_nv);
         self.done = self.step >= raw.episode.max_steps || collision && raw.run.end_on_collision;
         StepOutcome {
             reward,

@@ -367,12 +367,6 @@ fn train_run(
         &toml::to_string(s.settings.raw())?,
     )?;
     let bar = progress(args.episodes);
-    bar.set_style(
-        ProgressStyle::with_template(
-            "{spinner} [{elapsed_precise}] {bar:25} {pos}/{len} episodes (eta {eta}) {msg}",
-        )
-        .unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
     let (checkpoint, curve) = train(&s.settings, args, out, resume, init_from, |p| {
         bar.set_message(format!(
             "eps {:.2} REW {:.0} TIME {:.0}% loss {:.3} {:.0} env steps/s {:.0} grad steps/s",
@@ -381,9 +375,8 @@ fn train_run(
         bar.inc(1);
     })?;
     bar.finish_and_clear();
-    let full_curve = std::fs::read_to_string(out.join("curve.csv")).unwrap_or_default();
-    let all: Vec<sim_host::train::CurvePoint> = if resume {
-        parse_curve(&full_curve).unwrap_or(curve)
+    let all = if resume {
+        sim_host::train::read_curve(&out.join("curve.csv"))?
     } else {
         curve
     };
@@ -448,35 +441,6 @@ fn train_run(
     Ok(())
 }
 
-/// Reads a training curve CSV back (for the picture of a resumed run).
-fn parse_curve(text: &str) -> Option<Vec<sim_host::train::CurvePoint>> {
-    text.lines()
-        .skip(1)
-        .map(|line| {
-            let f: Vec<f64> = line
-                .split(',')
-                .map(|v| v.parse().unwrap_or(f64::NAN))
-                .collect();
-            Some(sim_host::train::CurvePoint {
-                episode: *f.first()? as u64,
-                epsilon: *f.get(1)?,
-                rew: *f.get(2)?,
-                time_pct: *f.get(3)?,
-                collisions: *f.get(4)? as u32,
-                loss: *f.get(5)?,
-                env_steps_per_s: *f.get(6)?,
-                gradient_steps_per_s: *f.get(7)?,
-            })
-        })
-        .collect()
-}
-
-/// Threads of candle's CPU kernels when `RAYON_NUM_THREADS` is not set: on
-/// this network's small tensors one thread is faster than two (a TF-DDQN
-/// forward and backward at batch 64: 11.2 ms against 15.3 ms), and it leaves
-/// the other core for a second run.
-const DEFAULT_KERNEL_THREADS: &str = "1";
-
 /// Observations the f32 policy meets in `episodes` episodes of `seed`.
 fn record_states(
     settings: &ValidSettings,
@@ -494,10 +458,9 @@ fn record_states(
         let mut env = sim_host::env::Env::new(settings, seed, episode)?;
         policy.begin_episode(seed, episode);
         while !env.is_done() {
-            let (obs, mask) = policy.observe(&env.percept());
-            states.push((obs, mask));
-            let (command, _) = policy.choose(&obs, mask);
-            env.step(command);
+            let situation = policy.observe(&env.percept());
+            states.push((situation.input, situation.mask));
+            env.step(policy.choose(&situation));
         }
     }
     Ok(states)
@@ -617,6 +580,12 @@ fn export(
     );
     Ok(())
 }
+
+/// Threads of candle's CPU kernels when `RAYON_NUM_THREADS` is not set: on
+/// this network's small tensors one thread is faster than two (a TF-DDQN
+/// forward and backward at batch 64: 11.2 ms against 15.3 ms), and it leaves
+/// the other core for a second run.
+const DEFAULT_KERNEL_THREADS: &str = "1";
 
 fn main() -> Result<()> {
     if std::env::var_os("RAYON_NUM_THREADS").is_none() {

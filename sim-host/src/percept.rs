@@ -1,21 +1,14 @@
 //! What the UAV knows at a decision: the input of every policy.
 //!
-//! It is what the device knows too (issue: observation encoding): its own
-//! state, the obstacle map, the target's position when the camera sees it,
-//! the last sighting and how long ago it was, and `t_nv`. The true target
+//! It is what the device knows too: its own state, the obstacle map, the
+//! target's position when the camera sees it, and firmware-core's
+//! [`TargetTrack`] (last sighting, velocity, `t_nv`), updated by the
+//! simulator exactly as the controller updates its own. The true target
 //! position is not in it.
 
 use firmware_core::action::UavState;
 use firmware_core::geometry::{ObstacleMap, TargetPosition};
-
-/// A sighting of the target.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Sighted {
-    /// Where the target was.
-    pub position: TargetPosition,
-    /// At which step.
-    pub step: u32,
-}
+use firmware_core::track::TargetTrack;
 
 /// The UAV's knowledge at step `step`.
 #[derive(Clone, Copy, Debug)]
@@ -28,15 +21,13 @@ pub struct Percept<'a> {
     pub obstacles: &'a ObstacleMap,
     /// The target, when the camera sees it this step.
     pub target_report: Option<TargetPosition>,
-    /// The last sighting, if any.
-    pub last_seen: Option<Sighted>,
-    /// Consecutive steps without seeing the target (`t_nv`).
-    pub steps_not_visible: u32,
+    /// Sightings so far: last report, velocity, `t_nv`.
+    pub track: TargetTrack,
 }
 
 impl Percept<'_> {
     /// Steps since the last sighting.
     pub fn age(&self) -> Option<u32> {
-        self.last_seen.map(|s| self.step.saturating_sub(s.step))
+        self.track.age(self.step)
     }
 }

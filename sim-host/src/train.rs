@@ -24,7 +24,7 @@
 use crate::env::Env;
 use crate::metrics::episode_metrics;
 use crate::output::{write_atomic, write_text};
-use crate::policy::learned::{Choice, LearnedPolicy};
+use crate::policy::learned::LearnedPolicy;
 use crate::policy::Policy;
 use crate::qnet::{copy_vars, QNet};
 use crate::replay::{Batch, ReplayBuffer};
@@ -163,7 +163,7 @@ pub struct Checkpoint {
 }
 
 /// One line of the training curve.
-#[derive(Clone, Copy, Debug, Serialize)]
+#[derive(Clone, Copy, Debug, Serialize, Deserialize)]
 pub struct CurvePoint {
     /// Episode index.
     pub episode: u64,
@@ -365,28 +365,28 @@ pub fn train(
         policy.epsilon = epsilon;
         policy.begin_episode(args.seed, k);
         let mut env = Env::new(settings, args.seed, k)?;
-        let (mut obs, mut mask) = policy.observe(&env.percept());
+        let mut situation = policy.observe(&env.percept());
         let (mut loss_sum, mut losses) = (0.0f64, 0u64);
         let grads_before = checkpoint.gradient_steps;
         let mut trajectory = crate::trajectory::Trajectory::start(&env, k);
         let steps_before = checkpoint.env_steps;
         while !env.is_done() {
-            let (command, _choice): (Command, Choice) = policy.choose(&obs, mask);
+            let command = policy.choose(&situation);
             let outcome = env.step(command);
             trajectory.push(&env, command, &outcome);
-            let (next_obs, next_mask) = policy.observe(&env.percept());
+            let next = policy.observe(&env.percept());
             if let Command::Move(action) = command {
-                let terminal = outcome.done && outcome.collision || next_mask.is_empty();
+                let terminal = outcome.done && outcome.collision || next.mask.is_empty();
                 buffer.push(
-                    &obs,
+                    &situation.input,
                     action.index(),
                     outcome.reward * args.reward_scale,
-                    &next_obs,
-                    next_mask,
+                    &next.input,
+                    next.mask,
                     terminal,
                 );
             }
-            (obs, mask) = (next_obs, next_mask);
+            situation = next;
             checkpoint.env_steps += 1;
             if checkpoint.env_steps >= args.learning_starts
                 && checkpoint.env_steps % args.train_every == 0
@@ -437,31 +437,30 @@ pub fn train(
     Ok((checkpoint, curve))
 }
 
-/// Writes (or extends, on resume) the training curve CSV.
-fn append_curve(path: &Path, curve: &[CurvePoint], fresh: bool) -> Result<()> {
-    let mut rows: Vec<String> = if fresh {
-        Vec::new()
-    } else {
-        std::fs::read_to_string(path)
-            .map(|t| t.lines().skip(1).map(str::to_string).collect())
-            .unwrap_or_default()
-    };
-    let mut writer = csv::WriterBuilder::new()
-        .has_headers(false)
-        .from_writer(vec![]);
-    for p in curve {
-        writer.serialize(p)?;
+/// The training curve recorded in `path` (empty when there is none yet).
+/// NaN losses (episodes before learning starts) are written as `NaN`.
+pub fn read_curve(path: &Path) -> Result<Vec<CurvePoint>> {
+    if !path.exists() {
+        return Ok(Vec::new());
     }
-    let text = String::from_utf8(writer.into_inner().map_err(|e| anyhow::anyhow!("{e}"))?)?;
-    rows.extend(text.lines().map(str::to_string));
+    let mut reader =
+        csv::Reader::from_path(path).with_context(|| format!("cannot read {}", path.display()))?;
+    reader
+        .deserialize()
+        .collect::<Result<_, _>>()
+        .with_context(|| format!("malformed training curve {}", path.display()))
+}
+
+/// Writes (or, unless `fresh`, extends) the training curve CSV.
+fn append_curve(path: &Path, curve: &[CurvePoint], fresh: bool) -> Result<()> {
+    let mut rows = if fresh { Vec::new() } else { read_curve(path)? };
+    rows.extend_from_slice(curve);
     write_atomic(path, |w| {
-        writeln!(
-            w,
-            "episode,epsilon,rew,time_pct,collisions,loss,env_steps_per_s,gradient_steps_per_s"
-        )?;
-        for r in &rows {
-            writeln!(w, "{r}")?;
+        let mut writer = csv::Writer::from_writer(w);
+        for p in &rows {
+            writer.serialize(p)?;
         }
+        writer.flush()?;
         Ok(())
     })
 }

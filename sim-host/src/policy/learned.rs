@@ -1,8 +1,8 @@
 //! The learned TF-DQN / TF-DDQN policy (paper, Appendices A and C) around
 //! the f32 Q-network.
 //!
-//! Each decision: the target track takes this step's sighting, firmware-core
-//! encodes the observation and computes the safety mask; then
+//! Each decision: firmware-core encodes the percept (its target track
+//! included) and computes the safety mask; then
 //! - with probability `epsilon` (training's exploration schedule), or with
 //!   `p_SS` once `t_nv > t_nv^threshold` (search-space exploration), a
 //!   uniformly random allowed action;
@@ -16,20 +16,22 @@ use candle_core::Device;
 use firmware_core::config::ValidConfig;
 use firmware_core::observe::{encode, NetworkInput};
 use firmware_core::safety::{ActionMask, Command};
-use firmware_core::track::TargetTrack;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 /// Stream offset of the policy's own random choices.
 const LEARNED_STREAM: u64 = 2 << 40;
 
-/// How a decision was made.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Choice {
-    /// Highest Q-value.
-    Greedy,
-    /// Random, from the exploration schedule or the search space.
-    Explored,
+/// What a decision is made from: the network input, the safety mask and
+/// `t_nv` (for search-space exploration).
+#[derive(Clone, Copy, Debug)]
+pub struct Situation {
+    /// The encoded observation.
+    pub input: NetworkInput,
+    /// The actions the safety filter allows.
+    pub mask: ActionMask,
+    /// Consecutive steps without a sighting.
+    pub steps_not_visible: u32,
 }
 
 /// The learned policy.
@@ -39,7 +41,6 @@ pub struct LearnedPolicy {
     net: QNet,
     device: Device,
     config: ValidConfig,
-    track: TargetTrack,
     rng: ChaCha8Rng,
     /// Probability of a random action (training only; 0 in evaluation).
     pub epsilon: f64,
@@ -54,7 +55,6 @@ impl LearnedPolicy {
             net,
             device: Device::Cpu,
             config: *config,
-            track: TargetTrack::new(),
             rng: ChaCha8Rng::seed_from_u64(0),
             epsilon: 0.0,
             training_hours,
@@ -66,39 +66,40 @@ impl LearnedPolicy {
         &self.net
     }
 
-    /// The track after this step's sighting, the observation and the mask.
-    pub fn observe(&mut self, percept: &Percept<'_>) -> (NetworkInput, ActionMask) {
-        self.track.update(percept.step, percept.target_report);
-        let obs = encode(
-            &self.config,
-            &percept.uav,
-            percept.obstacles,
-            &self.track,
-            percept.step,
-        );
-        (
-            obs,
-            self.config.safety().mask(&percept.uav, percept.obstacles),
-        )
+    /// The situation of `percept`: firmware-core's encoding of it and the
+    /// safety mask.
+    pub fn observe(&self, percept: &Percept<'_>) -> Situation {
+        Situation {
+            input: encode(
+                &self.config,
+                &percept.uav,
+                percept.obstacles,
+                &percept.track,
+                percept.step,
+            ),
+            mask: self.config.safety().mask(&percept.uav, percept.obstacles),
+            steps_not_visible: percept.track.steps_not_visible(),
+        }
     }
 
-    /// The decision for an observation already made.
-    pub fn choose(&mut self, obs: &NetworkInput, mask: ActionMask) -> (Command, Choice) {
+    /// The decision in `situation`.
+    pub fn choose(&mut self, situation: &Situation) -> Command {
+        let mask = situation.mask;
         let e = &self.config.config().exploration;
-        let lost = self.track.steps_not_visible() > u32::from(e.search_space_threshold_steps);
+        let lost = situation.steps_not_visible > u32::from(e.search_space_threshold_steps);
         let explore = self.rng.random_bool(self.epsilon.clamp(0.0, 1.0))
             || lost && self.rng.random_bool(f64::from(e.p_search_space));
         if explore && !mask.is_empty() {
             let pick = self.rng.random_range(0..mask.count() as usize);
             if let Some(action) = mask.iter().nth(pick) {
-                return (Command::Move(action), Choice::Explored);
+                return Command::Move(action);
             }
         }
         let q = self
             .net
-            .q_values(obs, &self.device)
+            .q_values(&situation.input, &self.device)
             .unwrap_or([f32::NAN; crate::qnet::OUTPUTS]);
-        (mask.best_by(|a| q[a.index()]), Choice::Greedy)
+        mask.best_by(|a| q[a.index()])
     }
 }
 
@@ -108,14 +109,13 @@ impl Policy for LearnedPolicy {
     }
 
     fn begin_episode(&mut self, seed: u64, episode: u64) {
-        self.track = TargetTrack::new();
         self.rng = ChaCha8Rng::seed_from_u64(seed);
         self.rng.set_stream(LEARNED_STREAM + episode);
     }
 
     fn act(&mut self, percept: &Percept<'_>) -> Command {
-        let (obs, mask) = self.observe(percept);
-        self.choose(&obs, mask).0
+        let situation = self.observe(percept);
+        self.choose(&situation)
     }
 
     fn parameter_count(&self) -> usize {

@@ -1,8 +1,8 @@
 //! `pursuit`: a classical baseline of our own, to tell whether learning earns
 //! its keep.
 //!
-//! It keeps the last sighting and the target's velocity from two
-//! consecutive sightings, predicts where the target is by extrapolating along
+//! From the percept's track (last sighting, velocity from two consecutive
+//! sightings) it predicts where the target is by extrapolating along
 //! its road (clamped to the square), and picks, among the actions the safety
 //! filter allows, the one whose commanded state minimises
 //!
@@ -37,9 +37,6 @@ pub struct PursuitBaseline {
     config: ValidConfig,
     side_m: f32,
     target_speed_m: f32,
-    /// Last sighting and the one before it, for the velocity.
-    last: Option<(TargetPosition, u32)>,
-    velocity: Vec2,
 }
 
 impl PursuitBaseline {
@@ -50,8 +47,6 @@ impl PursuitBaseline {
             config: *config,
             side_m,
             target_speed_m,
-            last: None,
-            velocity: Vec2::default(),
         }
     }
 
@@ -64,11 +59,11 @@ impl PursuitBaseline {
             .unwrap_or(levels.top())
     }
 
-    /// Where the target is expected `ahead` steps after `step`.
-    fn predicted(&self, step: u32, ahead: u32) -> Option<Vec2> {
-        let (position, seen_at) = self.last?;
-        let age = step.saturating_sub(seen_at) + ahead;
-        let p = position.horizontal() + self.velocity * age as f32;
+    /// Where the target is expected `ahead` steps after the percept's step.
+    fn predicted(&self, percept: &Percept<'_>, ahead: u32) -> Option<Vec2> {
+        let last = percept.track.last()?;
+        let age = percept.step.saturating_sub(last.step) + ahead;
+        let p = last.position.horizontal() + percept.track.velocity() * age as f32;
         Some(Vec2::new(
             p.x.clamp(0.0, self.side_m),
             p.y.clamp(0.0, self.side_m),
@@ -102,25 +97,14 @@ impl Policy for PursuitBaseline {
         "pursuit".into()
     }
 
-    fn begin_episode(&mut self, _seed: u64, _episode: u64) {
-        self.last = None;
-        self.velocity = Vec2::default();
-    }
+    fn begin_episode(&mut self, _seed: u64, _episode: u64) {}
 
     fn act(&mut self, percept: &Percept<'_>) -> Command {
-        if let Some(seen) = percept.target_report {
-            if let Some((previous, at)) = self.last {
-                if at + 1 == percept.step {
-                    self.velocity = seen.horizontal() - previous.horizontal();
-                }
-            }
-            self.last = Some((seen, percept.step));
-        }
         let lost_for = percept.age().unwrap_or(u32::MAX);
         let levels = self.config.levels();
         let wanted = (u32::from(self.tracking_level()) + lost_for / STEPS_PER_CLIMB_LEVEL)
             .min(u32::from(levels.top())) as u8;
-        let goal = self.predicted(percept.step, 1);
+        let goal = self.predicted(percept, 1);
         let mask = self.config.safety().mask(&percept.uav, percept.obstacles);
         let motion = self.config.motion();
         mask.best_by(|action: Action| {

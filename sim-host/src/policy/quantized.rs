@@ -54,7 +54,10 @@ impl Policy for QuantizedPolicy {
     }
 
     fn act(&mut self, percept: &Percept<'_>) -> Command {
-        self.controller.set_obstacles(percept.obstacles.clone());
+        if percept.step == 0 {
+            // An episode's map is fixed: hand it over once, at its start.
+            self.controller.set_obstacles(percept.obstacles.clone());
+        }
         let p = percept.uav.position();
         let observation = Observation {
             uav: [p.horizontal().x, p.horizontal().y, p.z()],

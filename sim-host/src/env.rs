@@ -290,7 +290,7 @@ mod tests {
         for _ in 0..100 {
             let before = env.uav().position();
             // Up and down cancel, leaving only the drift.
-            let a = if env.steps() % 2 == 0 {
+            let a = if env.steps().is_multiple_of(2) {
                 Action::Up
             } else {
                 Action::Down

@@ -136,7 +136,7 @@ fn record(env: &Env, command: Command, outcome: Option<&StepOutcome>, visible: b
             |o| o.kind,
         ),
         in_fov: outcome.map_or(visible, |o| o.sighting.in_fov),
-        line_of_sight_clear: outcome.map_or(true, |o| o.sighting.line_of_sight_clear),
+        line_of_sight_clear: outcome.is_none_or(|o| o.sighting.line_of_sight_clear),
         collision: outcome.is_some_and(|o| o.collision),
         junction: match outcome.and_then(|o| o.junction).map(|j| j.pass) {
             None => "",

@@ -72,6 +72,11 @@ impl Endpoint {
         self.link.send(out.get(..n).unwrap_or_default())
     }
 
+    /// Sends bytes as they are (fault injection in tests and the SITL).
+    pub fn send_raw(&mut self, bytes: &[u8]) -> io::Result<bool> {
+        self.link.send(bytes)
+    }
+
     /// The next frame to arrive within `timeout`, `None` if none did. Bad
     /// frames are dropped and counted, never returned.
     pub fn recv(&mut self, timeout: Duration) -> io::Result<Option<Frame>> {
@@ -84,13 +89,18 @@ impl Endpoint {
             let received = self.link.recv(left)?;
             let datagram = received.datagram;
             let empty = received.bytes.is_empty();
+            let mut valid = false;
             for &b in received.bytes {
                 if let Some(Ok(frame)) = self.deframer.push(b) {
                     self.inbox.push_back(frame);
+                    valid = true;
                 }
             }
             if datagram {
                 self.deframer.end_of_datagram();
+            }
+            if valid {
+                self.link.adopt_last_sender();
             }
             if empty && Instant::now() >= deadline {
                 return Ok(self.inbox.pop_front());

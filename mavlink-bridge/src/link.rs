@@ -36,9 +36,11 @@ pub enum LinkError {
 enum Transport {
     Udp {
         socket: UdpSocket,
-        /// Where to send: fixed for `udpout`, the last sender for `udpin`.
+        /// Where to send: fixed for `udpout`; for `udpin`, the last sender
+        /// whose datagram held a valid frame (so noise cannot steal the link).
         peer: Option<SocketAddr>,
         fixed_peer: bool,
+        last_sender: Option<SocketAddr>,
     },
     Tcp(TcpStream),
     Serial(Box<dyn serialport::SerialPort>),
@@ -81,6 +83,7 @@ impl Link {
                 socket: UdpSocket::bind(resolve(host, port)?).map_err(open_err)?,
                 peer: None,
                 fixed_peer: false,
+                last_sender: None,
             },
             LinkAddress::UdpOut { host, port } => {
                 let peer = resolve(host, port)?;
@@ -93,6 +96,7 @@ impl Link {
                     socket: UdpSocket::bind(local).map_err(open_err)?,
                     peer: Some(peer),
                     fixed_peer: true,
+                    last_sender: None,
                 }
             }
             LinkAddress::TcpOut { host, port } => {
@@ -142,23 +146,50 @@ impl Link {
         }
     }
 
-    /// Receives what arrives within `timeout` (at least 1 ms): one datagram,
+    /// A `udpin` link replies to the sender of the last datagram from now
+    /// on (the endpoint calls this once the datagram held a valid frame).
+    pub fn adopt_last_sender(&mut self) {
+        if let Transport::Udp {
+            peer,
+            fixed_peer: false,
+            last_sender: Some(from),
+            ..
+        } = &mut self.transport
+        {
+            *peer = Some(*from);
+        }
+    }
+
+    /// A link over an already open serial port (one end of a pseudo-terminal
+    /// pair, say).
+    pub fn from_serial(port: Box<dyn serialport::SerialPort>, name: &str) -> Self {
+        Self {
+            transport: Transport::Serial(port),
+            name: name.into(),
+            buf: vec![0; READ_CHUNK],
+        }
+    }
+
+    /// Receives what arrives within `timeout` (below 1 ms: what has arrived): one datagram,
     /// or the bytes a stream had; empty on timeout. `datagram` says whether
     /// the bytes end a datagram (so a frame cut short can be counted).
     pub fn recv(&mut self, timeout: Duration) -> io::Result<Received<'_>> {
-        let timeout = timeout.max(Duration::from_millis(1));
+        // Socket timeouts round up to the kernel's tick (4 ms at HZ=250):
+        // below a millisecond, poll instead.
+        let poll = timeout < Duration::from_millis(1);
         let n = match &mut self.transport {
             Transport::Udp {
                 socket,
-                peer,
-                fixed_peer,
+                last_sender,
+                ..
             } => {
-                socket.set_read_timeout(Some(timeout))?;
+                socket.set_nonblocking(poll)?;
+                if !poll {
+                    socket.set_read_timeout(Some(timeout))?;
+                }
                 match socket.recv_from(&mut self.buf) {
                     Ok((n, from)) => {
-                        if !*fixed_peer {
-                            *peer = Some(from);
-                        }
+                        *last_sender = Some(from);
                         n
                     }
                     Err(e) if is_timeout(&e) => 0,
@@ -166,7 +197,10 @@ impl Link {
                 }
             }
             Transport::Tcp(s) => {
-                s.set_read_timeout(Some(timeout))?;
+                s.set_nonblocking(poll)?;
+                if !poll {
+                    s.set_read_timeout(Some(timeout))?;
+                }
                 match s.read(&mut self.buf) {
                     Ok(0) => return Err(io::ErrorKind::UnexpectedEof.into()),
                     Ok(n) => n,
@@ -175,7 +209,8 @@ impl Link {
                 }
             }
             Transport::Serial(p) => {
-                p.set_timeout(timeout).map_err(io::Error::other)?;
+                p.set_timeout(if poll { Duration::ZERO } else { timeout })
+                    .map_err(io::Error::other)?;
                 match p.read(&mut self.buf) {
                     Ok(n) => n,
                     Err(e) if is_timeout(&e) => 0,
@@ -221,6 +256,8 @@ mod tests {
         let got = server.recv(Duration::from_secs(2)).unwrap();
         assert_eq!(got.bytes, b"hello");
         assert!(got.datagram);
+        assert!(!server.send(b"not adopted yet").unwrap());
+        server.adopt_last_sender();
         assert!(server.send(b"back").unwrap());
         assert_eq!(client.recv(Duration::from_secs(2)).unwrap().bytes, b"back");
     }

@@ -148,6 +148,10 @@ impl Telemetry {
                 let Some(flavour) = Flavour::of(h.autopilot) else {
                     return;
                 };
+                if system == self.target_system {
+                    // A target rover may run an autopilot too; it is not ours.
+                    return;
+                }
                 if self.vehicle.is_some() && !from_vehicle {
                     return;
                 }

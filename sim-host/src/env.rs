@@ -18,7 +18,9 @@ use crate::settings::ValidSettings;
 use crate::target::{JunctionEvent, Target};
 use crate::wind::Wind;
 use firmware_core::action::UavState;
-use firmware_core::geometry::{collides_with_any, ObstacleMap, Sighting, TargetPosition};
+use firmware_core::geometry::{
+    collides_with_any, ObstacleMap, Sighting, TargetPosition, UavPosition, Vec2,
+};
 use firmware_core::safety::Command;
 use firmware_core::track::TargetTrack;
 use rand::SeedableRng;
@@ -54,6 +56,50 @@ pub struct StepOutcome {
     pub junction: Option<JunctionEvent>,
     /// The episode is over (`t_max` reached, or a collision when configured).
     pub done: bool,
+}
+
+/// What the world makes of one step's end state.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Judgement {
+    /// Algorithm 1's branch.
+    pub kind: RewardKind,
+    /// Its reward.
+    pub reward: f32,
+    /// What the camera saw.
+    pub sighting: Sighting,
+    /// The UAV is inside an obstacle (no margin).
+    pub collision: bool,
+}
+
+/// Judges the state after step `step` (UAV at `uav`, target at `target`):
+/// collision, sighting, Algorithm 1's branch and reward; updates `track`
+/// (`t_nv`). The simulator and the SITL flight's record both use it.
+pub fn judge(
+    settings: &ValidSettings,
+    obstacles: &ObstacleMap,
+    uav: &UavPosition,
+    target: &TargetPosition,
+    track: &mut TargetTrack,
+    step: u32,
+) -> Judgement {
+    let collision = collides_with_any(uav, obstacles, 0.0);
+    let sighting = Sighting::assess(uav, target, obstacles, settings.core().fov());
+    let kind = classify(collision, sighting.line_of_sight_clear, sighting.in_fov);
+    track.update(step, kind.sees_target().then_some(*target));
+    let distance = (uav.horizontal() - target.horizontal()).norm();
+    let reward = reward(
+        &settings.raw().reward,
+        kind,
+        distance,
+        uav.z(),
+        track.steps_not_visible(),
+    );
+    Judgement {
+        kind,
+        reward,
+        sighting,
+        collision,
+    }
 }
 
 /// The world of one episode.
@@ -153,41 +199,46 @@ impl Env {
 
     /// Flies `command` for one step.
     pub fn step(&mut self, command: Command) -> StepOutcome {
-        let core = self.settings.core();
-        let raw = self.settings.raw();
         if let Command::Move(action) = command {
-            self.uav = core.motion().apply(&self.uav, action);
+            self.uav = self.settings.core().motion().apply(&self.uav, action);
         }
-        let drift = self.wind.drift(&mut self.wind_rng);
+        let drift = self.draw_drift();
         self.uav = self.uav.moved_to(self.uav.position().horizontal() + drift);
-        let junction =
-            self.target
-                .advance(&self.grid, raw.roads.target_speed_m, &mut self.target_rng);
+        let junction = self.advance_target();
         self.step += 1;
-
-        let uav = self.uav.position();
-        let collision = collides_with_any(&uav, &self.obstacles, 0.0);
-        self.sighting = self.look();
-        let kind = classify(
-            collision,
-            self.sighting.line_of_sight_clear,
-            self.sighting.in_fov,
-        );
         let target = self.target_position();
-        self.track
-            .update(self.step, kind.sees_target().then_some(target));
-        let distance = (uav.horizontal() - target.horizontal()).norm();
-        let t_nv = self.track.steps_not_visible();
-        let reward = reward(&raw.reward, kind, distance, uav.z(), t_nv);
-        self.done = self.step >= raw.episode.max_steps || collision && raw.run.end_on_collision;
+        let judged = judge(
+            &self.settings,
+            &self.obstacles,
+            &self.uav.position(),
+            &target,
+            &mut self.track,
+            self.step,
+        );
+        self.sighting = judged.sighting;
+        let raw = self.settings.raw();
+        self.done =
+            self.step >= raw.episode.max_steps || judged.collision && raw.run.end_on_collision;
         StepOutcome {
-            reward,
-            kind,
-            sighting: self.sighting,
-            collision,
+            reward: judged.reward,
+            kind: judged.kind,
+            sighting: judged.sighting,
+            collision: judged.collision,
             junction,
             done: self.done,
         }
+    }
+
+    /// The wind's displacement for the next step (the SITL vehicle draws it
+    /// here too, so a flight over MAVLink meets the same wind).
+    pub fn draw_drift(&mut self) -> Vec2 {
+        self.wind.drift(&mut self.wind_rng)
+    }
+
+    /// Drives the target one step on.
+    pub fn advance_target(&mut self) -> Option<JunctionEvent> {
+        let speed = self.settings.raw().roads.target_speed_m;
+        self.target.advance(&self.grid, speed, &mut self.target_rng)
     }
 
     /// Whether the episode is over.

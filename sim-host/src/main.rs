@@ -9,12 +9,15 @@
 use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
+use mavlink_bridge::link::Link;
 use sim_host::evaluate::{evaluate, run_episode, Evaluation};
+use sim_host::fly::{fly, Vehicle};
 use sim_host::output::{write_atomic, write_text};
 use sim_host::policy::{Policy, PursuitBaseline, QuantizedPolicy, VisionBaseline};
 use sim_host::render::{render, Scene};
 use sim_host::roads::RoadGrid;
 use sim_host::settings::{SimConfig, ValidSettings};
+use sim_host::sitl::SitlOptions;
 use sim_host::table::{markdown, Row};
 use sim_host::train::{load_policy, train, TrainArgs};
 use std::path::{Path, PathBuf};
@@ -121,6 +124,34 @@ enum Command {
         /// Episodes evaluating each of the f32 and int8 policies.
         #[arg(long, default_value_t = 100)]
         eval_episodes: u64,
+    },
+    /// Fly one episode over MAVLink: the SITL vehicle and mavlink-bridge with
+    /// the int8 model over loopback UDP (or `--connect` to a real
+    /// autopilot); print the paper's metrics next to the same seed run in the
+    /// simulator and draw the flight.
+    Fly {
+        #[command(flatten)]
+        world: WorldArgs,
+        /// The int8 model.
+        #[arg(long, default_value = "models/tfddqn.tfdq")]
+        model: PathBuf,
+        /// Seed of the world (obstacles, target path, wind).
+        #[arg(long, default_value_t = 7)]
+        seed: u64,
+        /// Episode index.
+        #[arg(long, default_value_t = 0)]
+        episode: u64,
+        /// Fly a real autopilot instead of the SITL vehicle, e.g.
+        /// `udpin:0.0.0.0:14540` (PX4 SITL), `tcpout:127.0.0.1:5760`
+        /// (ArduPilot SITL), `serial:/dev/ttyACM0:921600`.
+        #[arg(long)]
+        connect: Option<String>,
+        /// SITL vehicle time per wall time.
+        #[arg(long, default_value_t = 20.0)]
+        speedup: f64,
+        /// Output directory: flight.png, flight.csv, flight.json.
+        #[arg(long, default_value = "reports/flight")]
+        out: PathBuf,
     },
     /// Print the default configuration as TOML.
     Config,
@@ -341,6 +372,113 @@ fn render_one(world: &WorldArgs, policy: &str, seed: u64, episode: u64, out: &Pa
         ),
     };
     render(&trajectory, &scene, out)?;
+    println!("wrote {}", out.display());
+    Ok(())
+}
+
+fn fly_one(
+    world: &WorldArgs,
+    model: &Path,
+    seed: u64,
+    episode: u64,
+    connect: Option<&str>,
+    speedup: f64,
+    out: &Path,
+) -> Result<()> {
+    let settings = world.settings()?;
+    let [s] = settings.as_slice() else {
+        bail!("fly flies one setting: give one value each to --obstacles, --wind and --fov-deg");
+    };
+    if !(speedup.is_finite() && (0.1..=1000.0).contains(&speedup)) {
+        bail!("--speedup {speedup}: expected a number in 0.1..=1000");
+    }
+    let bytes = std::fs::read(model).with_context(|| format!("cannot read {}", model.display()))?;
+    let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
+    let vehicle = match connect {
+        Some(address) => Vehicle::Autopilot(Link::open(address)?),
+        None => Vehicle::sitl_over_udp(SitlOptions {
+            speedup,
+            ..SitlOptions::default()
+        })?,
+    };
+    let raw = s.settings.raw();
+    eprintln!(
+        "flying {} steps (seed {seed}, episode {episode}, n = {}, wind {}) {}",
+        raw.episode.max_steps,
+        s.obstacles,
+        s.wind,
+        match connect {
+            Some(a) => format!("on {a}"),
+            None => format!("on the SITL vehicle over loopback UDP at {speedup}x"),
+        }
+    );
+    let report = fly(&s.settings, bytes, seed, episode, vehicle)?;
+    let log = &report.log;
+    let m = &report.metrics;
+    println!("end: {:?}", log.end);
+    println!(
+        "steps {} | setpoints {} ({:.1} Hz of vehicle time) | wall {:.1} s | frames {} decoded, {} dropped (bad CRC {}, malformed {}, unparsable {})",
+        log.steps.len().saturating_sub(1),
+        log.setpoints_sent,
+        log.setpoint_rate_hz(),
+        log.wall.as_secs_f64(),
+        log.wire.frames,
+        log.wire.dropped(),
+        log.wire.bad_crc,
+        log.wire.malformed,
+        log.wire.unparsable,
+    );
+    println!("\n| run | TIME % | DIS m | REW | collisions | RMSE m | tracking success % |");
+    println!("|---|---|---|---|---|---|---|");
+    let row = |name: &str, m: &sim_host::metrics::EpisodeMetrics| {
+        println!(
+            "| {name} | {:.1} | {:.2} | {:.2} | {} | {:.2} | {:.1} |",
+            m.time_pct, m.dis, m.rew, m.collisions, m.rmse, m.tracking_success_pct
+        );
+    };
+    row("MAVLink flight", m);
+    if let Some(d) = &report.direct {
+        row("simulator, same seed", d);
+    }
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    write_atomic(&out.join("flight.csv"), |w| {
+        Ok(report.trajectory.write_csv(w)?)
+    })?;
+    let json = serde_json::json!({
+        "seed": seed,
+        "episode": episode,
+        "connect": connect,
+        "speedup": speedup,
+        "end": format!("{:?}", log.end),
+        "steps": log.steps.len().saturating_sub(1),
+        "setpoints_sent": log.setpoints_sent,
+        "setpoint_rate_hz": log.setpoint_rate_hz(),
+        "wall_seconds": log.wall.as_secs_f64(),
+        "wire": {
+            "frames": log.wire.frames,
+            "bad_crc": log.wire.bad_crc,
+            "malformed": log.wire.malformed,
+            "unparsable": log.wire.unparsable,
+        },
+        "flight": m,
+        "direct": report.direct,
+    });
+    write_text(
+        &out.join("flight.json"),
+        &serde_json::to_string_pretty(&json)?,
+    )?;
+    let grid = RoadGrid::new(raw.world.side_m, raw.roads.spacing_m);
+    let scene = Scene {
+        grid: &grid,
+        side_m: raw.world.side_m,
+        ceiling_m: raw.vehicle.h_max_m,
+        fov: s.settings.core().fov(),
+        title: format!(
+            "MAVLink flight, int8 TF-DDQN: n = {}, wind {}, seed {seed} (TIME {:.0}%, DIS {:.1} m, collisions {})",
+            s.obstacles, s.wind, m.time_pct, m.dis, m.collisions
+        ),
+    };
+    render(&report.trajectory, &scene, &out.join("flight.png"))?;
     println!("wrote {}", out.display());
     Ok(())
 }
@@ -627,6 +765,23 @@ fn main() -> Result<()> {
             calibration_episodes,
             agreement_episodes,
             eval_episodes,
+        ),
+        Command::Fly {
+            world,
+            model,
+            seed,
+            episode,
+            connect,
+            speedup,
+            out,
+        } => fly_one(
+            &world,
+            &model,
+            seed,
+            episode,
+            connect.as_deref(),
+            speedup,
+            &out,
         ),
         Command::Config => {
             print!("{}", toml::to_string(&SimConfig::default())?);

@@ -2,11 +2,14 @@
 //! what the camera saw. The metrics are computed from it and it is written
 //! as CSV.
 
-use crate::env::{Env, StepOutcome};
+use crate::env::{judge, Env, StepOutcome};
 use crate::reward::RewardKind;
+use crate::settings::ValidSettings;
 use crate::target::JunctionPass;
 use firmware_core::geometry::Obstacle;
+use firmware_core::geometry::{ObstacleMap, TargetPosition, UavPosition, Vec2};
 use firmware_core::safety::Command;
+use firmware_core::track::TargetTrack;
 use serde::Serialize;
 
 /// One step, after it was flown. Step 0 is the start.
@@ -59,6 +62,19 @@ impl StepRecord {
     }
 }
 
+/// One step observed outside the simulator.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ObservedStep {
+    /// UAV, ENU metres.
+    pub uav: [f32; 3],
+    /// Target, east/north metres.
+    pub target: [f32; 2],
+    /// Action flown to get here (−1: hold, or the start).
+    pub action: i8,
+    /// Junction the target passed: "", "straight" or "turn".
+    pub junction: &'static str,
+}
+
 /// A whole episode.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Trajectory {
@@ -98,6 +114,51 @@ impl Trajectory {
             Some(outcome),
             outcome.sighting.visible(),
         ));
+    }
+
+    /// A trajectory from positions observed elsewhere (a flight over
+    /// MAVLink), judged exactly as [`Env::step`] judges its own.
+    pub fn from_samples(
+        settings: &ValidSettings,
+        obstacles: &ObstacleMap,
+        seed: u64,
+        episode: u64,
+        samples: &[ObservedStep],
+    ) -> Self {
+        let mut track = TargetTrack::new();
+        let levels = settings.core().levels();
+        let steps = samples
+            .iter()
+            .zip(0u32..)
+            .map(|(s, t)| {
+                let uav = UavPosition::saturating(Vec2::new(s.uav[0], s.uav[1]), s.uav[2]);
+                let target = TargetPosition::saturating(Vec2::new(s.target[0], s.target[1]));
+                let j = judge(settings, obstacles, &uav, &target, &mut track, t);
+                StepRecord {
+                    t,
+                    uav_x: s.uav[0],
+                    uav_y: s.uav[1],
+                    uav_z: s.uav[2],
+                    level: levels.nearest_level(s.uav[2]),
+                    target_x: s.target[0],
+                    target_y: s.target[1],
+                    action: s.action,
+                    reward: if t == 0 { 0.0 } else { j.reward },
+                    kind: j.kind,
+                    in_fov: j.sighting.in_fov,
+                    line_of_sight_clear: j.sighting.line_of_sight_clear,
+                    collision: t > 0 && j.collision,
+                    junction: s.junction,
+                }
+            })
+            .collect();
+        Self {
+            seed,
+            episode,
+            obstacles: obstacles.as_slice().to_vec(),
+            steps,
+            wall_seconds: 0.0,
+        }
     }
 
     /// Writes the steps as CSV.

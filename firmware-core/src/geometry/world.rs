@@ -216,6 +216,17 @@ impl TargetPosition {
         })
     }
 
+    /// A position from any values, each clamped into the accepted range (NaN
+    /// becomes 0). For reports recorded outside the core.
+    pub fn saturating(horizontal: Vec2) -> Self {
+        Self {
+            horizontal: Vec2::new(
+                saturated_coordinate(horizontal.x),
+                saturated_coordinate(horizontal.y),
+            ),
+        }
+    }
+
     /// East and north.
     pub fn horizontal(&self) -> Vec2 {
         self.horizontal

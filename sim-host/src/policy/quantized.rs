@@ -11,6 +11,12 @@ use firmware_core::safety::Command;
 /// Decision period assumed for `now_ms` (the bridge steps at the same rate).
 pub const STEP_MS: u64 = 1000;
 
+/// The exploration seed of episode `episode` of `seed` (the simulator's
+/// policy and the MAVLink flight use the same, so they draw alike).
+pub fn exploration_seed(seed: u64, episode: u64) -> u64 {
+    seed ^ episode.rotate_left(32)
+}
+
 /// The int8 controller as a policy.
 #[derive(Debug)]
 pub struct QuantizedPolicy {
@@ -50,7 +56,7 @@ impl Policy for QuantizedPolicy {
     }
 
     fn begin_episode(&mut self, seed: u64, episode: u64) {
-        self.controller.reset(seed ^ episode.rotate_left(32));
+        self.controller.reset(exploration_seed(seed, episode));
     }
 
     fn act(&mut self, percept: &Percept<'_>) -> Command {

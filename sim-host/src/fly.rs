@@ -1,0 +1,189 @@
+//! One episode flown over MAVLink: the SITL vehicle (or a real autopilot)
+//! on one side of a link, mavlink-bridge with firmware-core's int8
+//! controller on the other, and the paper's metrics of the flight next to
+//! those of the same seed run directly in the simulator.
+
+use crate::env::Env;
+use crate::evaluate::run_episode;
+use crate::metrics::{episode_metrics, EpisodeMetrics};
+use crate::policy::quantized::{exploration_seed, QuantizedPolicy, STEP_MS};
+use crate::settings::ValidSettings;
+use crate::sitl::{Sitl, SitlOptions, SitlReport};
+use crate::trajectory::{ObservedStep, Trajectory};
+use anyhow::{anyhow, Context, Result};
+use firmware_core::controller::Controller;
+use firmware_core::safety::Command;
+use mavlink_bridge::endpoint::Endpoint;
+use mavlink_bridge::flight::{fly as fly_steps, FlightConfig, FlightLog};
+use mavlink_bridge::link::Link;
+use mavlink_bridge::session::{Session, SessionConfig};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::thread;
+
+/// The other end of the bridge's link.
+pub enum Vehicle {
+    /// The SITL vehicle on `sitl_links` (the bridge's peer first, then any
+    /// GCS), the bridge on `bridge_link`.
+    Sitl {
+        /// The bridge's link.
+        bridge_link: Link,
+        /// The SITL vehicle's links.
+        sitl_links: Vec<Link>,
+        /// How the SITL runs.
+        options: SitlOptions,
+    },
+    /// A real autopilot (PX4 SITL, ArduPilot SITL, a flight controller).
+    Autopilot(Link),
+}
+
+impl Vehicle {
+    /// The SITL vehicle and the bridge over loopback UDP, as PX4 SITL pairs
+    /// with a companion: the bridge listens, the vehicle sends to it.
+    pub fn sitl_over_udp(options: SitlOptions) -> Result<Self> {
+        let bridge_link = Link::open("udpin:127.0.0.1:0")?;
+        let port = bridge_link
+            .local_udp_address()
+            .ok_or_else(|| anyhow!("the bridge's UDP socket has no address"))?
+            .port();
+        let sitl = Link::open(&format!("udpout:127.0.0.1:{port}"))?;
+        Ok(Self::Sitl {
+            bridge_link,
+            sitl_links: vec![sitl],
+            options,
+        })
+    }
+}
+
+/// What a flight gave.
+#[derive(Debug)]
+pub struct FlightReport {
+    /// The bridge's record.
+    pub log: FlightLog,
+    /// The flight as a trajectory, judged as the simulator judges.
+    pub trajectory: Trajectory,
+    /// Its metrics.
+    pub metrics: EpisodeMetrics,
+    /// The SITL vehicle's record (SITL flights only).
+    pub sitl: Option<SitlReport>,
+    /// The same seed and episode flown directly in the simulator by the
+    /// same int8 controller (SITL flights only).
+    pub direct: Option<EpisodeMetrics>,
+}
+
+/// Flies episode `episode` of `seed` with the model in `model`.
+pub fn fly(
+    settings: &ValidSettings,
+    model: &'static [u8],
+    seed: u64,
+    episode: u64,
+    vehicle: Vehicle,
+) -> Result<FlightReport> {
+    let env = Env::new(settings, seed, episode)?;
+    let obstacles = env.obstacles().clone();
+    let raw = settings.raw();
+    let core = settings.core();
+    let mut controller = Controller::new(model, core, obstacles.clone())
+        .map_err(|e| anyhow!("invalid model: {e:?}"))?;
+    controller.reset(exploration_seed(seed, episode));
+    let altitude = core.levels().height(raw.run.start_level);
+    let flight = FlightConfig {
+        steps: raw.episode.max_steps,
+        period_ms: STEP_MS,
+        ..FlightConfig::default()
+    };
+    let session = SessionConfig::default();
+
+    let (bridge_link, sitl) = match vehicle {
+        Vehicle::Sitl {
+            bridge_link,
+            sitl_links,
+            options,
+        } => {
+            let stop = Arc::new(AtomicBool::new(false));
+            let links = sitl_links
+                .into_iter()
+                .map(|l| Endpoint::new(l, options.vehicle_system, 1))
+                .collect();
+            let sitl = Sitl::new(
+                env,
+                links,
+                SitlOptions {
+                    period_ms: STEP_MS,
+                    ..options
+                },
+            );
+            let flag = Arc::clone(&stop);
+            let handle = thread::Builder::new()
+                .name("sitl-vehicle".into())
+                .spawn(move || sitl.run(&flag))?;
+            (bridge_link, Some((stop, handle)))
+        }
+        Vehicle::Autopilot(link) => (link, None),
+    };
+
+    let flown = (|| -> Result<FlightLog> {
+        let endpoint = Endpoint::new(bridge_link, session.system_id, session.component_id);
+        let mut s = Session::connect(endpoint, session)?;
+        let start = s.take_control(altitude)?;
+        Ok(fly_steps(&mut s, &mut controller, start, flight)?)
+    })();
+    let sitl_report = match sitl {
+        Some((stop, handle)) => {
+            stop.store(true, Ordering::Relaxed);
+            let report = handle
+                .join()
+                .map_err(|_| anyhow!("the SITL vehicle's thread panicked"))?
+                .context("SITL vehicle")?;
+            Some(report)
+        }
+        None => None,
+    };
+    let log = flown?;
+
+    let junctions = sitl_report.as_ref().map(|r| &r.truth);
+    let mut last_target = [f32::NAN; 2];
+    let samples: Vec<ObservedStep> = log
+        .steps
+        .iter()
+        .enumerate()
+        .map(|(i, s)| {
+            if let Some(t) = s.target {
+                last_target = t;
+            }
+            let action = i
+                .checked_sub(1)
+                .and_then(|j| log.steps.get(j))
+                .and_then(|p| p.command)
+                .map_or(-1, |c| match c {
+                    Command::Move(a) => a.index() as i8,
+                    Command::Hold => -1,
+                });
+            ObservedStep {
+                uav: s.uav,
+                target: last_target,
+                action,
+                junction: junctions.and_then(|t| t.get(i)).map_or("", |t| t.junction),
+            }
+        })
+        .collect();
+    let mut trajectory = Trajectory::from_samples(settings, &obstacles, seed, episode, &samples);
+    trajectory.wall_seconds = log.wall.as_secs_f64();
+    let metrics = episode_metrics(&trajectory, &raw.evaluation);
+
+    let direct = if sitl_report.is_some() {
+        let mut policy = QuantizedPolicy::new("TF-DDQN int8", model.to_vec(), core, None)
+            .map_err(|e| anyhow!("invalid model: {e:?}"))?;
+        let t = run_episode(settings, &mut policy, seed, episode)?;
+        Some(episode_metrics(&t, &raw.evaluation))
+    } else {
+        None
+    };
+    Ok(FlightReport {
+        log,
+        trajectory,
+        metrics,
+        sitl: sitl_report,
+        direct,
+    })
+}

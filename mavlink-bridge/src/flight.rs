@@ -37,7 +37,7 @@ impl Default for FlightConfig {
             steps: 500,
             period_ms: 1000,
             stale_ms: 500,
-            settle_ms: 300,
+            settle_ms: 100,
             target_fresh_ms: 1000,
         }
     }

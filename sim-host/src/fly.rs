@@ -122,11 +122,13 @@ pub fn fly(
         Vehicle::Autopilot(link) => (link, None),
     };
 
+    // The session (and its link) lives until the SITL vehicle has stopped.
+    let mut live_session = None;
     let flown = (|| -> Result<FlightLog> {
         let endpoint = Endpoint::new(bridge_link, session.system_id, session.component_id);
-        let mut s = Session::connect(endpoint, session)?;
+        let s = live_session.insert(Session::connect(endpoint, session)?);
         let start = s.take_control(altitude)?;
-        Ok(fly_steps(&mut s, &mut controller, start, flight)?)
+        Ok(fly_steps(s, &mut controller, start, flight)?)
     })();
     let sitl_report = match sitl {
         Some((stop, handle)) => {
@@ -139,6 +141,7 @@ pub fn fly(
         }
         None => None,
     };
+    drop(live_session);
     let log = flown?;
 
     let junctions = sitl_report.as_ref().map(|r| &r.truth);

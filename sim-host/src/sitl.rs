@@ -47,6 +47,9 @@ const PX4_SUB_MODE_LOITER: u32 = 3;
 /// bridge's own staleness limit).
 const OFFBOARD_LOSS_MS: u64 = 500;
 
+/// Wall-clock lag behind schedule after which vehicle time slows instead.
+const MAX_LAG: Duration = Duration::from_millis(2);
+
 fn px4_mode(main: u32, sub: u32) -> u32 {
     (main << 16) | (sub << 24)
 }
@@ -72,6 +75,9 @@ pub struct SitlOptions {
     /// Fault injection: a garbage datagram and a bad-CRC frame to the first
     /// link every this many vehicle ms.
     pub noise_every_ms: Option<u64>,
+    /// Fault injection: send nothing from this many ms after the episode
+    /// start (a vehicle or link that died).
+    pub silent_after_ms: Option<u64>,
     /// Stop after this much vehicle time whatever happens.
     pub max_vehicle_ms: u64,
 }
@@ -82,11 +88,12 @@ impl Default for SitlOptions {
             speedup: 20.0,
             period_ms: 1000,
             tick_ms: 10,
-            max_speed_mps: 20.0,
+            max_speed_mps: 30.0,
             vehicle_system: 1,
             target_system: 2,
             telemetry_gap_ms: None,
             noise_every_ms: None,
+            silent_after_ms: None,
             max_vehicle_ms: 3_600_000,
         }
     }
@@ -120,6 +127,8 @@ pub struct SitlReport {
     pub mode_changes: Vec<(u64, u32)>,
     /// Frames decoded and dropped, per link.
     pub wire: Vec<WireStats>,
+    /// Sends that failed (a peer gone).
+    pub send_errors: u64,
 }
 
 /// The SITL vehicle.
@@ -167,15 +176,23 @@ impl Sitl {
 
     /// Runs until `stop` is set or `max_vehicle_ms` passes.
     pub fn run(mut self, stop: &AtomicBool) -> io::Result<SitlReport> {
-        let wall0 = Instant::now();
         let tick = self.options.tick_ms.max(1);
+        // Vehicle time `t_origin` was due at wall time `wall_origin`.
+        let (mut wall_origin, mut t_origin) = (Instant::now(), 0);
         while !stop.load(Ordering::Relaxed) && self.t_ms < self.options.max_vehicle_ms {
             self.t_ms += tick;
             self.physics(tick);
             self.episode_clock();
             self.telemetry()?;
-            let due =
-                wall0 + Duration::from_secs_f64(self.t_ms as f64 / 1000.0 / self.options.speedup);
+            let ahead_s = (self.t_ms - t_origin) as f64 / 1000.0 / self.options.speedup;
+            let due = wall_origin + Duration::from_secs_f64(ahead_s);
+            let now = Instant::now();
+            if now > due + MAX_LAG {
+                // Fallen behind (a loaded machine): let vehicle time slow
+                // down rather than catch up in a burst the companion cannot
+                // follow.
+                (wall_origin, t_origin) = (now, self.t_ms);
+            }
             self.listen_until(due)?;
         }
         self.report.wire = self.links.iter().map(Endpoint::stats).collect();
@@ -259,15 +276,26 @@ impl Sitl {
         });
     }
 
+    /// Sends on every link. A vehicle does not stop because a peer went
+    /// away (a closed socket, an unplugged cable): failures are counted.
     fn broadcast(&mut self, system: u8, message: &MavMessage) -> io::Result<()> {
         for link in &mut self.links {
-            link.send_as(system, 1, message)?;
+            if link.send_as(system, 1, message).is_err() {
+                self.report.send_errors += 1;
+            }
         }
         Ok(())
     }
 
     fn telemetry(&mut self) -> io::Result<()> {
         let t = self.t_ms;
+        let silent = match (self.options.silent_after_ms, self.report.episode_start_ms) {
+            (Some(after), Some(s)) => t >= s + after,
+            _ => false,
+        };
+        if silent {
+            return Ok(());
+        }
         if t % 1000 < self.options.tick_ms {
             let mut base_mode = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
             if self.armed {
@@ -315,7 +343,7 @@ impl Sitl {
         };
         // Bytes that are no frame, a frame whose payload is corrupted, and a
         // frame cut short.
-        link.send_raw(&[0x00, 0x13, 0x37, 0xFD, 0x09])?;
+        let _ = link.send_raw(&[0x00, 0x13, 0x37, 0xFD, 0x09]);
         let mut frame = [0u8; mavlink_bridge::wire::MAX_FRAME_LEN];
         let message = heartbeat(
             MavType::MAV_TYPE_QUADROTOR,
@@ -332,7 +360,7 @@ impl Sitl {
         if let Some(b) = frame.get_mut(12) {
             *b ^= 0x40;
         }
-        link.send_raw(frame.get(..n).unwrap_or_default())?;
+        let _ = link.send_raw(frame.get(..n).unwrap_or_default());
         Ok(())
     }
 
@@ -390,8 +418,12 @@ impl Sitl {
                     command: c.command,
                     result,
                 });
-                if let Some(l) = self.links.get_mut(link) {
-                    l.send_as(self.options.vehicle_system, 1, &ack)?;
+                let sent = self
+                    .links
+                    .get_mut(link)
+                    .map(|l| l.send_as(self.options.vehicle_system, 1, &ack));
+                if matches!(sent, Some(Err(_))) {
+                    self.report.send_errors += 1;
                 }
                 Ok(())
             }

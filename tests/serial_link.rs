@@ -1,0 +1,33 @@
+//! The serial path: the same exchange over a pseudo-terminal pair, the
+//! bridge opening the slave side by its `serial:PATH:BAUD` string.
+
+use end_to_end::{settings, shipped_model};
+use mavlink_bridge::flight::FlightEnd;
+use mavlink_bridge::link::Link;
+use serialport::{SerialPort, TTYPort};
+use sim_host::fly::{fly, Vehicle};
+use sim_host::sitl::SitlOptions;
+
+#[test]
+fn a_flight_over_a_serial_line_matches_the_simulator() {
+    let (master, slave) = TTYPort::pair().unwrap();
+    let path = slave.name().unwrap();
+    let bridge_link = Link::open(&format!("serial:{path}:921600")).unwrap();
+    // The bridge holds the slave open now; the pair's own handle can go.
+    drop(slave);
+    let vehicle = Vehicle::Sitl {
+        bridge_link,
+        sitl_links: vec![Link::from_serial(Box::new(master), "pty master")],
+        // A pseudo-terminal moves bytes more slowly than loopback UDP: 10x.
+        options: SitlOptions {
+            speedup: 10.0,
+            ..SitlOptions::default()
+        },
+    };
+    let report = fly(&settings(60), shipped_model(), 7, 0, vehicle).unwrap();
+    assert_eq!(report.log.end, FlightEnd::Completed);
+    assert_eq!(report.log.wire.dropped(), 0, "{:?}", report.log.wire);
+    let direct = report.direct.unwrap();
+    assert!((report.metrics.time_pct - direct.time_pct).abs() <= 5.0);
+    assert!((report.metrics.dis - direct.dis).abs() <= 2.0);
+}

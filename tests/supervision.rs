@@ -1,0 +1,138 @@
+//! Supervision over real sockets: stale telemetry, noise on the link, a GCS
+//! taking the vehicle, and a vehicle that goes silent.
+
+use end_to_end::{fly_sitl, settings, shipped_model, sitl_with_gcs_port};
+use mavlink::dialects::common::{
+    MavAutopilot, MavCmd, MavModeFlag, MavState, MavType, HEARTBEAT_DATA,
+};
+use mavlink_bridge::autopilot::{command, Target, PX4_MAIN_MODE_OFFBOARD};
+use mavlink_bridge::endpoint::Endpoint;
+use mavlink_bridge::flight::{FlightEnd, Hold};
+use mavlink_bridge::link::Link;
+use mavlink_bridge::MavMessage;
+use sim_host::fly::fly;
+use sim_host::sitl::SitlOptions;
+use std::time::{Duration, Instant};
+
+const PX4_MAIN_MODE_POSCTL: u32 = 3;
+
+#[test]
+fn stale_telemetry_makes_the_bridge_hold() {
+    let options = SitlOptions {
+        telemetry_gap_ms: Some((10_000, 13_000)),
+        ..SitlOptions::default()
+    };
+    let report = fly_sitl(30, options);
+    assert_eq!(report.log.end, FlightEnd::Completed);
+    let stale: Vec<u32> = report
+        .log
+        .steps
+        .iter()
+        .filter(|s| s.hold == Some(Hold::StaleTelemetry))
+        .map(|s| s.step)
+        .collect();
+    // Boundaries 10, 11 and 12 fall in the 3 s gap (give or take the phase).
+    assert!((2..=4).contains(&stale.len()), "{stale:?}");
+    assert!(stale.iter().all(|s| (10..=13).contains(s)), "{stale:?}");
+    // Elsewhere the controller decided.
+    assert!(report.log.steps.iter().filter(|s| s.hold.is_none()).count() >= 26);
+}
+
+#[test]
+fn garbage_and_bad_crc_datagrams_are_dropped_and_counted() {
+    let options = SitlOptions {
+        noise_every_ms: Some(500),
+        ..SitlOptions::default()
+    };
+    let report = fly_sitl(30, options);
+    assert_eq!(report.log.end, FlightEnd::Completed);
+    let w = report.log.wire;
+    assert!(w.bad_crc >= 30, "{w:?}");
+    assert!(w.malformed >= 30, "{w:?}");
+    assert!(w.skipped_bytes >= 90, "{w:?}");
+    let direct = report.direct.unwrap();
+    assert!((report.metrics.time_pct - direct.time_pct).abs() <= 5.0);
+}
+
+/// A GCS on its own link: waits for OFFBOARD, lets the flight run, then
+/// switches the vehicle to POSCTL.
+fn gcs(mut link: Endpoint, after: Duration) -> anyhow::Result<()> {
+    let heartbeat = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+        custom_mode: 0,
+        mavtype: MavType::MAV_TYPE_GCS,
+        autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+        base_mode: MavModeFlag::empty(),
+        system_status: MavState::MAV_STATE_ACTIVE,
+        mavlink_version: 3,
+    });
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let mut offboard_since = None;
+    while Instant::now() < deadline {
+        link.send(&heartbeat)?;
+        if let Some(f) = link.recv(Duration::from_millis(20))? {
+            if let MavMessage::HEARTBEAT(h) = f.message {
+                let offboard = (h.custom_mode >> 16) & 0xFF == PX4_MAIN_MODE_OFFBOARD;
+                if offboard && offboard_since.is_none() {
+                    offboard_since = Some(Instant::now());
+                }
+            }
+        }
+        if offboard_since.is_some_and(|t| t.elapsed() >= after) {
+            let set_mode = command(
+                Target {
+                    system: 1,
+                    component: 1,
+                },
+                MavCmd::MAV_CMD_DO_SET_MODE,
+                [1.0, PX4_MAIN_MODE_POSCTL as f32, 0.0, 0.0, 0.0, 0.0, 0.0],
+            );
+            link.send(&set_mode)?;
+            return Ok(());
+        }
+    }
+    anyhow::bail!("the vehicle never entered OFFBOARD")
+}
+
+#[test]
+fn a_mode_change_by_a_gcs_makes_the_bridge_yield() {
+    let (vehicle, gcs_port) = sitl_with_gcs_port();
+    let gcs_link = Endpoint::new(
+        Link::open(&format!("udpout:127.0.0.1:{gcs_port}")).unwrap(),
+        255,
+        190,
+    );
+    let gcs = std::thread::spawn(move || gcs(gcs_link, Duration::from_secs(2)));
+    let report = fly(&settings(400), shipped_model(), 7, 0, vehicle).unwrap();
+    gcs.join().unwrap().unwrap();
+    let posctl = PX4_MAIN_MODE_POSCTL << 16;
+    assert_eq!(
+        report.log.end,
+        FlightEnd::Yielded {
+            custom_mode: posctl
+        }
+    );
+    assert!(
+        report.log.steps.len() < 400,
+        "{} steps",
+        report.log.steps.len()
+    );
+    // The bridge did not take the vehicle back.
+    let modes = &report.sitl.unwrap().mode_changes;
+    assert_eq!(modes.last().map(|m| m.1), Some(posctl), "{modes:?}");
+}
+
+#[test]
+fn a_silent_vehicle_is_given_up_on() {
+    let options = SitlOptions {
+        silent_after_ms: Some(5_000),
+        ..SitlOptions::default()
+    };
+    let report = fly_sitl(200, options);
+    assert_eq!(report.log.end, FlightEnd::HeartbeatLost);
+    // Decisions stopped within the 3 s (and the stale holds before it).
+    assert!(
+        report.log.steps.len() <= 10,
+        "{} steps",
+        report.log.steps.len()
+    );
+}

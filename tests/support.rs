@@ -1,0 +1,53 @@
+//! What the end-to-end tests share: the shipped model and short episodes of
+//! the default world.
+
+use mavlink_bridge::link::Link;
+use sim_host::fly::{fly, FlightReport, Vehicle};
+use sim_host::settings::{SimConfig, ValidSettings};
+use sim_host::sitl::SitlOptions;
+use std::path::PathBuf;
+
+/// The repository's root.
+pub fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .map(PathBuf::from)
+        .unwrap_or_default()
+}
+
+/// The shipped int8 model, for the process's life (the controller borrows it).
+pub fn shipped_model() -> &'static [u8] {
+    let path = root().join("models/tfddqn.tfdq");
+    let bytes = std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    Box::leak(bytes.into_boxed_slice())
+}
+
+/// The default world (n = 3, wind 2) with episodes of `steps` steps.
+pub fn settings(steps: u32) -> ValidSettings {
+    let mut c = SimConfig::default();
+    c.episode.max_steps = steps;
+    c.validate().unwrap_or_else(|e| panic!("{e}"))
+}
+
+/// Flies episode 0 of seed 7 for `steps` steps on the SITL vehicle over
+/// loopback UDP.
+pub fn fly_sitl(steps: u32, options: SitlOptions) -> FlightReport {
+    let vehicle = Vehicle::sitl_over_udp(options).unwrap_or_else(|e| panic!("{e}"));
+    fly(&settings(steps), shipped_model(), 7, 0, vehicle).unwrap_or_else(|e| panic!("{e:#}"))
+}
+
+/// The SITL vehicle with a second link for a ground station: the vehicle,
+/// and the UDP port the ground station sends to.
+pub fn sitl_with_gcs_port() -> (Vehicle, u16) {
+    let open = |s: &str| Link::open(s).unwrap_or_else(|e| panic!("{e}"));
+    let port = |l: &Link| l.local_udp_address().map_or(0, |a| a.port());
+    let bridge_link = open("udpin:127.0.0.1:0");
+    let gcs_side = open("udpin:127.0.0.1:0");
+    let (bridge_port, gcs_port) = (port(&bridge_link), port(&gcs_side));
+    let vehicle = Vehicle::Sitl {
+        bridge_link,
+        sitl_links: vec![open(&format!("udpout:127.0.0.1:{bridge_port}")), gcs_side],
+        options: SitlOptions::default(),
+    };
+    (vehicle, gcs_port)
+}

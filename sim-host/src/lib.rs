@@ -16,6 +16,7 @@
 //!   buffer and TF-DQN / TF-DDQN training;
 //! - [`output`], [`table`], [`render`]: files, markdown tables, pictures.
 
+pub mod ablation;
 pub mod aggregate;
 pub mod env;
 pub mod evaluate;

@@ -620,6 +620,13 @@ fn export(
     )?;
     let folded = sim_host::export::FoldedNet::load(&weights)?;
     let mut f32_policy = load_policy(&weights, &settings)?;
+    if f32_policy.ablation != sim_host::ablation::Ablation::None {
+        bail!(
+            "{} was trained with --ablate {}: the device computes the full observation, so it cannot be exported",
+            run.display(),
+            f32_policy.ablation.label()
+        );
+    }
     println!("recording {calibration} calibration episodes");
     let calibration_states: Vec<_> = record_states(&settings, &mut f32_policy, 5000, calibration)?
         .into_iter()

@@ -21,6 +21,7 @@
 //! collision's −1000 does not swamp the gradient (DQN, Mnih et al. 2015,
 //! clips the error the same way).
 
+use crate::ablation::Ablation;
 use crate::env::Env;
 use crate::metrics::episode_metrics;
 use crate::output::{write_atomic, write_text};
@@ -106,6 +107,11 @@ pub struct TrainArgs {
     /// Episodes of the final evaluation (seed + 1000, unseen worlds).
     #[arg(long, default_value_t = 100)]
     pub eval_episodes: u64,
+    /// Blank part of the observation (ablation study; such a run cannot be
+    /// exported).
+    #[arg(long, value_enum, default_value = "none")]
+    #[serde(default)]
+    pub ablate: Ablation,
 }
 
 /// Exploration probability of episode `k` (Appendix A).
@@ -301,14 +307,23 @@ pub fn load_policy(path: &Path, settings: &ValidSettings) -> Result<LearnedPolic
         .ok()
         .and_then(|t| serde_json::from_str(&t).ok());
     let name = checkpoint.as_ref().map_or("learned".to_string(), |c| {
-        c.args.algo.paper_name().to_string()
+        let algo = c.args.algo.paper_name();
+        match c.args.ablate {
+            Ablation::None => algo.to_string(),
+            a => format!("{algo} ({})", a.label()),
+        }
     });
-    Ok(LearnedPolicy::new(
+    let ablation = checkpoint
+        .as_ref()
+        .map_or(Ablation::None, |c| c.args.ablate);
+    let mut policy = LearnedPolicy::new(
         &name,
         net,
         settings.core(),
         checkpoint.map(|c| c.training_seconds / 3600.0),
-    ))
+    );
+    policy.ablation = ablation;
+    Ok(policy)
 }
 
 /// Trains in `settings` for `args.episodes` more episodes, writing into
@@ -351,6 +366,7 @@ pub fn train(
     let core = settings.core();
     let exploration = &core.config().exploration;
     let mut policy = LearnedPolicy::new("training", learner.online.clone(), core, None);
+    policy.ablation = args.ablate;
     let mut curve = Vec::new();
     let first = checkpoint.episodes_done;
     let curve_path = out.join("curve.csv");

@@ -114,8 +114,82 @@ impl ConvShape {
     }
 }
 
+/// Longest im2col column: every input channel's 3×3 taps.
+pub const MAX_COLUMN: usize = crate::model::MAX_CONV_CHANNELS * 9;
+
+/// `Σ x[i]·w[i]` over int8 values (weights as raw bytes), wrapping in i32.
+///
+/// On the Cortex-M4 (`arm-dsp` feature) four products at a time: `SXTB16`
+/// splits each word into two pairs of int16 lanes and `SMLAD` adds both
+/// products of a pair. The same integers are summed in another order, so the
+/// result is bit for bit the portable loop's (the QEMU parity check runs
+/// this path against the host's).
+#[inline]
+pub fn dot_i8(x: &[i8], w: &[u8]) -> i32 {
+    let n = x.len().min(w.len());
+    let (x, w) = (x.get(..n).unwrap_or(&[]), w.get(..n).unwrap_or(&[]));
+    let split = n - n % 4;
+    let (x4, x_tail) = x.split_at(split);
+    let (w4, w_tail) = w.split_at(split);
+    let mut acc = dot_blocks_of_four(x4, w4);
+    for (a, b) in x_tail.iter().zip(w_tail) {
+        acc = acc.wrapping_add(i32::from(*a) * i32::from(*b as i8));
+    }
+    acc
+}
+
+#[cfg(all(feature = "arm-dsp", target_arch = "arm"))]
+#[inline]
+fn dot_blocks_of_four(x: &[i8], w: &[u8]) -> i32 {
+    let mut acc = 0i32;
+    for (xs, ws) in x.chunks_exact(4).zip(w.chunks_exact(4)) {
+        let (&[a, b, c, d], &[e, f, g, h]) = (xs, ws) else {
+            continue;
+        };
+        let xv = u32::from_le_bytes([a as u8, b as u8, c as u8, d as u8]);
+        let wv = u32::from_le_bytes([e, f, g, h]);
+        // SAFETY: register-only DSP arithmetic (ARMv7E-M), no memory access.
+        unsafe {
+            core::arch::asm!(
+                "sxtb16 {x02}, {x}",
+                "sxtb16 {x13}, {x}, ror #8",
+                "sxtb16 {w02}, {w}",
+                "sxtb16 {w13}, {w}, ror #8",
+                "smlad {acc}, {x02}, {w02}, {acc}",
+                "smlad {acc}, {x13}, {w13}, {acc}",
+                x = in(reg) xv,
+                w = in(reg) wv,
+                x02 = out(reg) _,
+                x13 = out(reg) _,
+                w02 = out(reg) _,
+                w13 = out(reg) _,
+                acc = inout(reg) acc,
+                options(pure, nomem, nostack),
+            );
+        }
+    }
+    acc
+}
+
+#[cfg(not(all(feature = "arm-dsp", target_arch = "arm")))]
+#[inline]
+fn dot_blocks_of_four(x: &[i8], w: &[u8]) -> i32 {
+    x.iter().zip(w).fold(0i32, |acc, (a, b)| {
+        acc.wrapping_add(i32::from(*a) * i32::from(*b as i8))
+    })
+}
+
 /// 3×3 convolution, padding 1: `input` `[in][side][side]` → `output`
 /// `[out][out_side][out_side]`.
+///
+/// Loop order (output-stationary, im2col): for each output pixel its input
+/// column (every channel's 3×3 taps, padding cells holding `zp_in`) is
+/// gathered once and dotted with each output channel's filter, which is
+/// contiguous in the model file. `Σ (x − zp)·w = Σ x·w − zp·Σ w`, so the zero
+/// point costs one dot product per channel and layer (`zp_in` dotted with the
+/// filter), not one subtraction per product. Shapes over [`MAX_COLUMN`]
+/// leave `output` unwritten, and the zero point must be an int8 value (the
+/// model parser guarantees both).
 pub fn conv3x3(
     shape: ConvShape,
     params: &LayerParams<'_>,
@@ -126,42 +200,60 @@ pub fn conv3x3(
 ) {
     let side = shape.in_side;
     let out_side = shape.out_side();
-    for c in 0..shape.outputs {
-        let requant = params.requant(c);
-        let bias = params.bias(c);
-        let filter = params
-            .weights
-            .get(c * shape.inputs * 9..(c + 1) * shape.inputs * 9)
-            .unwrap_or(&[]);
-        for oy in 0..out_side {
-            for ox in 0..out_side {
-                let mut acc = bias;
-                // Kernel rows and columns inside the input (the rest is padding).
-                let y0 = (oy * shape.stride) as isize - 1;
-                let x0 = (ox * shape.stride) as isize - 1;
-                for (i, taps) in filter.chunks_exact(9).enumerate() {
-                    let plane = i * side * side;
-                    for ky in 0..3 {
-                        let y = y0 + ky as isize;
-                        if y < 0 || y >= side as isize {
-                            continue;
-                        }
-                        let row = plane + y as usize * side;
-                        for kx in 0..3 {
-                            let x = x0 + kx as isize;
-                            if x < 0 || x >= side as isize {
-                                continue;
-                            }
-                            let v = input.get(row + x as usize).map_or(0, |v| i32::from(*v));
-                            let w = taps.get(ky * 3 + kx).map_or(0, |w| i32::from(*w as i8));
-                            acc = acc.wrapping_add((v - input_zero_point) * w);
-                        }
-                    }
-                }
-                let q = quant.zero_point.saturating_add(requantize(acc, requant));
-                if let Some(out) = output.get_mut((c * out_side + oy) * out_side + ox) {
+    let taps = shape.inputs * 9;
+    if taps > MAX_COLUMN || shape.outputs > crate::model::MAX_CONV_CHANNELS {
+        return;
+    }
+    let zp = input_zero_point.clamp(-128, 127) as i8;
+    let mut column = [zp; MAX_COLUMN];
+    let column = column.get_mut(..taps).unwrap_or(&mut []);
+    // bias − zp·Σw per output channel.
+    let mut offset = [0i32; crate::model::MAX_CONV_CHANNELS];
+    for (c, o) in offset.iter_mut().enumerate().take(shape.outputs) {
+        let filter = params.weights.get(c * taps..(c + 1) * taps).unwrap_or(&[]);
+        *o = params.bias(c).wrapping_sub(dot_i8(column, filter));
+    }
+    let plane_len = out_side * out_side;
+    for oy in 0..out_side {
+        for ox in 0..out_side {
+            gather_column(
+                input,
+                side,
+                oy * shape.stride,
+                ox * shape.stride,
+                zp,
+                column,
+            );
+            for (c, o) in offset.iter().enumerate().take(shape.outputs) {
+                let filter = params.weights.get(c * taps..(c + 1) * taps).unwrap_or(&[]);
+                let acc = o.wrapping_add(dot_i8(column, filter));
+                let q = quant
+                    .zero_point
+                    .saturating_add(requantize(acc, params.requant(c)));
+                if let Some(out) = output.get_mut(c * plane_len + oy * out_side + ox) {
                     *out = q.clamp(quant.act_min, quant.act_max) as i8;
                 }
+            }
+        }
+    }
+}
+
+/// The 3×3 taps around input `(y0 + 1, x0 + 1)` of every channel, in filter
+/// order `[channel][ky][kx]`; cells outside the input hold `zp`.
+fn gather_column(input: &[i8], side: usize, y0: usize, x0: usize, zp: i8, column: &mut [i8]) {
+    let plane = side * side;
+    for (i, taps) in column.chunks_exact_mut(9).enumerate() {
+        for (ky, row) in taps.chunks_exact_mut(3).enumerate() {
+            // Input row y0 + ky − 1, columns x0 − 1 ..= x0 + 1.
+            let y = (y0 + ky).checked_sub(1).filter(|y| *y < side);
+            for (kx, cell) in row.iter_mut().enumerate() {
+                let x = (x0 + kx).checked_sub(1).filter(|x| *x < side);
+                *cell = match (y, x) {
+                    (Some(y), Some(x)) => {
+                        input.get(i * plane + y * side + x).copied().unwrap_or(zp)
+                    }
+                    _ => zp,
+                };
             }
         }
     }
@@ -181,11 +273,13 @@ pub fn fully_connected_acc(
             .weights
             .get(c * inputs..(c + 1) * inputs)
             .unwrap_or(&[]);
-        let mut sum = params.bias(c);
-        for (x, w) in input.iter().zip(row) {
-            sum = sum.wrapping_add((i32::from(*x) - input_zero_point) * i32::from(*w as i8));
-        }
-        *out = sum;
+        let weight_sum = row
+            .iter()
+            .fold(0i32, |s, w| s.wrapping_add(i32::from(*w as i8)));
+        *out = params
+            .bias(c)
+            .wrapping_add(dot_i8(input, row))
+            .wrapping_sub(input_zero_point.wrapping_mul(weight_sum));
     }
 }
 
@@ -281,6 +375,13 @@ mod tests {
             let r = requant_of(ratio).unwrap();
             prop_assert!((r.multiplier as f64 / 2f64.powi(31 + r.shift) - ratio).abs() <= ratio * 1e-9);
             prop_assert_eq!(requantize(acc, r), reference_requant(acc, r));
+        }
+
+        #[test]
+        fn dot_matches_a_widened_sum(pairs in proptest::collection::vec((any::<i8>(), any::<u8>()), 0..300)) {
+            let (x, w): (Vec<i8>, Vec<u8>) = pairs.into_iter().unzip();
+            let exact: i64 = x.iter().zip(&w).map(|(a, b)| i64::from(*a) * i64::from(*b as i8)).sum();
+            prop_assert_eq!(i64::from(dot_i8(&x, &w)), exact);
         }
 
         #[test]

@@ -10,6 +10,7 @@
 //! - `Hold` when the safety filter allows nothing.
 
 use super::Policy;
+use crate::ablation::Ablation;
 use crate::percept::Percept;
 use crate::qnet::QNet;
 use candle_core::Device;
@@ -44,6 +45,8 @@ pub struct LearnedPolicy {
     rng: ChaCha8Rng,
     /// Probability of a random action (training only; 0 in evaluation).
     pub epsilon: f64,
+    /// The part of the observation blanked (ablation studies).
+    pub ablation: Ablation,
     training_hours: Option<f64>,
 }
 
@@ -57,6 +60,7 @@ impl LearnedPolicy {
             config: *config,
             rng: ChaCha8Rng::seed_from_u64(0),
             epsilon: 0.0,
+            ablation: Ablation::None,
             training_hours,
         }
     }
@@ -66,17 +70,19 @@ impl LearnedPolicy {
         &self.net
     }
 
-    /// The situation of `percept`: firmware-core's encoding of it and the
-    /// safety mask.
+    /// The situation of `percept`: firmware-core's encoding of it (less the
+    /// ablated part) and the safety mask.
     pub fn observe(&self, percept: &Percept<'_>) -> Situation {
+        let mut input = encode(
+            &self.config,
+            &percept.uav,
+            percept.obstacles,
+            &percept.track,
+            percept.step,
+        );
+        self.ablation.apply(&mut input);
         Situation {
-            input: encode(
-                &self.config,
-                &percept.uav,
-                percept.obstacles,
-                &percept.track,
-                percept.step,
-            ),
+            input,
             mask: self.config.safety().mask(&percept.uav, percept.obstacles),
             steps_not_visible: percept.track.steps_not_visible(),
         }

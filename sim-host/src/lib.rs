@@ -18,6 +18,7 @@
 
 pub mod ablation;
 pub mod aggregate;
+pub mod device_report;
 pub mod env;
 pub mod evaluate;
 pub mod export;

@@ -153,6 +153,14 @@ enum Command {
         #[arg(long, default_value = "reports/flight")]
         out: PathBuf,
     },
+    /// Build the Cortex-M4 decision-loop image, run it under QEMU with
+    /// `-icount shift=0`, and write the flash/RAM and latency reports
+    /// (markdown and JSON). Run from the repository's root.
+    DeviceReport {
+        /// Output directory: size.md, size.json, latency.md, latency.json.
+        #[arg(long, default_value = "reports")]
+        out: PathBuf,
+    },
     /// Print the default configuration as TOML.
     Config,
 }
@@ -483,6 +491,37 @@ fn fly_one(
     Ok(())
 }
 
+fn device_report(out: &Path) -> Result<()> {
+    use sim_host::device_report::{
+        build_and_run, host_step_us, latency_report, markdown, parse_output, size_report,
+    };
+    let root = std::env::current_dir()?;
+    if !root.join("firmware-core/cortex-m4/Cargo.toml").exists() {
+        bail!("run device-report from the repository's root");
+    }
+    let (elf, output) = build_and_run(&root)?;
+    let kv = parse_output(&output);
+    let model = std::fs::metadata(root.join("models/tfddqn.tfdq"))
+        .context("models/tfddqn.tfdq")?
+        .len();
+    let size = size_report(&elf, &kv, model)?;
+    let latency = latency_report(&kv, host_step_us(&root))?;
+    let (size_md, latency_md) = markdown(&size, &latency);
+    write_text(&out.join("size.md"), &size_md)?;
+    write_text(
+        &out.join("size.json"),
+        &serde_json::to_string_pretty(&size)?,
+    )?;
+    write_text(&out.join("latency.md"), &latency_md)?;
+    write_text(
+        &out.join("latency.json"),
+        &serde_json::to_string_pretty(&latency)?,
+    )?;
+    println!("{size_md}\n{latency_md}");
+    println!("wrote {}", out.display());
+    Ok(())
+}
+
 fn train_run(
     world: &WorldArgs,
     args: &TrainArgs,
@@ -790,6 +829,7 @@ fn main() -> Result<()> {
             speedup,
             &out,
         ),
+        Command::DeviceReport { out } => device_report(&out),
         Command::Config => {
             print!("{}", toml::to_string(&SimConfig::default())?);
             Ok(())

@@ -60,6 +60,8 @@ mod target {
     extern "C" {
         /// End of the statics (cortex-m-rt): the stack may grow down to here.
         static mut __sheap: u32;
+        /// Initial stack pointer (cortex-m-rt): the top of RAM.
+        static _stack_start: u32;
     }
 
     /// Ticks `f` takes (it must take fewer than 2^24).
@@ -126,7 +128,7 @@ mod target {
         hprintln!("calibration_ticks: {}", calibration);
         hprintln!("empty_ticks: {}", ticks(syst, || {}));
 
-        let stack_top = cortex_m::register::msp::read() as usize;
+        let stack_top = core::ptr::addr_of!(_stack_start) as usize;
         let painted = paint();
         let Some(config) = trace::config() else {
             return false;
@@ -156,11 +158,25 @@ mod target {
         hprintln!("step_ticks: {}", step_ticks);
         hprintln!("stack_peak_bytes: {}", stack_top - lowest);
 
+        checksum ^= time_forwards(syst, &controller);
+        hprintln!("checksum: {:#010x}", checksum);
+        hprintln!(
+            "controller_bytes: {}",
+            core::mem::size_of::<Controller<'static>>()
+        );
+        true
+    }
+
+    /// Times Q-network forwards alone (its own arena lives in this frame, so
+    /// it is not counted in the decision loop's stack).
+    #[inline(never)]
+    fn time_forwards(syst: &mut SYST, controller: &Controller<'_>) -> u32 {
         let net = controller.net();
         let mut arena = Arena::new();
         let input = [0.25f32; firmware_core::observe::OBSERVATION_LEN];
         let forwards = 20u32;
         let mut forward_ticks = 0u64;
+        let mut checksum = 0;
         for _ in 0..forwards {
             forward_ticks += u64::from(ticks(syst, || {
                 let q = net.forward(&input, &mut arena);
@@ -169,12 +185,7 @@ mod target {
         }
         hprintln!("forwards: {}", forwards);
         hprintln!("forward_ticks: {}", forward_ticks);
-        hprintln!("checksum: {:#010x}", checksum);
-        hprintln!(
-            "controller_bytes: {}",
-            core::mem::size_of::<Controller<'static>>()
-        );
-        true
+        checksum
     }
 
     #[panic_handler]

@@ -94,23 +94,24 @@ impl<'a> Controller<'a> {
         config: &ValidConfig,
         obstacles: ObstacleMap,
     ) -> Result<Self, ModelError> {
-        let net = QNet::new(Model::parse(model_bytes)?);
-        let mut arena = Arena::new();
-        let (input, expected) = net.model().self_test();
-        let q = net.forward(&input, &mut arena);
-        if q.map(f32::to_bits) != expected {
-            return Err(ModelError::SelfTestFailed);
-        }
-        Ok(Self {
+        let mut controller = Self {
             config: *config,
-            net,
-            arena,
+            net: QNet::new(Model::parse(model_bytes)?),
+            arena: Arena::new(),
             obstacles,
             track: TargetTrack::new(),
             rng: ChaCha8Rng::seed_from_u64(config.config().exploration.seed),
             step: 0,
             last_ms: None,
-        })
+        };
+        // The self-test runs in the controller's own arena: no second arena
+        // on the stack of a small device.
+        let (input, expected) = controller.net.model().self_test();
+        let q = controller.net.forward(&input, &mut controller.arena);
+        if q.map(f32::to_bits) != expected {
+            return Err(ModelError::SelfTestFailed);
+        }
+        Ok(controller)
     }
 
     /// The network.

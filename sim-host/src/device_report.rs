@@ -36,6 +36,9 @@ pub struct SizeReport {
     pub static_ram_bytes: u64,
     /// Peak stack of the decision loop, measured by painting.
     pub stack_peak_bytes: u64,
+    /// Of which below the loop's own frame (the controller calls): what a
+    /// firmware with the `Controller` in a static needs.
+    pub stack_below_loop_bytes: u64,
     /// `size_of::<Controller>()` on the Cortex-M4.
     pub controller_struct_bytes: u64,
 }
@@ -65,6 +68,8 @@ fn is_runtime(name: &str) -> bool {
         "cortex_m_semihosting",
         "cortex_m::",
         "core::fmt",
+        "core::num::flt2dec",
+        "core::num::bignum",
         "core::panicking",
         "core::result::unwrap_failed",
         "core::str::",
@@ -151,6 +156,7 @@ pub fn size_report(
         flash_bytes: get(".vector_table") + text + get(".rodata") + get(".data"),
         static_ram_bytes: get(".data") + get(".bss") + get(".uninit"),
         stack_peak_bytes: num("stack_peak_bytes")?,
+        stack_below_loop_bytes: num("stack_below_loop_bytes")?,
         controller_struct_bytes: num("controller_bytes")?,
         sections,
     })
@@ -253,6 +259,8 @@ pub fn host_step_us(root: &Path) -> Option<f64> {
 /// The two reports as markdown.
 pub fn markdown(size: &SizeReport, latency: &LatencyReport) -> (String, String) {
     let kib = |b: u64| b as f64 / 1024.0;
+    let static_controller =
+        size.static_ram_bytes + size.controller_struct_bytes + size.stack_below_loop_bytes;
     let mut s = String::from(
         "# Cortex-M4 image: flash and RAM\n\n\
          The decision-loop image (`firmware-core/cortex-m4`, bin `decision-loop`): \
@@ -276,7 +284,9 @@ pub fn markdown(size: &SizeReport, latency: &LatencyReport) -> (String, String) 
          | static RAM (`.data` + `.bss` + `.uninit`) | {} | {:.1} |\n\
          | peak stack of the decision loop (painted) | {} | {:.1} |\n\
          | **RAM in all** (static + peak stack) | {} | {:.1} |\n\
-         | `size_of::<Controller>()` on the M4 (inside the stack figure) | {} | {:.1} |\n",
+         | `size_of::<Controller>()` on the M4 (inside the stack figure) | {} | {:.1} |\n\
+         | stack below the loop's frame (the controller's calls) | {} | {:.1} |\n\
+         | RAM with the `Controller` in a static (computed from the rows above: static + `Controller` + calls) | {} | {:.1} |\n",
         size.controller_code, kib(size.controller_code),
         size.model_bytes, kib(size.model_bytes),
         size.runtime_code, kib(size.runtime_code),
@@ -288,9 +298,13 @@ pub fn markdown(size: &SizeReport, latency: &LatencyReport) -> (String, String) 
         size.stack_peak_bytes, kib(size.stack_peak_bytes),
         size.static_ram_bytes + size.stack_peak_bytes, kib(size.static_ram_bytes + size.stack_peak_bytes),
         size.controller_struct_bytes, kib(size.controller_struct_bytes),
+        size.stack_below_loop_bytes, kib(size.stack_below_loop_bytes),
+        static_controller, kib(static_controller),
     );
     s += "\nCode is attributed by symbol after LTO: firmware-core functions inlined into the \
-          loop count as controller code.\n";
+          loop count as controller code. The peak stack includes the harness's `main` frame, \
+          which holds the `Controller` and the `Result` it is returned in; a firmware that keeps \
+          the `Controller` in a static needs the last row.\n";
     let l = latency;
     let host = l.host_step_us.map_or(
         "not measured (run `cargo bench -p firmware-core --bench controller_step` first)".into(),

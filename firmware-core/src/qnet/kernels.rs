@@ -242,10 +242,19 @@ pub fn conv3x3(
 /// order `[channel][ky][kx]`; cells outside the input hold `zp`.
 fn gather_column(input: &[i8], side: usize, y0: usize, x0: usize, zp: i8, column: &mut [i8]) {
     let plane = side * side;
+    let interior_columns = x0 >= 1 && x0 + 1 < side;
     for (i, taps) in column.chunks_exact_mut(9).enumerate() {
         for (ky, row) in taps.chunks_exact_mut(3).enumerate() {
             // Input row y0 + ky − 1, columns x0 − 1 ..= x0 + 1.
             let y = (y0 + ky).checked_sub(1).filter(|y| *y < side);
+            if let (Some(y), true) = (y, interior_columns) {
+                // All three cells inside: one copy.
+                let start = i * plane + y * side + x0 - 1;
+                if let Some(cells) = input.get(start..start + 3) {
+                    row.copy_from_slice(cells);
+                    continue;
+                }
+            }
             for (kx, cell) in row.iter_mut().enumerate() {
                 let x = (x0 + kx).checked_sub(1).filter(|x| *x < side);
                 *cell = match (y, x) {

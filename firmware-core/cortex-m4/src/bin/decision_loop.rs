@@ -129,6 +129,7 @@ mod target {
         hprintln!("empty_ticks: {}", ticks(syst, || {}));
 
         let stack_top = core::ptr::addr_of!(_stack_start) as usize;
+        let loop_frame = cortex_m::register::msp::read() as usize;
         let painted = paint();
         let Some(config) = trace::config() else {
             return false;
@@ -157,6 +158,10 @@ mod target {
         hprintln!("steps: {}", steps * PASSES);
         hprintln!("step_ticks: {}", step_ticks);
         hprintln!("stack_peak_bytes: {}", stack_top - lowest);
+        hprintln!(
+            "stack_below_loop_bytes: {}",
+            loop_frame.saturating_sub(lowest)
+        );
 
         checksum ^= time_forwards(syst, &controller);
         hprintln!("checksum: {:#010x}", checksum);

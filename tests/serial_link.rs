@@ -18,9 +18,11 @@ fn a_flight_over_a_serial_line_matches_the_simulator() {
     let vehicle = Vehicle::Sitl {
         bridge_link,
         sitl_links: vec![Link::from_serial(Box::new(master), "pty master")],
-        // A pseudo-terminal moves bytes more slowly than loopback UDP: 10x.
+        // A pseudo-terminal moves bytes more slowly than loopback UDP, and a
+        // loaded CI machine may starve a thread for tens of milliseconds:
+        // 5x leaves the bridge 100 ms of wall time before PX4's offboard loss.
         options: SitlOptions {
-            speedup: 10.0,
+            speedup: 5.0,
             ..SitlOptions::default()
         },
     };

@@ -1,15 +1,14 @@
 //! The SITL flight: the bridge with the shipped model flies the SITL vehicle
 //! over real loopback UDP and follows the target as the simulator does.
 
-use end_to_end::{settings, shipped_model};
+use end_to_end::{settings, shipped_model, test_options};
 use mavlink_bridge::flight::FlightEnd;
 use sim_host::fly::{fly, Vehicle};
-use sim_host::sitl::SitlOptions;
 
 #[test]
 fn a_flight_over_udp_follows_the_target_like_the_simulator() {
     let settings = settings(200);
-    let vehicle = Vehicle::sitl_over_udp(SitlOptions::default()).unwrap();
+    let vehicle = Vehicle::sitl_over_udp(test_options()).unwrap();
     let report = fly(&settings, shipped_model(), 7, 0, vehicle).unwrap();
     assert_eq!(report.log.end, FlightEnd::Completed);
     assert_eq!(report.log.steps.len(), 201);

@@ -1,7 +1,7 @@
 //! Supervision over real sockets: stale telemetry, noise on the link, a GCS
 //! taking the vehicle, and a vehicle that goes silent.
 
-use end_to_end::{fly_sitl, settings, shipped_model, sitl_with_gcs_port};
+use end_to_end::{fly_sitl, settings, shipped_model, sitl_with_gcs_port, test_options};
 use mavlink::dialects::common::{
     MavAutopilot, MavCmd, MavModeFlag, MavState, MavType, HEARTBEAT_DATA,
 };
@@ -20,7 +20,7 @@ const PX4_MAIN_MODE_POSCTL: u32 = 3;
 fn stale_telemetry_makes_the_bridge_hold() {
     let options = SitlOptions {
         telemetry_gap_ms: Some((10_000, 13_000)),
-        ..SitlOptions::default()
+        ..test_options()
     };
     let report = fly_sitl(30, options);
     assert_eq!(report.log.end, FlightEnd::Completed);
@@ -42,7 +42,7 @@ fn stale_telemetry_makes_the_bridge_hold() {
 fn garbage_and_bad_crc_datagrams_are_dropped_and_counted() {
     let options = SitlOptions {
         noise_every_ms: Some(500),
-        ..SitlOptions::default()
+        ..test_options()
     };
     let report = fly_sitl(30, options);
     assert_eq!(report.log.end, FlightEnd::Completed);
@@ -125,7 +125,7 @@ fn a_mode_change_by_a_gcs_makes_the_bridge_yield() {
 fn a_silent_vehicle_is_given_up_on() {
     let options = SitlOptions {
         silent_after_ms: Some(5_000),
-        ..SitlOptions::default()
+        ..test_options()
     };
     let report = fly_sitl(200, options);
     assert_eq!(report.log.end, FlightEnd::HeartbeatLost);

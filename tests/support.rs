@@ -29,6 +29,19 @@ pub fn settings(steps: u32) -> ValidSettings {
     c.validate().unwrap_or_else(|e| panic!("{e}"))
 }
 
+/// Vehicle time per wall time in the tests: slower than the main command's
+/// 20x, so that tests running side by side on two loaded cores still stream
+/// setpoints within PX4's 500 ms offboard-loss limit.
+pub const TEST_SPEEDUP: f64 = 10.0;
+
+/// The SITL options of the tests.
+pub fn test_options() -> SitlOptions {
+    SitlOptions {
+        speedup: TEST_SPEEDUP,
+        ..SitlOptions::default()
+    }
+}
+
 /// Flies episode 0 of seed 7 for `steps` steps on the SITL vehicle over
 /// loopback UDP.
 pub fn fly_sitl(steps: u32, options: SitlOptions) -> FlightReport {
@@ -47,7 +60,7 @@ pub fn sitl_with_gcs_port() -> (Vehicle, u16) {
     let vehicle = Vehicle::Sitl {
         bridge_link,
         sitl_links: vec![open(&format!("udpout:127.0.0.1:{bridge_port}")), gcs_side],
-        options: SitlOptions::default(),
+        options: test_options(),
     };
     (vehicle, gcs_port)
 }

@@ -13,7 +13,7 @@ use mavlink_bridge::link::Link;
 use sim_host::evaluate::{evaluate, run_episode, Evaluation};
 use sim_host::fly::{fly, Vehicle};
 use sim_host::output::{write_atomic, write_text};
-use sim_host::policy::{Policy, PursuitBaseline, QuantizedPolicy, VisionBaseline};
+use sim_host::policy::{by_name, Policy, QuantizedPolicy};
 use sim_host::render::{render, Scene};
 use sim_host::roads::RoadGrid;
 use sim_host::settings::{SimConfig, ValidSettings};
@@ -161,6 +161,25 @@ enum Command {
         #[arg(long, default_value = "reports")]
         out: PathBuf,
     },
+    /// Reproduce the paper's evaluation at this machine's scale: its tables
+    /// (n = 3, 5, 7 at wind 2; curriculum), metrics against wind, 2-D and
+    /// 3-D trajectories in settings I and II, the exploration probability.
+    /// Uses the trained models in reports/training/; run from the
+    /// repository's root.
+    Paper {
+        /// TOML configuration (defaults: the paper's Table 1).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Unseen episodes per table cell and per point of the wind sweep.
+        #[arg(long, default_value_t = 100)]
+        episodes: u64,
+        /// Seed of the evaluation worlds.
+        #[arg(long, default_value_t = 1001)]
+        seed: u64,
+        /// Output directory: paper.md and the PNGs.
+        #[arg(long, default_value = "reports/paper")]
+        out: PathBuf,
+    },
     /// Print the default configuration as TOML.
     Config,
 }
@@ -218,27 +237,6 @@ impl WorldArgs {
     }
 }
 
-fn make_policy(name: &str, settings: &ValidSettings) -> Result<Box<dyn Policy>> {
-    let raw = settings.raw();
-    Ok(match name {
-        "vision" => Box::new(VisionBaseline::new(settings.core())),
-        "pursuit" => Box::new(PursuitBaseline::new(
-            settings.core(),
-            raw.world.side_m,
-            raw.roads.target_speed_m,
-        )),
-        path if path.ends_with(".safetensors") => Box::new(load_policy(Path::new(path), settings)?),
-        path if path.ends_with(".tfdq") => {
-            let bytes = std::fs::read(path).with_context(|| format!("cannot read {path}"))?;
-            Box::new(
-                QuantizedPolicy::new("TF-DDQN int8", bytes, settings.core(), None)
-                    .map_err(|e| anyhow::anyhow!("{path}: invalid model: {e:?}"))?,
-            )
-        }
-        other => bail!("unknown policy {other:?}: expected vision, pursuit or a .safetensors file"),
-    })
-}
-
 fn progress(total: u64) -> ProgressBar {
     let bar = ProgressBar::new(total);
     bar.set_style(
@@ -290,7 +288,7 @@ fn eval(
     let settings = world.settings()?;
     for s in &settings {
         for p in policies {
-            make_policy(p, &s.settings)?;
+            by_name(p, &s.settings)?;
         }
     }
     let several_fov = world.fov_deg.len() > 1;
@@ -300,7 +298,7 @@ fn eval(
     let mut json = Vec::new();
     for s in &settings {
         for p in policies {
-            let mut policy = make_policy(p, &s.settings)?;
+            let mut policy = by_name(p, &s.settings)?;
             let name = label(p, s, several_fov);
             bar.set_message(name.clone());
             let evaluation = evaluate(&s.settings, policy.as_mut(), seeds, episodes, |_| {
@@ -364,7 +362,7 @@ fn render_one(world: &WorldArgs, policy: &str, seed: u64, episode: u64, out: &Pa
     if settings.len() > 1 {
         bail!("render draws one setting: give one value each to --obstacles, --wind and --fov-deg");
     }
-    let mut p = make_policy(policy, &s.settings)?;
+    let mut p = by_name(policy, &s.settings)?;
     let trajectory = run_episode(&s.settings, p.as_mut(), seed, episode)?;
     let metrics = sim_host::metrics::episode_metrics(&trajectory, &s.settings.raw().evaluation);
     let raw = s.settings.raw();
@@ -830,6 +828,28 @@ fn main() -> Result<()> {
             &out,
         ),
         Command::DeviceReport { out } => device_report(&out),
+        Command::Paper {
+            config,
+            episodes,
+            seed,
+            out,
+        } => {
+            let base = match &config {
+                Some(path) => SimConfig::from_toml(
+                    &std::fs::read_to_string(path)
+                        .with_context(|| format!("cannot read {}", path.display()))?,
+                    &path.display().to_string(),
+                )?,
+                None => SimConfig::default(),
+            };
+            if episodes == 0 {
+                bail!("--episodes must be at least 1");
+            }
+            let md = sim_host::paper::run(&std::env::current_dir()?, &base, episodes, seed, &out)?;
+            println!("{md}");
+            println!("wrote {}", out.display());
+            Ok(())
+        }
         Command::Config => {
             print!("{}", toml::to_string(&SimConfig::default())?);
             Ok(())

@@ -9,7 +9,11 @@ pub mod quantized;
 pub mod vision;
 
 use crate::percept::Percept;
+use crate::settings::ValidSettings;
+use crate::train::load_policy;
+use anyhow::{bail, Context, Result};
 use firmware_core::safety::Command;
+use std::path::Path;
 
 pub use learned::LearnedPolicy;
 pub use pursuit::PursuitBaseline;
@@ -38,4 +42,29 @@ pub trait Policy {
     fn training_hours(&self) -> Option<f64> {
         None
     }
+}
+
+/// The policy a command line names: `vision`, `pursuit`, a trained
+/// network's `.safetensors` file or an int8 `.tfdq` model.
+pub fn by_name(name: &str, settings: &ValidSettings) -> Result<Box<dyn Policy>> {
+    let raw = settings.raw();
+    Ok(match name {
+        "vision" => Box::new(VisionBaseline::new(settings.core())),
+        "pursuit" => Box::new(PursuitBaseline::new(
+            settings.core(),
+            raw.world.side_m,
+            raw.roads.target_speed_m,
+        )),
+        path if path.ends_with(".safetensors") => Box::new(load_policy(Path::new(path), settings)?),
+        path if path.ends_with(".tfdq") => {
+            let bytes = std::fs::read(path).with_context(|| format!("cannot read {path}"))?;
+            Box::new(
+                QuantizedPolicy::new("TF-DDQN int8", bytes, settings.core(), None)
+                    .map_err(|e| anyhow::anyhow!("{path}: invalid model: {e:?}"))?,
+            )
+        }
+        other => bail!(
+            "unknown policy {other:?}: expected vision, pursuit, a .safetensors or a .tfdq file"
+        ),
+    })
 }

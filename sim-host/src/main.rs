@@ -14,8 +14,7 @@ use sim_host::evaluate::{evaluate, run_episode, Evaluation};
 use sim_host::fly::{fly, Vehicle};
 use sim_host::output::{write_atomic, write_text};
 use sim_host::policy::{by_name, Policy, QuantizedPolicy};
-use sim_host::render::{render, Scene};
-use sim_host::roads::RoadGrid;
+use sim_host::render::render_episode;
 use sim_host::settings::{SimConfig, ValidSettings};
 use sim_host::sitl::SitlOptions;
 use sim_host::table::{markdown, Row};
@@ -192,17 +191,22 @@ struct Setting {
     fov_deg: f32,
 }
 
+/// The configuration in `path`, or the defaults (the paper's Table 1).
+fn config_or_default(path: Option<&Path>) -> Result<SimConfig> {
+    match path {
+        Some(path) => {
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("cannot read {}", path.display()))?;
+            Ok(SimConfig::from_toml(&text, &path.display().to_string())?)
+        }
+        None => Ok(SimConfig::default()),
+    }
+}
+
 impl WorldArgs {
     /// Every combination of the overrides, validated before anything runs.
     fn settings(&self) -> Result<Vec<Setting>> {
-        let base = match &self.config {
-            Some(path) => {
-                let text = std::fs::read_to_string(path)
-                    .with_context(|| format!("cannot read {}", path.display()))?;
-                SimConfig::from_toml(&text, &path.display().to_string())?
-            }
-            None => SimConfig::default(),
-        };
+        let base = config_or_default(self.config.as_deref())?;
         base.clone().validate()?;
         let or_base = |list: &[f32], value: f32| {
             if list.is_empty() {
@@ -365,19 +369,11 @@ fn render_one(world: &WorldArgs, policy: &str, seed: u64, episode: u64, out: &Pa
     let mut p = by_name(policy, &s.settings)?;
     let trajectory = run_episode(&s.settings, p.as_mut(), seed, episode)?;
     let metrics = sim_host::metrics::episode_metrics(&trajectory, &s.settings.raw().evaluation);
-    let raw = s.settings.raw();
-    let grid = RoadGrid::new(raw.world.side_m, raw.roads.spacing_m);
-    let scene = Scene {
-        grid: &grid,
-        side_m: raw.world.side_m,
-        ceiling_m: raw.vehicle.h_max_m,
-        fov: s.settings.core().fov(),
-        title: format!(
-            "{policy}: n = {}, wind {}, seed {seed}, episode {episode} (TIME {:.0}%, DIS {:.1} m, collisions {})",
-            s.obstacles, s.wind, metrics.time_pct, metrics.dis, metrics.collisions
-        ),
-    };
-    render(&trajectory, &scene, out)?;
+    let title = format!(
+        "{policy}: n = {}, wind {}, seed {seed}, episode {episode} (TIME {:.0}%, DIS {:.1} m, collisions {})",
+        s.obstacles, s.wind, metrics.time_pct, metrics.dis, metrics.collisions
+    );
+    render_episode(&trajectory, &s.settings, title, out)?;
     println!("wrote {}", out.display());
     Ok(())
 }
@@ -473,18 +469,16 @@ fn fly_one(
         &out.join("flight.json"),
         &serde_json::to_string_pretty(&json)?,
     )?;
-    let grid = RoadGrid::new(raw.world.side_m, raw.roads.spacing_m);
-    let scene = Scene {
-        grid: &grid,
-        side_m: raw.world.side_m,
-        ceiling_m: raw.vehicle.h_max_m,
-        fov: s.settings.core().fov(),
-        title: format!(
-            "MAVLink flight, int8 TF-DDQN: n = {}, wind {}, seed {seed} (TIME {:.0}%, DIS {:.1} m, collisions {})",
-            s.obstacles, s.wind, m.time_pct, m.dis, m.collisions
-        ),
-    };
-    render(&report.trajectory, &scene, &out.join("flight.png"))?;
+    let title = format!(
+        "MAVLink flight, int8 TF-DDQN: n = {}, wind {}, seed {seed} (TIME {:.0}%, DIS {:.1} m, collisions {})",
+        s.obstacles, s.wind, m.time_pct, m.dis, m.collisions
+    );
+    render_episode(
+        &report.trajectory,
+        &s.settings,
+        title,
+        &out.join("flight.png"),
+    )?;
     println!("wrote {}", out.display());
     Ok(())
 }
@@ -834,14 +828,7 @@ fn main() -> Result<()> {
             seed,
             out,
         } => {
-            let base = match &config {
-                Some(path) => SimConfig::from_toml(
-                    &std::fs::read_to_string(path)
-                        .with_context(|| format!("cannot read {}", path.display()))?,
-                    &path.display().to_string(),
-                )?,
-                None => SimConfig::default(),
-            };
+            let base = config_or_default(config.as_deref())?;
             if episodes == 0 {
                 bail!("--episodes must be at least 1");
             }

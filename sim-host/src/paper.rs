@@ -13,8 +13,7 @@ use crate::figures::{render_3d, render_lines, Panel, Series};
 use crate::metrics::episode_metrics;
 use crate::output::write_text;
 use crate::policy::by_name;
-use crate::render::{render, Scene};
-use crate::roads::RoadGrid;
+use crate::render::render_episode;
 use crate::settings::{SimConfig, ValidSettings};
 use crate::table::{markdown, Row};
 use crate::train::{exploration_probability, read_curve};
@@ -174,19 +173,11 @@ pub fn run(root: &Path, base: &SimConfig, episodes: u64, seed: u64, out: &Path) 
         let t = run_episode(&s, p.as_mut(), seed, 0)?;
         let m = episode_metrics(&t, &s.raw().evaluation);
         let raw = s.raw();
-        let grid = RoadGrid::new(raw.world.side_m, raw.roads.spacing_m);
         let title = format!(
             "Setting {label} (TIME {:.0}%, DIS {:.1} m, collisions {})",
             m.time_pct, m.dis, m.collisions
         );
-        let scene = Scene {
-            grid: &grid,
-            side_m: raw.world.side_m,
-            ceiling_m: raw.vehicle.h_max_m,
-            fov: s.core().fov(),
-            title: title.clone(),
-        };
-        render(&t, &scene, &out.join(format!("{file}_2d.png")))?;
+        render_episode(&t, &s, title.clone(), &out.join(format!("{file}_2d.png")))?;
         render_3d(
             &t,
             raw.world.side_m,

@@ -49,6 +49,25 @@ pub struct Scene<'a> {
     pub title: String,
 }
 
+/// Draws `trajectory` flown in `settings`' world, titled `title`, to `path`.
+pub fn render_episode(
+    trajectory: &Trajectory,
+    settings: &crate::settings::ValidSettings,
+    title: String,
+    path: &Path,
+) -> Result<()> {
+    let raw = settings.raw();
+    let grid = RoadGrid::new(raw.world.side_m, raw.roads.spacing_m);
+    let scene = Scene {
+        grid: &grid,
+        side_m: raw.world.side_m,
+        ceiling_m: raw.vehicle.h_max_m,
+        fov: settings.core().fov(),
+        title,
+    };
+    render(trajectory, &scene, path)
+}
+
 /// Draws `trajectory` to the PNG `path` (written whole or not at all).
 pub fn render(trajectory: &Trajectory, scene: &Scene<'_>, path: &Path) -> Result<()> {
     let partial = path.with_extension("partial.png");

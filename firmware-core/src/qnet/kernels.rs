@@ -207,11 +207,22 @@ pub fn conv3x3(
     let zp = input_zero_point.clamp(-128, 127) as i8;
     let mut column = [zp; MAX_COLUMN];
     let column = column.get_mut(..taps).unwrap_or(&mut []);
-    // bias − zp·Σw per output channel.
+    // Per output channel, read once per layer rather than per pixel:
+    // bias − zp·Σw, and the requantization.
     let mut offset = [0i32; crate::model::MAX_CONV_CHANNELS];
-    for (c, o) in offset.iter_mut().enumerate().take(shape.outputs) {
+    let mut requants = [Requant {
+        multiplier: 0,
+        shift: 0,
+    }; crate::model::MAX_CONV_CHANNELS];
+    for (c, (o, r)) in offset
+        .iter_mut()
+        .zip(requants.iter_mut())
+        .enumerate()
+        .take(shape.outputs)
+    {
         let filter = params.weights.get(c * taps..(c + 1) * taps).unwrap_or(&[]);
         *o = params.bias(c).wrapping_sub(dot_i8(column, filter));
+        *r = params.requant(c);
     }
     let plane_len = out_side * out_side;
     for oy in 0..out_side {
@@ -224,12 +235,10 @@ pub fn conv3x3(
                 zp,
                 column,
             );
-            for (c, o) in offset.iter().enumerate().take(shape.outputs) {
+            for (c, (o, r)) in offset.iter().zip(&requants).enumerate().take(shape.outputs) {
                 let filter = params.weights.get(c * taps..(c + 1) * taps).unwrap_or(&[]);
                 let acc = o.wrapping_add(dot_i8(column, filter));
-                let q = quant
-                    .zero_point
-                    .saturating_add(requantize(acc, params.requant(c)));
+                let q = quant.zero_point.saturating_add(requantize(acc, *r));
                 if let Some(out) = output.get_mut(c * plane_len + oy * out_side + ox) {
                     *out = q.clamp(quant.act_min, quant.act_max) as i8;
                 }

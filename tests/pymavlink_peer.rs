@@ -5,7 +5,7 @@
 
 use end_to_end::{root, settings, shipped_model, sitl_with_gcs_port};
 use mavlink_bridge::flight::FlightEnd;
-use sim_host::fly::fly;
+use sim_host::fly::{fly, BridgeOptions};
 use std::path::PathBuf;
 use std::process::Command;
 
@@ -47,7 +47,15 @@ fn pymavlink_decodes_our_frames_and_its_mode_change_makes_the_bridge_yield() {
             .output()
             .unwrap()
     });
-    let report = fly(&settings(400), shipped_model(), 7, 0, vehicle).unwrap();
+    let report = fly(
+        &settings(400),
+        shipped_model(),
+        7,
+        0,
+        vehicle,
+        &BridgeOptions::default(),
+    )
+    .unwrap();
     let out = gcs.join().unwrap();
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(

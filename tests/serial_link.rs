@@ -5,7 +5,7 @@ use end_to_end::{settings, shipped_model};
 use mavlink_bridge::flight::FlightEnd;
 use mavlink_bridge::link::Link;
 use serialport::{SerialPort, TTYPort};
-use sim_host::fly::{fly, Vehicle};
+use sim_host::fly::{fly, BridgeOptions, Vehicle};
 use sim_host::sitl::SitlOptions;
 
 #[test]
@@ -26,9 +26,22 @@ fn a_flight_over_a_serial_line_matches_the_simulator() {
             ..SitlOptions::default()
         },
     };
-    let report = fly(&settings(60), shipped_model(), 7, 0, vehicle).unwrap();
+    let report = fly(
+        &settings(60),
+        shipped_model(),
+        7,
+        0,
+        vehicle,
+        &BridgeOptions::default(),
+    )
+    .unwrap();
     assert_eq!(report.log.end, FlightEnd::Completed);
-    assert_eq!(report.log.wire.dropped(), 0, "{:?}", report.log.wire);
+    assert_eq!(
+        report.log.link.wire.dropped(),
+        0,
+        "{:?}",
+        report.log.link.wire
+    );
     let direct = report.direct.unwrap();
     assert!((report.metrics.time_pct - direct.time_pct).abs() <= 5.0);
     assert!((report.metrics.dis - direct.dis).abs() <= 2.0);

@@ -3,13 +3,21 @@
 
 use end_to_end::{settings, shipped_model, test_options};
 use mavlink_bridge::flight::FlightEnd;
-use sim_host::fly::{fly, Vehicle};
+use sim_host::fly::{fly, BridgeOptions, Vehicle};
 
 #[test]
 fn a_flight_over_udp_follows_the_target_like_the_simulator() {
     let settings = settings(200);
     let vehicle = Vehicle::sitl_over_udp(test_options()).unwrap();
-    let report = fly(&settings, shipped_model(), 7, 0, vehicle).unwrap();
+    let report = fly(
+        &settings,
+        shipped_model(),
+        7,
+        0,
+        vehicle,
+        &BridgeOptions::default(),
+    )
+    .unwrap();
     assert_eq!(report.log.end, FlightEnd::Completed);
     assert_eq!(report.log.steps.len(), 201);
     let m = &report.metrics;
@@ -32,8 +40,8 @@ fn a_flight_over_udp_follows_the_target_like_the_simulator() {
     // No frame lost either way; the bridge's first view of the UAV is the
     // SITL's truth (later steps match too unless a decision came late).
     let sitl = report.sitl.unwrap();
-    assert_eq!(sitl.wire[0].dropped(), 0);
-    assert_eq!(report.log.wire.dropped(), 0);
+    assert_eq!(sitl.wire[0].wire.dropped(), 0);
+    assert_eq!(report.log.link.wire.dropped(), 0);
     assert_eq!(report.log.steps[0].uav, sitl.truth[0].uav);
     let same = report
         .log

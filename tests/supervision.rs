@@ -10,7 +10,7 @@ use mavlink_bridge::endpoint::Endpoint;
 use mavlink_bridge::flight::{FlightEnd, Hold};
 use mavlink_bridge::link::Link;
 use mavlink_bridge::MavMessage;
-use sim_host::fly::fly;
+use sim_host::fly::{fly, BridgeOptions};
 use sim_host::sitl::SitlOptions;
 use std::time::{Duration, Instant};
 
@@ -46,7 +46,7 @@ fn garbage_and_bad_crc_datagrams_are_dropped_and_counted() {
     };
     let report = fly_sitl(30, options);
     assert_eq!(report.log.end, FlightEnd::Completed);
-    let w = report.log.wire;
+    let w = report.log.link.wire;
     assert!(w.bad_crc >= 30, "{w:?}");
     assert!(w.malformed >= 30, "{w:?}");
     assert!(w.skipped_bytes >= 90, "{w:?}");
@@ -102,7 +102,15 @@ fn a_mode_change_by_a_gcs_makes_the_bridge_yield() {
         190,
     );
     let gcs = std::thread::spawn(move || gcs(gcs_link, Duration::from_secs(2)));
-    let report = fly(&settings(400), shipped_model(), 7, 0, vehicle).unwrap();
+    let report = fly(
+        &settings(400),
+        shipped_model(),
+        7,
+        0,
+        vehicle,
+        &BridgeOptions::default(),
+    )
+    .unwrap();
     gcs.join().unwrap().unwrap();
     let posctl = PX4_MAIN_MODE_POSCTL << 16;
     assert_eq!(

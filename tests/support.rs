@@ -2,7 +2,7 @@
 //! the default world.
 
 use mavlink_bridge::link::Link;
-use sim_host::fly::{fly, FlightReport, Vehicle};
+use sim_host::fly::{fly, BridgeOptions, FlightReport, Vehicle};
 use sim_host::settings::{SimConfig, ValidSettings};
 use sim_host::sitl::SitlOptions;
 use std::path::PathBuf;
@@ -45,8 +45,14 @@ pub fn test_options() -> SitlOptions {
 /// Flies episode 0 of seed 7 for `steps` steps on the SITL vehicle over
 /// loopback UDP.
 pub fn fly_sitl(steps: u32, options: SitlOptions) -> FlightReport {
+    fly_sitl_with(steps, options, &BridgeOptions::default())
+}
+
+/// As [`fly_sitl`], with the bridge configured by `bridge`.
+pub fn fly_sitl_with(steps: u32, options: SitlOptions, bridge: &BridgeOptions) -> FlightReport {
     let vehicle = Vehicle::sitl_over_udp(options).unwrap_or_else(|e| panic!("{e}"));
-    fly(&settings(steps), shipped_model(), 7, 0, vehicle).unwrap_or_else(|e| panic!("{e:#}"))
+    fly(&settings(steps), shipped_model(), 7, 0, vehicle, bridge)
+        .unwrap_or_else(|e| panic!("{e:#}"))
 }
 
 /// The SITL vehicle with a second link for a ground station: the vehicle,

@@ -40,7 +40,7 @@ pub struct Observation {
 pub enum HoldReason {
     /// The UAV position is not finite or out of range.
     InvalidPosition(WorldError),
-    /// `now_ms` went backwards.
+    /// `now_ms` went backwards (this call only; the next is measured from it).
     ClockWentBackwards,
     /// The safety filter allows no action.
     NoSafeAction,
@@ -148,6 +148,9 @@ impl<'a> Controller<'a> {
     /// One decision at time `now_ms`.
     pub fn step(&mut self, now_ms: u64, observation: &Observation) -> Decision {
         if self.last_ms.is_some_and(|last| now_ms < last) {
+            // Hold for this call only: the next call is measured from here,
+            // so one bad stamp (a far-future time) cannot latch the hold.
+            self.last_ms = Some(now_ms);
             return self.hold(HoldReason::ClockWentBackwards, None);
         }
         let [x, y, z] = observation.uav;

@@ -46,6 +46,26 @@ fn the_shipped_model_loads_and_decides() {
 }
 
 #[test]
+fn a_clock_that_steps_back_holds_for_that_call_only() {
+    use firmware_core::controller::HoldReason;
+    let config = Config::default().validate().unwrap();
+    let mut c = Controller::new(MODEL, &config, ObstacleMap::new()).unwrap();
+    let seen = Observation {
+        uav: [50.0, 50.0, 10.0],
+        target: Some([52.0, 50.0]),
+    };
+    assert_eq!(c.step(1_000, &seen).hold_reason, None);
+    // One stamp far in the future, then the true time again.
+    assert_eq!(c.step(u64::MAX, &seen).hold_reason, None);
+    assert_eq!(
+        c.step(2_000, &seen).hold_reason,
+        Some(HoldReason::ClockWentBackwards)
+    );
+    assert_eq!(c.step(3_000, &seen).hold_reason, None);
+    assert_eq!(c.step(4_000, &seen).hold_reason, None);
+}
+
+#[test]
 fn every_single_byte_flip_of_header_and_tables_is_an_error() {
     // Header, self-test vector and the first layer's tables; every flip
     // elsewhere is caught the same way by the CRC.

@@ -1,9 +1,10 @@
 //! The two autopilots the bridge flies, and the commands it sends them.
 //!
 //! PX4 encodes its mode in `custom_mode` as `main_mode << 16 | sub_mode << 24`;
-//! OFFBOARD is main mode 6. ArduPilot copter's `custom_mode` is the mode
-//! number itself; GUIDED is 4. Both take `MAV_CMD_DO_SET_MODE` with
-//! `MAV_MODE_FLAG_CUSTOM_MODE_ENABLED` in param1.
+//! OFFBOARD is main mode 6, AUTO 4 with sub-modes LOITER 3, RTL 5, LAND 6
+//! (`px4_custom_mode.h`). ArduPilot copter's `custom_mode` is the mode
+//! number itself: GUIDED 4, LOITER 5, RTL 6, LAND 9 (`mode.h`). Both take
+//! `MAV_CMD_DO_SET_MODE` with `MAV_MODE_FLAG_CUSTOM_MODE_ENABLED` in param1.
 
 use crate::MavMessage;
 use mavlink::dialects::common::{MavAutopilot, MavCmd, COMMAND_LONG_DATA};
@@ -12,8 +13,55 @@ use mavlink::dialects::common::{MavAutopilot, MavCmd, COMMAND_LONG_DATA};
 pub const PX4_MAIN_MODE_OFFBOARD: u32 = 6;
 /// ArduPilot copter's GUIDED mode.
 pub const ARDUPILOT_MODE_GUIDED: u32 = 4;
+/// PX4's AUTO main mode.
+pub const PX4_MAIN_MODE_AUTO: u32 = 4;
+/// PX4 AUTO sub-modes.
+pub const PX4_SUB_MODE_LOITER: u32 = 3;
+/// PX4 AUTO.RTL.
+pub const PX4_SUB_MODE_RTL: u32 = 5;
+/// PX4 AUTO.LAND.
+pub const PX4_SUB_MODE_LAND: u32 = 6;
+/// ArduPilot copter's RTL.
+pub const ARDUPILOT_MODE_RTL: u32 = 6;
+/// ArduPilot copter's LAND.
+pub const ARDUPILOT_MODE_LAND: u32 = 9;
 /// `LOCAL_POSITION_NED`'s message id.
 pub const LOCAL_POSITION_NED_ID: u32 = 32;
+/// `GPS_GLOBAL_ORIGIN`'s message id.
+pub const GPS_GLOBAL_ORIGIN_ID: u32 = 49;
+/// `HOME_POSITION`'s message id.
+pub const HOME_POSITION_ID: u32 = 242;
+
+/// PX4's `custom_mode` for a main and sub mode.
+pub fn px4_custom_mode(main: u32, sub: u32) -> u32 {
+    (main << 16) | (sub << 24)
+}
+
+/// How a flight hands the vehicle over when it ends.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum EndAction {
+    /// Hold where it is: PX4 AUTO.LOITER; ArduPilot stays in GUIDED at the
+    /// last reported position (a position target is held with no timeout,
+    /// where LOITER would follow the pilot's throttle stick, or its
+    /// absence).
+    Hold,
+    /// Land where it is: PX4 AUTO.LAND, ArduPilot LAND.
+    Land,
+    /// Return to launch: PX4 AUTO.RTL, ArduPilot RTL.
+    Rtl,
+}
+
+impl EndAction {
+    /// `hold`, `land` or `rtl`.
+    pub fn parse(text: &str) -> Option<Self> {
+        match text {
+            "hold" => Some(Self::Hold),
+            "land" => Some(Self::Land),
+            "rtl" => Some(Self::Rtl),
+            _ => None,
+        }
+    }
+}
 /// `MAV_MODE_FLAG_CUSTOM_MODE_ENABLED`.
 const CUSTOM_MODE_ENABLED: f32 = 1.0;
 
@@ -68,20 +116,60 @@ impl Flavour {
             Self::Px4 => (PX4_MAIN_MODE_OFFBOARD, 0),
             Self::ArduPilot => (ARDUPILOT_MODE_GUIDED, 0),
         };
-        command(
-            target,
-            MavCmd::MAV_CMD_DO_SET_MODE,
-            [
-                CUSTOM_MODE_ENABLED,
-                main as f32,
-                sub as f32,
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-            ],
-        )
+        set_mode(target, main, sub)
     }
+
+    /// The `custom_mode` an end action asks for (`None`: stay in the guided
+    /// mode, holding).
+    pub fn end_custom_mode(self, action: EndAction) -> Option<u32> {
+        match (self, action) {
+            (Self::Px4, EndAction::Hold) => {
+                Some(px4_custom_mode(PX4_MAIN_MODE_AUTO, PX4_SUB_MODE_LOITER))
+            }
+            (Self::Px4, EndAction::Land) => {
+                Some(px4_custom_mode(PX4_MAIN_MODE_AUTO, PX4_SUB_MODE_LAND))
+            }
+            (Self::Px4, EndAction::Rtl) => {
+                Some(px4_custom_mode(PX4_MAIN_MODE_AUTO, PX4_SUB_MODE_RTL))
+            }
+            (Self::ArduPilot, EndAction::Hold) => None,
+            (Self::ArduPilot, EndAction::Land) => Some(ARDUPILOT_MODE_LAND),
+            (Self::ArduPilot, EndAction::Rtl) => Some(ARDUPILOT_MODE_RTL),
+        }
+    }
+
+    /// `MAV_CMD_DO_SET_MODE` into `custom_mode`.
+    pub fn set_custom_mode(self, target: Target, custom_mode: u32) -> MavMessage {
+        match self {
+            Self::Px4 => set_mode(target, (custom_mode >> 16) & 0xFF, custom_mode >> 24),
+            Self::ArduPilot => set_mode(target, custom_mode, 0),
+        }
+    }
+
+    /// Whether a heartbeat's `custom_mode` is `wanted` (PX4: main and sub
+    /// mode bytes).
+    pub fn is_mode(self, custom_mode: u32, wanted: u32) -> bool {
+        match self {
+            Self::Px4 => custom_mode & 0xFFFF_0000 == wanted & 0xFFFF_0000,
+            Self::ArduPilot => custom_mode == wanted,
+        }
+    }
+}
+
+fn set_mode(target: Target, main: u32, sub: u32) -> MavMessage {
+    command(
+        target,
+        MavCmd::MAV_CMD_DO_SET_MODE,
+        [
+            CUSTOM_MODE_ENABLED,
+            main as f32,
+            sub as f32,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+        ],
+    )
 }
 
 /// The system and component a command is for.
@@ -127,6 +215,15 @@ pub fn takeoff(target: Target, altitude_m: f32) -> MavMessage {
         target,
         MavCmd::MAV_CMD_NAV_TAKEOFF,
         [0.0, 0.0, 0.0, f32::NAN, f32::NAN, f32::NAN, altitude_m],
+    )
+}
+
+/// Ask for one `message_id` now (`MAV_CMD_REQUEST_MESSAGE`).
+pub fn request_message(target: Target, message_id: u32) -> MavMessage {
+    command(
+        target,
+        MavCmd::MAV_CMD_REQUEST_MESSAGE,
+        [message_id as f32, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
     )
 }
 

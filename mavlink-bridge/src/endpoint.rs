@@ -1,36 +1,190 @@
-//! A link that speaks MAVLink frames: our identity and sequence numbers on
-//! the way out, the deframer (and its drop counts) on the way in.
+//! A link that speaks MAVLink frames as one participant: our identity,
+//! sequence numbers and signature on the way out; on the way in the
+//! deframer, the signature check and a routing table after mavlink-router's.
+//!
+//! Routing: each `(system, component)` belongs to the address it first
+//! spoke from on this link. A frame claiming it from another address, or
+//! claiming to be us, is dropped and counted as `spoofed`; frames to send go
+//! only where their system was heard. So a second peer on a `udpin` port can
+//! neither inject a vehicle's telemetry nor draw our setpoints to itself.
+//! (A peer that speaks *first* as the vehicle owns the route: only signing
+//! stops that.) On links with one peer (`udpout`, TCP, serial) everything
+//! goes to that peer and addresses cannot be told apart.
+//!
+//! Guarantees: at most [`MAX_ROUTES`] routes and [`MAX_INBOX`] frames queued
+//! (the oldest goes first); every frame dropped is counted in [`LinkStats`].
 
+use crate::clock::{system_clock, SharedClock};
 use crate::link::Link;
+use crate::signing::{Signer, Verdict};
+use crate::tlog::Tlog;
 use crate::wire::{encode, Deframer, Frame, WireStats, MAX_FRAME_LEN};
 use crate::MavMessage;
-use mavlink::MavHeader;
+use mavlink::dialects::common::MavType;
+use mavlink::{MavHeader, Message};
 use std::collections::VecDeque;
 use std::io;
-use std::time::{Duration, Instant};
+use std::net::SocketAddr;
+use std::time::Duration;
+
+/// Systems and components the routing table holds.
+pub const MAX_ROUTES: usize = 16;
+/// Frames received and not yet taken.
+pub const MAX_INBOX: usize = 256;
+
+/// Where a `(system, component)` was first heard.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Route {
+    /// System id.
+    pub system: u8,
+    /// Component id.
+    pub component: u8,
+    /// Its address (`None` on a link with one peer).
+    pub address: Option<SocketAddr>,
+    /// Its heartbeat says it is a ground station.
+    pub gcs: bool,
+}
+
+/// What the endpoint received, dropped and sent.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct LinkStats {
+    /// The deframer's counts (frames, bad CRC, malformed, …).
+    pub wire: WireStats,
+    /// Frames claiming a route owned by another address, or our identity.
+    pub spoofed: u64,
+    /// Frames from a new system with the routing table full.
+    pub unrouted: u64,
+    /// Frames addressed to another system.
+    pub not_for_us: u64,
+    /// Unsigned frames refused because a key is set.
+    pub unsigned: u64,
+    /// Frames whose signature is not ours.
+    pub bad_signature: u64,
+    /// Signed frames replayed (or from too many streams).
+    pub replayed: u64,
+    /// Frames dropped because the inbox was full.
+    pub inbox_overflow: u64,
+    /// Frames sent.
+    pub sent: u64,
+}
+
+impl LinkStats {
+    /// Frames that arrived intact but were refused.
+    pub fn refused(&self) -> u64 {
+        self.spoofed + self.unrouted + self.unsigned + self.bad_signature + self.replayed
+    }
+}
+
+/// The inbound side: routes, signature check, inbox, log.
+#[derive(Debug)]
+struct Router {
+    own: (u8, u8),
+    routes: Vec<Route>,
+    inbox: VecDeque<Frame>,
+    signer: Option<Signer>,
+    tlog: Option<Tlog>,
+    stats: LinkStats,
+}
+
+impl Router {
+    fn accept(&mut self, frame: Frame, raw: &[u8], from: Option<SocketAddr>, unix_us: u64) {
+        if let Some(log) = &mut self.tlog {
+            log.record(unix_us, raw);
+        }
+        if let Some(signer) = &mut self.signer {
+            match signer.verify(raw) {
+                Verdict::Accepted => {}
+                Verdict::Unsigned => return self.stats.unsigned += 1,
+                Verdict::BadSignature => return self.stats.bad_signature += 1,
+                Verdict::Replayed | Verdict::TooManyStreams => return self.stats.replayed += 1,
+            }
+        }
+        let Ok(system) = u8::try_from(frame.header.system_id) else {
+            return self.stats.unrouted += 1;
+        };
+        let component = frame.header.component_id;
+        if (system, component) == self.own {
+            return self.stats.spoofed += 1;
+        }
+        let gcs = matches!(&frame.message, MavMessage::HEARTBEAT(h) if h.mavtype == MavType::MAV_TYPE_GCS);
+        let known = self
+            .routes
+            .iter()
+            .position(|r| (r.system, r.component) == (system, component));
+        let full = self.routes.len() >= MAX_ROUTES;
+        match known.and_then(|i| self.routes.get_mut(i)) {
+            Some(route) if route.address != from => return self.stats.spoofed += 1,
+            Some(route) => route.gcs |= gcs,
+            None if full => return self.stats.unrouted += 1,
+            None => self.routes.push(Route {
+                system,
+                component,
+                address: from,
+                gcs,
+            }),
+        }
+        let addressed = frame.message.target_system_id();
+        if addressed.is_some_and(|t| t != 0 && t != self.own.0) {
+            return self.stats.not_for_us += 1;
+        }
+        if self.inbox.len() >= MAX_INBOX {
+            self.inbox.pop_front();
+            self.stats.inbox_overflow += 1;
+        }
+        self.inbox.push_back(frame);
+    }
+}
 
 /// A MAVLink participant on a link.
 #[derive(Debug)]
 pub struct Endpoint {
     link: Link,
     deframer: Deframer,
-    system_id: u8,
-    component_id: u8,
+    router: Router,
+    clock: SharedClock,
     sequence: u8,
-    inbox: VecDeque<Frame>,
 }
 
 impl Endpoint {
-    /// Speaks on `link` as `system_id`/`component_id`.
+    /// Speaks on `link` as `system_id`/`component_id`, on the machine's clock.
     pub fn new(link: Link, system_id: u8, component_id: u8) -> Self {
         Self {
             link,
             deframer: Deframer::new(),
-            system_id,
-            component_id,
+            router: Router {
+                own: (system_id, component_id),
+                routes: Vec::new(),
+                inbox: VecDeque::new(),
+                signer: None,
+                tlog: None,
+                stats: LinkStats::default(),
+            },
+            clock: system_clock(),
             sequence: 0,
-            inbox: VecDeque::new(),
         }
+    }
+
+    /// Runs on `clock` (a fake clock in tests).
+    pub fn with_clock(mut self, clock: SharedClock) -> Self {
+        self.clock = clock;
+        self
+    }
+
+    /// Signs everything sent and refuses what is not signed with the key.
+    pub fn with_signing(mut self, signer: Signer) -> Self {
+        self.router.signer = Some(signer);
+        self
+    }
+
+    /// Logs every frame sent and received into `tlog`.
+    pub fn with_tlog(mut self, tlog: Tlog) -> Self {
+        self.router.tlog = Some(tlog);
+        self
+    }
+
+    /// The clock the endpoint runs on.
+    pub fn clock(&self) -> &SharedClock {
+        &self.clock
     }
 
     /// The link underneath.
@@ -40,26 +194,101 @@ impl Endpoint {
 
     /// Our system id.
     pub fn system_id(&self) -> u8 {
-        self.system_id
+        self.router.own.0
     }
 
-    /// Frames decoded and dropped so far.
-    pub fn stats(&self) -> WireStats {
-        self.deframer.stats()
+    /// Frames received, refused and sent so far.
+    pub fn stats(&self) -> LinkStats {
+        LinkStats {
+            wire: self.deframer.stats(),
+            ..self.router.stats
+        }
     }
 
-    /// Sends `message` as us; `Ok(false)` when a listening link has no peer yet.
+    /// The routing table.
+    pub fn routes(&self) -> &[Route] {
+        &self.router.routes
+    }
+
+    /// Flushes the telemetry log: the frames it holds, or its first error.
+    pub fn finish_tlog(&mut self) -> Option<Result<u64, String>> {
+        self.router.tlog.as_mut().map(Tlog::finish)
+    }
+
+    fn address_of(&self, system: u8, component: u8) -> Option<SocketAddr> {
+        self.router
+            .routes
+            .iter()
+            .find(|r| r.system == system && (component == 0 || r.component == component))
+            .and_then(|r| r.address)
+    }
+
+    /// Sends `message` as us to `system`/`component` (0: any component),
+    /// at the address it was heard from; `Ok(false)` when it has not been
+    /// heard on a link without a fixed peer.
+    pub fn send_to(&mut self, system: u8, component: u8, message: &MavMessage) -> io::Result<bool> {
+        let to = self.address_of(system, component);
+        if to.is_none() && !self.link.has_fixed_peer() {
+            return Ok(false);
+        }
+        let (s, c) = self.router.own;
+        self.send_frame(s, c, message, &[to])
+    }
+
+    /// Sends `message` as us to every route `wanted` picks (one frame per
+    /// address), or to the link's one peer; how many went out.
+    pub fn send_where(
+        &mut self,
+        message: &MavMessage,
+        wanted: impl Fn(&Route) -> bool,
+    ) -> io::Result<usize> {
+        let (s, c) = self.router.own;
+        if self.link.has_fixed_peer() {
+            return Ok(usize::from(self.send_frame(s, c, message, &[None])?));
+        }
+        let mut addresses: Vec<Option<SocketAddr>> = Vec::new();
+        for r in self.router.routes.iter().filter(|r| wanted(r)) {
+            if !addresses.contains(&r.address) {
+                addresses.push(r.address);
+            }
+        }
+        let sent = self.send_frame(s, c, message, &addresses)?;
+        Ok(if sent { addresses.len() } else { 0 })
+    }
+
+    /// Sends `message` as us to the link's one peer, or to every address
+    /// heard (a ground station's view of a link).
     pub fn send(&mut self, message: &MavMessage) -> io::Result<bool> {
-        self.send_as(self.system_id, self.component_id, message)
+        let (s, c) = self.router.own;
+        self.send_as(s, c, message)
     }
 
-    /// Sends `message` as another system (the SITL vehicle also speaks for
-    /// the target it simulates).
+    /// Sends `message` as `system_id`/`component_id` to every address
+    /// heard (the SITL vehicle also speaks for the target it simulates).
     pub fn send_as(
         &mut self,
         system_id: u8,
         component_id: u8,
         message: &MavMessage,
+    ) -> io::Result<bool> {
+        if self.link.has_fixed_peer() {
+            return self.send_frame(system_id, component_id, message, &[None]);
+        }
+        let mut addresses: Vec<Option<SocketAddr>> = Vec::new();
+        for r in &self.router.routes {
+            if !addresses.contains(&r.address) {
+                addresses.push(r.address);
+            }
+        }
+        self.send_frame(system_id, component_id, message, &addresses)
+    }
+
+    fn send_frame(
+        &mut self,
+        system_id: u8,
+        component_id: u8,
+        message: &MavMessage,
+        to: &[Option<SocketAddr>],
     ) -> io::Result<bool> {
         let header = MavHeader {
             system_id: u32::from(system_id),
@@ -68,42 +297,64 @@ impl Endpoint {
         };
         self.sequence = self.sequence.wrapping_add(1);
         let mut out = [0; MAX_FRAME_LEN];
-        let n = encode(header, message, &mut out);
-        self.link.send(out.get(..n).unwrap_or_default())
+        let unix_us = self.clock.unix_micros();
+        let n = match &mut self.router.signer {
+            Some(signer) => signer.encode(header, message, unix_us, &mut out),
+            None => encode(header, message, &mut out),
+        };
+        let bytes = out.get(..n).unwrap_or_default();
+        let mut sent = false;
+        for &address in to {
+            sent |= self.link.send(bytes, address)?;
+        }
+        if sent {
+            self.router.stats.sent += 1;
+            if let Some(log) = &mut self.router.tlog {
+                log.record(unix_us, bytes);
+            }
+        }
+        Ok(sent)
     }
 
-    /// Sends bytes as they are (fault injection in tests and the SITL).
+    /// Sends bytes as they are to the link's one peer or the first route
+    /// (fault injection in tests and the SITL).
     pub fn send_raw(&mut self, bytes: &[u8]) -> io::Result<bool> {
-        self.link.send(bytes)
+        let to = self.router.routes.first().and_then(|r| r.address);
+        self.link.send(bytes, to)
     }
 
     /// The next frame to arrive within `timeout`, `None` if none did. Bad
-    /// frames are dropped and counted, never returned.
+    /// and refused frames are dropped and counted, never returned.
     pub fn recv(&mut self, timeout: Duration) -> io::Result<Option<Frame>> {
-        let deadline = Instant::now() + timeout;
+        let deadline = self.clock.now() + timeout;
         loop {
-            if let Some(frame) = self.inbox.pop_front() {
+            if let Some(frame) = self.router.inbox.pop_front() {
                 return Ok(Some(frame));
             }
-            let left = deadline.saturating_duration_since(Instant::now());
+            let left = deadline.saturating_duration_since(self.clock.now());
+            let unix_us = self.clock.unix_micros();
             let received = self.link.recv(left)?;
-            let datagram = received.datagram;
-            let empty = received.bytes.is_empty();
-            let mut valid = false;
+            let (from, empty) = (received.from, received.bytes.is_empty());
             for &b in received.bytes {
-                if let Some(Ok(frame)) = self.deframer.push(b) {
-                    self.inbox.push_back(frame);
-                    valid = true;
+                let mut result = self.deframer.push(b);
+                while let Some(r) = result {
+                    if let Ok(frame) = r {
+                        self.router
+                            .accept(frame, self.deframer.last_frame(), from, unix_us);
+                    }
+                    result = self.deframer.next();
                 }
             }
-            if datagram {
-                self.deframer.end_of_datagram();
+            if received.datagram {
+                while let Some(r) = self.deframer.end_of_datagram() {
+                    if let Ok(frame) = r {
+                        self.router
+                            .accept(frame, self.deframer.last_frame(), from, unix_us);
+                    }
+                }
             }
-            if valid {
-                self.link.adopt_last_sender();
-            }
-            if empty && Instant::now() >= deadline {
-                return Ok(self.inbox.pop_front());
+            if empty && self.clock.now() >= deadline {
+                return Ok(self.router.inbox.pop_front());
             }
         }
     }

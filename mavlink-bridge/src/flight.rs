@@ -3,17 +3,27 @@
 //!
 //! - a decision is taken on the first position report at or after each step
 //!   boundary; none within `stale_ms` after the boundary → Hold at the last
-//!   known position;
-//! - the autopilot's heartbeat lost → stop commanding;
+//!   *reported* position;
+//! - no target report for `target_lost_ms` → Hold at the last reported
+//!   position until one comes (the search-space exploration runs only
+//!   inside that window, as ArduPilot's `FOLL_TIMEOUT` bounds Follow);
+//! - nothing valid from the vehicle for the heartbeat-loss time → stop
+//!   commanding (the autopilot's own failsafe takes over);
+//! - the vehicle rebooted (its clock went back, confirmed) → stop;
 //! - the mode leaves OFFBOARD/GUIDED (pilot, GCS, failsafe) or the vehicle
-//!   disarms → yield at once: stop streaming and never switch back.
+//!   disarms → yield at once: stop streaming and never switch back;
+//! - all steps flown → hand the vehicle over (`EndAction`), confirmed,
+//!   before the stream stops.
 
+use crate::autopilot::EndAction;
+use crate::endpoint::LinkStats;
 use crate::session::{Session, SessionError};
-use crate::wire::WireStats;
+use crate::telemetry::TelemetryStats;
 use firmware_core::action::ACTION_COUNT;
 use firmware_core::controller::{Controller, HoldReason, Observation};
 use firmware_core::safety::Command;
-use std::time::{Duration, Instant};
+use std::fmt;
+use std::time::Duration;
 
 /// The loop's timing.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -29,6 +39,10 @@ pub struct FlightConfig {
     pub settle_ms: u64,
     /// A target report older than this is no report.
     pub target_fresh_ms: u64,
+    /// No target report for this long → Hold (vehicle ms).
+    pub target_lost_ms: u64,
+    /// What to do with the vehicle when all steps are flown.
+    pub on_end: EndAction,
 }
 
 impl Default for FlightConfig {
@@ -39,6 +53,8 @@ impl Default for FlightConfig {
             stale_ms: 500,
             settle_ms: 100,
             target_fresh_ms: 1000,
+            target_lost_ms: 10_000,
+            on_end: EndAction::Hold,
         }
     }
 }
@@ -48,6 +64,8 @@ impl Default for FlightConfig {
 pub enum Hold {
     /// No fresh position report at the boundary.
     StaleTelemetry,
+    /// No target report for `target_lost_ms`.
+    TargetLost,
     /// The controller held.
     Controller(HoldReason),
 }
@@ -85,8 +103,28 @@ pub enum FlightEnd {
     },
     /// The vehicle disarmed.
     Disarmed,
-    /// The autopilot's heartbeat stopped; the bridge stopped commanding.
+    /// Nothing valid from the vehicle for the heartbeat-loss time; the
+    /// bridge stopped commanding.
     HeartbeatLost,
+    /// The vehicle's clock went back (confirmed): it rebooted.
+    VehicleRebooted,
+}
+
+impl fmt::Display for FlightEnd {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::Completed => f.write_str("completed: every step flown"),
+            Self::Yielded { custom_mode } => write!(
+                f,
+                "yielded: the mode changed to {custom_mode:#x} (pilot, GCS or failsafe); the bridge stopped commanding"
+            ),
+            Self::Disarmed => f.write_str("stopped: the vehicle disarmed"),
+            Self::HeartbeatLost => f.write_str(
+                "stopped: nothing heard from the vehicle for the heartbeat-loss time; its own failsafe applies",
+            ),
+            Self::VehicleRebooted => f.write_str("stopped: the vehicle rebooted (its clock went back)"),
+        }
+    }
 }
 
 /// The record of a flight.
@@ -102,8 +140,13 @@ pub struct FlightLog {
     pub vehicle_ms: u64,
     /// Wall time flown.
     pub wall: Duration,
-    /// Frames decoded and dropped on the link.
-    pub wire: WireStats,
+    /// Frames decoded, refused and sent on the link.
+    pub link: LinkStats,
+    /// What telemetry refused.
+    pub telemetry: TelemetryStats,
+    /// How the vehicle was handed over after a completed flight: the mode,
+    /// or why it was not confirmed.
+    pub hand_over: Option<Result<&'static str, String>>,
 }
 
 impl FlightLog {
@@ -125,25 +168,28 @@ pub fn fly(
     start: [f32; 3],
     config: FlightConfig,
 ) -> Result<FlightLog, SessionError> {
-    let wall0 = Instant::now();
+    let clock = session.clock().clone();
+    let wall0 = clock.now();
     let sent0 = session.setpoints_sent();
+    let reboots0 = session.telemetry.stats.reboots;
     let flavour = session
         .vehicle()
         .map(|v| v.flavour)
         .ok_or(SessionError::HeartbeatLost)?;
     session.stream_setpoint(Some(start))?;
-    let now_ms = |s: &Session| s.telemetry.clock.now_ms(Instant::now()).unwrap_or(0);
-    let settle_until = now_ms(session) + config.settle_ms;
+    let settle_until = session.vehicle_now_ms() + config.settle_ms;
     let mut boundary = None::<u64>;
     let mut used_fix = None::<u64>;
     let mut steps = Vec::with_capacity(config.steps as usize + 1);
-    let mut hold_at = start;
     let mut first_ms = None::<u64>;
     let end = loop {
         session.pump(Duration::from_millis(5))?;
-        let t = &session.telemetry;
         if session.heartbeat_lost() {
             break FlightEnd::HeartbeatLost;
+        }
+        let t = &session.telemetry;
+        if t.stats.reboots > reboots0 {
+            break FlightEnd::VehicleRebooted;
         }
         if let Some(v) = t.vehicle {
             if !flavour.is_guided(v.custom_mode) {
@@ -156,7 +202,7 @@ pub fn fly(
             }
         }
         let fix = t.position;
-        let clock = now_ms(session);
+        let clock_ms = session.vehicle_now_ms();
         let next = match boundary {
             Some(b) => b,
             None => match fix {
@@ -170,47 +216,52 @@ pub fn fly(
         };
         let step = steps.len() as u32;
         let fresh = fix.filter(|f| f.time_ms >= next && used_fix != Some(f.time_ms));
+        let last_report = session.telemetry.position.map(|p| p.enu);
         let entry = if let Some(f) = fresh {
             used_fix = Some(f.time_ms);
-            let target = session
-                .telemetry
-                .target
-                .filter(|r| clock.saturating_sub(r.time_ms) <= config.target_fresh_ms)
+            let target_report = session.telemetry.target;
+            let target = target_report
+                .filter(|r| clock_ms.saturating_sub(r.time_ms) <= config.target_fresh_ms)
                 .map(|r| [r.enu[0], r.enu[1]]);
-            hold_at = f.enu;
+            let lost = target_report
+                .is_none_or(|r| clock_ms.saturating_sub(r.time_ms) > config.target_lost_ms)
+                && f.time_ms >= next.max(first_ms.unwrap_or(0) + config.target_lost_ms);
+            let mut log = StepLog {
+                step,
+                time_ms: f.time_ms,
+                uav: f.enu,
+                target,
+                command: None,
+                hold: None,
+                q: [f32::NAN; ACTION_COUNT],
+                target_visible: false,
+            };
             if step == config.steps {
-                StepLog {
-                    step,
-                    time_ms: f.time_ms,
-                    uav: f.enu,
-                    target,
-                    command: None,
-                    hold: None,
-                    q: [f32::NAN; ACTION_COUNT],
-                    target_visible: false,
-                }
+                // The last boundary: nothing more to fly.
+            } else if lost {
+                session.stream_setpoint(Some(f.enu))?;
+                log.command = Some(Command::Hold);
+                log.hold = Some(Hold::TargetLost);
             } else {
                 let d = controller.step(f.time_ms, &Observation { uav: f.enu, target });
                 let setpoint = d
                     .setpoint
                     .map_or(f.enu, |p| [p.horizontal().x, p.horizontal().y, p.z()]);
                 session.stream_setpoint(Some(setpoint))?;
-                StepLog {
-                    step,
-                    time_ms: f.time_ms,
-                    uav: f.enu,
-                    target,
-                    command: Some(d.command),
-                    hold: d.hold_reason.map(Hold::Controller),
-                    q: d.q,
-                    target_visible: d.target_visible,
-                }
+                log.command = Some(d.command);
+                log.hold = d.hold_reason.map(Hold::Controller);
+                log.q = d.q;
+                log.target_visible = d.target_visible;
             }
-        } else if clock >= next + config.stale_ms {
+            log
+        } else if clock_ms >= next + config.stale_ms {
+            // Hold where the vehicle last said it was, not where the last
+            // decision was taken.
+            let hold_at = last_report.unwrap_or(start);
             session.stream_setpoint(Some(hold_at))?;
             StepLog {
                 step,
-                time_ms: clock,
+                time_ms: clock_ms,
                 uav: hold_at,
                 target: None,
                 command: (step < config.steps).then_some(Command::Hold),
@@ -227,17 +278,23 @@ pub fn fly(
             break FlightEnd::Completed;
         }
     };
-    if end != FlightEnd::Completed {
-        // Yield: stop commanding at once, do not fight whoever took over.
+    let hand_over = if end == FlightEnd::Completed {
+        Some(session.hand_over(config.on_end).map_err(|e| e.to_string()))
+    } else {
+        // Yield or loss: stop commanding at once, do not fight whoever
+        // (or whatever failsafe) took over.
         session.stream_setpoint(None)?;
-    }
+        None
+    };
     let last_ms = steps.last().map_or(0, |s| s.time_ms);
     Ok(FlightLog {
         steps,
         end,
         setpoints_sent: session.setpoints_sent() - sent0,
         vehicle_ms: last_ms.saturating_sub(first_ms.unwrap_or(last_ms)),
-        wall: wall0.elapsed(),
-        wire: session.endpoint().stats(),
+        wall: clock.now().saturating_duration_since(wall0),
+        link: session.endpoint().stats(),
+        telemetry: session.telemetry.stats,
+        hand_over,
     })
 }

@@ -7,14 +7,17 @@
 //! ## Layers (after MAVSDK: connection, system, plugin)
 //!
 //! - no_std, usable on a companion MCU: [`frame`] (ENU ↔ NED, the only place
-//!   the axes change), [`wire`] (MAVLink 2 frames in and out, bad frames
-//!   counted), [`address`] (connection strings), [`autopilot`] (PX4 and
-//!   ArduPilot flavours, the commands they take), [`setpoint`] (a decision as
-//!   `SET_POSITION_TARGET_LOCAL_NED`);
-//! - with `std`: [`link`] (UDP, TCP and serial transports with timeouts),
-//!   [`endpoint`] (a link that speaks frames and counts what it drops),
-//!   [`telemetry`] (what the autopilot and the target report),
-//!   [`session`] (heartbeat, arming, take-off, mode with retries),
+//!   the axes change), [`geodesy`] (latitude/longitude into the local
+//!   frame), [`wire`] (MAVLink frames in and out, bad frames counted, resync
+//!   after corruption), [`address`] (connection strings), [`autopilot`] (PX4
+//!   and ArduPilot flavours, their modes and commands), [`setpoint`] (a
+//!   decision as `SET_POSITION_TARGET_LOCAL_NED`);
+//! - with `std`: [`clock`] (injectable time), [`link`] (UDP, TCP, serial and
+//!   in-memory transports with timeouts), [`signing`] (MAVLink 2 signatures
+//!   and the replay check), [`tlog`] (telemetry logs), [`endpoint`] (a
+//!   participant on a link: routing table, signature check, counts),
+//!   [`telemetry`] (what the vehicle and the target report, the vehicle's
+//!   clock), [`session`] (heartbeat, take-off per flavour, hand-over),
 //!   [`flight`] (the decision loop and its supervision).
 
 #![cfg_attr(not(feature = "std"), no_std)]
@@ -32,9 +35,12 @@
 pub mod address;
 pub mod autopilot;
 pub mod frame;
+pub mod geodesy;
 pub mod setpoint;
 pub mod wire;
 
+#[cfg(feature = "std")]
+pub mod clock;
 #[cfg(feature = "std")]
 pub mod endpoint;
 #[cfg(feature = "std")]
@@ -44,7 +50,11 @@ pub mod link;
 #[cfg(feature = "std")]
 pub mod session;
 #[cfg(feature = "std")]
+pub mod signing;
+#[cfg(feature = "std")]
 pub mod telemetry;
+#[cfg(feature = "std")]
+pub mod tlog;
 
 /// The MAVLink message set the bridge speaks.
 pub use mavlink::dialects::common::MavMessage;

@@ -36,14 +36,24 @@ pub enum LinkError {
 enum Transport {
     Udp {
         socket: UdpSocket,
-        /// Where to send: fixed for `udpout`; for `udpin`, the last sender
-        /// whose datagram held a valid frame (so noise cannot steal the link).
-        peer: Option<SocketAddr>,
-        fixed_peer: bool,
-        last_sender: Option<SocketAddr>,
+        /// `udpout`'s peer; a `udpin` link sends where it is told (the
+        /// endpoint's routing table says where each system spoke from).
+        fixed_peer: Option<SocketAddr>,
     },
     Tcp(TcpStream),
     Serial(Box<dyn serialport::SerialPort>),
+    /// In memory, with `udpin`'s addressing (tests on a fake clock).
+    Memory(Box<dyn MemoryPeer>),
+}
+
+/// The other end of an in-memory link: a simulated autopilot or attacker
+/// that runs on a [`FakeClock`](crate::clock::FakeClock) and moves it.
+pub trait MemoryPeer: Send {
+    /// Takes a frame the link sent to `to`.
+    fn take(&mut self, bytes: &[u8], to: SocketAddr);
+    /// The next datagram arriving within `timeout` and its sender; `None`
+    /// when nothing does, after moving the peer's clock on by `timeout`.
+    fn give(&mut self, timeout: Duration) -> Option<(Vec<u8>, SocketAddr)>;
 }
 
 /// An open MAVLink link.
@@ -81,9 +91,7 @@ impl Link {
         let transport = match address {
             LinkAddress::UdpIn { host, port } => Transport::Udp {
                 socket: UdpSocket::bind(resolve(host, port)?).map_err(open_err)?,
-                peer: None,
-                fixed_peer: false,
-                last_sender: None,
+                fixed_peer: None,
             },
             LinkAddress::UdpOut { host, port } => {
                 let peer = resolve(host, port)?;
@@ -94,9 +102,7 @@ impl Link {
                 };
                 Transport::Udp {
                     socket: UdpSocket::bind(local).map_err(open_err)?,
-                    peer: Some(peer),
-                    fixed_peer: true,
-                    last_sender: None,
+                    fixed_peer: Some(peer),
                 }
             }
             LinkAddress::TcpOut { host, port } => {
@@ -133,30 +139,39 @@ impl Link {
         }
     }
 
-    /// Sends one frame. A `udpin` link that has heard nobody yet drops it
-    /// (there is nobody to send to) and says so with `Ok(false)`.
-    pub fn send(&mut self, frame: &[u8]) -> io::Result<bool> {
+    /// Whether the link has one peer (`udpout`, TCP, serial): everything
+    /// sent goes there. A `udpin` link sends to the address it is given.
+    pub fn has_fixed_peer(&self) -> bool {
+        !matches!(
+            self.transport,
+            Transport::Udp {
+                fixed_peer: None,
+                ..
+            }
+        )
+    }
+
+    /// Sends one frame to `to` (a `udpin` link) or to the link's one peer.
+    /// A `udpin` link given no address drops it (there is nobody to send
+    /// to) and says so with `Ok(false)`.
+    pub fn send(&mut self, frame: &[u8], to: Option<SocketAddr>) -> io::Result<bool> {
         match &mut self.transport {
-            Transport::Udp { socket, peer, .. } => match peer {
-                Some(p) => socket.send_to(frame, *p).map(|_| true),
+            Transport::Udp { socket, fixed_peer } => match fixed_peer.or(to) {
+                Some(p) => socket.send_to(frame, p).map(|_| true),
                 None => Ok(false),
             },
             Transport::Tcp(s) => s.write_all(frame).map(|()| true),
             Transport::Serial(p) => p.write_all(frame).map(|()| true),
+            Transport::Memory(peer) => Ok(to.map(|a| peer.take(frame, a)).is_some()),
         }
     }
 
-    /// A `udpin` link replies to the sender of the last datagram from now
-    /// on (the endpoint calls this once the datagram held a valid frame).
-    pub fn adopt_last_sender(&mut self) {
-        if let Transport::Udp {
-            peer,
-            fixed_peer: false,
-            last_sender: Some(from),
-            ..
-        } = &mut self.transport
-        {
-            *peer = Some(*from);
+    /// An in-memory link to `peer`, addressed like `udpin`.
+    pub fn memory(peer: Box<dyn MemoryPeer>, name: &str) -> Self {
+        Self {
+            transport: Transport::Memory(peer),
+            name: name.into(),
+            buf: vec![0; READ_CHUNK],
         }
     }
 
@@ -177,19 +192,16 @@ impl Link {
         // Socket timeouts round up to the kernel's tick (4 ms at HZ=250):
         // below a millisecond, poll instead.
         let poll = timeout < Duration::from_millis(1);
+        let mut from = None;
         let n = match &mut self.transport {
-            Transport::Udp {
-                socket,
-                last_sender,
-                ..
-            } => {
+            Transport::Udp { socket, .. } => {
                 socket.set_nonblocking(poll)?;
                 if !poll {
                     socket.set_read_timeout(Some(timeout))?;
                 }
                 match socket.recv_from(&mut self.buf) {
-                    Ok((n, from)) => {
-                        *last_sender = Some(from);
+                    Ok((n, sender)) => {
+                        from = Some(sender);
                         n
                     }
                     Err(e) if is_timeout(&e) => 0,
@@ -217,11 +229,23 @@ impl Link {
                     Err(e) => return Err(e),
                 }
             }
+            Transport::Memory(peer) => match peer.give(timeout) {
+                Some((bytes, sender)) => {
+                    let n = bytes.len().min(self.buf.len());
+                    if let (Some(dst), Some(src)) = (self.buf.get_mut(..n), bytes.get(..n)) {
+                        dst.copy_from_slice(src);
+                    }
+                    from = Some(sender);
+                    n
+                }
+                None => 0,
+            },
         };
-        let datagram = matches!(self.transport, Transport::Udp { .. });
+        let datagram = matches!(self.transport, Transport::Udp { .. } | Transport::Memory(_));
         Ok(Received {
             bytes: self.buf.get(..n).unwrap_or_default(),
             datagram,
+            from,
         })
     }
 }
@@ -233,6 +257,8 @@ pub struct Received<'a> {
     pub bytes: &'a [u8],
     /// The bytes were one whole datagram.
     pub datagram: bool,
+    /// The datagram's sender (UDP only).
+    pub from: Option<SocketAddr>,
 }
 
 fn is_timeout(e: &io::Error) -> bool {
@@ -247,18 +273,20 @@ mod tests {
     use super::*;
 
     #[test]
-    fn udp_in_replies_to_whoever_spoke_last() {
+    fn udp_in_sends_where_it_is_told_and_names_each_sender() {
         let mut server = Link::open("udpin:127.0.0.1:0").unwrap();
+        assert!(!server.has_fixed_peer());
         let port = server.local_udp_address().unwrap().port();
-        assert!(!server.send(b"nobody yet").unwrap());
+        assert!(!server.send(b"nobody yet", None).unwrap());
         let mut client = Link::open(&format!("udpout:127.0.0.1:{port}")).unwrap();
-        assert!(client.send(b"hello").unwrap());
+        assert!(client.has_fixed_peer());
+        assert!(client.send(b"hello", None).unwrap());
         let got = server.recv(Duration::from_secs(2)).unwrap();
         assert_eq!(got.bytes, b"hello");
         assert!(got.datagram);
-        assert!(!server.send(b"not adopted yet").unwrap());
-        server.adopt_last_sender();
-        assert!(server.send(b"back").unwrap());
+        let from = got.from.unwrap();
+        assert_eq!(from.port(), client.local_udp_address().unwrap().port());
+        assert!(server.send(b"back", Some(from)).unwrap());
         assert_eq!(client.recv(Duration::from_secs(2)).unwrap().bytes, b"back");
     }
 

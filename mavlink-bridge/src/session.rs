@@ -1,20 +1,50 @@
 //! A companion computer's session with one autopilot: our 1 Hz heartbeat,
-//! finding the autopilot and its flavour, commands with ack, timeout and
-//! retries, the setpoint stream, and taking control (arm, take-off, guided
-//! mode confirmed from the heartbeat, not from the ack alone).
+//! finding the configured vehicle and its flavour, commands with ack,
+//! timeout and retries, the setpoint stream, taking control and handing it
+//! back.
 //!
-//! Every wait has a deadline; nothing here blocks forever.
+//! Taking control, per flavour, as the autopilots document it:
+//!
+//! - **PX4** (offboard mode guide: "the vehicle must be receiving a stream of
+//!   setpoints before entering offboard mode"): `SET_MESSAGE_INTERVAL`
+//!   for `LOCAL_POSITION_NED`, wait for a position, stream the start
+//!   setpoint for a second, arm, `OFFBOARD` (confirmed by the heartbeat);
+//!   the stream's altitude is the take-off.
+//! - **ArduPilot** (copter guided-mode guide: "take off with
+//!   `MAV_CMD_NAV_TAKEOFF`, then send position targets"): wait, with
+//!   progress, until the vehicle reports a local position (its EKF has an
+//!   origin), `GUIDED` (confirmed), arm (retried while pre-arm checks
+//!   refuse), `MAV_CMD_NAV_TAKEOFF` (retried while refused), and **no
+//!   position target until the take-off altitude is reached**: a target
+//!   received on the ground ends the take-off sub-mode and the copter stays
+//!   down, then disarms.
+//!
+//! If the bridge armed the vehicle and gives up before it is under control
+//! it disarms it while it is still on the ground. Every wait has a
+//! deadline; nothing here blocks forever. Time comes from the endpoint's
+//! clock, so all of this runs on a fake clock in tests.
 
-use crate::autopilot::{self, Flavour, Target, LOCAL_POSITION_NED_ID};
+use crate::autopilot::{
+    self, EndAction, Flavour, Target, GPS_GLOBAL_ORIGIN_ID, HOME_POSITION_ID, LOCAL_POSITION_NED_ID,
+};
+use crate::clock::SharedClock;
 use crate::endpoint::Endpoint;
 use crate::setpoint::position_target;
-use crate::telemetry::{Telemetry, VehicleStatus};
+use crate::telemetry::{TargetSource, Telemetry, VehicleStatus};
 use crate::MavMessage;
 use mavlink::dialects::common::{
     MavAutopilot, MavCmd, MavModeFlag, MavResult, MavState, MavType, HEARTBEAT_DATA,
 };
+use std::fmt;
 use std::io;
 use std::time::{Duration, Instant};
+
+/// Below this height (m above the start) the vehicle is on the ground.
+pub const ON_GROUND_M: f32 = 0.5;
+/// The take-off is done within this of the start altitude, m.
+const TAKEOFF_TOLERANCE_M: f32 = 0.5;
+/// Longest wait between two looks at the link, wall.
+const MAX_SLICE: Duration = Duration::from_millis(5);
 
 /// Timing and identity of a session.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -23,10 +53,21 @@ pub struct SessionConfig {
     pub system_id: u8,
     /// Our component id (191: `MAV_COMP_ID_ONBOARD_COMPUTER`).
     pub component_id: u8,
-    /// The target's system id (its `LOCAL_POSITION_NED` is the target report).
+    /// The vehicle flown: system id.
+    pub vehicle_system: u8,
+    /// The vehicle flown: component id (1: `MAV_COMP_ID_AUTOPILOT1`).
+    pub vehicle_component: u8,
+    /// The target's system id.
     pub target_system: u8,
-    /// How long to wait for the autopilot's first heartbeat (wall).
+    /// Which messages of the target's are its position.
+    pub target_source: TargetSource,
+    /// How long to wait for the vehicle's first heartbeat (wall).
     pub heartbeat_wait: Duration,
+    /// How long to wait for a usable position, origin and arming (wall; an
+    /// ArduPilot EKF needs tens of seconds after boot).
+    pub position_wait: Duration,
+    /// How long the take-off may take (wall).
+    pub takeoff_wait: Duration,
     /// How long to wait for each `COMMAND_ACK` (wall).
     pub ack_timeout: Duration,
     /// Tries per command.
@@ -35,7 +76,8 @@ pub struct SessionConfig {
     pub setpoint_period_ms: u64,
     /// Requested `LOCAL_POSITION_NED` rate, Hz.
     pub position_rate_hz: u32,
-    /// Vehicle time without an autopilot heartbeat after which it is lost, ms.
+    /// Vehicle time without any valid frame from the vehicle after which it
+    /// is lost, ms (also as bridge time, for a vehicle whose clock stopped).
     pub heartbeat_loss_ms: u64,
 }
 
@@ -44,8 +86,13 @@ impl Default for SessionConfig {
         Self {
             system_id: 1,
             component_id: 191,
+            vehicle_system: 1,
+            vehicle_component: 1,
             target_system: 2,
+            target_source: TargetSource::Global,
             heartbeat_wait: Duration::from_secs(10),
+            position_wait: Duration::from_secs(180),
+            takeoff_wait: Duration::from_secs(60),
             ack_timeout: Duration::from_millis(1000),
             command_tries: 3,
             setpoint_period_ms: 50,
@@ -61,9 +108,18 @@ pub enum SessionError {
     /// The link failed.
     #[error("link: {0}")]
     Io(#[from] io::Error),
-    /// No autopilot heartbeat.
-    #[error("no PX4 or ArduPilot heartbeat within {0:?}")]
-    NoHeartbeat(Duration),
+    /// No heartbeat from the configured vehicle.
+    #[error("no PX4 or ArduPilot heartbeat from system {system} component {component} within {waited:?}{heard}")]
+    NoHeartbeat {
+        /// The vehicle's system id.
+        system: u8,
+        /// Its component id.
+        component: u8,
+        /// How long.
+        waited: Duration,
+        /// Who was heard instead, as text.
+        heard: String,
+    },
     /// No ack after every try.
     #[error("{command:?}: no COMMAND_ACK after {tries} tries")]
     NoAck {
@@ -89,8 +145,11 @@ pub enum SessionError {
         custom_mode: u32,
     },
     /// No position report.
-    #[error("no LOCAL_POSITION_NED from the vehicle within {0:?}")]
+    #[error("no LOCAL_POSITION_NED from the vehicle within {0:?} (its EKF has no position yet?)")]
     NoPosition(Duration),
+    /// No origin for a global target.
+    #[error("no GPS_GLOBAL_ORIGIN or HOME_POSITION from the vehicle within {0:?}: cannot place a GLOBAL_POSITION_INT target (use --target-frame local-ned for a simulator sharing the vehicle's origin)")]
+    NoOrigin(Duration),
     /// The vehicle did not reach the start altitude.
     #[error("take-off to {altitude_m} m not reached within {waited:?} (at {at_m:.1} m)")]
     TakeoffTimeout {
@@ -101,9 +160,37 @@ pub enum SessionError {
         /// How long.
         waited: Duration,
     },
+    /// The arm command was accepted but the heartbeat never said armed.
+    #[error("arming accepted but not confirmed by the heartbeat within 3 s")]
+    ArmNotConfirmed,
+    /// The vehicle disarmed while the bridge was taking control.
+    #[error("the vehicle disarmed during take-off")]
+    DisarmedDuringTakeoff,
+    /// Someone else changed the mode while the bridge was taking control.
+    #[error("the mode changed to {custom_mode:#x} during take-off; the bridge yields")]
+    ModeChangedDuringTakeoff {
+        /// The new mode.
+        custom_mode: u32,
+    },
     /// The autopilot's heartbeat stopped.
     #[error("autopilot heartbeat lost")]
     HeartbeatLost,
+}
+
+/// Progress lines for long waits.
+pub struct Progress(Box<dyn FnMut(&str) + Send>);
+
+impl Progress {
+    /// Calls `f` with each line.
+    pub fn new(f: impl FnMut(&str) + Send + 'static) -> Self {
+        Self(Box::new(f))
+    }
+}
+
+impl fmt::Debug for Progress {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str("Progress(..)")
+    }
 }
 
 /// A session with one autopilot.
@@ -113,27 +200,62 @@ pub struct Session {
     /// What the vehicle and the target report.
     pub telemetry: Telemetry,
     config: SessionConfig,
+    clock: SharedClock,
+    progress: Option<Progress>,
     next_heartbeat: Instant,
     stream: Option<[f32; 3]>,
     next_setpoint_ms: u64,
+    last_stamp_ms: u32,
     setpoints_sent: u64,
+    armed_by_us: bool,
 }
 
 impl Session {
-    /// Starts sending our heartbeat on `endpoint` and waits for an
-    /// autopilot's.
+    /// Starts sending our heartbeat on `endpoint` and waits for the
+    /// configured vehicle's.
     pub fn connect(endpoint: Endpoint, config: SessionConfig) -> Result<Self, SessionError> {
+        Self::connect_with_progress(endpoint, config, None)
+    }
+
+    /// As [`Session::connect`], reporting long waits to `progress`.
+    pub fn connect_with_progress(
+        endpoint: Endpoint,
+        config: SessionConfig,
+        progress: Option<Progress>,
+    ) -> Result<Self, SessionError> {
+        let clock = endpoint.clock().clone();
+        let own = (config.system_id, config.component_id);
+        let vehicle = (config.vehicle_system, config.vehicle_component);
         let mut s = Self {
             endpoint,
-            telemetry: Telemetry::new(config.target_system),
+            telemetry: Telemetry::new(own, vehicle, config.target_system, config.target_source),
             config,
-            next_heartbeat: Instant::now(),
+            next_heartbeat: clock.now(),
+            clock,
+            progress,
             stream: None,
             next_setpoint_ms: 0,
+            last_stamp_ms: 0,
             setpoints_sent: 0,
+            armed_by_us: false,
         };
         if !s.wait_until(config.heartbeat_wait, |t| t.vehicle.is_some())? {
-            return Err(SessionError::NoHeartbeat(config.heartbeat_wait));
+            let heard: Vec<String> = s
+                .endpoint
+                .routes()
+                .iter()
+                .map(|r| format!("{}:{}", r.system, r.component))
+                .collect();
+            return Err(SessionError::NoHeartbeat {
+                system: vehicle.0,
+                component: vehicle.1,
+                waited: config.heartbeat_wait,
+                heard: if heard.is_empty() {
+                    String::new()
+                } else {
+                    format!(" (heard {})", heard.join(", "))
+                },
+            });
         }
         Ok(s)
     }
@@ -143,9 +265,14 @@ impl Session {
         self.telemetry.vehicle
     }
 
-    /// The endpoint (for its drop counts).
+    /// The endpoint (for its counts).
     pub fn endpoint(&self) -> &Endpoint {
         &self.endpoint
+    }
+
+    /// The endpoint, to flush its log.
+    pub fn endpoint_mut(&mut self) -> &mut Endpoint {
+        &mut self.endpoint
     }
 
     /// Setpoints sent so far.
@@ -158,11 +285,26 @@ impl Session {
         &self.config
     }
 
+    /// The session's clock.
+    pub fn clock(&self) -> &SharedClock {
+        &self.clock
+    }
+
+    /// The vehicle's time now, ms (0 before its first stamp).
+    pub fn vehicle_now_ms(&self) -> u64 {
+        self.telemetry.clock.now_ms(self.clock.now()).unwrap_or(0)
+    }
+
     fn target(&self) -> Target {
-        let v = self.telemetry.vehicle;
         Target {
-            system: v.map_or(1, |v| v.system),
-            component: v.map_or(1, |v| v.component),
+            system: self.config.vehicle_system,
+            component: self.config.vehicle_component,
+        }
+    }
+
+    fn say(&mut self, line: &str) {
+        if let Some(p) = &mut self.progress {
+            (p.0)(line);
         }
     }
 
@@ -178,39 +320,72 @@ impl Session {
         Ok(())
     }
 
+    /// What is being streamed.
+    pub fn streaming(&self) -> Option<[f32; 3]> {
+        self.stream
+    }
+
     fn send_due_setpoint(&mut self) -> io::Result<()> {
         let Some(enu) = self.stream else {
             return Ok(());
         };
-        let now = self.telemetry.clock.now_ms(Instant::now()).unwrap_or(0);
+        let now = self.vehicle_now_ms();
         if now < self.next_setpoint_ms {
             return Ok(());
         }
-        self.next_setpoint_ms = now + self.config.setpoint_period_ms;
-        let message = position_target(self.target(), now as u32, enu);
-        if self.endpoint.send(&message)? {
+        // On schedule, not drifting by the lateness of each send; after a
+        // stall, start again from now rather than burst.
+        let period = self.config.setpoint_period_ms.max(1);
+        self.next_setpoint_ms = if self.next_setpoint_ms + period > now {
+            self.next_setpoint_ms + period
+        } else {
+            now + period
+        };
+        // Timestamps never step back, even when the clock estimate does.
+        let stamp = (now as u32).max(self.last_stamp_ms);
+        self.last_stamp_ms = stamp;
+        let message = position_target(self.target(), stamp, enu);
+        let t = self.target();
+        if self.endpoint.send_to(t.system, t.component, &message)? {
             self.setpoints_sent += 1;
         }
         Ok(())
     }
 
     fn send_heartbeat(&mut self) -> io::Result<()> {
-        let now = Instant::now();
+        let now = self.clock.now();
         if now < self.next_heartbeat {
             return Ok(());
         }
         // 1 Hz of vehicle time (a fast SITL counts companion heartbeats in its time).
         let rate = self.telemetry.clock.rate().max(1.0);
         self.next_heartbeat = now + Duration::from_secs_f64(1.0 / rate);
-        self.endpoint.send(&MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+        let vehicle = (self.config.vehicle_system, self.config.vehicle_component);
+        let heartbeat = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
             custom_mode: 0,
             mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
             autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
             base_mode: MavModeFlag::empty(),
             system_status: MavState::MAV_STATE_ACTIVE,
             mavlink_version: 3,
-        }))?;
+        });
+        self.endpoint
+            .send_where(&heartbeat, |r| (r.system, r.component) == vehicle || r.gcs)?;
         Ok(())
+    }
+
+    /// Wall time until the next setpoint or heartbeat is due.
+    fn until_due(&self) -> Duration {
+        let now = self.clock.now();
+        let heartbeat = self.next_heartbeat.saturating_duration_since(now);
+        let setpoint = match self.stream {
+            Some(_) => {
+                let ms = self.next_setpoint_ms.saturating_sub(self.vehicle_now_ms());
+                Duration::from_secs_f64(ms as f64 / 1000.0 / self.telemetry.clock.rate())
+            }
+            None => MAX_SLICE,
+        };
+        heartbeat.min(setpoint)
     }
 
     /// Handles what arrives within `timeout` (returning after the first
@@ -218,10 +393,10 @@ impl Session {
     pub fn pump(&mut self, timeout: Duration) -> io::Result<bool> {
         self.send_heartbeat()?;
         self.send_due_setpoint()?;
-        let slice = timeout.min(Duration::from_millis(5));
+        let slice = timeout.min(MAX_SLICE).min(self.until_due());
         let frame = self.endpoint.recv(slice)?;
         if let Some(f) = &frame {
-            self.telemetry.update(f, Instant::now());
+            self.telemetry.update(f, self.clock.now());
         }
         Ok(frame.is_some())
     }
@@ -232,9 +407,9 @@ impl Session {
         timeout: Duration,
         mut done: impl FnMut(&Telemetry) -> bool,
     ) -> Result<bool, SessionError> {
-        let deadline = Instant::now() + timeout;
+        let deadline = self.clock.now() + timeout;
         while !done(&self.telemetry) {
-            let now = Instant::now();
+            let now = self.clock.now();
             if now >= deadline {
                 return Ok(false);
             }
@@ -243,33 +418,41 @@ impl Session {
         Ok(true)
     }
 
-    /// Whether the autopilot's heartbeat is lost: `heartbeat_loss_ms` of
-    /// vehicle time without one, or that long of wall time without hearing
-    /// anything at all.
+    /// Pumps for `duration` of vehicle time (at most `limit` of wall time).
+    fn wait_vehicle_ms(&mut self, duration_ms: u64, limit: Duration) -> Result<(), SessionError> {
+        let until = self.vehicle_now_ms() + duration_ms;
+        let clock = self.clock.clone();
+        self.wait_until(limit, |t| t.clock.now_ms(clock.now()).unwrap_or(0) >= until)?;
+        Ok(())
+    }
+
+    /// Whether the vehicle is lost: `heartbeat_loss_ms` of vehicle time, or
+    /// that long of bridge time, without any valid frame from it.
     pub fn heartbeat_lost(&self) -> bool {
-        let now = Instant::now();
+        let now = self.clock.now();
         let limit = self.config.heartbeat_loss_ms;
         let silent = self
             .telemetry
             .last_heard
-            .is_none_or(|t| now.duration_since(t) > Duration::from_millis(limit));
+            .is_none_or(|t| now.saturating_duration_since(t) > Duration::from_millis(limit));
         let vehicle_late = match (
             self.telemetry.clock.now_ms(now),
-            self.telemetry.last_heartbeat_ms,
+            self.telemetry.last_heard_ms,
         ) {
-            (Some(t), Some(hb)) => t.saturating_sub(hb) > limit,
+            (Some(t), Some(heard)) => t.saturating_sub(heard) > limit,
             _ => false,
         };
         silent || vehicle_late
     }
 
     /// Sends `message` (a `COMMAND_LONG`) until acked; `Ok` only for
-    /// `MAV_RESULT_ACCEPTED`.
+    /// `MAV_RESULT_ACCEPTED` (or `IN_PROGRESS`).
     pub fn command(&mut self, command: MavCmd, message: &MavMessage) -> Result<(), SessionError> {
         let tries = self.config.command_tries.max(1);
         self.telemetry.acks.retain(|a| a.command != command);
+        let t = self.target();
         for _ in 0..tries {
-            self.endpoint.send(message)?;
+            self.endpoint.send_to(t.system, t.component, message)?;
             let mut ack = None;
             self.wait_until(self.config.ack_timeout, |t| {
                 ack = t.acks.iter().find(|a| a.command == command).copied();
@@ -278,8 +461,7 @@ impl Session {
             if let Some(a) = ack {
                 self.telemetry.take_ack(command);
                 return match a.result {
-                    MavResult::MAV_RESULT_ACCEPTED => Ok(()),
-                    MavResult::MAV_RESULT_IN_PROGRESS => Ok(()),
+                    MavResult::MAV_RESULT_ACCEPTED | MavResult::MAV_RESULT_IN_PROGRESS => Ok(()),
                     result => Err(SessionError::Refused { command, result }),
                 };
             }
@@ -287,82 +469,201 @@ impl Session {
         Err(SessionError::NoAck { command, tries })
     }
 
+    /// Sends `command` while the autopilot refuses it, once a second, until
+    /// `limit` (wall) has passed.
+    fn command_until_accepted(
+        &mut self,
+        command: MavCmd,
+        message: &MavMessage,
+        limit: Duration,
+    ) -> Result<(), SessionError> {
+        let deadline = self.clock.now() + limit;
+        loop {
+            match self.command(command, message) {
+                Err(SessionError::Refused { result, .. }) if self.clock.now() < deadline => {
+                    self.say(&format!("{command:?} refused ({result:?}); retrying"));
+                    let clock = self.clock.clone();
+                    let retry_at = clock.now() + Duration::from_secs(1);
+                    self.wait_until(Duration::from_secs(1), |_| clock.now() >= retry_at)?;
+                }
+                other => return other,
+            }
+        }
+    }
+
     /// Arms, takes off to `altitude_m` above the first position report and
-    /// enters the guided mode of the autopilot's flavour:
-    ///
-    /// - PX4: setpoints stream for a second first (PX4 refuses OFFBOARD
-    ///   otherwise), arm, OFFBOARD, then the stream's own altitude is the
-    ///   take-off;
-    /// - ArduPilot: GUIDED, arm, `MAV_CMD_NAV_TAKEOFF` retried while refused
-    ///   (no EKF position yet), then wait for the altitude.
-    ///
-    /// Returns the start position (ENU) the vehicle holds.
+    /// enters the guided mode of the autopilot's flavour (see the module
+    /// notes). Returns the start position (ENU) the vehicle holds. On
+    /// failure after arming, a vehicle still on the ground is disarmed.
     pub fn take_control(&mut self, altitude_m: f32) -> Result<[f32; 3], SessionError> {
+        let result = self.take_control_inner(altitude_m);
+        if result.is_err() && self.armed_by_us {
+            let on_ground = self
+                .telemetry
+                .position
+                .is_none_or(|p| p.enu[2] < ON_GROUND_M);
+            if on_ground {
+                self.stream = None;
+                let t = self.target();
+                // Best effort: the error that brought us here is the one to report.
+                let _ = self.command(
+                    MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+                    &autopilot::arm(t, false),
+                );
+                self.say("gave up on the ground: disarmed the vehicle");
+            }
+        }
+        result
+    }
+
+    fn take_control_inner(&mut self, altitude_m: f32) -> Result<[f32; 3], SessionError> {
         let flavour = self
             .vehicle()
             .map(|v| v.flavour)
-            .ok_or(SessionError::NoHeartbeat(self.config.heartbeat_wait))?;
+            .ok_or(SessionError::HeartbeatLost)?;
         let target = self.target();
         let interval_us = 1_000_000 / self.config.position_rate_hz.max(1);
         self.command(
             MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
             &autopilot::message_interval(target, LOCAL_POSITION_NED_ID, interval_us),
         )?;
-        let wait = Duration::from_secs(5);
-        if !self.wait_until(wait, |t| t.position.is_some())? {
-            return Err(SessionError::NoPosition(wait));
+        self.wait_for_position()?;
+        if self.config.target_source == TargetSource::Global {
+            self.wait_for_origin()?;
         }
         let here = self.telemetry.position.map_or([0.0; 3], |p| p.enu);
         let start = [here[0], here[1], altitude_m];
         match flavour {
             Flavour::Px4 => {
                 self.stream_setpoint(Some(start))?;
-                let warm_up = self.telemetry.clock.now_ms(Instant::now()).unwrap_or(0) + 1000;
-                self.wait_until(Duration::from_secs(5), |t| {
-                    t.clock.now_ms(Instant::now()).unwrap_or(0) >= warm_up
-                })?;
-                self.command(
-                    MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
-                    &autopilot::arm(target, true),
-                )?;
+                self.wait_vehicle_ms(1000, Duration::from_secs(5))?;
+                self.arm()?;
                 self.enter_guided(flavour)?;
             }
             Flavour::ArduPilot => {
                 self.enter_guided(flavour)?;
-                self.command(
-                    MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
-                    &autopilot::arm(target, true),
+                self.arm()?;
+                self.command_until_accepted(
+                    MavCmd::MAV_CMD_NAV_TAKEOFF,
+                    &autopilot::takeoff(target, altitude_m),
+                    Duration::from_secs(10),
                 )?;
-                let mut tries = 0;
-                loop {
-                    match self.command(
-                        MavCmd::MAV_CMD_NAV_TAKEOFF,
-                        &autopilot::takeoff(target, altitude_m),
-                    ) {
-                        Ok(()) => break,
-                        Err(SessionError::Refused { .. }) if tries < 10 => {
-                            tries += 1;
-                            self.wait_until(Duration::from_secs(1), |_| false)?;
-                        }
-                        Err(e) => return Err(e),
-                    }
-                }
-                self.stream_setpoint(Some(start))?;
             }
         }
-        let wait = Duration::from_secs(60);
-        let reached = self.wait_until(wait, |t| {
-            t.position
-                .is_some_and(|p| (p.enu[2] - altitude_m).abs() < 0.5)
-        })?;
-        if !reached {
-            return Err(SessionError::TakeoffTimeout {
-                altitude_m,
-                at_m: self.telemetry.position.map_or(f32::NAN, |p| p.enu[2]),
-                waited: wait,
-            });
+        let wait = self.config.takeoff_wait;
+        let deadline = self.clock.now() + wait;
+        loop {
+            let t = &self.telemetry;
+            if let Some(v) = t.vehicle {
+                if !v.armed {
+                    return Err(SessionError::DisarmedDuringTakeoff);
+                }
+                if !flavour.is_guided(v.custom_mode) {
+                    return Err(SessionError::ModeChangedDuringTakeoff {
+                        custom_mode: v.custom_mode,
+                    });
+                }
+            }
+            if t.position
+                .is_some_and(|p| (p.enu[2] - altitude_m).abs() < TAKEOFF_TOLERANCE_M)
+            {
+                break;
+            }
+            if self.heartbeat_lost() {
+                return Err(SessionError::HeartbeatLost);
+            }
+            let now = self.clock.now();
+            if now >= deadline {
+                return Err(SessionError::TakeoffTimeout {
+                    altitude_m,
+                    at_m: self.telemetry.position.map_or(f32::NAN, |p| p.enu[2]),
+                    waited: wait,
+                });
+            }
+            self.pump(deadline - now)?;
         }
+        // ArduPilot: only now, in the air, the position target.
+        self.stream_setpoint(Some(start))?;
         Ok(start)
+    }
+
+    fn arm(&mut self) -> Result<(), SessionError> {
+        let message = autopilot::arm(self.target(), true);
+        self.command_until_accepted(
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            &message,
+            Duration::from_secs(10),
+        )?;
+        self.armed_by_us = true;
+        // Later checks read "disarmed" from the heartbeat: wait until it
+        // says armed.
+        let confirmed = self.wait_until(Duration::from_secs(3), |t| {
+            t.vehicle.is_some_and(|v| v.armed)
+        })?;
+        if confirmed {
+            Ok(())
+        } else {
+            Err(SessionError::ArmNotConfirmed)
+        }
+    }
+
+    fn wait_for_position(&mut self) -> Result<(), SessionError> {
+        let wait = self.config.position_wait;
+        let deadline = self.clock.now() + wait;
+        let mut next_note = self.clock.now() + Duration::from_secs(5);
+        let started = self.clock.now();
+        while self.telemetry.position.is_none() {
+            let now = self.clock.now();
+            if now >= deadline {
+                return Err(SessionError::NoPosition(wait));
+            }
+            if now >= next_note {
+                next_note = now + Duration::from_secs(5);
+                let fix = self
+                    .telemetry
+                    .gps_fix
+                    .map_or("no GPS_RAW_INT yet".to_string(), |f| format!("GPS {f:?}"));
+                let line = format!(
+                    "waiting for a local position from the vehicle: {:.0} s of {:.0} s ({fix})",
+                    (now - started).as_secs_f64(),
+                    wait.as_secs_f64()
+                );
+                self.say(&line);
+            }
+            self.pump(deadline - now)?;
+        }
+        Ok(())
+    }
+
+    fn wait_for_origin(&mut self) -> Result<(), SessionError> {
+        let target = self.target();
+        let wait = self.config.position_wait.min(Duration::from_secs(30));
+        let deadline = self.clock.now() + wait;
+        let mut next_request = self.clock.now();
+        let mut ask_home = false;
+        while self.telemetry.origin.is_none() {
+            let now = self.clock.now();
+            if now >= deadline {
+                return Err(SessionError::NoOrigin(wait));
+            }
+            if now >= next_request {
+                next_request = now + Duration::from_secs(2);
+                let id = if ask_home {
+                    HOME_POSITION_ID
+                } else {
+                    GPS_GLOBAL_ORIGIN_ID
+                };
+                ask_home = !ask_home;
+                // Unsupported or refused requests are answered by the other message.
+                let _ = self.endpoint.send_to(
+                    target.system,
+                    target.component,
+                    &autopilot::request_message(target, id),
+                );
+            }
+            self.pump(deadline - now)?;
+        }
+        Ok(())
     }
 
     fn enter_guided(&mut self, flavour: Flavour) -> Result<(), SessionError> {
@@ -378,6 +679,51 @@ impl Session {
         } else {
             Err(SessionError::ModeNotConfirmed {
                 wanted: flavour.guided_mode_name(),
+                custom_mode: self.vehicle().map_or(0, |v| v.custom_mode),
+            })
+        }
+    }
+
+    /// Hands the vehicle over at the end of a flight, before the stream
+    /// stops, so that no autopilot failsafe fires: `action`'s mode,
+    /// confirmed by the heartbeat (ArduPilot's hold stays in GUIDED at the
+    /// last reported position). Returns the mode's name.
+    pub fn hand_over(&mut self, action: EndAction) -> Result<&'static str, SessionError> {
+        let flavour = self
+            .vehicle()
+            .map(|v| v.flavour)
+            .ok_or(SessionError::HeartbeatLost)?;
+        let Some(mode) = flavour.end_custom_mode(action) else {
+            let here = self.telemetry.position.map(|p| p.enu);
+            if here.is_some() {
+                self.stream_setpoint(here)?;
+            }
+            // A few setpoints at the last report, then silence: GUIDED holds it.
+            self.wait_vehicle_ms(4 * self.config.setpoint_period_ms, Duration::from_secs(1))?;
+            self.stream_setpoint(None)?;
+            return Ok("GUIDED (holding the last reported position)");
+        };
+        let name = match action {
+            EndAction::Hold => "hold",
+            EndAction::Land => "land",
+            EndAction::Rtl => "return to launch",
+        };
+        let result = self.command(
+            MavCmd::MAV_CMD_DO_SET_MODE,
+            &flavour.set_custom_mode(self.target(), mode),
+        );
+        let confirmed = result.is_ok()
+            && self.wait_until(Duration::from_secs(3), |t| {
+                t.vehicle
+                    .is_some_and(|v| flavour.is_mode(v.custom_mode, mode))
+            })?;
+        self.stream_setpoint(None)?;
+        result?;
+        if confirmed {
+            Ok(name)
+        } else {
+            Err(SessionError::ModeNotConfirmed {
+                wanted: name,
                 custom_mode: self.vehicle().map_or(0, |v| v.custom_mode),
             })
         }

@@ -1,55 +1,111 @@
 //! What the bridge knows of the vehicle and the target, and the vehicle's
 //! clock. Everything is timed by the vehicle's `time_boot_ms` (a SITL may run
 //! faster than real time), extrapolated between messages by the rate the
-//! vehicle's clock has been seen to run at against the wall.
+//! vehicle's clock has been seen to run at against the bridge's own.
+//!
+//! Trust: only frames from the configured vehicle `(system, component)`
+//! describe the vehicle, only frames from the target's system describe the
+//! target, and only acks addressed to us (or to nobody, as MAVLink 1
+//! autopilots send them) answer our commands. Stamps that do not fit the
+//! vehicle's clock are dropped, never passed on (see [`VehicleClock`]).
 
 use crate::autopilot::Flavour;
 use crate::frame::enu_from_ned;
+use crate::geodesy::{GeoPoint, LocalTangentPlane};
 use crate::wire::Frame;
 use crate::MavMessage;
-use mavlink::dialects::common::{MavCmd, MavModeFlag, MavResult};
+use mavlink::dialects::common::{GpsFixType, MavCmd, MavModeFlag, MavResult};
+use std::collections::VecDeque;
 use std::time::Instant;
 
+/// Acks kept for commands not yet waited on.
+pub const MAX_PENDING_ACKS: usize = 8;
+/// A stamp further back than this (vehicle ms) is a reboot, not reordering.
+pub const REBOOT_BACKSTEP_MS: u64 = 1000;
+/// Slack on top of twice the expected advance before a stamp is a jump, ms.
+const JUMP_SLACK_MS: f64 = 1000.0;
+
+/// What one `time_boot_ms` stamp did to the clock.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Stamp {
+    /// It fits: the clock moved on.
+    Accepted,
+    /// Slightly older than the last (a reordered datagram): dropped.
+    Late,
+    /// Far from where the clock should be, and not (yet) confirmed by a
+    /// second stamp: dropped.
+    Implausible,
+    /// A second stamp confirmed the clock went back by more than
+    /// [`REBOOT_BACKSTEP_MS`]: the vehicle rebooted; the clock starts over.
+    Rebooted,
+    /// A second stamp confirmed a jump forward: the clock re-anchors there.
+    Resynced,
+}
+
 /// The vehicle's clock, estimated from `time_boot_ms` stamps.
-#[derive(Clone, Copy, Debug)]
+///
+/// A stamp is plausible if it lies within twice the advance the measured
+/// rate predicts since the last one, plus a second. A single implausible
+/// stamp (a corrupted or forged frame, `u32::MAX`) is dropped; if the next
+/// stamp agrees with it, the vehicle's clock really moved (a reboot, or a
+/// SITL that jumped) and the clock follows, so no stamp can latch it.
+#[derive(Clone, Copy, Debug, Default)]
 pub struct VehicleClock {
     first: Option<(u64, Instant)>,
     last: Option<(u64, Instant)>,
-}
-
-impl Default for VehicleClock {
-    fn default() -> Self {
-        Self::new()
-    }
+    candidate: Option<(u64, Instant)>,
 }
 
 impl VehicleClock {
     /// A clock that has seen no stamp.
     pub fn new() -> Self {
-        Self {
-            first: None,
-            last: None,
-        }
+        Self::default()
     }
 
-    /// Records a stamp received now.
-    pub fn observe(&mut self, time_boot_ms: u32, now: Instant) {
+    fn plausible_advance_ms(&self, since: Instant, now: Instant) -> f64 {
+        let wall_ms = now.saturating_duration_since(since).as_secs_f64() * 1000.0;
+        wall_ms * self.rate().max(1.0) * 2.0 + JUMP_SLACK_MS
+    }
+
+    /// Takes a stamp received at `now`.
+    pub fn observe(&mut self, time_boot_ms: u32, now: Instant) -> Stamp {
         let t = u64::from(time_boot_ms);
-        if self.last.is_some_and(|(last, _)| t < last) {
-            // The vehicle rebooted: start over.
-            self.first = None;
-        }
-        if self.first.is_none() {
+        let Some((last_t, last_w)) = self.last else {
             self.first = Some((t, now));
+            self.last = Some((t, now));
+            return Stamp::Accepted;
+        };
+        let fits = t >= last_t && ((t - last_t) as f64) <= self.plausible_advance_ms(last_w, now);
+        if fits {
+            self.last = Some((t, now));
+            self.candidate = None;
+            return Stamp::Accepted;
         }
+        if t < last_t && last_t - t <= REBOOT_BACKSTEP_MS {
+            return Stamp::Late;
+        }
+        let confirmed = self.candidate.is_some_and(|(ct, cw)| {
+            t >= ct && ((t - ct) as f64) <= self.plausible_advance_ms(cw, now)
+        });
+        if !confirmed {
+            self.candidate = Some((t, now));
+            return Stamp::Implausible;
+        }
+        self.first = Some((t, now));
         self.last = Some((t, now));
+        self.candidate = None;
+        if t < last_t {
+            Stamp::Rebooted
+        } else {
+            Stamp::Resynced
+        }
     }
 
-    /// Vehicle milliseconds per wall millisecond (1 until measurable).
+    /// Vehicle milliseconds per bridge millisecond (1 until measurable).
     pub fn rate(&self) -> f64 {
         match (self.first, self.last) {
             (Some((t0, w0)), Some((t1, w1))) => {
-                let wall = (w1 - w0).as_secs_f64() * 1000.0;
+                let wall = w1.saturating_duration_since(w0).as_secs_f64() * 1000.0;
                 if wall < 200.0 || t1 <= t0 {
                     1.0
                 } else {
@@ -101,39 +157,91 @@ pub struct Ack {
     pub result: MavResult,
 }
 
+/// Where the target's position comes from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum TargetSource {
+    /// `GLOBAL_POSITION_INT` or `FOLLOW_TARGET` from the target's system,
+    /// placed in the vehicle's local frame by its `GPS_GLOBAL_ORIGIN` (or
+    /// `HOME_POSITION`): what a phone, a GCS follow-me or a rover sends.
+    Global,
+    /// `LOCAL_POSITION_NED` from the target's system, in the vehicle's own
+    /// local frame (simulators that share one origin).
+    LocalNed,
+}
+
+/// Counts of what telemetry refused.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct TelemetryStats {
+    /// Vehicle stamps dropped as implausible.
+    pub implausible_stamps: u64,
+    /// Vehicle stamps dropped as reordered.
+    pub late_stamps: u64,
+    /// Vehicle reboots seen.
+    pub reboots: u64,
+    /// Acks refused (addressed to another system or component).
+    pub acks_not_for_us: u64,
+    /// Acks dropped because [`MAX_PENDING_ACKS`] were waiting.
+    pub acks_overflow: u64,
+    /// Global target reports dropped: no origin known yet.
+    pub target_without_origin: u64,
+}
+
 /// Telemetry from the vehicle and the target.
 #[derive(Clone, Debug)]
 pub struct Telemetry {
+    /// Our identity (acks must be addressed to it).
+    pub own: (u8, u8),
+    /// The vehicle's `(system, component)`.
+    pub vehicle_id: (u8, u8),
     /// The target's system id.
     pub target_system: u8,
+    /// How the target's position arrives.
+    pub target_source: TargetSource,
     /// The vehicle, once a heartbeat came.
     pub vehicle: Option<VehicleStatus>,
-    /// Vehicle time of its last heartbeat, ms; wall time of anything heard.
-    pub last_heartbeat_ms: Option<u64>,
-    /// Wall time anything was last heard from the vehicle.
+    /// Vehicle time anything valid was last heard from the vehicle, ms.
+    pub last_heard_ms: Option<u64>,
+    /// Bridge time anything valid was last heard from the vehicle.
     pub last_heard: Option<Instant>,
     /// The vehicle's last position.
     pub position: Option<Fix>,
+    /// The vehicle's GPS fix type (progress while waiting for a position).
+    pub gps_fix: Option<GpsFixType>,
+    /// The vehicle's local-frame origin, once it said.
+    pub origin: Option<LocalTangentPlane>,
     /// The target's last position (stamped with the vehicle clock at receipt).
     pub target: Option<Fix>,
-    /// Acks not yet taken.
-    pub acks: Vec<Ack>,
+    /// Acks not yet taken, oldest first.
+    pub acks: VecDeque<Ack>,
     /// The vehicle clock.
     pub clock: VehicleClock,
+    /// What was refused.
+    pub stats: TelemetryStats,
 }
 
 impl Telemetry {
-    /// Nothing heard yet; the target speaks as `target_system`.
-    pub fn new(target_system: u8) -> Self {
+    /// Nothing heard yet.
+    pub fn new(
+        own: (u8, u8),
+        vehicle_id: (u8, u8),
+        target_system: u8,
+        source: TargetSource,
+    ) -> Self {
         Self {
+            own,
+            vehicle_id,
             target_system,
+            target_source: source,
             vehicle: None,
-            last_heartbeat_ms: None,
+            last_heard_ms: None,
             last_heard: None,
             position: None,
+            gps_fix: None,
+            origin: None,
             target: None,
-            acks: Vec::new(),
+            acks: VecDeque::new(),
             clock: VehicleClock::new(),
+            stats: TelemetryStats::default(),
         }
     }
 
@@ -142,62 +250,122 @@ impl Telemetry {
         let Ok(system) = u8::try_from(frame.header.system_id) else {
             return;
         };
-        let from_vehicle = self.vehicle.is_some_and(|v| v.system == system);
-        match &frame.message {
+        if (system, frame.header.component_id) == self.vehicle_id {
+            self.take_vehicle_message(&frame.message, now);
+        } else if system == self.target_system {
+            self.take_target_message(&frame.message, now);
+        }
+    }
+
+    fn take_vehicle_message(&mut self, message: &MavMessage, now: Instant) {
+        let (system, component) = self.vehicle_id;
+        match message {
             MavMessage::HEARTBEAT(h) => {
+                // A GCS or a companion sharing the id is not the autopilot.
                 let Some(flavour) = Flavour::of(h.autopilot) else {
                     return;
                 };
-                if system == self.target_system {
-                    // A target rover may run an autopilot too; it is not ours.
-                    return;
-                }
-                if self.vehicle.is_some() && !from_vehicle {
-                    return;
-                }
                 self.vehicle = Some(VehicleStatus {
                     system,
-                    component: frame.header.component_id,
+                    component,
                     flavour,
                     custom_mode: h.custom_mode,
                     armed: h
                         .base_mode
                         .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED),
                 });
-                self.last_heartbeat_ms = self.clock.now_ms(now).or(Some(0));
-                self.last_heard = Some(now);
             }
-            MavMessage::LOCAL_POSITION_NED(p) if system == self.target_system => {
-                if let Some(time_ms) = self.clock.now_ms(now) {
-                    self.target = Some(Fix {
-                        time_ms,
-                        enu: enu_from_ned([p.x, p.y, p.z]),
-                    });
+            MavMessage::LOCAL_POSITION_NED(p) => {
+                match self.clock.observe(p.time_boot_ms, now) {
+                    Stamp::Late => return self.stats.late_stamps += 1,
+                    Stamp::Implausible => return self.stats.implausible_stamps += 1,
+                    Stamp::Rebooted => self.stats.reboots += 1,
+                    Stamp::Accepted | Stamp::Resynced => {}
                 }
-            }
-            MavMessage::LOCAL_POSITION_NED(p) if from_vehicle => {
-                self.clock.observe(p.time_boot_ms, now);
-                self.last_heard = Some(now);
                 self.position = Some(Fix {
                     time_ms: u64::from(p.time_boot_ms),
                     enu: enu_from_ned([p.x, p.y, p.z]),
                 });
             }
-            MavMessage::COMMAND_ACK(a) if from_vehicle => {
-                self.last_heard = Some(now);
-                self.acks.push(Ack {
-                    command: a.command,
-                    result: a.result,
-                });
+            MavMessage::COMMAND_ACK(a) => {
+                let to_us = (a.target_system == 0 || a.target_system == self.own.0)
+                    && (a.target_component == 0 || a.target_component == self.own.1);
+                if !to_us {
+                    self.stats.acks_not_for_us += 1;
+                } else {
+                    if self.acks.len() >= MAX_PENDING_ACKS {
+                        self.acks.pop_front();
+                        self.stats.acks_overflow += 1;
+                    }
+                    self.acks.push_back(Ack {
+                        command: a.command,
+                        result: a.result,
+                    });
+                }
+            }
+            MavMessage::GPS_RAW_INT(g) => self.gps_fix = Some(g.fix_type),
+            MavMessage::GPS_GLOBAL_ORIGIN(o) => {
+                let origin = GeoPoint::from_mavlink(o.latitude, o.longitude, o.altitude);
+                self.origin = LocalTangentPlane::through(origin, [0.0; 3]);
+            }
+            MavMessage::HOME_POSITION(h) if self.origin.is_none() => {
+                // The home's local position says where the origin is.
+                let home = GeoPoint::from_mavlink(h.latitude, h.longitude, h.altitude);
+                self.origin = LocalTangentPlane::through(home, enu_from_ned([h.x, h.y, h.z]));
             }
             _ => {}
         }
+        self.last_heard = Some(now);
+        self.last_heard_ms = self.clock.now_ms(now);
+    }
+
+    fn take_target_message(&mut self, message: &MavMessage, now: Instant) {
+        let Some(time_ms) = self.clock.now_ms(now) else {
+            return;
+        };
+        let enu = match (self.target_source, message) {
+            (TargetSource::LocalNed, MavMessage::LOCAL_POSITION_NED(p)) => {
+                enu_from_ned([p.x, p.y, p.z])
+            }
+            (TargetSource::Global, MavMessage::GLOBAL_POSITION_INT(g)) => {
+                match self.place(GeoPoint::from_mavlink(g.lat, g.lon, g.alt)) {
+                    Some(enu) => enu,
+                    None => return,
+                }
+            }
+            (TargetSource::Global, MavMessage::FOLLOW_TARGET(f)) => {
+                // FOLLOW_TARGET's altitude is metres AMSL (a float).
+                let p = GeoPoint {
+                    lat_deg: f64::from(f.lat) * 1e-7,
+                    lon_deg: f64::from(f.lon) * 1e-7,
+                    alt_m: f64::from(f.alt),
+                };
+                match self.place(p) {
+                    Some(enu) => enu,
+                    None => return,
+                }
+            }
+            _ => return,
+        };
+        if enu.iter().all(|v| v.is_finite()) {
+            self.target = Some(Fix { time_ms, enu });
+        }
+    }
+
+    /// A geodetic report in the vehicle's local frame (counted and dropped
+    /// before the origin is known).
+    fn place(&mut self, p: GeoPoint) -> Option<[f32; 3]> {
+        let enu = self.origin.and_then(|o| o.enu_of(p));
+        if enu.is_none() {
+            self.stats.target_without_origin += 1;
+        }
+        enu
     }
 
     /// Takes the first ack for `command`.
     pub fn take_ack(&mut self, command: MavCmd) -> Option<Ack> {
         let i = self.acks.iter().position(|a| a.command == command)?;
-        Some(self.acks.remove(i))
+        self.acks.remove(i)
     }
 }
 
@@ -213,13 +381,37 @@ mod tests {
         assert_eq!(c.now_ms(w0), None);
         // 10× real time: 1000 vehicle ms per 100 wall ms, for a second.
         for i in 0..=10u32 {
-            c.observe(i * 1000, w0 + Duration::from_millis(u64::from(i) * 100));
+            let s = c.observe(i * 1000, w0 + Duration::from_millis(u64::from(i) * 100));
+            assert_eq!(s, Stamp::Accepted);
         }
         assert!((c.rate() - 10.0).abs() < 1e-9);
         let later = w0 + Duration::from_millis(1050);
         assert_eq!(c.now_ms(later), Some(10_500));
-        // A reboot resets the estimate.
-        c.observe(5, later);
-        assert_eq!(c.rate(), 1.0);
+    }
+
+    #[test]
+    fn one_stamp_from_the_far_future_is_dropped_and_does_not_latch() {
+        let w0 = Instant::now();
+        let ms = |i: u64| w0 + Duration::from_millis(i);
+        let mut c = VehicleClock::new();
+        assert_eq!(c.observe(1000, ms(0)), Stamp::Accepted);
+        assert_eq!(c.observe(u32::MAX, ms(50)), Stamp::Implausible);
+        assert_eq!(c.observe(1100, ms(100)), Stamp::Accepted);
+        assert_eq!(c.now_ms(ms(100)), Some(1100));
+        // Two stamps that agree move the clock: the vehicle really jumped.
+        assert_eq!(c.observe(900_000, ms(150)), Stamp::Implausible);
+        assert_eq!(c.observe(900_050, ms(200)), Stamp::Resynced);
+    }
+
+    #[test]
+    fn a_confirmed_step_back_is_a_reboot_a_small_one_is_reordering() {
+        let w0 = Instant::now();
+        let ms = |i: u64| w0 + Duration::from_millis(i);
+        let mut c = VehicleClock::new();
+        assert_eq!(c.observe(60_000, ms(0)), Stamp::Accepted);
+        assert_eq!(c.observe(59_950, ms(10)), Stamp::Late);
+        assert_eq!(c.observe(20, ms(20)), Stamp::Implausible);
+        assert_eq!(c.observe(70, ms(70)), Stamp::Rebooted);
+        assert_eq!(c.observe(120, ms(120)), Stamp::Accepted);
     }
 }

@@ -87,10 +87,20 @@ impl WireStats {
 }
 
 /// Reassembles frames from a byte stream (serial, TCP) or datagrams (UDP).
+///
+/// After a bad CRC, an impossible length or unknown flags it scans again from
+/// the byte after the failed start marker, as the MAVLink spec's parsers do:
+/// a corrupted length byte costs that frame only, not the frames it seemed
+/// to swallow. Feeding one byte may complete several frames, so callers take
+/// results with [`Deframer::next`] until it returns `None`.
 #[derive(Clone, Debug)]
 pub struct Deframer {
     buf: [u8; MAX_FRAME_LEN],
     len: usize,
+    /// The last frame decoded, as it was on the wire (for signature checks
+    /// and telemetry logs).
+    last: [u8; MAX_FRAME_LEN],
+    last_len: usize,
     stats: WireStats,
 }
 
@@ -100,12 +110,24 @@ impl Default for Deframer {
     }
 }
 
+/// What the front of the buffer holds.
+enum Front {
+    /// Not enough bytes to tell.
+    Incomplete,
+    /// A complete frame of this many bytes (CRC not yet checked).
+    Complete(usize),
+    /// The start marker is followed by an impossible header.
+    Impossible,
+}
+
 impl Deframer {
     /// An empty deframer.
     pub const fn new() -> Self {
         Self {
             buf: [0; MAX_FRAME_LEN],
             len: 0,
+            last: [0; MAX_FRAME_LEN],
+            last_len: 0,
             stats: WireStats {
                 frames: 0,
                 bad_crc: 0,
@@ -121,42 +143,86 @@ impl Deframer {
         self.stats
     }
 
-    /// Feeds one byte; returns a frame (or why one was dropped) when one ends.
+    /// The bytes of the frame [`Deframer::next`] last returned.
+    pub fn last_frame(&self) -> &[u8] {
+        self.last.get(..self.last_len).unwrap_or_default()
+    }
+
+    /// Feeds one byte; returns the first frame (or why one was dropped) it
+    /// completes. More may be waiting: take them with [`Deframer::next`].
     pub fn push(&mut self, byte: u8) -> Option<Result<Frame, WireError>> {
-        if self.len == 0 && byte != STX_V1 && byte != STX_V2 {
+        if self.len == self.buf.len() {
+            // The caller did not drain: the oldest byte cannot start a frame
+            // any more (every frame fits the buffer).
+            self.discard(1);
             self.stats.skipped_bytes += 1;
-            return None;
         }
         if let Some(slot) = self.buf.get_mut(self.len) {
             *slot = byte;
             self.len += 1;
-        } else {
-            self.len = 0;
-            return Some(self.count(Err(WireError::Malformed)));
         }
-        let expected = self.expected_len()?;
-        match expected {
-            Err(e) => {
-                self.len = 0;
-                Some(self.count(Err(e)))
-            }
-            Ok(total) if self.len >= total => {
-                let result = self.decode();
-                self.len = 0;
-                Some(self.count(result))
-            }
-            Ok(_) => None,
-        }
+        self.next()
     }
 
-    /// Ends a datagram: a frame cut short by its end is dropped as malformed.
-    pub fn end_of_datagram(&mut self) -> Option<WireError> {
+    /// The next frame (or drop) that the bytes fed so far complete.
+    #[allow(clippy::should_implement_trait)]
+    pub fn next(&mut self) -> Option<Result<Frame, WireError>> {
+        self.skip_to_start_marker();
         if self.len == 0 {
             return None;
         }
-        self.len = 0;
-        self.stats.malformed += 1;
-        Some(WireError::Malformed)
+        match self.front() {
+            Front::Incomplete => None,
+            Front::Impossible => {
+                self.discard(1);
+                Some(self.count(Err(WireError::Malformed)))
+            }
+            Front::Complete(total) => {
+                let result = self.decode();
+                // A good frame leaves whole; a bad one gives up its start
+                // marker only, and the scan resumes from the byte after it.
+                if result.is_ok() {
+                    self.last.copy_from_slice(&self.buf);
+                    self.last_len = total;
+                    self.discard(total);
+                } else {
+                    self.discard(1);
+                }
+                Some(self.count(result))
+            }
+        }
+    }
+
+    /// Ends a datagram: bytes left over cannot complete a frame. A frame cut
+    /// short is dropped as malformed and the scan resumes after its start
+    /// marker; call until `None`, like [`Deframer::next`].
+    pub fn end_of_datagram(&mut self) -> Option<Result<Frame, WireError>> {
+        if let Some(result) = self.next() {
+            return Some(result);
+        }
+        if self.len == 0 {
+            return None;
+        }
+        self.discard(1);
+        Some(self.count(Err(WireError::Malformed)))
+    }
+
+    fn skip_to_start_marker(&mut self) {
+        let start = self
+            .buf
+            .get(..self.len)
+            .and_then(|b| b.iter().position(|&x| x == STX_V1 || x == STX_V2))
+            .unwrap_or(self.len);
+        if start > 0 {
+            self.stats.skipped_bytes += start as u64;
+            self.discard(start);
+        }
+    }
+
+    fn discard(&mut self, n: usize) {
+        let n = n.min(self.len);
+        self.buf.copy_within(n..self.len, 0);
+        self.len -= n;
     }
 
     fn count(&mut self, result: Result<Frame, WireError>) -> Result<Frame, WireError> {
@@ -173,24 +239,29 @@ impl Deframer {
         self.buf.get(i).copied().unwrap_or(0)
     }
 
-    /// The whole frame's length once the header says it, `None` before.
-    fn expected_len(&self) -> Option<Result<usize, WireError>> {
+    /// The front frame's length once its header says it.
+    fn front(&self) -> Front {
         let payload = usize::from(self.byte(1));
-        match self.byte(0) {
-            STX_V1 if self.len >= HEADER_V1 => Some(Ok(HEADER_V1 + payload + CRC_LEN)),
+        let total = match self.byte(0) {
+            STX_V1 if self.len >= HEADER_V1 => HEADER_V1 + payload + CRC_LEN,
             STX_V2 if self.len >= 3 => {
                 let flags = self.byte(2);
                 if flags & !IFLAG_SIGNED != 0 {
-                    return Some(Err(WireError::Malformed));
+                    return Front::Impossible;
                 }
                 let signature = if flags & IFLAG_SIGNED != 0 {
                     SIGNATURE_LEN
                 } else {
                     0
                 };
-                Some(Ok(HEADER_V2 + payload + CRC_LEN + signature))
+                HEADER_V2 + payload + CRC_LEN + signature
             }
-            _ => None,
+            _ => return Front::Incomplete,
+        };
+        if self.len >= total {
+            Front::Complete(total)
+        } else {
+            Front::Incomplete
         }
     }
 
@@ -265,7 +336,37 @@ mod tests {
     }
 
     fn feed(d: &mut Deframer, bytes: &[u8]) -> Vec<Result<Frame, WireError>> {
-        bytes.iter().filter_map(|&b| d.push(b)).collect()
+        let mut out = Vec::new();
+        for &b in bytes {
+            out.extend(d.push(b));
+            while let Some(r) = d.next() {
+                out.push(r);
+            }
+        }
+        out
+    }
+
+    fn finish(d: &mut Deframer) -> Vec<Result<Frame, WireError>> {
+        std::iter::from_fn(|| d.end_of_datagram()).collect()
+    }
+
+    /// `count` heartbeats with sequence numbers 0, 1, …, back to back.
+    fn stream_of(count: u8) -> (Vec<u8>, Vec<usize>) {
+        let mut stream = Vec::new();
+        let mut starts = Vec::new();
+        for seq in 0..count {
+            let (bytes, n) = frame_bytes(seq);
+            starts.push(stream.len());
+            stream.extend_from_slice(&bytes[..n]);
+        }
+        (stream, starts)
+    }
+
+    fn sequences(out: &[Result<Frame, WireError>]) -> Vec<u8> {
+        out.iter()
+            .filter_map(|r| r.as_ref().ok())
+            .map(|f| f.header.sequence)
+            .collect()
     }
 
     #[test]
@@ -280,6 +381,7 @@ mod tests {
         let frame = out[0].clone().unwrap();
         assert_eq!(frame.message, heartbeat());
         assert_eq!(frame.header.sequence, 7);
+        assert_eq!(d.last_frame(), &bytes[..n]);
         assert_eq!(d.stats().frames, 2);
         assert_eq!(d.stats().skipped_bytes, 3);
     }
@@ -302,7 +404,7 @@ mod tests {
         let (bytes, n) = frame_bytes(1);
         let mut d = Deframer::new();
         assert!(feed(&mut d, &bytes[..n - 3]).is_empty());
-        assert_eq!(d.end_of_datagram(), Some(WireError::Malformed));
+        assert_eq!(finish(&mut d), vec![Err(WireError::Malformed)]);
         assert_eq!(d.stats().malformed, 1);
     }
 
@@ -311,7 +413,34 @@ mod tests {
         let (mut bytes, n) = frame_bytes(1);
         bytes[2] = 0x80;
         let mut d = Deframer::new();
-        assert_eq!(feed(&mut d, &bytes[..n]), vec![Err(WireError::Malformed)]);
+        let out = feed(&mut d, &bytes[..n]);
+        assert_eq!(out.first(), Some(&Err(WireError::Malformed)));
+        assert!(out.iter().all(|r| r.is_err()), "{out:?}");
+    }
+
+    #[test]
+    fn a_length_byte_grown_by_corruption_costs_only_its_own_frame() {
+        let (mut stream, starts) = stream_of(5);
+        // Frame 1 now claims 255 bytes of payload: it swallows frames 2..4
+        // until its CRC fails, then the scan resumes after its start marker.
+        stream[starts[1] + 1] = 0xFF;
+        let mut d = Deframer::new();
+        let mut out = feed(&mut d, &stream);
+        out.extend(finish(&mut d));
+        assert_eq!(sequences(&out), vec![0, 2, 3, 4]);
+    }
+
+    #[test]
+    fn a_datagram_whose_first_frame_is_cut_still_yields_the_rest() {
+        let (stream, starts) = stream_of(3);
+        // The first frame loses its last byte; the two after it are whole.
+        let mut datagram = stream[..starts[1] - 1].to_vec();
+        datagram.extend_from_slice(&stream[starts[1]..]);
+        let mut d = Deframer::new();
+        let mut out = feed(&mut d, &datagram);
+        out.extend(finish(&mut d));
+        assert_eq!(sequences(&out), vec![1, 2]);
+        assert_eq!(d.len, 0);
     }
 
     proptest! {
@@ -320,9 +449,44 @@ mod tests {
         #[test]
         fn random_bytes_never_panic(bytes in proptest::collection::vec(any::<u8>(), 0..2000)) {
             let mut d = Deframer::new();
-            let out = feed(&mut d, &bytes);
+            let mut out = feed(&mut d, &bytes);
+            out.extend(finish(&mut d));
             let s = d.stats();
             prop_assert_eq!(out.len() as u64, s.frames + s.dropped());
+        }
+    }
+
+    proptest! {
+        // A fixed seed: a corrupted frame passes its CRC by chance once in
+        // 65 536, which would make the property below flaky, not false.
+        #![proptest_config(ProptestConfig {
+            cases: 2048,
+            rng_seed: proptest::test_runner::RngSeed::Fixed(0x7F_DD_01),
+            failure_persistence: None,
+            ..ProptestConfig::default()
+        })]
+
+        /// One corrupted byte anywhere in a header (length, flags, ids) or a
+        /// payload loses at most the frame it is in.
+        #[test]
+        fn one_corrupted_byte_loses_at_most_its_frame(
+            victim in 0usize..8,
+            offset in 0usize..21,
+            value in any::<u8>(),
+        ) {
+            let (mut stream, starts) = stream_of(8);
+            let at = starts[victim] + offset;
+            prop_assume!(stream[at] != value);
+            stream[at] = value;
+            let mut d = Deframer::new();
+            let mut out = feed(&mut d, &stream);
+            out.extend(finish(&mut d));
+            let expected: Vec<u8> = (0..8u8).filter(|&s| usize::from(s) != victim).collect();
+            let got: Vec<u8> = sequences(&out)
+                .into_iter()
+                .filter(|&s| usize::from(s) != victim)
+                .collect();
+            prop_assert_eq!(got, expected);
         }
     }
 }

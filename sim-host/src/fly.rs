@@ -13,13 +13,50 @@ use crate::trajectory::{ObservedStep, Trajectory};
 use anyhow::{anyhow, Context, Result};
 use firmware_core::controller::Controller;
 use firmware_core::safety::Command;
+use mavlink_bridge::autopilot::EndAction;
 use mavlink_bridge::endpoint::Endpoint;
 use mavlink_bridge::flight::{fly as fly_steps, FlightConfig, FlightLog};
 use mavlink_bridge::link::Link;
-use mavlink_bridge::session::{Session, SessionConfig};
+use mavlink_bridge::session::{Progress, Session, SessionConfig};
+use mavlink_bridge::signing::{Signer, SigningKey};
+use mavlink_bridge::tlog::Tlog;
+use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::thread;
+
+/// How the bridge flies: identity, target input, supervision limits,
+/// signing and logging.
+#[derive(Clone, Debug)]
+pub struct BridgeOptions {
+    /// Identity, target input, waits and limits of the session.
+    pub session: SessionConfig,
+    /// What the vehicle is handed over to after the last step.
+    pub on_end: EndAction,
+    /// No target report for this long → Hold, vehicle ms.
+    pub target_lost_ms: u64,
+    /// Sign everything and accept only frames signed with this key (the
+    /// SITL vehicle gets the same key).
+    pub signing_key: Option<SigningKey>,
+    /// Write every frame sent and received here.
+    pub tlog: Option<PathBuf>,
+    /// Print progress lines for long waits on stderr.
+    pub progress: bool,
+}
+
+impl Default for BridgeOptions {
+    fn default() -> Self {
+        let flight = FlightConfig::default();
+        Self {
+            session: SessionConfig::default(),
+            on_end: flight.on_end,
+            target_lost_ms: flight.target_lost_ms,
+            signing_key: None,
+            tlog: None,
+            progress: false,
+        }
+    }
+}
 
 /// The other end of the bridge's link.
 pub enum Vehicle {
@@ -69,6 +106,8 @@ pub struct FlightReport {
     /// The same seed and episode flown directly in the simulator by the
     /// same int8 controller (SITL flights only).
     pub direct: Option<EpisodeMetrics>,
+    /// Frames written to the telemetry log.
+    pub tlog_frames: Option<u64>,
 }
 
 /// Flies episode `episode` of `seed` with the model in `model`.
@@ -78,6 +117,7 @@ pub fn fly(
     seed: u64,
     episode: u64,
     vehicle: Vehicle,
+    bridge: &BridgeOptions,
 ) -> Result<FlightReport> {
     let env = Env::new(settings, seed, episode)?;
     let obstacles = env.obstacles().clone();
@@ -90,9 +130,12 @@ pub fn fly(
     let flight = FlightConfig {
         steps: raw.episode.max_steps,
         period_ms: STEP_MS,
+        on_end: bridge.on_end,
+        target_lost_ms: bridge.target_lost_ms,
         ..FlightConfig::default()
     };
-    let session = SessionConfig::default();
+    let session = bridge.session;
+    let signer = |link_id| bridge.signing_key.clone().map(|k| Signer::new(k, link_id));
 
     let (bridge_link, sitl) = match vehicle {
         Vehicle::Sitl {
@@ -103,13 +146,22 @@ pub fn fly(
             let stop = Arc::new(AtomicBool::new(false));
             let links = sitl_links
                 .into_iter()
-                .map(|l| Endpoint::new(l, options.vehicle_system, 1))
+                .map(|l| {
+                    let e = Endpoint::new(l, options.vehicle_system, 1);
+                    match signer(1) {
+                        Some(s) => e.with_signing(s),
+                        None => e,
+                    }
+                })
                 .collect();
             let sitl = Sitl::new(
                 env,
                 links,
                 SitlOptions {
                     period_ms: STEP_MS,
+                    target_frame: session.target_source,
+                    vehicle_system: session.vehicle_system,
+                    target_system: session.target_system,
                     ..options
                 },
             );
@@ -125,8 +177,19 @@ pub fn fly(
     // The session (and its link) lives until the SITL vehicle has stopped.
     let mut live_session = None;
     let flown = (|| -> Result<FlightLog> {
-        let endpoint = Endpoint::new(bridge_link, session.system_id, session.component_id);
-        let s = live_session.insert(Session::connect(endpoint, session)?);
+        let mut endpoint = Endpoint::new(bridge_link, session.system_id, session.component_id);
+        if let Some(s) = signer(0) {
+            endpoint = endpoint.with_signing(s);
+        }
+        if let Some(path) = &bridge.tlog {
+            let log =
+                Tlog::create(path).with_context(|| format!("cannot create {}", path.display()))?;
+            endpoint = endpoint.with_tlog(log);
+        }
+        let progress = bridge
+            .progress
+            .then(|| Progress::new(|line| eprintln!("{line}")));
+        let s = live_session.insert(Session::connect_with_progress(endpoint, session, progress)?);
         let start = s.take_control(altitude)?;
         Ok(fly_steps(s, &mut controller, start, flight)?)
     })();
@@ -141,8 +204,16 @@ pub fn fly(
         }
         None => None,
     };
+    let tlog = live_session
+        .as_mut()
+        .and_then(|s| s.endpoint_mut().finish_tlog());
     drop(live_session);
     let log = flown?;
+    let tlog_frames = match tlog {
+        Some(Ok(n)) => Some(n),
+        Some(Err(e)) => return Err(anyhow!("telemetry log: {e}")),
+        None => None,
+    };
 
     let junctions = sitl_report.as_ref().map(|r| &r.truth);
     let mut last_target = [f32::NAN; 2];
@@ -188,5 +259,6 @@ pub fn fly(
         metrics,
         sitl: sitl_report,
         direct,
+        tlog_frames,
     })
 }

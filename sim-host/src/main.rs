@@ -9,9 +9,13 @@
 use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
+use mavlink_bridge::autopilot::{EndAction, Flavour};
 use mavlink_bridge::link::Link;
+use mavlink_bridge::session::SessionConfig;
+use mavlink_bridge::signing::SigningKey;
+use mavlink_bridge::telemetry::TargetSource;
 use sim_host::evaluate::{evaluate, run_episode, Evaluation};
-use sim_host::fly::{fly, Vehicle};
+use sim_host::fly::{fly, BridgeOptions, Vehicle};
 use sim_host::output::{write_atomic, write_text};
 use sim_host::policy::{by_name, Policy, QuantizedPolicy};
 use sim_host::render::render_episode;
@@ -131,6 +135,8 @@ enum Command {
     Fly {
         #[command(flatten)]
         world: WorldArgs,
+        #[command(flatten)]
+        link: FlyArgs,
         /// The int8 model.
         #[arg(long, default_value = "models/tfddqn.tfdq")]
         model: PathBuf,
@@ -140,15 +146,7 @@ enum Command {
         /// Episode index.
         #[arg(long, default_value_t = 0)]
         episode: u64,
-        /// Fly a real autopilot instead of the SITL vehicle, e.g.
-        /// `udpin:0.0.0.0:14540` (PX4 SITL), `tcpout:127.0.0.1:5760`
-        /// (ArduPilot SITL), `serial:/dev/ttyACM0:921600`.
-        #[arg(long)]
-        connect: Option<String>,
-        /// SITL vehicle time per wall time.
-        #[arg(long, default_value_t = 20.0)]
-        speedup: f64,
-        /// Output directory: flight.png, flight.csv, flight.json.
+        /// Output directory: flight.png, flight.csv, flight.json, flight.tlog.
         #[arg(long, default_value = "reports/flight")]
         out: PathBuf,
     },
@@ -181,6 +179,111 @@ enum Command {
     },
     /// Print the default configuration as TOML.
     Config,
+}
+
+/// The autopilot flavour of the built-in SITL vehicle.
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+enum FlavourArg {
+    /// PX4: OFFBOARD, setpoints before the mode, offboard-loss failsafe.
+    Px4,
+    /// ArduPilot copter: EKF wait, GUIDED, NAV_TAKEOFF, no early targets.
+    Ardupilot,
+}
+
+/// Which messages carry the target's position.
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+enum TargetFrameArg {
+    /// GLOBAL_POSITION_INT or FOLLOW_TARGET, placed by the vehicle's origin.
+    Global,
+    /// LOCAL_POSITION_NED in the vehicle's own frame (simulators).
+    LocalNed,
+}
+
+/// What the vehicle is handed over to when the flight completes.
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+enum OnEndArg {
+    /// PX4 AUTO.LOITER; ArduPilot GUIDED at the last reported position.
+    Hold,
+    /// AUTO.LAND / LAND.
+    Land,
+    /// AUTO.RTL / RTL.
+    Rtl,
+}
+
+/// How `fly` connects and supervises.
+#[derive(clap::Args)]
+struct FlyArgs {
+    /// Fly a real autopilot instead of the SITL vehicle, e.g.
+    /// `udpin:0.0.0.0:14540` (PX4 SITL), `tcpout:127.0.0.1:5760`
+    /// (ArduPilot SITL), `serial:/dev/ttyACM0:921600`.
+    #[arg(long)]
+    connect: Option<String>,
+    /// The built-in SITL vehicle's autopilot.
+    #[arg(long, value_enum, default_value = "px4")]
+    flavour: FlavourArg,
+    /// SITL vehicle time per wall time.
+    #[arg(long, default_value_t = 20.0)]
+    speedup: f64,
+    /// The vehicle flown, SYSID[:COMPID] (component default 1, the autopilot).
+    #[arg(long, default_value = "1")]
+    vehicle: String,
+    /// The target's system id.
+    #[arg(long, default_value_t = 2)]
+    target_sysid: u8,
+    /// Which of the target's messages are its position.
+    #[arg(long, value_enum, default_value = "global")]
+    target_frame: TargetFrameArg,
+    /// MAVLink 2 signing key (32 raw bytes or 64 hex digits): sign
+    /// everything, accept only frames signed with it.
+    #[arg(long)]
+    signing_key: Option<PathBuf>,
+    /// Telemetry log of every frame sent and received (default:
+    /// OUT/flight.tlog).
+    #[arg(long)]
+    tlog: Option<PathBuf>,
+    /// Write no telemetry log.
+    #[arg(long, conflicts_with = "tlog")]
+    no_tlog: bool,
+    /// Hand-over when every step is flown.
+    #[arg(long, value_enum, default_value = "hold")]
+    on_end: OnEndArg,
+    /// No target report for this long → Hold, seconds of vehicle time.
+    #[arg(long, default_value_t = 10.0)]
+    target_timeout_s: f64,
+    /// Nothing heard from the vehicle for this long → stop, seconds.
+    #[arg(long, default_value_t = 3.0)]
+    heartbeat_loss_s: f64,
+    /// Longest wait for the vehicle's position, origin and arming, seconds.
+    #[arg(long, default_value_t = 180.0)]
+    position_wait_s: f64,
+}
+
+/// `name` in `range`, or an error naming the flag.
+fn checked_seconds(name: &str, value: f64, range: std::ops::RangeInclusive<f64>) -> Result<f64> {
+    if value.is_finite() && range.contains(&value) {
+        Ok(value)
+    } else {
+        bail!(
+            "--{name} {value}: expected seconds in {}..={}",
+            range.start(),
+            range.end()
+        )
+    }
+}
+
+/// `SYSID[:COMPID]`.
+fn parse_vehicle(text: &str) -> Result<(u8, u8)> {
+    let (system, component) = text.split_once(':').unwrap_or((text, "1"));
+    let id = |s: &str, what: &str| {
+        s.parse::<u8>()
+            .ok()
+            .filter(|&v| v > 0)
+            .ok_or_else(|| anyhow::anyhow!("--vehicle {text:?}: {what} must be 1..=255"))
+    };
+    Ok((
+        id(system, "the system id")?,
+        id(component, "the component id")?,
+    ))
 }
 
 /// One setting of the sweep: the settings and the values that made them.
@@ -378,28 +481,130 @@ fn render_one(world: &WorldArgs, policy: &str, seed: u64, episode: u64, out: &Pa
     Ok(())
 }
 
+fn bridge_options(link: &FlyArgs) -> Result<BridgeOptions> {
+    let (vehicle_system, vehicle_component) = parse_vehicle(&link.vehicle)?;
+    if link.target_sysid == 0 || link.target_sysid == vehicle_system {
+        bail!(
+            "--target-sysid {}: the target must be a system other than the vehicle ({vehicle_system})",
+            link.target_sysid
+        );
+    }
+    let target_lost = checked_seconds("target-timeout-s", link.target_timeout_s, 0.5..=600.0)?;
+    let heartbeat_loss = checked_seconds("heartbeat-loss-s", link.heartbeat_loss_s, 0.5..=60.0)?;
+    let position_wait = checked_seconds("position-wait-s", link.position_wait_s, 1.0..=3600.0)?;
+    let signing_key = match &link.signing_key {
+        Some(path) => Some(SigningKey::from_file(path)?),
+        None => None,
+    };
+    Ok(BridgeOptions {
+        session: SessionConfig {
+            vehicle_system,
+            vehicle_component,
+            target_system: link.target_sysid,
+            target_source: match link.target_frame {
+                TargetFrameArg::Global => TargetSource::Global,
+                TargetFrameArg::LocalNed => TargetSource::LocalNed,
+            },
+            heartbeat_loss_ms: (heartbeat_loss * 1000.0) as u64,
+            position_wait: std::time::Duration::from_secs_f64(position_wait),
+            ..SessionConfig::default()
+        },
+        on_end: match link.on_end {
+            OnEndArg::Hold => EndAction::Hold,
+            OnEndArg::Land => EndAction::Land,
+            OnEndArg::Rtl => EndAction::Rtl,
+        },
+        target_lost_ms: (target_lost * 1000.0) as u64,
+        signing_key,
+        tlog: None,
+        progress: true,
+    })
+}
+
+/// A directory inside `out` where a flight's files are written before
+/// they are moved into place together.
+struct Staging {
+    dir: PathBuf,
+    out: PathBuf,
+}
+
+impl Staging {
+    /// Creates `out` and the staging directory, proving `out` writable.
+    fn new(out: &Path) -> Result<Self> {
+        std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+        let dir = out.join(format!(".flight-{}.partial", std::process::id()));
+        std::fs::create_dir_all(&dir)
+            .with_context(|| format!("{} is not writable", out.display()))?;
+        Ok(Self {
+            dir,
+            out: out.to_path_buf(),
+        })
+    }
+
+    fn path(&self, name: &str) -> PathBuf {
+        self.dir.join(name)
+    }
+
+    /// Moves every staged file into `out`.
+    fn commit(self) -> Result<()> {
+        for entry in std::fs::read_dir(&self.dir)? {
+            let entry = entry?;
+            let to = self.out.join(entry.file_name());
+            std::fs::rename(entry.path(), &to)
+                .with_context(|| format!("cannot move {} into place", to.display()))?;
+        }
+        std::fs::remove_dir(&self.dir)?;
+        Ok(())
+    }
+
+    /// Keeps only `keep` (the telemetry log of a failed flight) and drops the rest.
+    fn abandon(self, keep: Option<&str>) -> Option<PathBuf> {
+        let kept = keep.and_then(|name| {
+            let (from, to) = (self.dir.join(name), self.out.join(name));
+            std::fs::rename(&from, &to).ok().map(|()| to)
+        });
+        let _ = std::fs::remove_dir_all(&self.dir);
+        kept
+    }
+}
+
 fn fly_one(
     world: &WorldArgs,
+    link: &FlyArgs,
     model: &Path,
     seed: u64,
     episode: u64,
-    connect: Option<&str>,
-    speedup: f64,
     out: &Path,
 ) -> Result<()> {
     let settings = world.settings()?;
     let [s] = settings.as_slice() else {
         bail!("fly flies one setting: give one value each to --obstacles, --wind and --fov-deg");
     };
+    let speedup = link.speedup;
     if !(speedup.is_finite() && (0.1..=1000.0).contains(&speedup)) {
         bail!("--speedup {speedup}: expected a number in 0.1..=1000");
     }
+    let mut bridge = bridge_options(link)?;
+    // The model is loaded and checked before anything connects or flies.
     let bytes = std::fs::read(model).with_context(|| format!("cannot read {}", model.display()))?;
     let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
-    let vehicle = match connect {
+    firmware_core::controller::Controller::new(bytes, s.settings.core(), Default::default())
+        .map_err(|e| anyhow::anyhow!("{}: invalid model: {e:?}", model.display()))?;
+    let staging = Staging::new(out)?;
+    let tlog_name = "flight.tlog";
+    bridge.tlog = match (&link.tlog, link.no_tlog) {
+        (_, true) => None,
+        (Some(path), false) => Some(path.clone()),
+        (None, false) => Some(staging.path(tlog_name)),
+    };
+    let vehicle = match &link.connect {
         Some(address) => Vehicle::Autopilot(Link::open(address)?),
         None => Vehicle::sitl_over_udp(SitlOptions {
             speedup,
+            flavour: match link.flavour {
+                FlavourArg::Px4 => Flavour::Px4,
+                FlavourArg::Ardupilot => Flavour::ArduPilot,
+            },
             ..SitlOptions::default()
         })?,
     };
@@ -409,26 +614,50 @@ fn fly_one(
         raw.episode.max_steps,
         s.obstacles,
         s.wind,
-        match connect {
+        match &link.connect {
             Some(a) => format!("on {a}"),
-            None => format!("on the SITL vehicle over loopback UDP at {speedup}x"),
+            None => format!(
+                "on the SITL vehicle ({:?}) over loopback UDP at {speedup}x",
+                link.flavour
+            ),
         }
     );
-    let report = fly(&s.settings, bytes, seed, episode, vehicle)?;
+    let report = match fly(&s.settings, bytes, seed, episode, vehicle, &bridge) {
+        Ok(r) => r,
+        Err(e) => {
+            let staged_tlog = link.tlog.is_none() && !link.no_tlog;
+            if let Some(kept) = staging.abandon(staged_tlog.then_some(tlog_name)) {
+                eprintln!("telemetry log of the failed flight: {}", kept.display());
+            }
+            return Err(e);
+        }
+    };
     let log = &report.log;
     let m = &report.metrics;
-    println!("end: {:?}", log.end);
+    println!("end: {}", log.end);
+    if let Some(h) = &log.hand_over {
+        match h {
+            Ok(mode) => println!("handed over: {mode} (confirmed by the vehicle)"),
+            Err(e) => println!("hand-over not confirmed: {e}"),
+        }
+    }
+    let l = &log.link;
     println!(
-        "steps {} | setpoints {} ({:.1} Hz of vehicle time) | wall {:.1} s | frames {} decoded, {} dropped (bad CRC {}, malformed {}, unparsable {})",
+        "steps {} | setpoints {} ({:.1} Hz of vehicle time) | wall {:.1} s | frames {} decoded, {} dropped (bad CRC {}, malformed {}, unparsable {}), {} refused (spoofed {}, unsigned {}, bad signature {}, replayed {})",
         log.steps.len().saturating_sub(1),
         log.setpoints_sent,
         log.setpoint_rate_hz(),
         log.wall.as_secs_f64(),
-        log.wire.frames,
-        log.wire.dropped(),
-        log.wire.bad_crc,
-        log.wire.malformed,
-        log.wire.unparsable,
+        l.wire.frames,
+        l.wire.dropped(),
+        l.wire.bad_crc,
+        l.wire.malformed,
+        l.wire.unparsable,
+        l.refused(),
+        l.spoofed,
+        l.unsigned,
+        l.bad_signature,
+        l.replayed,
     );
     println!("\n| run | TIME % | DIS m | REW | collisions | RMSE m | tracking success % |");
     println!("|---|---|---|---|---|---|---|");
@@ -442,43 +671,56 @@ fn fly_one(
     if let Some(d) = &report.direct {
         row("simulator, same seed", d);
     }
-    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
-    write_atomic(&out.join("flight.csv"), |w| {
+    write_atomic(&staging.path("flight.csv"), |w| {
         Ok(report.trajectory.write_csv(w)?)
     })?;
     let json = serde_json::json!({
         "seed": seed,
         "episode": episode,
-        "connect": connect,
+        "connect": link.connect,
+        "flavour": format!("{:?}", link.flavour),
         "speedup": speedup,
         "end": format!("{:?}", log.end),
+        "hand_over": log.hand_over.as_ref().map(|h| match h {
+            Ok(mode) => (*mode).to_string(),
+            Err(e) => format!("not confirmed: {e}"),
+        }),
         "steps": log.steps.len().saturating_sub(1),
         "setpoints_sent": log.setpoints_sent,
         "setpoint_rate_hz": log.setpoint_rate_hz(),
         "wall_seconds": log.wall.as_secs_f64(),
         "wire": {
-            "frames": log.wire.frames,
-            "bad_crc": log.wire.bad_crc,
-            "malformed": log.wire.malformed,
-            "unparsable": log.wire.unparsable,
+            "frames": l.wire.frames,
+            "bad_crc": l.wire.bad_crc,
+            "malformed": l.wire.malformed,
+            "unparsable": l.wire.unparsable,
+            "spoofed": l.spoofed,
+            "unsigned": l.unsigned,
+            "bad_signature": l.bad_signature,
+            "replayed": l.replayed,
         },
+        "tlog_frames": report.tlog_frames,
         "flight": m,
         "direct": report.direct,
     });
     write_text(
-        &out.join("flight.json"),
+        &staging.path("flight.json"),
         &serde_json::to_string_pretty(&json)?,
     )?;
     let title = format!(
         "MAVLink flight, int8 TF-DDQN: n = {}, wind {}, seed {seed} (TIME {:.0}%, DIS {:.1} m, collisions {})",
         s.obstacles, s.wind, m.time_pct, m.dis, m.collisions
     );
-    render_episode(
+    if let Err(e) = render_episode(
         &report.trajectory,
         &s.settings,
         title,
-        &out.join("flight.png"),
-    )?;
+        &staging.path("flight.png"),
+    ) {
+        staging.abandon(None);
+        return Err(e);
+    }
+    staging.commit()?;
     println!("wrote {}", out.display());
     Ok(())
 }
@@ -763,7 +1005,18 @@ fn export(
 /// the other core for a second run.
 const DEFAULT_KERNEL_THREADS: &str = "1";
 
-fn main() -> Result<()> {
+/// Errors print as one line, `error: what: why: …`, and exit with 1.
+fn main() -> std::process::ExitCode {
+    match run() {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+fn run() -> Result<()> {
     if std::env::var_os("RAYON_NUM_THREADS").is_none() {
         // Before any thread exists, so no other thread reads the environment.
         std::env::set_var("RAYON_NUM_THREADS", DEFAULT_KERNEL_THREADS);
@@ -806,21 +1059,12 @@ fn main() -> Result<()> {
         ),
         Command::Fly {
             world,
+            link,
             model,
             seed,
             episode,
-            connect,
-            speedup,
             out,
-        } => fly_one(
-            &world,
-            &model,
-            seed,
-            episode,
-            connect.as_deref(),
-            speedup,
-            &out,
-        ),
+        } => fly_one(&world, &link, &model, seed, episode, &out),
         Command::DeviceReport { out } => device_report(&out),
         Command::Paper {
             config,

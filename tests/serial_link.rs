@@ -25,6 +25,7 @@ fn a_flight_over_a_serial_line_matches_the_simulator() {
             speedup: 5.0,
             ..SitlOptions::default()
         },
+        relay: None,
     };
     let report = fly(
         &settings(60),

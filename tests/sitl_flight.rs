@@ -1,9 +1,23 @@
 //! The SITL flight: the bridge with the shipped model flies the SITL vehicle
 //! over real loopback UDP and follows the target as the simulator does.
 
-use end_to_end::{settings, shipped_model, test_options};
+use end_to_end::{bridge_link, settings, shipped_model, test_options};
+use mavlink::dialects::common::MavModeFlag;
+use mavlink_bridge::autopilot::{
+    self, px4_custom_mode, Flavour, Target, ARDUPILOT_MODE_GUIDED, LOCAL_POSITION_NED_ID,
+    PX4_MAIN_MODE_AUTO, PX4_SUB_MODE_LOITER,
+};
+use mavlink_bridge::endpoint::Endpoint;
 use mavlink_bridge::flight::FlightEnd;
+use mavlink_bridge::link::Link;
+use mavlink_bridge::setpoint::position_target;
+use mavlink_bridge::MavMessage;
+use sim_host::env::Env;
 use sim_host::fly::{fly, BridgeOptions, Vehicle};
+use sim_host::sitl::{Sitl, SitlOptions};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
 
 #[test]
 fn a_flight_over_udp_follows_the_target_like_the_simulator() {
@@ -51,4 +65,121 @@ fn a_flight_over_udp_follows_the_target_like_the_simulator() {
         .take_while(|(l, t)| l.uav == t.uav)
         .count();
     eprintln!("bridge and SITL agree on the UAV's position for the first {same} steps");
+    // A normal end: handed over to AUTO.LOITER before the stream stopped,
+    // so the vehicle raised no failsafe and is still flying.
+    assert_eq!(report.log.hand_over, Some(Ok("hold")));
+    assert!(sitl.failsafes.is_empty(), "{:?}", sitl.failsafes);
+    assert!(sitl.armed_at_end);
+    assert_eq!(
+        sitl.mode_at_end,
+        px4_custom_mode(PX4_MAIN_MODE_AUTO, PX4_SUB_MODE_LOITER)
+    );
+}
+
+#[test]
+fn an_ardupilot_flavoured_flight_takes_off_by_command_and_completes() {
+    let options = SitlOptions {
+        flavour: Flavour::ArduPilot,
+        ..test_options()
+    };
+    let vehicle = Vehicle::sitl_over_udp(options).unwrap();
+    let report = fly(
+        &settings(100),
+        shipped_model(),
+        7,
+        0,
+        vehicle,
+        &BridgeOptions::default(),
+    )
+    .unwrap();
+    assert_eq!(report.log.end, FlightEnd::Completed);
+    let sitl = report.sitl.unwrap();
+    // No early position target cancelled the take-off, nothing disarmed.
+    assert!(sitl.events.is_empty(), "{:?}", sitl.events);
+    assert!(sitl.armed_at_end);
+    assert_eq!(sitl.mode_at_end, ARDUPILOT_MODE_GUIDED);
+    let direct = report.direct.unwrap();
+    assert!((report.metrics.time_pct - direct.time_pct).abs() <= 5.0);
+    assert!(
+        report.log.setpoint_rate_hz() >= 18.0,
+        "{}",
+        report.log.setpoint_rate_hz()
+    );
+}
+
+/// The strict ArduPilot SITL catches what a lenient one forgave: a
+/// companion that streams position targets right after `NAV_TAKEOFF`
+/// cancels the take-off, and the copter disarms on the ground.
+#[test]
+fn the_ardupilot_sitl_cancels_a_take_off_interrupted_on_the_ground() {
+    let (link, port) = bridge_link();
+    let sitl_link = Link::open(&format!("udpout:127.0.0.1:{port}")).unwrap();
+    let options = SitlOptions {
+        flavour: Flavour::ArduPilot,
+        speedup: 20.0,
+        ..SitlOptions::default()
+    };
+    let env = Env::new(&settings(30), 7, 0).unwrap();
+    let sitl = Sitl::new(env, vec![Endpoint::new(sitl_link, 1, 1)], options);
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = stop.clone();
+    let vehicle = std::thread::spawn(move || sitl.run(&flag));
+    let mut me = Endpoint::new(link, 1, 191);
+    let t = Target {
+        system: 1,
+        component: 1,
+    };
+    let deadline = Instant::now() + Duration::from_secs(10);
+    let mut armed_seen = false;
+    let mut disarmed_after = false;
+    let mut step = 0;
+    while Instant::now() < deadline && !disarmed_after {
+        // Only the vehicle's frames pace the script (the target speaks too).
+        let Some(f) = me
+            .recv(Duration::from_millis(20))
+            .unwrap()
+            .filter(|f| f.header.system_id == 1)
+        else {
+            continue;
+        };
+        if let MavMessage::HEARTBEAT(h) = &f.message {
+            let armed = h
+                .base_mode
+                .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
+            armed_seen |= armed;
+            disarmed_after = armed_seen && !armed;
+        }
+        let send = |me: &mut Endpoint, m: &MavMessage| me.send_to(1, 1, m).unwrap();
+        match step {
+            0 => send(
+                &mut me,
+                &autopilot::message_interval(t, LOCAL_POSITION_NED_ID, 50_000),
+            ),
+            1 if matches!(f.message, MavMessage::LOCAL_POSITION_NED(_)) => {
+                send(&mut me, &Flavour::ArduPilot.set_guided_mode(t))
+            }
+            2 => send(&mut me, &autopilot::arm(t, true)),
+            3 => send(&mut me, &autopilot::takeoff(t, 10.0)),
+            // The mistake: a position target while still on the ground.
+            _ => send(&mut me, &position_target(t, 0, [0.0, 0.0, 10.0])),
+        };
+        if step != 1 || matches!(f.message, MavMessage::LOCAL_POSITION_NED(_)) {
+            step += 1;
+        }
+    }
+    stop.store(true, Ordering::Relaxed);
+    let report = vehicle.join().unwrap().unwrap();
+    let events: Vec<&str> = report.events.iter().map(|e| e.1).collect();
+    assert!(
+        events
+            .first()
+            .is_some_and(|e| e.starts_with("take-off cancelled")),
+        "{events:?}"
+    );
+    assert!(
+        events.iter().any(|e| e.starts_with("auto-disarmed")),
+        "{events:?}"
+    );
+    assert!(disarmed_after && !report.armed_at_end);
+    assert_eq!(report.episode_start_ms, None);
 }

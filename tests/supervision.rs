@@ -1,7 +1,9 @@
 //! Supervision over real sockets: stale telemetry, noise on the link, a GCS
 //! taking the vehicle, and a vehicle that goes silent.
 
-use end_to_end::{fly_sitl, settings, shipped_model, sitl_with_gcs_port, test_options};
+use end_to_end::{
+    fly_sitl, fly_sitl_with, settings, shipped_model, sitl_with_gcs_port, test_options,
+};
 use mavlink::dialects::common::{
     MavAutopilot, MavCmd, MavModeFlag, MavState, MavType, HEARTBEAT_DATA,
 };
@@ -36,6 +38,56 @@ fn stale_telemetry_makes_the_bridge_hold() {
     assert!(stale.iter().all(|s| (10..=13).contains(s)), "{stale:?}");
     // Elsewhere the controller decided.
     assert!(report.log.steps.iter().filter(|s| s.hold.is_none()).count() >= 26);
+    // Each hold went to where the vehicle last reported itself, which is
+    // where it stood at that boundary (it had reached its last setpoint),
+    // not to where the last decision was taken.
+    let truth = report.sitl.unwrap().truth;
+    for s in report
+        .log
+        .steps
+        .iter()
+        .filter(|s| s.hold == Some(Hold::StaleTelemetry))
+    {
+        assert_eq!(s.uav, truth[s.step as usize].uav, "step {}", s.step);
+    }
+}
+
+#[test]
+fn a_target_that_falls_silent_ends_in_hold_after_the_timeout() {
+    let options = SitlOptions {
+        target_silent_after_ms: Some(5_000),
+        ..test_options()
+    };
+    let bridge = BridgeOptions {
+        target_lost_ms: 4_000,
+        ..BridgeOptions::default()
+    };
+    let report = fly_sitl_with(20, options, &bridge);
+    assert_eq!(report.log.end, FlightEnd::Completed);
+    let lost: Vec<u32> = report
+        .log
+        .steps
+        .iter()
+        .filter(|s| s.hold == Some(Hold::TargetLost))
+        .map(|s| s.step)
+        .collect();
+    // Silent from about step 5, lost 4 s later: steps 9 or 10 to 19 hold.
+    assert!(
+        lost.first().is_some_and(|&s| (8..=10).contains(&s)),
+        "{lost:?}"
+    );
+    assert_eq!(lost.last(), Some(&19), "{lost:?}");
+    assert_eq!(lost.len(), (lost[lost.len() - 1] - lost[0] + 1) as usize);
+    // One hold point for the whole loss: after the step the wind pushed it
+    // through, the vehicle stops moving.
+    let at: Vec<[f32; 3]> = report
+        .log
+        .steps
+        .iter()
+        .filter(|s| s.hold == Some(Hold::TargetLost))
+        .map(|s| s.uav)
+        .collect();
+    assert!(at[1..].windows(2).all(|w| w[0] == w[1]), "{at:?}");
 }
 
 #[test]
@@ -137,6 +189,9 @@ fn a_silent_vehicle_is_given_up_on() {
     };
     let report = fly_sitl(200, options);
     assert_eq!(report.log.end, FlightEnd::HeartbeatLost);
+    // The bridge stopped streaming: the vehicle's own failsafe took over.
+    let failsafes = report.sitl.unwrap().failsafes;
+    assert_eq!(failsafes.len(), 1, "{failsafes:?}");
     // Decisions stopped within the 3 s (and the stale holds before it).
     assert!(
         report.log.steps.len() <= 10,

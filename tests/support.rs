@@ -31,7 +31,7 @@ pub fn settings(steps: u32) -> ValidSettings {
 
 /// Vehicle time per wall time in the tests: slower than the main command's
 /// 20x, so that tests running side by side on two loaded cores still stream
-/// setpoints within PX4's 500 ms offboard-loss limit.
+/// setpoints within PX4's 1 s offboard-loss limit.
 pub const TEST_SPEEDUP: f64 = 10.0;
 
 /// The SITL options of the tests.
@@ -67,6 +67,87 @@ pub fn sitl_with_gcs_port() -> (Vehicle, u16) {
         bridge_link,
         sitl_links: vec![open(&format!("udpout:127.0.0.1:{bridge_port}")), gcs_side],
         options: test_options(),
+        relay: None,
     };
     (vehicle, gcs_port)
+}
+
+/// A bridge link (`udpin` on loopback) and the port it listens on.
+pub fn bridge_link() -> (Link, u16) {
+    let link = Link::open("udpin:127.0.0.1:0").unwrap_or_else(|e| panic!("{e}"));
+    let port = link.local_udp_address().map_or(0, |a| a.port());
+    (link, port)
+}
+
+/// The SITL vehicle sending to the bridge's `port`.
+pub fn sitl_to(port: u16, options: SitlOptions) -> Vehicle {
+    let (link, _) = bridge_link();
+    sitl_to_link(link, port, options)
+}
+
+/// The SITL vehicle sending to `port`, the bridge on `bridge_link`.
+pub fn sitl_to_link(bridge_link: Link, port: u16, options: SitlOptions) -> Vehicle {
+    let sitl = Link::open(&format!("udpout:127.0.0.1:{port}")).unwrap_or_else(|e| panic!("{e}"));
+    Vehicle::Sitl {
+        bridge_link,
+        sitl_links: vec![sitl],
+        options,
+        relay: None,
+    }
+}
+
+/// What a hostile peer received back from the bridge.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct PeerReport {
+    /// Frames decoded.
+    pub frames: u64,
+    /// Setpoints among them.
+    pub setpoints: u64,
+    /// Commands among them.
+    pub commands: u64,
+    /// Frames sent.
+    pub sent: u64,
+}
+
+/// A peer on its own UDP socket that, after `delay`, sends `make(i)` as
+/// `system`/`component` to `port` every `every` (wall) until `stop`,
+/// counting what comes back.
+pub fn hostile_peer(
+    delay: std::time::Duration,
+    port: u16,
+    system: u8,
+    component: u8,
+    every: std::time::Duration,
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    make: impl Fn(u64) -> mavlink_bridge::MavMessage + Send + 'static,
+) -> std::thread::JoinHandle<PeerReport> {
+    use mavlink_bridge::endpoint::Endpoint;
+    use mavlink_bridge::MavMessage;
+    use std::sync::atomic::Ordering;
+    std::thread::spawn(move || {
+        std::thread::sleep(delay);
+        let link =
+            Link::open(&format!("udpout:127.0.0.1:{port}")).unwrap_or_else(|e| panic!("{e}"));
+        let mut peer = Endpoint::new(link, system, component);
+        let mut report = PeerReport::default();
+        let mut i = 0;
+        while !stop.load(Ordering::Relaxed) {
+            if peer.send(&make(i)).unwrap_or(false) {
+                report.sent += 1;
+            }
+            i += 1;
+            let until = std::time::Instant::now() + every;
+            while let Ok(Some(f)) =
+                peer.recv(until.saturating_duration_since(std::time::Instant::now()))
+            {
+                report.frames += 1;
+                match f.message {
+                    MavMessage::SET_POSITION_TARGET_LOCAL_NED(_) => report.setpoints += 1,
+                    MavMessage::COMMAND_LONG(_) => report.commands += 1,
+                    _ => {}
+                }
+            }
+        }
+        report
+    })
 }

@@ -182,6 +182,7 @@ pub fn fly(
     let mut used_fix = None::<u64>;
     let mut steps = Vec::with_capacity(config.steps as usize + 1);
     let mut first_ms = None::<u64>;
+    let mut lost_hold = None::<[f32; 3]>;
     let end = loop {
         session.pump(Duration::from_millis(5))?;
         if session.heartbeat_lost() {
@@ -239,10 +240,14 @@ pub fn fly(
             if step == config.steps {
                 // The last boundary: nothing more to fly.
             } else if lost {
-                session.stream_setpoint(Some(f.enu))?;
+                // One hold point for the whole loss: re-planting it at each
+                // new report would let wind walk the vehicle away.
+                let at = *lost_hold.get_or_insert(f.enu);
+                session.stream_setpoint(Some(at))?;
                 log.command = Some(Command::Hold);
                 log.hold = Some(Hold::TargetLost);
             } else {
+                lost_hold = None;
                 let d = controller.step(f.time_ms, &Observation { uav: f.enu, target });
                 let setpoint = d
                     .setpoint

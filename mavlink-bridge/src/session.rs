@@ -43,6 +43,9 @@ use std::time::{Duration, Instant};
 pub const ON_GROUND_M: f32 = 0.5;
 /// The take-off is done within this of the start altitude, m.
 const TAKEOFF_TOLERANCE_M: f32 = 0.5;
+/// How long a mode or arming change may take to show in the heartbeat
+/// (five heartbeats at 1 Hz, for a lossy link).
+const MODE_CONFIRM_WAIT: Duration = Duration::from_secs(5);
 /// Longest wait between two looks at the link, wall.
 const MAX_SLICE: Duration = Duration::from_millis(5);
 
@@ -93,8 +96,10 @@ impl Default for SessionConfig {
             heartbeat_wait: Duration::from_secs(10),
             position_wait: Duration::from_secs(180),
             takeoff_wait: Duration::from_secs(60),
-            ack_timeout: Duration::from_millis(1000),
-            command_tries: 3,
+            // MAVSDK's timeout; enough tries that a link losing 30 % each
+            // way loses a command once in a thousand (0.51¹⁰).
+            ack_timeout: Duration::from_millis(500),
+            command_tries: 10,
             setpoint_period_ms: 50,
             position_rate_hz: 20,
             heartbeat_loss_ms: 3000,
@@ -161,7 +166,7 @@ pub enum SessionError {
         waited: Duration,
     },
     /// The arm command was accepted but the heartbeat never said armed.
-    #[error("arming accepted but not confirmed by the heartbeat within 3 s")]
+    #[error("arming accepted but not confirmed by the heartbeat within 5 s")]
     ArmNotConfirmed,
     /// The vehicle disarmed while the bridge was taking control.
     #[error("the vehicle disarmed during take-off")]
@@ -244,7 +249,10 @@ impl Session {
                 .endpoint
                 .routes()
                 .iter()
-                .map(|r| format!("{}:{}", r.system, r.component))
+                .map(|r| match r.address {
+                    Some(a) => format!("{}:{} from {a}", r.system, r.component),
+                    None => format!("{}:{}", r.system, r.component),
+                })
                 .collect();
             return Err(SessionError::NoHeartbeat {
                 system: vehicle.0,
@@ -451,8 +459,13 @@ impl Session {
         let tries = self.config.command_tries.max(1);
         self.telemetry.acks.retain(|a| a.command != command);
         let t = self.target();
-        for _ in 0..tries {
-            self.endpoint.send_to(t.system, t.component, message)?;
+        let mut message = message.clone();
+        for attempt in 0..tries {
+            // The command protocol numbers retransmissions in `confirmation`.
+            if let MavMessage::COMMAND_LONG(c) = &mut message {
+                c.confirmation = u8::try_from(attempt).unwrap_or(u8::MAX);
+            }
+            self.endpoint.send_to(t.system, t.component, &message)?;
             let mut ack = None;
             self.wait_until(self.config.ack_timeout, |t| {
                 ack = t.acks.iter().find(|a| a.command == command).copied();
@@ -597,9 +610,8 @@ impl Session {
         self.armed_by_us = true;
         // Later checks read "disarmed" from the heartbeat: wait until it
         // says armed.
-        let confirmed = self.wait_until(Duration::from_secs(3), |t| {
-            t.vehicle.is_some_and(|v| v.armed)
-        })?;
+        let confirmed =
+            self.wait_until(MODE_CONFIRM_WAIT, |t| t.vehicle.is_some_and(|v| v.armed))?;
         if confirmed {
             Ok(())
         } else {
@@ -671,7 +683,7 @@ impl Session {
             MavCmd::MAV_CMD_DO_SET_MODE,
             &flavour.set_guided_mode(self.target()),
         )?;
-        let confirmed = self.wait_until(Duration::from_secs(3), |t| {
+        let confirmed = self.wait_until(MODE_CONFIRM_WAIT, |t| {
             t.vehicle.is_some_and(|v| flavour.is_guided(v.custom_mode))
         })?;
         if confirmed {
@@ -713,7 +725,7 @@ impl Session {
             &flavour.set_custom_mode(self.target(), mode),
         );
         let confirmed = result.is_ok()
-            && self.wait_until(Duration::from_secs(3), |t| {
+            && self.wait_until(MODE_CONFIRM_WAIT, |t| {
                 t.vehicle
                     .is_some_and(|v| flavour.is_mode(v.custom_mode, mode))
             })?;

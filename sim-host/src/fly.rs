@@ -7,6 +7,7 @@ use crate::env::Env;
 use crate::evaluate::run_episode;
 use crate::metrics::{episode_metrics, EpisodeMetrics};
 use crate::policy::quantized::{exploration_seed, QuantizedPolicy, STEP_MS};
+use crate::relay::{Impairment, Relay, RelayStats};
 use crate::settings::ValidSettings;
 use crate::sitl::{Sitl, SitlOptions, SitlReport};
 use crate::trajectory::{ObservedStep, Trajectory};
@@ -24,6 +25,10 @@ use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::thread;
+use std::time::Duration;
+
+/// Vehicle ms the SITL vehicle runs on after the flight ends.
+const AFTERMATH_MS: u64 = 2000;
 
 /// How the bridge flies: identity, target input, supervision limits,
 /// signing and logging.
@@ -58,7 +63,9 @@ impl Default for BridgeOptions {
     }
 }
 
-/// The other end of the bridge's link.
+/// The other end of the bridge's link (built once per flight: the size of
+/// the SITL variant does not matter).
+#[allow(clippy::large_enum_variant)]
 pub enum Vehicle {
     /// The SITL vehicle on `sitl_links` (the bridge's peer first, then any
     /// GCS), the bridge on `bridge_link`.
@@ -69,6 +76,8 @@ pub enum Vehicle {
         sitl_links: Vec<Link>,
         /// How the SITL runs.
         options: SitlOptions,
+        /// An impairment relay between the two, stopped after the flight.
+        relay: Option<Relay>,
     },
     /// A real autopilot (PX4 SITL, ArduPilot SITL, a flight controller).
     Autopilot(Link),
@@ -88,6 +97,28 @@ impl Vehicle {
             bridge_link,
             sitl_links: vec![sitl],
             options,
+            relay: None,
+        })
+    }
+
+    /// As [`Vehicle::sitl_over_udp`], through an impairment relay seeded
+    /// with `seed`.
+    pub fn sitl_through_relay(
+        options: SitlOptions,
+        impairment: Impairment,
+        seed: u64,
+    ) -> Result<Self> {
+        let bridge_link = Link::open("udpin:127.0.0.1:0")?;
+        let bridge = bridge_link
+            .local_udp_address()
+            .ok_or_else(|| anyhow!("the bridge's UDP socket has no address"))?;
+        let relay = Relay::start(bridge, impairment, options.speedup, seed)?;
+        let sitl = Link::open(&format!("udpout:{}", relay.address()))?;
+        Ok(Self::Sitl {
+            bridge_link,
+            sitl_links: vec![sitl],
+            options,
+            relay: Some(relay),
         })
     }
 }
@@ -108,6 +139,8 @@ pub struct FlightReport {
     pub direct: Option<EpisodeMetrics>,
     /// Frames written to the telemetry log.
     pub tlog_frames: Option<u64>,
+    /// What the impairment relay passed (relayed flights only).
+    pub relay: Option<RelayStats>,
 }
 
 /// Flies episode `episode` of `seed` with the model in `model`.
@@ -137,12 +170,15 @@ pub fn fly(
     let session = bridge.session;
     let signer = |link_id| bridge.signing_key.clone().map(|k| Signer::new(k, link_id));
 
+    let mut options_speedup = 1.0;
     let (bridge_link, sitl) = match vehicle {
         Vehicle::Sitl {
             bridge_link,
             sitl_links,
             options,
+            relay,
         } => {
+            options_speedup = options.speedup;
             let stop = Arc::new(AtomicBool::new(false));
             let links = sitl_links
                 .into_iter()
@@ -169,7 +205,7 @@ pub fn fly(
             let handle = thread::Builder::new()
                 .name("sitl-vehicle".into())
                 .spawn(move || sitl.run(&flag))?;
-            (bridge_link, Some((stop, handle)))
+            (bridge_link, Some((stop, handle, relay)))
         }
         Vehicle::Autopilot(link) => (link, None),
     };
@@ -193,16 +229,22 @@ pub fn fly(
         let start = s.take_control(altitude)?;
         Ok(fly_steps(s, &mut controller, start, flight)?)
     })();
-    let sitl_report = match sitl {
-        Some((stop, handle)) => {
+    let (sitl_report, relay_stats) = match sitl {
+        Some((stop, handle, relay)) => {
+            // Let the vehicle live past the end for longer than its
+            // offboard-loss timeout, so a failsafe the end caused shows.
+            thread::sleep(Duration::from_secs_f64(
+                AFTERMATH_MS as f64 / 1000.0 / options_speedup,
+            ));
             stop.store(true, Ordering::Relaxed);
             let report = handle
                 .join()
                 .map_err(|_| anyhow!("the SITL vehicle's thread panicked"))?
                 .context("SITL vehicle")?;
-            Some(report)
+            let relayed = relay.map(Relay::stop).transpose().context("relay")?;
+            (Some(report), relayed)
         }
-        None => None,
+        None => (None, None),
     };
     let tlog = live_session
         .as_mut()
@@ -260,5 +302,6 @@ pub fn fly(
         sitl: sitl_report,
         direct,
         tlog_frames,
+        relay: relay_stats,
     })
 }

@@ -31,6 +31,7 @@ pub mod paper;
 pub mod percept;
 pub mod policy;
 pub mod qnet;
+pub mod relay;
 pub mod render;
 pub mod replay;
 pub mod reward;

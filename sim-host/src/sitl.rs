@@ -13,12 +13,14 @@
 //! (ArduPilot's `DISARM_DELAY`, PX4's `COM_DISARM_PRFLT`).
 //!
 //! - **PX4**: OFFBOARD only while setpoints stream; a stream that stops for
-//!   500 ms while in OFFBOARD is a *failsafe* (recorded), and the vehicle
-//!   goes to AUTO.LOITER; AUTO.LOITER / LAND / RTL by `DO_SET_MODE`.
+//!   1 s (`COM_OF_LOSS_T`) while in OFFBOARD is a *failsafe* (recorded),
+//!   and the vehicle goes to AUTO.LOITER; AUTO.LOITER / LAND / RTL by
+//!   `DO_SET_MODE`.
 //! - **ArduPilot**: no `LOCAL_POSITION_NED`, origin or arming until its "EKF"
 //!   is ready (`ekf_ready_ms`); GUIDED (4); `NAV_TAKEOFF` only armed in
-//!   GUIDED; a position target received while the take-off is still on the
-//!   ground cancels it (the copter then stays down and auto-disarms), as
+//!   GUIDED; the motors spool up for 1.5 s before it lifts off, and a
+//!   position target received while the take-off is still on the ground
+//!   cancels it (the copter then stays down and auto-disarms), as
 //!   ArduCopter does; a position target is held with no timeout; LOITER (5),
 //!   RTL (6), LAND (9).
 //!
@@ -64,9 +66,11 @@ const PX4_SUB_MODE_TAKEOFF: u32 = 2;
 const PX4_MAIN_MODE_POSCTL: u32 = 3;
 /// ArduPilot STABILIZE (on the ground at boot).
 const ARDUPILOT_MODE_STABILIZE: u32 = 0;
-/// PX4's offboard-loss timeout (COM_OF_LOSS_T default 1 s; 0.5 s here, the
-/// bridge's own staleness limit).
-const OFFBOARD_LOSS_MS: u64 = 500;
+/// PX4's offboard-loss timeout (`COM_OF_LOSS_T`, default 1 s).
+const OFFBOARD_LOSS_MS: u64 = 1000;
+/// ArduCopter spools its motors up before it leaves the ground on a
+/// take-off; until then it is landed (vehicle ms).
+const TAKEOFF_SPOOL_UP_MS: u64 = 1500;
 /// Armed, landed and idle this long → disarm (vehicle ms).
 const AUTO_DISARM_MS: u64 = 10_000;
 /// Below this height the vehicle is landed, m.
@@ -116,6 +120,8 @@ pub struct SitlOptions {
     /// Fault injection: the target stops reporting this many ms after the
     /// episode start.
     pub target_silent_after_ms: Option<u64>,
+    /// Fault injection: refuse every `DO_SET_MODE` into the guided mode.
+    pub refuse_guided_mode: bool,
     /// Stop after this much vehicle time whatever happens.
     pub max_vehicle_ms: u64,
 }
@@ -142,6 +148,7 @@ impl Default for SitlOptions {
             noise_every_ms: None,
             silent_after_ms: None,
             target_silent_after_ms: None,
+            refuse_guided_mode: false,
             max_vehicle_ms: 3_600_000,
         }
     }
@@ -201,6 +208,8 @@ pub struct Sitl {
     custom_mode: u32,
     /// ArduPilot GUIDED take-off to this altitude, while climbing.
     takeoff_to: Option<f32>,
+    /// ArduPilot: the motors spool up until this vehicle time.
+    spool_up_until: Option<u64>,
     /// Descending to land (disarms on the ground).
     landing: bool,
     /// Flying home to land there.
@@ -238,6 +247,7 @@ impl Sitl {
             armed: false,
             custom_mode,
             takeoff_to: None,
+            spool_up_until: None,
             landing: false,
             returning: false,
             landed_since: None,
@@ -324,11 +334,17 @@ impl Sitl {
         if px4_offboard_lost {
             self.report
                 .failsafes
-                .push((self.t_ms, "offboard lost: no setpoint for 500 ms"));
+                .push((self.t_ms, "offboard lost: no setpoint for 1 s"));
             self.hold_here();
             self.set_mode(px4_custom_mode(PX4_MAIN_MODE_AUTO, PX4_SUB_MODE_LOITER));
         }
         if !self.armed {
+            return;
+        }
+        if self
+            .spool_up_until
+            .is_some_and(|until| self.t_ms < until && self.takeoff_to.is_some())
+        {
             return;
         }
         let d = [
@@ -731,6 +747,7 @@ impl Sitl {
                             return MavResult::MAV_RESULT_FAILED;
                         }
                         self.takeoff_to = Some(c.param7);
+                        self.spool_up_until = Some(self.t_ms + TAKEOFF_SPOOL_UP_MS);
                     }
                 }
                 MavResult::MAV_RESULT_ACCEPTED
@@ -755,6 +772,13 @@ impl Sitl {
     }
 
     fn set_mode_command(&mut self, main: u32, sub: u32) -> MavResult {
+        let guided = match self.options.flavour {
+            Flavour::Px4 => main == PX4_MAIN_MODE_OFFBOARD,
+            Flavour::ArduPilot => main == ARDUPILOT_MODE_GUIDED,
+        };
+        if guided && self.options.refuse_guided_mode {
+            return MavResult::MAV_RESULT_DENIED;
+        }
         match self.options.flavour {
             Flavour::Px4 => {
                 match (main, sub) {

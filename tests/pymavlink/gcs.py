@@ -1,6 +1,6 @@
 """A ground station written with pymavlink, an independent MAVLink
 implementation: it decodes the SITL vehicle's frames (heartbeat, the UAV's
-and the target's LOCAL_POSITION_NED), then takes the vehicle out of OFFBOARD
+LOCAL_POSITION_NED and the target's GLOBAL_POSITION_INT), then takes the vehicle out of OFFBOARD
 with a COMMAND_LONG of its own encoding, and prints what it saw as JSON.
 """
 
@@ -47,8 +47,10 @@ def main():
                 seen["px4_heartbeats"] += 1
             if (msg.custom_mode >> 16) & 0xFF == PX4_MAIN_MODE_OFFBOARD and offboard_since is None:
                 offboard_since = time.time()
-        elif kind == "LOCAL_POSITION_NED":
-            seen["uav_positions" if source == 1 else "target_positions"] += 1
+        elif kind == "LOCAL_POSITION_NED" and source == 1:
+            seen["uav_positions"] += 1
+        elif kind == "GLOBAL_POSITION_INT" and source == 2:
+            seen["target_positions"] += 1
         elif kind == "COMMAND_ACK" and sent and msg.command == mavutil.mavlink.MAV_CMD_DO_SET_MODE:
             ack = msg.result
             break

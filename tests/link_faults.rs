@@ -1,0 +1,77 @@
+//! The link a real aircraft has, through the seeded impairment relay:
+//! random loss both ways, a one-way cut. Small scale here; the full table
+//! (20 seeds at 30 % loss, jitter, duplicates, garbage, cuts, spoofing) is
+//! `sim-host link-faults`.
+
+use end_to_end::{settings, shipped_model, test_options};
+use sim_host::sitl::SitlOptions;
+
+/// Three flights share two cores with their relays here: half the other
+/// tests' speed keeps a starved thread from looking like a lost link.
+fn relayed_options() -> SitlOptions {
+    SitlOptions {
+        speedup: 5.0,
+        ..test_options()
+    }
+}
+use mavlink_bridge::flight::{FlightEnd, Hold};
+use sim_host::fly::{fly, BridgeOptions, Vehicle};
+use sim_host::relay::{Cut, Direction, Impairment};
+
+#[test]
+fn flights_through_30_percent_loss_both_ways_complete() {
+    for seed in 0..3 {
+        let impairment = Impairment {
+            loss: 0.3,
+            ..Impairment::default()
+        };
+        let vehicle = Vehicle::sitl_through_relay(relayed_options(), impairment, seed).unwrap();
+        let report = fly(
+            &settings(40),
+            shipped_model(),
+            7,
+            0,
+            vehicle,
+            &BridgeOptions::default(),
+        )
+        .unwrap_or_else(|e| panic!("seed {seed}: {e:#}"));
+        assert_eq!(report.log.end, FlightEnd::Completed, "seed {seed}");
+        let relay = report.relay.unwrap();
+        assert!(relay.lost[0] > 100 && relay.lost[1] > 100, "{relay:?}");
+        assert_eq!(report.metrics.collisions, 0);
+    }
+}
+
+#[test]
+fn a_cut_of_the_vehicle_to_bridge_link_for_1_8_s_is_held_through_and_recovered() {
+    let impairment = Impairment {
+        // Take-off ends some 2–4 s of vehicle time after start: the cut
+        // falls inside the flight.
+        cuts: vec![Cut {
+            at_ms: 15_000,
+            for_ms: 1_800,
+            direction: Direction::ToBridge,
+        }],
+        ..Impairment::default()
+    };
+    let vehicle = Vehicle::sitl_through_relay(relayed_options(), impairment, 1).unwrap();
+    let report = fly(
+        &settings(40),
+        shipped_model(),
+        7,
+        0,
+        vehicle,
+        &BridgeOptions::default(),
+    )
+    .unwrap();
+    assert_eq!(report.log.end, FlightEnd::Completed);
+    assert!(report.relay.unwrap().cut[0] > 10);
+    let stale = report
+        .log
+        .steps
+        .iter()
+        .filter(|s| s.hold == Some(Hold::StaleTelemetry))
+        .count();
+    assert!((1..=2).contains(&stale), "{stale} stale holds");
+    assert!(report.log.steps.iter().filter(|s| s.hold.is_none()).count() >= 35);
+}

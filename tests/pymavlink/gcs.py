@@ -22,9 +22,12 @@ def main():
     parser.add_argument("--connect", required=True)
     parser.add_argument("--after", type=float, default=2.0, help="seconds in OFFBOARD before the switch")
     parser.add_argument("--timeout", type=float, default=60.0)
+    parser.add_argument("--signing-key", help="hex: sign everything, accept only frames signed with it")
     args = parser.parse_args()
 
     link = mavutil.mavlink_connection(args.connect, source_system=255, source_component=190)
+    if args.signing_key:
+        link.setup_signing(bytes.fromhex(args.signing_key), sign_outgoing=True, link_id=7)
     seen = {"px4_heartbeats": 0, "uav_positions": 0, "target_positions": 0, "bad_data": 0}
     offboard_since = None
     sent = False
@@ -62,6 +65,11 @@ def main():
             sent = True
     seen["sent_set_mode"] = sent
     seen["ack_result"] = ack
+    signing = link.mav.signing
+    if args.signing_key:
+        seen["good_signatures"] = signing.goodsig_count
+        seen["bad_signatures"] = signing.badsig_count
+        seen["unsigned"] = signing.unsigned_count
     print(json.dumps(seen))
     return 0 if ack is not None else 1
 

@@ -25,7 +25,15 @@ fn flights_through_30_percent_loss_both_ways_complete() {
             loss: 0.3,
             ..Impairment::default()
         };
-        let vehicle = Vehicle::sitl_through_relay(relayed_options(), impairment, seed).unwrap();
+        let vehicle = Vehicle::sitl_through_relay(
+            SitlOptions {
+                speedup: 10.0,
+                ..relayed_options()
+            },
+            impairment,
+            seed,
+        )
+        .unwrap();
         let report = fly(
             &settings(40),
             shipped_model(),

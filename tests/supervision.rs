@@ -38,18 +38,21 @@ fn stale_telemetry_makes_the_bridge_hold() {
     assert!(stale.iter().all(|s| (10..=13).contains(s)), "{stale:?}");
     // Elsewhere the controller decided.
     assert!(report.log.steps.iter().filter(|s| s.hold.is_none()).count() >= 26);
-    // Each hold went to where the vehicle last reported itself, which is
-    // where it stood at that boundary (it had reached its last setpoint),
-    // not to where the last decision was taken.
+    // The holds went to where the vehicle last reported itself before the
+    // gap — where it stood when the gap began (it had reached its last
+    // setpoint) — not to where the last decision was taken.
     let truth = report.sitl.unwrap().truth;
-    for s in report
+    let holds: Vec<_> = report
         .log
         .steps
         .iter()
         .filter(|s| s.hold == Some(Hold::StaleTelemetry))
-    {
-        assert_eq!(s.uav, truth[s.step as usize].uav, "step {}", s.step);
-    }
+        .collect();
+    let first = holds[0];
+    let decided = &report.log.steps[first.step as usize - 1];
+    assert_eq!(first.uav, truth[first.step as usize].uav);
+    assert_ne!(first.uav, decided.uav);
+    assert!(holds.iter().all(|h| h.uav == first.uav), "{holds:?}");
 }
 
 #[test]

@@ -44,7 +44,7 @@ pub const ON_GROUND_M: f32 = 0.5;
 /// The take-off is done within this of the start altitude, m.
 const TAKEOFF_TOLERANCE_M: f32 = 0.5;
 /// How long a mode or arming change may take to show in the heartbeat
-/// (five heartbeats at 1 Hz, for a lossy link).
+/// (five heartbeats at 1 Hz, for a lossy link), vehicle time.
 const MODE_CONFIRM_WAIT: Duration = Duration::from_secs(5);
 /// Longest wait between two looks at the link, wall.
 const MAX_SLICE: Duration = Duration::from_millis(5);
@@ -71,7 +71,8 @@ pub struct SessionConfig {
     pub position_wait: Duration,
     /// How long the take-off may take (wall).
     pub takeoff_wait: Duration,
-    /// How long to wait for each `COMMAND_ACK` (wall).
+    /// How long to wait for each `COMMAND_ACK`, in vehicle time (a SITL at
+    /// 10× answers ten times as fast).
     pub ack_timeout: Duration,
     /// Tries per command.
     pub command_tries: u32,
@@ -303,6 +304,12 @@ impl Session {
         self.telemetry.clock.now_ms(self.clock.now()).unwrap_or(0)
     }
 
+    /// `d` of vehicle time as bridge time, at the rate the vehicle's clock
+    /// runs (1 until it is measured).
+    fn vehicle_time(&self, d: Duration) -> Duration {
+        d.div_f64(self.telemetry.clock.rate().max(1.0))
+    }
+
     fn target(&self) -> Target {
         Target {
             system: self.config.vehicle_system,
@@ -467,7 +474,7 @@ impl Session {
             }
             self.endpoint.send_to(t.system, t.component, &message)?;
             let mut ack = None;
-            self.wait_until(self.config.ack_timeout, |t| {
+            self.wait_until(self.vehicle_time(self.config.ack_timeout), |t| {
                 ack = t.acks.iter().find(|a| a.command == command).copied();
                 ack.is_some()
             })?;
@@ -496,8 +503,9 @@ impl Session {
                 Err(SessionError::Refused { result, .. }) if self.clock.now() < deadline => {
                     self.say(&format!("{command:?} refused ({result:?}); retrying"));
                     let clock = self.clock.clone();
-                    let retry_at = clock.now() + Duration::from_secs(1);
-                    self.wait_until(Duration::from_secs(1), |_| clock.now() >= retry_at)?;
+                    let pause = self.vehicle_time(Duration::from_secs(1));
+                    let retry_at = clock.now() + pause;
+                    self.wait_until(pause, |_| clock.now() >= retry_at)?;
                 }
                 other => return other,
             }
@@ -610,8 +618,9 @@ impl Session {
         self.armed_by_us = true;
         // Later checks read "disarmed" from the heartbeat: wait until it
         // says armed.
-        let confirmed =
-            self.wait_until(MODE_CONFIRM_WAIT, |t| t.vehicle.is_some_and(|v| v.armed))?;
+        let confirmed = self.wait_until(self.vehicle_time(MODE_CONFIRM_WAIT), |t| {
+            t.vehicle.is_some_and(|v| v.armed)
+        })?;
         if confirmed {
             Ok(())
         } else {
@@ -683,7 +692,7 @@ impl Session {
             MavCmd::MAV_CMD_DO_SET_MODE,
             &flavour.set_guided_mode(self.target()),
         )?;
-        let confirmed = self.wait_until(MODE_CONFIRM_WAIT, |t| {
+        let confirmed = self.wait_until(self.vehicle_time(MODE_CONFIRM_WAIT), |t| {
             t.vehicle.is_some_and(|v| flavour.is_guided(v.custom_mode))
         })?;
         if confirmed {
@@ -725,7 +734,7 @@ impl Session {
             &flavour.set_custom_mode(self.target(), mode),
         );
         let confirmed = result.is_ok()
-            && self.wait_until(MODE_CONFIRM_WAIT, |t| {
+            && self.wait_until(self.vehicle_time(MODE_CONFIRM_WAIT), |t| {
                 t.vehicle
                     .is_some_and(|v| flavour.is_mode(v.custom_mode, mode))
             })?;

@@ -150,6 +150,32 @@ enum Command {
         #[arg(long, default_value = "reports/flight")]
         out: PathBuf,
     },
+    /// Fly the SITL through each link fault (loss, jitter, duplicates,
+    /// garbage, cuts, spoofing, a stolen port, forged signatures) and the
+    /// 30 %-loss flight over many relay seeds; write the table
+    /// (`sim-host readme` puts it into the README).
+    LinkFaults {
+        /// Steps per flight.
+        #[arg(long, default_value_t = 200)]
+        steps: u32,
+        /// Relay seeds of the 30 %-loss sweep.
+        #[arg(long, default_value_t = 20)]
+        seeds: u64,
+        /// SITL vehicle time per wall time.
+        #[arg(long, default_value_t = 10.0)]
+        speedup: f64,
+        /// The int8 model.
+        #[arg(long, default_value = "models/tfddqn.tfdq")]
+        model: PathBuf,
+        /// Output directory: link-faults.md, link-faults.json.
+        #[arg(long, default_value = "reports/link-faults")]
+        out: PathBuf,
+    },
+    /// Put the committed reports' tables (reports/flight/flight.md,
+    /// reports/link-faults/link-faults.md) into README.md's report
+    /// sections; `cargo test` checks that they match. Run from the
+    /// repository's root.
+    Readme,
     /// Build the Cortex-M4 decision-loop image, run it under QEMU with
     /// `-icount shift=0`, and write the flash/RAM and latency reports
     /// (markdown and JSON). Run from the repository's root.
@@ -521,6 +547,57 @@ fn bridge_options(link: &FlyArgs) -> Result<BridgeOptions> {
     })
 }
 
+/// The flight's table and summary, as the README shows them.
+fn flight_markdown(
+    report: &sim_host::fly::FlightReport,
+    seed: u64,
+    episode: u64,
+    s: &Setting,
+    speedup: f64,
+    connect: Option<&str>,
+) -> String {
+    let log = &report.log;
+    let raw = s.settings.raw();
+    let vehicle = match connect {
+        Some(a) => format!("the autopilot on `{a}`"),
+        None => format!("the SITL vehicle at {speedup}× over loopback UDP"),
+    };
+    let mut md = format!(
+        "Seed {seed}, episode {episode}, n = {}, wind {}, {} steps, the shipped int8 model in the \
+         bridge, {vehicle}.\n\n\
+         | run | TIME % | DIS m | REW | collisions | RMSE m | tracking success % |\n\
+         |---|---|---|---|---|---|---|\n",
+        s.obstacles, s.wind, raw.episode.max_steps
+    );
+    let mut row = |name: &str, m: &sim_host::metrics::EpisodeMetrics| {
+        md.push_str(&format!(
+            "| {name} | {:.1} | {:.2} | {:.2} | {} | {:.2} | {:.1} |\n",
+            m.time_pct, m.dis, m.rew, m.collisions, m.rmse, m.tracking_success_pct
+        ));
+    };
+    row("MAVLink flight", &report.metrics);
+    if let Some(d) = &report.direct {
+        row("simulator, same seed", d);
+    }
+    let l = &log.link;
+    md.push_str(&format!(
+        "\nEnd: {}{}. {} setpoints in {:.0} s of vehicle time ({:.1} Hz); {} frames decoded, {} dropped, {} refused.\n",
+        log.end,
+        match &log.hand_over {
+            Some(Ok(mode)) => format!("; handed over: {mode}"),
+            Some(Err(e)) => format!("; hand-over not confirmed: {e}"),
+            None => String::new(),
+        },
+        log.setpoints_sent,
+        log.vehicle_ms as f64 / 1000.0,
+        log.setpoint_rate_hz(),
+        l.wire.frames,
+        l.wire.dropped(),
+        l.refused(),
+    ));
+    md
+}
+
 /// A directory inside `out` where a flight's files are written before
 /// they are moved into place together.
 struct Staging {
@@ -671,6 +748,10 @@ fn fly_one(
     if let Some(d) = &report.direct {
         row("simulator, same seed", d);
     }
+    write_text(
+        &staging.path("flight.md"),
+        &flight_markdown(&report, seed, episode, s, speedup, link.connect.as_deref()),
+    )?;
     write_atomic(&staging.path("flight.csv"), |w| {
         Ok(report.trajectory.write_csv(w)?)
     })?;
@@ -721,6 +802,48 @@ fn fly_one(
         return Err(e);
     }
     staging.commit()?;
+    println!("wrote {}", out.display());
+    Ok(())
+}
+
+fn link_faults(steps: u32, seeds: u64, speedup: f64, model: &Path, out: &Path) -> Result<()> {
+    if !(1..=100_000).contains(&steps) {
+        bail!("--steps {steps}: expected 1..=100000");
+    }
+    if seeds > 1000 {
+        bail!("--seeds {seeds}: expected at most 1000");
+    }
+    if !(speedup.is_finite() && (0.1..=100.0).contains(&speedup)) {
+        bail!("--speedup {speedup}: expected a number in 0.1..=100");
+    }
+    let mut config = SimConfig::default();
+    config.episode.max_steps = steps;
+    let settings = config.validate()?;
+    let bytes = std::fs::read(model).with_context(|| format!("cannot read {}", model.display()))?;
+    let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
+    firmware_core::controller::Controller::new(bytes, settings.core(), Default::default())
+        .map_err(|e| anyhow::anyhow!("{}: invalid model: {e:?}", model.display()))?;
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    let total = sim_host::link_faults::scenario_count() + seeds;
+    let bar = ProgressBar::new(total);
+    bar.set_style(
+        ProgressStyle::with_template("{bar:30} {pos}/{len} flights, {elapsed} ({eta} left) {msg}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    let (table, sweep) = sim_host::link_faults::run(&settings, bytes, speedup, seeds, |o| {
+        bar.set_message(format!("{} (seed {}): {}", o.scenario, o.seed, o.end));
+        bar.inc(1);
+    })?;
+    bar.finish_and_clear();
+    let md = sim_host::link_faults::markdown(&table, &sweep, steps, speedup);
+    write_text(&out.join("link-faults.md"), &md)?;
+    let json =
+        serde_json::json!({ "steps": steps, "speedup": speedup, "table": table, "sweep": sweep });
+    write_text(
+        &out.join("link-faults.json"),
+        &serde_json::to_string_pretty(&json)?,
+    )?;
+    println!("{md}");
     println!("wrote {}", out.display());
     Ok(())
 }
@@ -1066,6 +1189,18 @@ fn run() -> Result<()> {
             out,
         } => fly_one(&world, &link, &model, seed, episode, &out),
         Command::DeviceReport { out } => device_report(&out),
+        Command::LinkFaults {
+            steps,
+            seeds,
+            speedup,
+            model,
+            out,
+        } => link_faults(steps, seeds, speedup, &model, &out),
+        Command::Readme => {
+            let n = sim_host::readme::sync(Path::new("README.md"), Path::new("."))?;
+            println!("README.md: {n} sections from reports/");
+            Ok(())
+        }
         Command::Paper {
             config,
             episodes,

@@ -28,8 +28,9 @@
 //! `max_speed_mps`, arriving within a step. The wind is the simulator's:
 //! each step's drift, drawn from the same stream, is the error with which
 //! the vehicle reaches a setpoint that arrives during that step. The episode
-//! starts when the vehicle holds exactly the simulator's start state in the
-//! guided mode; from then on the target drives one simulator step per
+//! starts with the companion's first decision once the vehicle holds exactly
+//! the simulator's start state in the guided mode (dated back to the report
+//! it was taken on); from then on the target drives one simulator step per
 //! `period_ms`. So a flight over MAVLink meets the same world, the same
 //! target path and the same wind as `Env` on the same seed.
 //!
@@ -210,6 +211,8 @@ pub struct Sitl {
     takeoff_to: Option<f32>,
     /// ArduPilot: the motors spool up until this vehicle time.
     spool_up_until: Option<u64>,
+    /// Since when the vehicle holds the start in the guided mode.
+    ready_since: Option<u64>,
     /// Descending to land (disarms on the ground).
     landing: bool,
     /// Flying home to land there.
@@ -248,6 +251,7 @@ impl Sitl {
             custom_mode,
             takeoff_to: None,
             spool_up_until: None,
+            ready_since: None,
             landing: false,
             returning: false,
             landed_since: None,
@@ -388,39 +392,56 @@ impl Sitl {
         }
     }
 
-    /// Starts the episode at the start state, then steps the world once per
-    /// period and records the truth at each boundary.
+    /// Steps the world once per period from the episode's start and records
+    /// the truth at each boundary.
     fn episode_clock(&mut self) {
-        let start_ms = match self.report.episode_start_ms {
-            Some(s) => s,
-            None => {
-                let holding = self.armed
-                    && self.guided()
-                    && self.takeoff_to.is_none()
-                    && self.position == self.start;
-                if !holding {
-                    return;
-                }
-                self.report.episode_start_ms = Some(self.t_ms);
-                self.t_ms
-            }
+        if self.ready_since.is_none() && self.holding_start() {
+            self.ready_since = Some(self.t_ms);
+        }
+        let Some(start_ms) = self.report.episode_start_ms else {
+            return;
         };
         let since = self.t_ms - start_ms;
-        if !since.is_multiple_of(self.options.period_ms) {
-            return;
+        if since > 0 && since.is_multiple_of(self.options.period_ms) {
+            let junction = self.env.advance_target();
+            self.begin_step(junction.map(|j| j.pass));
         }
-        let junction = if since > 0 {
-            self.env.advance_target()
-        } else {
-            None
+    }
+
+    /// Armed, in the guided mode, holding exactly the simulator's start.
+    fn holding_start(&self) -> bool {
+        self.armed && self.guided() && self.takeoff_to.is_none() && self.position == self.start
+    }
+
+    /// The world starts with the companion's first decision: the first
+    /// setpoint away from the start once the vehicle holds it. It is dated
+    /// back to the position report that decision was taken on (the
+    /// setpoint's stamp on the 50 ms report grid, less two reports of
+    /// slack), so that each later boundary falls just before the report the
+    /// companion decides on, however long the companion took to confirm its
+    /// mode (on a lossy link, seconds).
+    fn start_episode(&mut self, stamp_ms: u64) {
+        let Some(ready) = self.ready_since else {
+            return;
         };
+        let start = (stamp_ms / 50 * 50)
+            .saturating_sub(100)
+            .clamp(ready, self.t_ms);
+        self.report.episode_start_ms = Some(start);
+        self.begin_step(None);
+        if let Some(first) = self.report.truth.first_mut() {
+            first.time_ms = start;
+        }
+    }
+
+    fn begin_step(&mut self, pass: Option<JunctionPass>) {
         self.drift = self.env.draw_drift();
         let target = self.env.target_position().horizontal();
         self.report.truth.push(TruthSample {
             time_ms: self.t_ms,
             uav: self.position,
             target: [target.x, target.y],
-            junction: match junction.map(|j| j.pass) {
+            junction: match pass {
                 None => "",
                 Some(JunctionPass::Straight) => "straight",
                 Some(JunctionPass::Turn) => "turn",
@@ -637,6 +658,13 @@ impl Sitl {
                 self.report.setpoints_received += 1;
                 self.last_setpoint_ms = Some(self.t_ms);
                 if let Some(enu) = requested_enu(m) {
+                    let first_decision = self.report.episode_start_ms.is_none()
+                        && self.ready_since.is_some()
+                        && self.guided()
+                        && enu != self.start;
+                    if first_decision {
+                        self.start_episode(u64::from(m.time_boot_ms));
+                    }
                     self.position_target(enu);
                 }
             }

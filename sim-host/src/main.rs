@@ -156,13 +156,15 @@ enum Command {
     /// (`sim-host readme` puts it into the README).
     LinkFaults {
         /// Steps per flight.
-        #[arg(long, default_value_t = 200)]
+        #[arg(long, default_value_t = 100)]
         steps: u32,
         /// Relay seeds of the 30 %-loss sweep.
         #[arg(long, default_value_t = 20)]
         seeds: u64,
-        /// SITL vehicle time per wall time.
-        #[arg(long, default_value_t = 10.0)]
+        /// SITL vehicle time per wall time (at 10× a 100 ms stall of the
+        /// bridge's thread on a loaded machine is PX4's 1 s offboard-loss
+        /// timeout).
+        #[arg(long, default_value_t = 5.0)]
         speedup: f64,
         /// The int8 model.
         #[arg(long, default_value = "models/tfddqn.tfdq")]

@@ -108,3 +108,77 @@ fn a_bad_config_names_the_field_and_writes_nothing() {
     assert!(!out.join("r2").exists());
     std::fs::remove_dir_all(&out).unwrap();
 }
+
+/// `fly`'s refusals come before anything connects or flies: one line,
+/// `error: …`, exit 1, and no banner.
+#[test]
+fn fly_refuses_bad_input_in_one_line_before_flying() {
+    let out = scratch("fly");
+    std::fs::create_dir_all(&out).unwrap();
+    let bad_model = out.join("bad.tfdq");
+    std::fs::write(&bad_model, b"not a model").unwrap();
+    let blocker = out.join("a-file");
+    std::fs::write(&blocker, b"").unwrap();
+    let model = concat!(env!("CARGO_MANIFEST_DIR"), "/../models/tfddqn.tfdq");
+    let cases: Vec<(Vec<String>, &str)> = vec![
+        (
+            vec!["--model".into(), bad_model.display().to_string()],
+            "invalid model",
+        ),
+        (
+            vec![
+                "--model".into(),
+                model.into(),
+                "--out".into(),
+                blocker.join("sub").display().to_string(),
+            ],
+            "cannot create",
+        ),
+        (
+            vec![
+                "--model".into(),
+                model.into(),
+                "--vehicle".into(),
+                "1:0".into(),
+            ],
+            "--vehicle \"1:0\": the component id must be 1..=255",
+        ),
+        (
+            vec![
+                "--model".into(),
+                model.into(),
+                "--target-sysid".into(),
+                "1".into(),
+            ],
+            "the target must be a system other than the vehicle",
+        ),
+        (
+            vec![
+                "--model".into(),
+                model.into(),
+                "--target-timeout-s".into(),
+                "NaN".into(),
+            ],
+            "--target-timeout-s NaN: expected seconds in 0.5..=600",
+        ),
+        (
+            vec![
+                "--model".into(),
+                model.into(),
+                "--signing-key".into(),
+                bad_model.display().to_string(),
+            ],
+            "a signing key is 32 raw bytes or 64 hex digits, not 11 bytes",
+        ),
+    ];
+    for (args, expected) in cases {
+        let result = sim_host().arg("fly").args(&args).output().unwrap();
+        let stderr = String::from_utf8_lossy(&result.stderr);
+        assert_eq!(result.status.code(), Some(1), "{args:?}: {stderr}");
+        assert!(stderr.contains(expected), "{args:?}: {stderr}");
+        assert_eq!(stderr.trim().lines().count(), 1, "{args:?}: {stderr}");
+        assert!(stderr.starts_with("error: "), "{stderr}");
+        assert!(!stderr.contains("flying"), "{stderr}");
+    }
+    std::fs::remove_dir_all(&out).unwrap();
+}

@@ -2,8 +2,9 @@
 //! its setpoint streamed until the next, and supervision:
 //!
 //! - a decision is taken on the first position report at or after each step
-//!   boundary; none within `stale_ms` after the boundary → Hold at the last
-//!   *reported* position;
+//!   boundary, with a target report as recent as it (waiting up to
+//!   `target_wait_ms` for one); no position within `stale_ms` after the
+//!   boundary → Hold at the last *reported* position;
 //! - no target report for `target_lost_ms` → Hold at the last reported
 //!   position until one comes (the search-space exploration runs only
 //!   inside that window, as ArduPilot's `FOLL_TIMEOUT` bounds Follow);
@@ -41,6 +42,12 @@ pub struct FlightConfig {
     pub target_fresh_ms: u64,
     /// No target report for this long → Hold (vehicle ms).
     pub target_lost_ms: u64,
+    /// A target report more than this older than the position fix is from
+    /// an earlier report period (vehicle ms).
+    pub target_align_ms: u64,
+    /// How long after the boundary to wait for a target report as recent as
+    /// the fix before deciding without one (vehicle ms).
+    pub target_wait_ms: u64,
     /// What to do with the vehicle when all steps are flown.
     pub on_end: EndAction,
 }
@@ -54,6 +61,9 @@ impl Default for FlightConfig {
             settle_ms: 100,
             target_fresh_ms: 1000,
             target_lost_ms: 10_000,
+            // One report period at 20 Hz; three more periods to wait.
+            target_align_ms: 50,
+            target_wait_ms: 150,
             on_end: EndAction::Hold,
         }
     }
@@ -218,6 +228,19 @@ pub fn fly(
         let step = steps.len() as u32;
         let fresh = fix.filter(|f| f.time_ms >= next && used_fix != Some(f.time_ms));
         let last_report = session.telemetry.position.map(|p| p.enu);
+        if let Some(f) = fresh {
+            // A target report from before the fix's own report period shows
+            // the target a step ago (its newer reports were lost or are
+            // late): wait a little for a newer one, then decide with what
+            // there is.
+            let behind = session
+                .telemetry
+                .target
+                .is_some_and(|r| r.time_ms + config.target_align_ms < f.time_ms);
+            if behind && clock_ms < next + config.target_wait_ms {
+                continue;
+            }
+        }
         let entry = if let Some(f) = fresh {
             used_fix = Some(f.time_ms);
             let target_report = session.telemetry.target;

@@ -246,12 +246,7 @@ impl Endpoint {
         if self.link.has_fixed_peer() {
             return Ok(usize::from(self.send_frame(s, c, message, &[None])?));
         }
-        let mut addresses: Vec<Option<SocketAddr>> = Vec::new();
-        for r in self.router.routes.iter().filter(|r| wanted(r)) {
-            if !addresses.contains(&r.address) {
-                addresses.push(r.address);
-            }
-        }
+        let addresses = self.addresses(wanted);
         let sent = self.send_frame(s, c, message, &addresses)?;
         Ok(if sent { addresses.len() } else { 0 })
     }
@@ -274,13 +269,19 @@ impl Endpoint {
         if self.link.has_fixed_peer() {
             return self.send_frame(system_id, component_id, message, &[None]);
         }
-        let mut addresses: Vec<Option<SocketAddr>> = Vec::new();
-        for r in &self.router.routes {
+        let addresses = self.addresses(|_| true);
+        self.send_frame(system_id, component_id, message, &addresses)
+    }
+
+    /// The distinct addresses of the routes `wanted` picks.
+    fn addresses(&self, wanted: impl Fn(&Route) -> bool) -> Vec<Option<SocketAddr>> {
+        let mut addresses = Vec::new();
+        for r in self.router.routes.iter().filter(|r| wanted(r)) {
             if !addresses.contains(&r.address) {
                 addresses.push(r.address);
             }
         }
-        self.send_frame(system_id, component_id, message, &addresses)
+        addresses
     }
 
     fn send_frame(

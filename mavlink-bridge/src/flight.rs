@@ -249,7 +249,7 @@ pub fn fly(
                 .map(|r| [r.enu[0], r.enu[1]]);
             let lost = target_report
                 .is_none_or(|r| clock_ms.saturating_sub(r.time_ms) > config.target_lost_ms)
-                && f.time_ms >= next.max(first_ms.unwrap_or(0) + config.target_lost_ms);
+                && f.time_ms >= first_ms.unwrap_or(0) + config.target_lost_ms;
             let mut log = StepLog {
                 step,
                 time_ms: f.time_ms,

@@ -19,7 +19,7 @@ pub fn root() -> PathBuf {
 pub fn shipped_model() -> &'static [u8] {
     let path = root().join("models/tfddqn.tfdq");
     let bytes = std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    Box::leak(bytes.into_boxed_slice())
+    sim_host::model_bytes::ModelBytes::new(&bytes).leak()
 }
 
 /// The default world (n = 3, wind 2) with episodes of `steps` steps.

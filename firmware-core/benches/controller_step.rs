@@ -11,7 +11,8 @@ use firmware_core::controller::{Controller, Observation};
 use firmware_core::geometry::{Obstacle, ObstacleMap};
 use std::hint::black_box;
 
-static MODEL: &[u8] = include_bytes!("../../models/tfddqn.tfdq");
+static MODEL: &firmware_core::model::Aligned<[u8]> =
+    &firmware_core::model::Aligned(*include_bytes!("../../models/tfddqn.tfdq"));
 
 fn step(c: &mut Criterion) {
     let config = Config::default().validate().expect("default config");
@@ -20,7 +21,7 @@ fn step(c: &mut Criterion) {
         map.push(Obstacle::new(x, y, r, h).expect("obstacle"))
             .expect("capacity");
     }
-    let mut controller = Controller::new(MODEL, &config, map).expect("shipped model");
+    let mut controller = Controller::new(&MODEL.0, &config, map).expect("shipped model");
     let mut t = 0u64;
     c.bench_function("controller_step", |b| {
         b.iter(|| {

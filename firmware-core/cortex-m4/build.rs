@@ -274,9 +274,13 @@ const MODEL: &str = "../../models/tfddqn.tfdq";
 /// source of its observations and decisions.
 fn controller_trace() -> String {
     use firmware_core::controller::Controller;
-    let model = std::fs::read(MODEL).expect("models/tfddqn.tfdq is shipped");
+    let bytes = std::fs::read(MODEL).expect("models/tfddqn.tfdq is shipped");
+    // At a 4-byte boundary, as the parser needs it.
+    let mut words = vec![0u32; bytes.len().div_ceil(4)];
+    bytemuck::cast_slice_mut::<u32, u8>(&mut words)[..bytes.len()].copy_from_slice(&bytes);
+    let model = &bytemuck::cast_slice::<u32, u8>(&words)[..bytes.len()];
     let config = trace::config().expect("default config is valid");
-    let mut controller = Controller::new(&model, &config, trace::obstacles())
+    let mut controller = Controller::new(model, &config, trace::obstacles())
         .expect("the shipped model parses and passes its self-test");
     let mut uav = [0.0f32, 50.0, 10.0];
     let mut observations = Vec::new();

@@ -13,16 +13,20 @@
 //! ```
 //!
 //! The controller reads no clock and allocates nothing; its size is fixed
-//! (`core::mem::size_of::<Controller>()`).
+//! (`core::mem::size_of::<Controller>()`). The activation arena is its own
+//! or borrowed ([`Controller::with_arena`]), so firmware can keep the 8 KiB
+//! arena in a `static` and the controller wherever it likes.
 
 use crate::action::{UavState, ACTION_COUNT};
 use crate::config::ValidConfig;
 use crate::geometry::{ObstacleMap, Sighting, TargetPosition, UavPosition, WorldError};
 use crate::model::{Model, ModelError};
 use crate::observe::encode;
+use crate::observe::OBSERVATION_LEN;
 use crate::qnet::{Arena, QNet};
 use crate::safety::{ActionMask, Command};
 use crate::track::TargetTrack;
+use core::borrow::BorrowMut;
 use rand_chacha::ChaCha8Rng;
 use rand_core::{RngCore, SeedableRng};
 
@@ -44,6 +48,9 @@ pub enum HoldReason {
     ClockWentBackwards,
     /// The safety filter allows no action.
     NoSafeAction,
+    /// A Q-value is NaN or infinite (a parsed model cannot produce one; the
+    /// check is the last line of defence, not the first).
+    NonFiniteQ,
 }
 
 /// One decision.
@@ -68,12 +75,13 @@ pub struct Decision {
     pub step: u32,
 }
 
-/// The TF-DDQN controller over a model in `&'a [u8]`.
+/// The TF-DDQN controller over a model in `&'a [u8]`, with its activation
+/// arena `A` (owned by default, or `&mut Arena`).
 #[derive(Clone, Debug)]
-pub struct Controller<'a> {
+pub struct Controller<'a, A: BorrowMut<Arena> = Arena> {
     config: ValidConfig,
     net: QNet<'a>,
-    arena: Arena,
+    arena: A,
     obstacles: ObstacleMap,
     track: TargetTrack,
     rng: ChaCha8Rng,
@@ -86,30 +94,83 @@ fn threshold(p: f32) -> u64 {
     (f64::from(p.clamp(0.0, 1.0)) * 4_294_967_296.0) as u64
 }
 
+/// Step 6: the command for Q-values `q` under `mask`, exploring with
+/// probability `p_explore`; whether it explored; why it holds, if it does.
+/// Non-finite Q-values hold (no argmax over NaN, and no random move either:
+/// a broken network is not a reason to fly).
+fn choose(
+    q: &[f32; ACTION_COUNT],
+    mask: ActionMask,
+    p_explore: f32,
+    rng: &mut ChaCha8Rng,
+) -> (Command, bool, Option<HoldReason>) {
+    if !q.iter().all(|v| v.is_finite()) {
+        return (Command::Hold, false, Some(HoldReason::NonFiniteQ));
+    }
+    let exploring =
+        p_explore > 0.0 && !mask.is_empty() && u64::from(rng.next_u32()) < threshold(p_explore);
+    let command = if exploring {
+        let pick = (u64::from(rng.next_u32()) * u64::from(mask.count())) >> 32;
+        mask.iter()
+            .nth(pick as usize)
+            .map_or(Command::Hold, Command::Move)
+    } else {
+        mask.best_by(|a| q.get(a.index()).copied().unwrap_or(f32::NAN))
+    };
+    let hold_reason = (command == Command::Hold).then_some(HoldReason::NoSafeAction);
+    (command, exploring, hold_reason)
+}
+
 impl<'a> Controller<'a> {
     /// Parses and self-tests the model; the obstacle map is the one the
-    /// controller plans against.
+    /// controller plans against. The controller owns its arena.
     pub fn new(
         model_bytes: &'a [u8],
         config: &ValidConfig,
         obstacles: ObstacleMap,
     ) -> Result<Self, ModelError> {
+        Self::with_arena(model_bytes, config, obstacles, Arena::new())
+    }
+}
+
+impl<'a, A: BorrowMut<Arena>> Controller<'a, A> {
+    /// As [`Controller::new`], with the arena given (e.g. a `&'static mut
+    /// Arena` in a firmware's statics).
+    pub fn with_arena(
+        model_bytes: &'a [u8],
+        config: &ValidConfig,
+        obstacles: ObstacleMap,
+        arena: A,
+    ) -> Result<Self, ModelError> {
         let mut controller = Self {
             config: *config,
             net: QNet::new(Model::parse(model_bytes)?),
-            arena: Arena::new(),
+            arena,
             obstacles,
             track: TargetTrack::new(),
             rng: ChaCha8Rng::seed_from_u64(config.config().exploration.seed),
             step: 0,
             last_ms: None,
         };
-        // The self-test runs in the controller's own arena: no second arena
+        // The self-tests run in the controller's own arena: no second arena
         // on the stack of a small device.
-        let (input, expected) = controller.net.model().self_test();
-        let q = controller.net.forward(&input, &mut controller.arena);
-        if q.map(f32::to_bits) != expected {
-            return Err(ModelError::SelfTestFailed);
+        let model = *controller.net.model();
+        let digests = controller.net.layer_digests(controller.arena.borrow_mut());
+        for (n, (got, expected)) in digests.iter().zip(&model.layer_digests).enumerate() {
+            if got != expected {
+                return Err(ModelError::LayerTestFailed(n as u8));
+            }
+        }
+        let mut input = [0.0f32; OBSERVATION_LEN];
+        for n in 0..model.self_test_count() {
+            let failed = ModelError::SelfTestFailed(n as u8);
+            let expected = model.self_test(n, &mut input).ok_or(failed)?;
+            let (_, got) = controller
+                .net
+                .forward_digest(&input, controller.arena.borrow_mut());
+            if got != expected {
+                return Err(failed);
+            }
         }
         Ok(controller)
     }
@@ -117,6 +178,12 @@ impl<'a> Controller<'a> {
     /// The network.
     pub fn net(&self) -> &QNet<'a> {
         &self.net
+    }
+
+    /// The network and the arena it runs in (to run it outside `step`, as
+    /// the Cortex-M4 report does to time it).
+    pub fn net_and_arena(&mut self) -> (&QNet<'a>, &mut Arena) {
+        (&self.net, self.arena.borrow_mut())
     }
 
     /// Replaces the obstacle map.
@@ -179,24 +246,15 @@ impl<'a> Controller<'a> {
             &self.track,
             self.step,
         );
-        let q = self.net.forward(&input, &mut self.arena);
+        let q = self.net.forward(&input, self.arena.borrow_mut());
         let mask = self.config.safety().mask(&state, &self.obstacles);
         let e = &self.config.config().exploration;
         let lost = self.track.steps_not_visible() > u32::from(e.search_space_threshold_steps);
-        let exploring = lost
-            && !mask.is_empty()
-            && u64::from(self.rng.next_u32()) < threshold(e.p_search_space);
-        let command = if exploring {
-            let pick = (u64::from(self.rng.next_u32()) * u64::from(mask.count())) >> 32;
-            mask.iter()
-                .nth(pick as usize)
-                .map_or(Command::Hold, Command::Move)
-        } else {
-            mask.best_by(|a| q.get(a.index()).copied().unwrap_or(f32::NAN))
-        };
-        let (setpoint, hold_reason) = match command {
-            Command::Move(a) => (self.config.motion().apply(&state, a).position(), None),
-            Command::Hold => (state.position(), Some(HoldReason::NoSafeAction)),
+        let p_explore = if lost { e.p_search_space } else { 0.0 };
+        let (command, exploring, hold_reason) = choose(&q, mask, p_explore, &mut self.rng);
+        let setpoint = match command {
+            Command::Move(a) => self.config.motion().apply(&state, a).position(),
+            Command::Hold => state.position(),
         };
         let decision = Decision {
             command,
@@ -210,5 +268,35 @@ impl<'a> Controller<'a> {
         };
         self.step = self.step.saturating_add(1);
         decision
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::action::Action;
+
+    #[test]
+    fn non_finite_q_values_hold_with_their_own_reason() {
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let finite = [0.0, 2.0, 1.0, 0.0, 0.0, 0.0];
+        assert_eq!(
+            choose(&finite, ActionMask::ALL, 0.0, &mut rng),
+            (Command::Move(Action::South), false, None)
+        );
+        for bad in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY] {
+            let mut q = finite;
+            q[4] = bad;
+            for p in [0.0, 1.0] {
+                assert_eq!(
+                    choose(&q, ActionMask::ALL, p, &mut rng),
+                    (Command::Hold, false, Some(HoldReason::NonFiniteQ))
+                );
+            }
+        }
+        assert_eq!(
+            choose(&finite, ActionMask::NONE, 1.0, &mut rng),
+            (Command::Hold, false, Some(HoldReason::NoSafeAction))
+        );
     }
 }

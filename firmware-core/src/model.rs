@@ -1,94 +1,199 @@
-//! The `.tfdq` model file: the int8 Q-network, parsed zero-copy from flash.
+//! The `.tfdq` model file, format 2: the int8 Q-network, parsed zero-copy
+//! from flash.
 //!
-//! Once [`Model::parse`] returns `Ok`, every tensor slice has the length its
-//! layer needs and fits the compile-time capacities, so no kernel reads out
-//! of bounds. All fields are little-endian.
+//! Once [`Model::parse`] returns `Ok`, every tensor has the length its layer
+//! needs, every activation fits [`crate::qnet::ACTIVATION_WORDS`], every scale
+//! is finite and within [`SCALE_RANGE`], and every requantization is in
+//! range, so [`crate::qnet::QNet::forward`] reads nothing out of bounds and
+//! returns finite Q-values. The self-tests run when a
+//! [`crate::controller::Controller`] is made, in its arena.
+//!
+//! All fields are little-endian; the header's offsets are in [`field`].
+//! The header ends with the digests of the layer tests
+//! ([`crate::qnet::QNet::layer_digests`]: every layer alone on generated
+//! inputs, so that a weight changed by any amount is caught). After it:
 //!
 //! ```text
-//! offset  size  field
-//!      0     4  magic "TFDQ"
-//!      4     2  format version (1)
-//!      6     2  header length (140)
-//!      8     8  grid channels, grid side, scalars, actions (u16 each): must equal firmware-core's
-//!     16     8  conv channels ×3, hidden units (u16 each)
-//!     24     4  conv strides ×3 (u8), reserved
-//!     28     8  input scale (f32), input zero point (i32)
-//!     36    80  per layer ×5: output zero point, act min, act max (i32), output scale (f32)
-//!    116    24  Q-value scales ×6 (f32): Q[c] = acc[c]·scale[c]
-//!    140  2336  self-test input: one observation (f32 ×584)
-//!   2476    24  self-test expected Q-values (f32 ×6, compared bit for bit)
-//!   2500     …  per layer: weights (i8, [out][in][3][3] or [out][in]), bias, multiplier, shift (i32 ×out each)
-//!    end−4   4  CRC-32 (IEEE) of every byte before it
+//! self-tests × N     observation (f32 × 584), digest of the forward pass (u32)
+//! conv 0, 1, 2       weights (i8, [out][ky][kx][in], interleaved), out × (bias, multiplier, exponent: i32)
+//! fc1, conv part     weights (i8, [out][in], HWC order), out × (bias, multiplier, exponent: i32)
+//! fc1, scalar part   weights (i8, [out][scalar]), out × (multiplier, exponent: i32)
+//! fc2                weights (i8, [action][hidden]), action × (bias: i32, Q scale: f32)
+//! CRC-32 (IEEE) of every byte before it
 //! ```
+//!
+//! "Interleaved": weights go by pairs of output channels, four inputs of
+//! one then four of the other, each four [`kernels::INTERLEAVE`]d for
+//! SXTB16. Activations are offsets from their zero points (see
+//! [`crate::qnet::kernels`]), so only the inputs' zero points are stored:
+//! every hidden activation is a ReLU output quantized over `[0, max]`, zero
+//! point −128, offsets `0..=255` ([`kernels::RELU_MAX`]).
+//!
+//! The kernels read weights and records as 32-bit words, so the file must
+//! start at a 4-byte boundary ([`Aligned`]; flash images and heap buffers
+//! are). Format 1 files are refused ([`ModelError::UnsupportedVersion`]): its
+//! layout and rounding differ; re-export the run with `sim-host export`.
 
 use crate::action::ACTION_COUNT;
 use crate::observe::{GRID_CHANNELS, GRID_SIZE, OBSERVATION_LEN, SCALARS};
-use crate::qnet::kernels::{ConvShape, LayerParams, OutputQuant};
+use crate::qnet::kernels::{self, ConvShape, CHANNEL_RECORD, MAX_EXPONENT, REQUANT_RECORD};
+use crate::qnet::{ACTIVATION_WORDS, LAYER_TESTS};
+
+/// Offsets of the header's fields (smoltcp's `mod field` style).
+pub mod field {
+    /// A byte range of the file.
+    pub type Field = core::ops::Range<usize>;
+    /// `"TFDQ"`.
+    pub const MAGIC: Field = 0..4;
+    /// Format version (u16).
+    pub const VERSION: Field = 4..6;
+    /// Header length (u16): [`END`].
+    pub const HEADER_LEN: Field = 6..8;
+    /// Grid channels, grid side, scalars, actions (u16 each): must equal firmware-core's encoder.
+    pub const INPUT_SHAPE: [Field; 4] = [8..10, 10..12, 12..14, 14..16];
+    /// Output channels of the three convolutions (u16 each).
+    pub const CONV_CHANNELS: [Field; 3] = [16..18, 18..20, 20..22];
+    /// Hidden units of fc1 (u16).
+    pub const HIDDEN: Field = 22..24;
+    /// Strides of the three convolutions (u8 each).
+    pub const STRIDES: [usize; 3] = [24, 25, 26];
+    /// Number of self-test vectors (u8).
+    pub const SELF_TESTS: usize = 27;
+    /// The grid's quantization: `1/scale` (f32), zero point (i32).
+    pub const GRID_QUANT: Field = 28..36;
+    /// Each scalar's quantization: `1/scale` (f32), zero point (i32).
+    pub const SCALAR_QUANT: Field = 36..100;
+    /// Digests of the layer tests (u32 each, [`crate::qnet::QNet::layer_digests`]).
+    pub const LAYER_DIGESTS: Field = 100..124;
+    /// End of the header.
+    pub const END: usize = 124;
+}
+
+/// Bytes at a 4-byte boundary, as [`Model::parse`] needs them:
+/// `static MODEL: &Aligned<[u8]> = &Aligned(*include_bytes!("m.tfdq"));`
+/// then `&MODEL.0`.
+#[repr(C, align(4))]
+pub struct Aligned<B: ?Sized>(pub B);
 
 /// File magic.
 pub const MAGIC: [u8; 4] = *b"TFDQ";
 /// The format version this crate reads.
-pub const FORMAT_VERSION: u16 = 1;
-/// Bytes before the self-test vector.
-pub const HEADER_LEN: usize = 140;
-/// Offset of the self-test input.
-pub const SELF_TEST_OFFSET: usize = HEADER_LEN;
-/// Offset of the first layer's tensors.
-pub const TENSORS_OFFSET: usize = SELF_TEST_OFFSET + 4 * (OBSERVATION_LEN + ACTION_COUNT);
-/// Layers: three convolutions and two fully connected.
-pub const LAYERS: usize = 5;
+pub const FORMAT_VERSION: u16 = 2;
+/// Bytes of the header.
+pub const HEADER_LEN: usize = field::END;
+/// Bytes of one self-test vector: the observation and its digest.
+pub const SELF_TEST_LEN: usize = 4 * OBSERVATION_LEN + 4;
+/// Fewest self-test vectors a file may carry.
+pub const MIN_SELF_TESTS: usize = 8;
+/// Most self-test vectors a file may carry.
+pub const MAX_SELF_TESTS: usize = 32;
+/// Convolutions, then the two fully connected layers.
+pub const CONV_LAYERS: usize = 3;
 /// Most output channels of a convolution.
 pub const MAX_CONV_CHANNELS: usize = 32;
 /// Most hidden units.
 pub const MAX_HIDDEN: usize = 128;
-/// Largest model file accepted, bytes (weights must fit 64 KiB).
-pub const MAX_MODEL_BYTES: usize = 96 * 1024;
+/// Largest model file accepted, bytes.
+pub const MAX_MODEL_BYTES: usize = 128 * 1024;
+/// Every scale (and `1/scale`) lies in `[2^−40, 2^40]`: Q-values of any
+/// accumulator stay finite.
+pub const SCALE_RANGE: core::ops::RangeInclusive<f32> = 9.094_947e-13..=1_099_511_627_776.0;
+
+const _: () = assert!(
+    SCALARS.is_multiple_of(4) && GRID_CHANNELS.is_multiple_of(4) && ACTION_COUNT.is_multiple_of(2)
+);
+const _: () = assert!(field::LAYER_DIGESTS.end - field::LAYER_DIGESTS.start == 4 * LAYER_TESTS);
+const _: () = assert!(field::SCALAR_QUANT.end - field::SCALAR_QUANT.start == 8 * SCALARS);
 
 /// A model file defect.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ModelError {
     /// Shorter than its header or than its layers need.
     Truncated,
-    /// Longer than its layers need, or than `MAX_MODEL_BYTES`.
+    /// Longer than its layers need, or than [`MAX_MODEL_BYTES`].
     TrailingBytes,
     /// Not a `.tfdq` file.
     BadMagic,
-    /// A version this crate does not read.
+    /// A version this crate does not read (1: re-export with `sim-host export`).
     UnsupportedVersion(u16),
-    /// The header length field is not `HEADER_LEN`.
+    /// The header length field is not [`HEADER_LEN`].
     BadHeader,
     /// The CRC-32 does not match.
     CrcMismatch,
     /// The input or output shape differs from firmware-core's encoder.
     InputShapeMismatch,
-    /// A layer is empty, has a bad stride, or exceeds a capacity.
+    /// A layer is empty, not a multiple of 4 channels, has a bad stride, or
+    /// exceeds a capacity.
     ShapeOverCapacity,
-    /// A scale is not finite and positive, or a clamp range is empty.
+    /// A scale is not finite or out of [`SCALE_RANGE`], a zero point is not
+    /// int8, or a requantization is out of range.
     BadQuantization,
-    /// The self-test vector did not reproduce its expected Q-values.
-    SelfTestFailed,
+    /// Fewer than [`MIN_SELF_TESTS`] or more than [`MAX_SELF_TESTS`] self-tests.
+    SelfTestCount,
+    /// Self-test vector `n` did not reproduce its digest.
+    SelfTestFailed(u8),
+    /// Layer test `n` (conv 0–2, fc1's conv part, fc1's scalar part, fc2)
+    /// did not reproduce its digest.
+    LayerTestFailed(u8),
+    /// The file does not start at a 4-byte boundary (flash images do; see
+    /// [`Aligned`]).
+    Misaligned,
 }
 
-fn u16_at(b: &[u8], at: usize) -> Option<u16> {
-    match b.get(at..at + 2) {
-        Some(&[x, y]) => Some(u16::from_le_bytes([x, y])),
-        _ => None,
+impl core::fmt::Display for ModelError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            Self::Truncated => f.write_str("the model file is truncated"),
+            Self::TrailingBytes => f.write_str("the model file has bytes after its end"),
+            Self::BadMagic => f.write_str("not a .tfdq model file"),
+            Self::UnsupportedVersion(v) => write!(
+                f,
+                "model format {v} is not read by this build (it reads {FORMAT_VERSION}): \
+                 re-export the training run with `sim-host export --run RUN --out FILE`"
+            ),
+            Self::BadHeader => f.write_str("the model header length is wrong"),
+            Self::CrcMismatch => f.write_str("the model file's CRC does not match"),
+            Self::InputShapeMismatch => {
+                f.write_str("the model's input or output shape is not this encoder's")
+            }
+            Self::ShapeOverCapacity => {
+                f.write_str("a layer of the model is empty or exceeds a capacity")
+            }
+            Self::BadQuantization => f.write_str("a quantization parameter is out of range"),
+            Self::SelfTestCount => write!(
+                f,
+                "the model carries too few or too many self-tests ({MIN_SELF_TESTS}..={MAX_SELF_TESTS})"
+            ),
+            Self::SelfTestFailed(n) => write!(
+                f,
+                "self-test vector {n} does not reproduce its digest: the weights are not the exported ones"
+            ),
+            Self::Misaligned => f.write_str("the model bytes do not start at a 4-byte boundary"),
+            Self::LayerTestFailed(n) => write!(
+                f,
+                "layer test {n} does not reproduce its digest: the weights are not the exported ones"
+            ),
+        }
     }
 }
 
-fn u32_at(b: &[u8], at: usize) -> Option<u32> {
-    match b.get(at..at + 4) {
-        Some(&[a, c, d, e]) => Some(u32::from_le_bytes([a, c, d, e])),
-        _ => None,
-    }
+fn bytes_at<const N: usize>(b: &[u8], at: usize) -> Result<[u8; N], ModelError> {
+    b.get(at..)
+        .and_then(|b| b.first_chunk::<N>())
+        .copied()
+        .ok_or(ModelError::Truncated)
 }
 
-fn i32_at(b: &[u8], at: usize) -> Option<i32> {
-    u32_at(b, at).map(|v| v as i32)
+fn u16_at(b: &[u8], at: usize) -> Result<u16, ModelError> {
+    bytes_at(b, at).map(u16::from_le_bytes)
 }
 
-fn f32_at(b: &[u8], at: usize) -> Option<f32> {
-    u32_at(b, at).map(f32::from_bits)
+fn i32_at(b: &[u8], at: usize) -> Result<i32, ModelError> {
+    bytes_at(b, at).map(i32::from_le_bytes)
+}
+
+fn f32_at(b: &[u8], at: usize) -> Result<f32, ModelError> {
+    bytes_at(b, at).map(f32::from_le_bytes)
 }
 
 /// CRC-32 (IEEE 802.3, reflected, polynomial 0xEDB88320), bitwise: the model
@@ -105,289 +210,311 @@ pub fn crc32(bytes: &[u8]) -> u32 {
     !crc
 }
 
-/// Shape of one layer.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct LayerShape {
-    /// Input channels (convolution) or input length (fully connected).
+/// The quantization of one input value:
+/// `offset = clamp(floor(x/scale + 1/2) + zp, −128, 127) − zp`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct InputQuant {
+    /// `1/scale`: inputs are quantized by multiplication.
+    pub inv_scale: f32,
+    /// `zp + 1/2 + BIAS_SHIFT`: the rounding and the zero point in one
+    /// addition, shifted so that every value that matters is positive when
+    /// truncated.
+    pub bias: f32,
+    /// The zero point.
+    pub zero_point: i32,
+}
+
+/// How far [`InputQuant::offset`] shifts values before truncating them.
+const BIAS_SHIFT: i32 = 256;
+
+impl InputQuant {
+    /// From `1/scale` and the zero point, validated.
+    fn parse(inv_scale: f32, zero_point: i32) -> Result<Self, ModelError> {
+        if !(SCALE_RANGE.contains(&inv_scale) && (-128..=127).contains(&zero_point)) {
+            return Err(ModelError::BadQuantization);
+        }
+        Ok(Self {
+            inv_scale,
+            bias: (zero_point + BIAS_SHIFT) as f32 + 0.5,
+            zero_point,
+        })
+    }
+
+    /// The offset of `x`: rounded half up after one f32 multiplication and
+    /// one addition (the same bits on every IEEE machine), saturated to
+    /// int8 (SSAT); NaN gives the lowest value. Truncating a value shifted
+    /// positive is flooring it; `as` saturates, as the M4's VCVT does.
+    #[inline(always)]
+    pub fn offset(&self, x: f32) -> i32 {
+        let q = ((x * self.inv_scale + self.bias) as i32).wrapping_sub(BIAS_SHIFT);
+        q.clamp(-128, 127) - self.zero_point
+    }
+}
+
+/// A convolution: shape, tensors, output clamp.
+#[derive(Clone, Copy, Debug)]
+pub struct ConvLayer<'a> {
+    /// Shape.
+    pub shape: ConvShape,
+    /// Weights, `[out][ky][kx][in]`, interleaved, four to a word.
+    pub weights: &'a [u32],
+    /// [`CHANNEL_RECORD`]s, one per output channel.
+    pub records: &'a [u32],
+}
+
+/// A fully connected layer (or one input's part of it).
+#[derive(Clone, Copy, Debug)]
+pub struct DenseLayer<'a> {
+    /// Inputs (a multiple of 4).
     pub inputs: usize,
-    /// Output channels or units.
+    /// Outputs (even).
     pub outputs: usize,
-    /// Input side, for a convolution; 0 for fully connected.
-    pub in_side: usize,
-    /// Stride, for a convolution; 0 for fully connected.
-    pub stride: usize,
+    /// Weights, `[out][in]`, interleaved, four to a word.
+    pub weights: &'a [u32],
+    /// One record per output.
+    pub records: &'a [u32],
 }
 
-impl LayerShape {
-    /// Weights per output.
-    pub fn weights_per_output(&self) -> usize {
-        if self.in_side > 0 {
-            self.inputs * 9
-        } else {
-            self.inputs
-        }
-    }
-
-    /// Bytes of the layer's tensors in the file.
-    pub fn bytes(&self) -> usize {
-        self.outputs * self.weights_per_output() + 3 * 4 * self.outputs
-    }
-
-    /// As a convolution's shape.
-    pub fn conv(&self) -> ConvShape {
-        ConvShape {
-            inputs: self.inputs,
-            outputs: self.outputs,
-            in_side: self.in_side,
-            stride: self.stride,
-        }
-    }
-
-    /// Output side of a convolution, with padding 1.
-    pub fn out_side(&self) -> usize {
-        self.conv().out_side()
-    }
-}
-
-/// A parsed model: views into the file bytes.
+/// A parsed model: validated views into the file bytes.
 #[derive(Clone, Copy, Debug)]
 pub struct Model<'a> {
-    shapes: [LayerShape; LAYERS],
-    params: [LayerParams<'a>; LAYERS],
-    quants: [OutputQuant; LAYERS],
-    input_scale: f32,
-    input_zero_point: i32,
-    q_scales: [f32; ACTION_COUNT],
-    conv_scale: f32,
-    self_test: &'a [u8],
+    /// The three convolutions.
+    pub convs: [ConvLayer<'a>; CONV_LAYERS],
+    /// fc1 over the last convolution's output (HWC order).
+    pub fc1_grid: DenseLayer<'a>,
+    /// fc1 over the scalars, in fc1's output units.
+    pub fc1_scalars: DenseLayer<'a>,
+    /// fc2: Q-value accumulators and their scales.
+    pub fc2: DenseLayer<'a>,
+    /// Quantization of the grid.
+    pub grid_quant: InputQuant,
+    /// Quantization of each scalar.
+    pub scalar_quant: [InputQuant; SCALARS],
+    /// Expected digests of the layer tests.
+    pub layer_digests: [u32; LAYER_TESTS],
+    self_tests: &'a [u8],
     bytes: &'a [u8],
+}
+
+const EMPTY_SHAPE: ConvShape = ConvShape {
+    inputs: 0,
+    outputs: 0,
+    in_side: 0,
+    stride: 0,
+};
+
+/// Takes consecutive sections off the file.
+struct Cursor<'a> {
+    bytes: &'a [u8],
+    at: usize,
+}
+
+impl<'a> Cursor<'a> {
+    fn take(&mut self, n: usize) -> Result<&'a [u8], ModelError> {
+        let end = self.at.checked_add(n).ok_or(ModelError::Truncated)?;
+        let slice = self.bytes.get(self.at..end).ok_or(ModelError::Truncated)?;
+        self.at = end;
+        Ok(slice)
+    }
+
+    /// `n` words: the file must sit at a 4-byte boundary (every section is
+    /// a multiple of 4 bytes long).
+    fn words(&mut self, n: usize) -> Result<&'a [u32], ModelError> {
+        let bytes = self.take(n.checked_mul(4).ok_or(ModelError::Truncated)?)?;
+        bytemuck::try_cast_slice(bytes).map_err(|_| ModelError::Misaligned)
+    }
+}
+
+/// Checks every record's requantization (multiplier, exponent at word
+/// `requant_at`).
+fn check_records(records: &[u32], record: usize, requant_at: usize) -> Result<(), ModelError> {
+    for r in records.chunks_exact(record) {
+        let word = |i: usize| r.get(i).copied().map(u32::from_le).unwrap_or(u32::MAX);
+        let (m, e) = (word(requant_at) as i32, word(requant_at + 1));
+        if m < 0 || e > MAX_EXPONENT {
+            return Err(ModelError::BadQuantization);
+        }
+    }
+    Ok(())
 }
 
 impl<'a> Model<'a> {
     /// Checks magic, version, header, CRC, every shape against the encoder
-    /// and the capacities, and the quantization parameters. The self-test
-    /// runs in [`crate::controller::Controller::new`], which owns the arena.
+    /// and the capacities, and every quantization parameter.
     pub fn parse(bytes: &'a [u8]) -> Result<Self, ModelError> {
         if bytes.len() > MAX_MODEL_BYTES {
             return Err(ModelError::TrailingBytes);
         }
-        if bytes.len() < TENSORS_OFFSET + 4 {
-            return Err(ModelError::Truncated);
+        if bytes.get(field::MAGIC) != Some(&MAGIC[..]) {
+            return Err(if bytes.len() < MAGIC.len() {
+                ModelError::Truncated
+            } else {
+                ModelError::BadMagic
+            });
         }
-        if bytes.get(0..4) != Some(&MAGIC[..]) {
-            return Err(ModelError::BadMagic);
-        }
-        let version = u16_at(bytes, 4).ok_or(ModelError::Truncated)?;
+        let version = u16_at(bytes, field::VERSION.start)?;
         if version != FORMAT_VERSION {
             return Err(ModelError::UnsupportedVersion(version));
         }
-        if u16_at(bytes, 6) != Some(HEADER_LEN as u16) {
+        if bytes.len() < HEADER_LEN + 4 {
+            return Err(ModelError::Truncated);
+        }
+        if usize::from(u16_at(bytes, field::HEADER_LEN.start)?) != HEADER_LEN {
             return Err(ModelError::BadHeader);
         }
-        let field = |at| {
-            u16_at(bytes, at)
-                .map(usize::from)
-                .ok_or(ModelError::Truncated)
-        };
-        if [field(8)?, field(10)?, field(12)?, field(14)?]
-            != [GRID_CHANNELS, GRID_SIZE, SCALARS, ACTION_COUNT]
-        {
+        let u16_field = |f: &field::Field| u16_at(bytes, f.start).map(usize::from);
+        let mut input_shape = [0usize; 4];
+        for (v, f) in input_shape.iter_mut().zip(&field::INPUT_SHAPE) {
+            *v = u16_field(f)?;
+        }
+        if input_shape != [GRID_CHANNELS, GRID_SIZE, SCALARS, ACTION_COUNT] {
             return Err(ModelError::InputShapeMismatch);
         }
-        let channels = [field(16)?, field(18)?, field(20)?];
-        let hidden = field(22)?;
-        let strides = [24, 25, 26].map(|at| bytes.get(at).copied().map_or(0, usize::from));
-        if channels
+        let mut channels = [0usize; CONV_LAYERS];
+        for (c, f) in channels.iter_mut().zip(&field::CONV_CHANNELS) {
+            *c = u16_field(f)?;
+        }
+        let hidden = u16_field(&field::HIDDEN)?;
+        let strides = field::STRIDES.map(|at| bytes.get(at).copied().map_or(0, usize::from));
+        let multiple_of_4 = |n: usize, max: usize| n.is_multiple_of(4) && (4..=max).contains(&n);
+        if !channels
             .iter()
-            .any(|c| !(1..=MAX_CONV_CHANNELS).contains(c))
-            || !(1..=MAX_HIDDEN).contains(&hidden)
-            || strides.iter().any(|s| !(1..=2).contains(s))
+            .all(|c| multiple_of_4(*c, MAX_CONV_CHANNELS))
+            || !multiple_of_4(hidden, MAX_HIDDEN)
+            || !strides.iter().all(|s| (1..=2).contains(s))
         {
             return Err(ModelError::ShapeOverCapacity);
         }
-        let mut shapes = [LayerShape {
-            inputs: 0,
-            outputs: 0,
-            in_side: 0,
-            stride: 0,
-        }; LAYERS];
-        let mut inputs = GRID_CHANNELS;
-        let mut side = GRID_SIZE;
-        for (shape, (&out, &stride)) in shapes.iter_mut().zip(channels.iter().zip(&strides)) {
-            *shape = LayerShape {
+        let self_tests = bytes.get(field::SELF_TESTS).copied().map_or(0, usize::from);
+        if !(MIN_SELF_TESTS..=MAX_SELF_TESTS).contains(&self_tests) {
+            return Err(ModelError::SelfTestCount);
+        }
+
+        // Shapes, and every activation against the arena.
+        let mut shapes = [EMPTY_SHAPE; CONV_LAYERS];
+        let (mut inputs, mut side) = (GRID_CHANNELS, GRID_SIZE);
+        let mut fits = kernels::tensor_words(side, inputs, true) <= ACTIVATION_WORDS;
+        for (i, (shape, (&outputs, &stride))) in shapes
+            .iter_mut()
+            .zip(channels.iter().zip(&strides))
+            .enumerate()
+        {
+            *shape = ConvShape {
                 inputs,
-                outputs: out,
+                outputs,
                 in_side: side,
                 stride,
             };
             side = shape.out_side();
-            inputs = out;
+            inputs = outputs;
+            let padded = i + 1 < CONV_LAYERS;
+            fits &= kernels::tensor_words(side, outputs, padded) <= ACTIVATION_WORDS;
         }
-        let flat = inputs * side * side + SCALARS;
-        if flat > MAX_CONV_CHANNELS * GRID_SIZE * GRID_SIZE {
+        let flat = side * side * inputs;
+        if !fits {
             return Err(ModelError::ShapeOverCapacity);
         }
-        {
-            let [.., fc1, fc2] = &mut shapes;
-            *fc1 = LayerShape {
-                inputs: flat,
-                outputs: hidden,
-                in_side: 0,
-                stride: 0,
-            };
-            *fc2 = LayerShape {
-                inputs: hidden,
-                outputs: ACTION_COUNT,
-                in_side: 0,
-                stride: 0,
+
+        // Sections, then the exact length and the CRC.
+        let mut cursor = Cursor {
+            bytes,
+            at: HEADER_LEN,
+        };
+        let self_test_bytes = cursor.take(self_tests * SELF_TEST_LEN)?;
+        let mut convs = [ConvLayer {
+            shape: EMPTY_SHAPE,
+            weights: &[],
+            records: &[],
+        }; CONV_LAYERS];
+        for (layer, shape) in convs.iter_mut().zip(shapes) {
+            *layer = ConvLayer {
+                shape,
+                weights: cursor.words(shape.outputs * shape.filter_len() / 4)?,
+                records: cursor.words(shape.outputs * CHANNEL_RECORD)?,
             };
         }
-        let tensors: usize = shapes.iter().map(LayerShape::bytes).sum();
-        let total = TENSORS_OFFSET + tensors + 4;
-        if bytes.len() < total {
+        let mut dense = |inputs: usize, outputs: usize, record: usize| {
+            Ok::<_, ModelError>(DenseLayer {
+                inputs,
+                outputs,
+                weights: cursor.words(inputs * outputs / 4)?,
+                records: cursor.words(outputs * record)?,
+            })
+        };
+        let fc1_grid = dense(flat, hidden, CHANNEL_RECORD)?;
+        let fc1_scalars = dense(SCALARS, hidden, REQUANT_RECORD)?;
+        let fc2 = dense(hidden, ACTION_COUNT, 2)?;
+        let end = cursor.at;
+        if bytes.len() < end + 4 {
             return Err(ModelError::Truncated);
         }
-        if bytes.len() > total {
+        if bytes.len() > end + 4 {
             return Err(ModelError::TrailingBytes);
         }
-        let (body, crc) = bytes.split_at(total - 4);
-        if u32_at(crc, 0) != Some(crc32(body)) {
+        let (body, crc) = bytes.split_at_checked(end).ok_or(ModelError::Truncated)?;
+        if i32_at(crc, 0)? as u32 != crc32(body) {
             return Err(ModelError::CrcMismatch);
         }
 
-        let input_scale = f32_at(bytes, 28).ok_or(ModelError::Truncated)?;
-        let input_zero_point = i32_at(bytes, 32).ok_or(ModelError::Truncated)?;
-        let int8 = -128..=127;
-        if !(input_scale.is_finite() && input_scale > 0.0 && int8.contains(&input_zero_point)) {
-            return Err(ModelError::BadQuantization);
+        // Quantization.
+        for layer in &convs {
+            check_records(layer.records, CHANNEL_RECORD, 1)?;
         }
-        let mut scales = [0.0f32; LAYERS];
-        let mut quants = [OutputQuant {
-            zero_point: 0,
-            act_min: 0,
-            act_max: 0,
-        }; LAYERS];
-        for (i, (q, out_scale)) in quants.iter_mut().zip(scales.iter_mut()).enumerate() {
-            let at = 36 + 16 * i;
-            let get = |o| i32_at(bytes, at + o).ok_or(ModelError::Truncated);
-            *q = OutputQuant {
-                zero_point: get(0)?,
-                act_min: get(4)?,
-                act_max: get(8)?,
-            };
-            let scale = f32_at(bytes, at + 12).ok_or(ModelError::Truncated)?;
-            let valid = scale.is_finite()
-                && scale > 0.0
-                && int8.contains(&q.zero_point)
-                && int8.contains(&q.act_min)
-                && int8.contains(&q.act_max)
-                && q.act_min <= q.act_max;
-            if !valid {
-                return Err(ModelError::BadQuantization);
-            }
-            *out_scale = scale;
-        }
-        let mut q_scales = [0.0f32; ACTION_COUNT];
-        for (i, s) in q_scales.iter_mut().enumerate() {
-            *s = f32_at(bytes, 116 + 4 * i).ok_or(ModelError::Truncated)?;
-            if !(s.is_finite() && *s > 0.0) {
+        check_records(fc1_grid.records, CHANNEL_RECORD, 1)?;
+        check_records(fc1_scalars.records, REQUANT_RECORD, 0)?;
+        for r in fc2.records.as_chunks::<2>().0 {
+            if !SCALE_RANGE.contains(&f32::from_bits(u32::from_le(r[1]))) {
                 return Err(ModelError::BadQuantization);
             }
         }
-
-        let empty = LayerParams {
-            weights: &[],
-            bias: &[],
-            multiplier: &[],
-            shift: &[],
-        };
-        let mut params = [empty; LAYERS];
-        let mut at = TENSORS_OFFSET;
-        for (p, shape) in params.iter_mut().zip(&shapes) {
-            let mut take = |n: usize| -> Result<&'a [u8], ModelError> {
-                let slice = bytes.get(at..at + n).ok_or(ModelError::Truncated)?;
-                at += n;
-                Ok(slice)
-            };
-            *p = LayerParams {
-                weights: take(shape.outputs * shape.weights_per_output())?,
-                bias: take(4 * shape.outputs)?,
-                multiplier: take(4 * shape.outputs)?,
-                shift: take(4 * shape.outputs)?,
-            };
-            for c in 0..shape.outputs {
-                let r = p.requant(c);
-                if !(0..=i32::MAX).contains(&r.multiplier)
-                    || !(-crate::qnet::kernels::MAX_SHIFT..=crate::qnet::kernels::MAX_SHIFT)
-                        .contains(&r.shift)
-                {
-                    return Err(ModelError::BadQuantization);
-                }
-            }
+        let quant_at = |at: usize| InputQuant::parse(f32_at(bytes, at)?, i32_at(bytes, at + 4)?);
+        let grid_quant = quant_at(field::GRID_QUANT.start)?;
+        let mut scalar_quant = [grid_quant; SCALARS];
+        for (i, q) in scalar_quant.iter_mut().enumerate() {
+            *q = quant_at(field::SCALAR_QUANT.start + 8 * i)?;
         }
-        let self_test = bytes
-            .get(SELF_TEST_OFFSET..TENSORS_OFFSET)
-            .ok_or(ModelError::Truncated)?;
+        let mut layer_digests = [0u32; LAYER_TESTS];
+        for (i, d) in layer_digests.iter_mut().enumerate() {
+            *d = i32_at(bytes, field::LAYER_DIGESTS.start + 4 * i)? as u32;
+        }
         Ok(Self {
-            shapes,
-            params,
-            quants,
-            input_scale,
-            input_zero_point,
-            q_scales,
-            conv_scale: scales[2],
-            self_test,
+            convs,
+            fc1_grid,
+            fc1_scalars,
+            fc2,
+            grid_quant,
+            scalar_quant,
+            layer_digests,
+            self_tests: self_test_bytes,
             bytes,
         })
     }
 
-    /// Layer shapes, in order.
-    pub fn shapes(&self) -> &[LayerShape; LAYERS] {
-        &self.shapes
+    /// Number of self-test vectors.
+    pub fn self_test_count(&self) -> usize {
+        self.self_tests.len() / SELF_TEST_LEN
     }
 
-    /// Layer parameters, in order.
-    pub fn params(&self) -> &[LayerParams<'a>; LAYERS] {
-        &self.params
-    }
-
-    /// Output quantization of each layer.
-    pub fn quants(&self) -> &[OutputQuant; LAYERS] {
-        &self.quants
-    }
-
-    /// Input scale and zero point.
-    pub fn input_quant(&self) -> (f32, i32) {
-        (self.input_scale, self.input_zero_point)
-    }
-
-    /// Output scale of the last convolution (the scalars are quantized with
-    /// it to join its output).
-    pub fn conv_output_scale(&self) -> f32 {
-        self.conv_scale
-    }
-
-    /// Q-value scales.
-    pub fn q_scales(&self) -> &[f32; ACTION_COUNT] {
-        &self.q_scales
-    }
-
-    /// The self-test input and its expected Q-values.
-    pub fn self_test(&self) -> ([f32; OBSERVATION_LEN], [u32; ACTION_COUNT]) {
-        let mut input = [0.0f32; OBSERVATION_LEN];
-        for (i, v) in input.iter_mut().enumerate() {
-            *v = f32_at(self.self_test, 4 * i).unwrap_or(f32::NAN);
+    /// Self-test vector `n`: fills `input` with its observation and returns
+    /// the digest its forward pass must give (`None` past the last).
+    pub fn self_test(&self, n: usize, input: &mut [f32; OBSERVATION_LEN]) -> Option<u32> {
+        let start = n.checked_mul(SELF_TEST_LEN)?;
+        let vector = self
+            .self_tests
+            .get(start..start.checked_add(SELF_TEST_LEN)?)?;
+        let (values, digest) = vector.split_at_checked(4 * OBSERVATION_LEN)?;
+        for (v, b) in input.iter_mut().zip(values.as_chunks::<4>().0) {
+            *v = f32::from_le_bytes(*b);
         }
-        let mut expected = [0u32; ACTION_COUNT];
-        for (i, v) in expected.iter_mut().enumerate() {
-            *v = u32_at(self.self_test, 4 * (OBSERVATION_LEN + i)).unwrap_or(0);
-        }
-        (input, expected)
+        digest.first_chunk::<4>().map(|d| u32::from_le_bytes(*d))
     }
 
     /// Weight bytes of the network.
     pub fn weight_bytes(&self) -> usize {
-        self.params.iter().map(|p| p.weights.len()).sum()
+        self.convs.iter().map(|c| c.weights.len()).sum::<usize>()
+            + self.fc1_grid.weights.len()
+            + self.fc1_scalars.weights.len()
+            + self.fc2.weights.len()
     }
 
     /// The whole file.
@@ -406,15 +533,39 @@ mod tests {
     }
 
     #[test]
-    fn short_and_foreign_files_are_rejected() {
+    fn short_old_and_foreign_files_are_rejected() {
         assert_eq!(Model::parse(&[]).err(), Some(ModelError::Truncated));
-        let mut junk = [0u8; TENSORS_OFFSET + 8];
+        let mut junk = [0u8; HEADER_LEN + 8];
         assert_eq!(Model::parse(&junk).err(), Some(ModelError::BadMagic));
         junk[..4].copy_from_slice(&MAGIC);
-        junk[4] = 9;
+        junk[4] = 1;
         assert_eq!(
             Model::parse(&junk).err(),
-            Some(ModelError::UnsupportedVersion(9))
+            Some(ModelError::UnsupportedVersion(1))
         );
+        extern crate std;
+        use std::string::ToString;
+        let message = ModelError::UnsupportedVersion(1).to_string();
+        assert!(message.contains("sim-host export"), "{message}");
+    }
+
+    #[test]
+    fn input_quantization_rounds_saturates_and_maps_nan_to_the_zero_point() {
+        let q = InputQuant::parse(4.0, -128).unwrap(); // scale 0.25, offsets 0..=255
+        assert_eq!(q.offset(0.0), 0);
+        assert_eq!(q.offset(0.125), 1); // 0.5 → 1, half away from zero
+        assert_eq!(q.offset(0.1), 0);
+        assert_eq!(q.offset(100.0), 255);
+        assert_eq!(q.offset(-1.0), 0);
+        assert_eq!(q.offset(f32::NAN), 0, "the lowest value");
+        let signed = InputQuant::parse(10.0, 3).unwrap(); // offsets −131..=124
+        assert_eq!(signed.offset(-0.05), 0); // −0.5 → 0, half up
+        assert_eq!(signed.offset(-0.06), -1);
+        assert_eq!(signed.offset(-100.0), -131);
+        assert_eq!(signed.offset(f32::NAN), -131);
+        assert_eq!(q.offset(f32::INFINITY), 255);
+        assert!(InputQuant::parse(f32::MAX, 0).is_err());
+        assert!(InputQuant::parse(f32::NAN, 0).is_err());
+        assert!(InputQuant::parse(1.0, 128).is_err());
     }
 }

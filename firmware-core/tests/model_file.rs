@@ -11,14 +11,19 @@
 use firmware_core::config::Config;
 use firmware_core::controller::{Controller, Observation};
 use firmware_core::geometry::ObstacleMap;
-use firmware_core::model::{crc32, Model, ModelError, TENSORS_OFFSET};
+use firmware_core::model::{crc32, Aligned, Model, ModelError, HEADER_LEN, SELF_TEST_LEN};
 use proptest::prelude::*;
 
-static MODEL: &[u8] = include_bytes!("../../models/tfddqn.tfdq");
+static MODEL: &[u8] = &ALIGNED.0;
+static ALIGNED: &Aligned<[u8]> = &Aligned(*include_bytes!("../../models/tfddqn.tfdq"));
 
+/// The controller of a copy of `bytes` at a 4-byte boundary.
 fn controller(bytes: &[u8]) -> Result<(), ModelError> {
     let config = Config::default().validate().unwrap();
-    Controller::new(bytes, &config, ObstacleMap::new()).map(|_| ())
+    let mut words = vec![0u32; bytes.len().div_ceil(4)];
+    bytemuck::cast_slice_mut::<u32, u8>(&mut words)[..bytes.len()].copy_from_slice(bytes);
+    let aligned = &bytemuck::cast_slice::<u32, u8>(&words)[..bytes.len()];
+    Controller::new(aligned, &config, ObstacleMap::new()).map(|_| ())
 }
 
 fn resealed(mut bytes: Vec<u8>) -> Vec<u8> {
@@ -43,6 +48,22 @@ fn the_shipped_model_loads_and_decides() {
     assert!(d.q.iter().all(|q| q.is_finite()));
     let m = Model::parse(MODEL).unwrap();
     assert!(m.weight_bytes() <= 64 * 1024);
+    assert!(m.self_test_count() >= firmware_core::model::MIN_SELF_TESTS);
+}
+
+/// Offsets of the weight bytes in the file: every layer's weights.
+fn weight_offsets() -> Vec<usize> {
+    let m = Model::parse(MODEL).unwrap();
+    let base = MODEL.as_ptr() as usize;
+    let mut sections: Vec<&[u32]> = m.convs.iter().map(|c| c.weights).collect();
+    sections.extend([m.fc1_grid.weights, m.fc1_scalars.weights, m.fc2.weights]);
+    sections
+        .iter()
+        .flat_map(|w| {
+            let start = w.as_ptr() as usize - base;
+            start..start + 4 * w.len()
+        })
+        .collect()
 }
 
 #[test]
@@ -67,9 +88,9 @@ fn a_clock_that_steps_back_holds_for_that_call_only() {
 
 #[test]
 fn every_single_byte_flip_of_header_and_tables_is_an_error() {
-    // Header, self-test vector and the first layer's tables; every flip
-    // elsewhere is caught the same way by the CRC.
-    for at in 0..TENSORS_OFFSET + 64 {
+    // Header and the start of the first self-test; every flip elsewhere is
+    // caught the same way by the CRC.
+    for at in 0..HEADER_LEN + 64 {
         for bit in [0x01u8, 0x80, 0xFF] {
             let mut bytes = MODEL.to_vec();
             bytes[at] ^= bit;
@@ -87,6 +108,23 @@ fn every_single_byte_flip_of_header_and_tables_is_an_error() {
 }
 
 #[test]
+fn a_file_off_a_word_boundary_is_refused_as_such() {
+    let config = Config::default().validate().unwrap();
+    let mut shifted = vec![0u8; MODEL.len() + 1];
+    shifted[1..].copy_from_slice(MODEL);
+    let at = if (shifted.as_ptr() as usize).is_multiple_of(4) {
+        1
+    } else {
+        0
+    };
+    let bytes = &shifted[at..at + MODEL.len()];
+    assert_eq!(
+        Controller::new(bytes, &config, ObstacleMap::new()).err(),
+        (!(bytes.as_ptr() as usize).is_multiple_of(4)).then_some(ModelError::Misaligned)
+    );
+}
+
+#[test]
 fn truncation_at_every_length_is_an_error() {
     for len in 0..MODEL.len() {
         assert!(controller(&MODEL[..len]).is_err(), "accepted {len} bytes");
@@ -98,38 +136,57 @@ fn truncation_at_every_length_is_an_error() {
 
 #[test]
 fn resealed_defects_get_their_own_error() {
-    let mut bytes = MODEL.to_vec();
-    bytes[4] = 2;
+    let with = |edit: &dyn Fn(&mut Vec<u8>)| {
+        let mut bytes = MODEL.to_vec();
+        edit(&mut bytes);
+        controller(&resealed(bytes))
+    };
+    assert_eq!(with(&|b| b[4] = 1), Err(ModelError::UnsupportedVersion(1)));
+    assert_eq!(with(&|b| b[8] = 5), Err(ModelError::InputShapeMismatch)); // grid channels
+    assert_eq!(with(&|b| b[16] = 200), Err(ModelError::ShapeOverCapacity)); // conv channels
+    assert_eq!(with(&|b| b[16] = 6), Err(ModelError::ShapeOverCapacity)); // not a multiple of 4
+    assert_eq!(with(&|b| b[27] = 7), Err(ModelError::SelfTestCount));
+    let nan = f32::NAN.to_le_bytes();
     assert_eq!(
-        controller(&resealed(bytes)),
-        Err(ModelError::UnsupportedVersion(2))
-    );
-    let mut bytes = MODEL.to_vec();
-    bytes[8] = 5; // grid channels
-    assert_eq!(
-        controller(&resealed(bytes)),
-        Err(ModelError::InputShapeMismatch)
-    );
-    let mut bytes = MODEL.to_vec();
-    bytes[16] = 200; // conv channels over capacity
-    assert_eq!(
-        controller(&resealed(bytes)),
-        Err(ModelError::ShapeOverCapacity)
-    );
-    let mut bytes = MODEL.to_vec();
-    bytes[28..32].copy_from_slice(&f32::NAN.to_le_bytes()); // input scale
-    assert_eq!(
-        controller(&resealed(bytes)),
+        with(&|b| b[28..32].copy_from_slice(&nan)), // grid 1/scale
         Err(ModelError::BadQuantization)
     );
-    // A weight changed and the CRC recomputed: only the self-test notices.
-    let mut bytes = MODEL.to_vec();
-    for b in &mut bytes[TENSORS_OFFSET..TENSORS_OFFSET + 32] {
-        *b = b.wrapping_add(77);
-    }
     assert_eq!(
-        controller(&resealed(bytes)),
-        Err(ModelError::SelfTestFailed)
+        with(&|b| b[36..40].copy_from_slice(&f32::MAX.to_le_bytes())), // scalar 0's 1/scale
+        Err(ModelError::BadQuantization)
+    );
+    let m = Model::parse(MODEL).unwrap();
+    let exponent = m.convs[0].records.as_ptr() as usize - MODEL.as_ptr() as usize + 8;
+    assert_eq!(
+        with(&|b| b[exponent..exponent + 4].copy_from_slice(&32i32.to_le_bytes())), // conv0 channel 0's exponent
+        Err(ModelError::BadQuantization)
+    );
+    // The last fc2 record's Q scale: f32::MAX (Q = [inf; 6] before format 2).
+    assert_eq!(
+        with(&|b| {
+            let at = b.len() - 8;
+            b[at..at + 4].copy_from_slice(&f32::MAX.to_le_bytes());
+        }),
+        Err(ModelError::BadQuantization)
+    );
+    // A weight changed and the CRC recomputed: only the self-tests notice.
+    let first = weight_offsets()[0];
+    assert_eq!(
+        with(&|b| b[first] = b[first].wrapping_add(1)),
+        Err(ModelError::LayerTestFailed(0))
+    );
+    // A requantization multiplier changed: the recorded states notice.
+    let m = Model::parse(MODEL).unwrap();
+    let record = m.convs[1].records.as_ptr() as usize - MODEL.as_ptr() as usize;
+    assert!(matches!(
+        with(&|b| b[record + 4 + 3] ^= 0x10),
+        Err(ModelError::SelfTestFailed(_))
+    ));
+    // A self-test's digest changed: that vector fails.
+    let digest = HEADER_LEN + 3 * SELF_TEST_LEN - 4;
+    assert_eq!(
+        with(&|b| b[digest] ^= 1),
+        Err(ModelError::SelfTestFailed(2))
     );
 }
 
@@ -143,8 +200,21 @@ proptest! {
 
     #[test]
     fn random_bytes_behind_a_valid_header_are_rejected(tail in proptest::collection::vec(any::<u8>(), 0..20_000)) {
-        let mut bytes = MODEL[..TENSORS_OFFSET].to_vec();
+        let mut bytes = MODEL[..HEADER_LEN + 8 * SELF_TEST_LEN].to_vec();
         bytes.extend(tail);
         prop_assert!(controller(&bytes).is_err());
+    }
+
+    /// Any weight byte changed by any amount, the file resealed: its layer's
+    /// test fails (every weight meets a non-zero generated input, and the
+    /// digest covers the unrounded accumulators).
+    #[test]
+    fn a_resealed_file_with_a_changed_weight_fails_its_self_tests(pick in any::<prop::sample::Index>(), delta in 1u8..=255) {
+        let offsets = weight_offsets();
+        let at = offsets[pick.index(offsets.len())];
+        let mut bytes = MODEL.to_vec();
+        bytes[at] = bytes[at].wrapping_add(delta);
+        let verdict = controller(&resealed(bytes));
+        prop_assert!(matches!(verdict, Err(ModelError::LayerTestFailed(_))), "byte {} changed by {}: {:?}", at, delta, verdict);
     }
 }

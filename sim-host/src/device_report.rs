@@ -20,6 +20,9 @@ pub struct SizeReport {
     pub sections: BTreeMap<String, u64>,
     /// `.text` of firmware-core's controller (everything not harness or runtime).
     pub controller_code: u64,
+    /// The controller code by group of functions (after LTO: what was
+    /// inlined counts where it landed).
+    pub controller_code_by_group: BTreeMap<String, u64>,
     /// `.text` of the measuring harness (SysTick, stack paint, printing).
     pub harness_code: u64,
     /// `.text` of startup, semihosting, formatting, panics, compiler builtins.
@@ -32,15 +35,30 @@ pub struct SizeReport {
     pub trace_bytes: u64,
     /// Flash: vector table, text, rodata, data.
     pub flash_bytes: u64,
-    /// Static RAM: data, bss, uninit.
+    /// Static RAM: data, bss, uninit (the `Controller` and its arena are statics).
     pub static_ram_bytes: u64,
-    /// Peak stack of the decision loop, measured by painting.
-    pub stack_peak_bytes: u64,
-    /// Of which below the loop's own frame (the controller calls): what a
-    /// firmware with the `Controller` in a static needs.
-    pub stack_below_loop_bytes: u64,
-    /// `size_of::<Controller>()` on the Cortex-M4.
+    /// `size_of::<Controller>()` on the M4, arena borrowed.
     pub controller_struct_bytes: u64,
+    /// `size_of::<Arena>()`.
+    pub arena_bytes: u64,
+    /// Peak stack of the whole run (model load with its self-tests, the
+    /// decision loop, the timing), measured by painting.
+    pub stack_peak_bytes: u64,
+    /// Static RAM + peak stack.
+    pub ram_bytes: u64,
+}
+
+/// One stage of the forward pass on the Cortex-M4.
+#[derive(Clone, Debug, Serialize)]
+pub struct StageLatency {
+    /// Stage name.
+    pub stage: String,
+    /// Instructions per forward.
+    pub instructions: f64,
+    /// Multiply-accumulates per forward (0 for quantization stages).
+    pub macs: u64,
+    /// Instructions per multiply-accumulate (`None` without MACs).
+    pub instructions_per_mac: Option<f64>,
 }
 
 /// Instructions on the Cortex-M4 under QEMU.
@@ -54,12 +72,60 @@ pub struct LatencyReport {
     pub instructions_per_forward: f64,
     /// Multiply-accumulates per forward.
     pub macs_per_forward: u64,
-    /// Instructions per multiply-accumulate.
+    /// Instructions per multiply-accumulate, whole forward.
     pub instructions_per_mac: f64,
+    /// The forward stage by stage (timed with a probe between stages).
+    pub stages: Vec<StageLatency>,
+    /// Instructions to parse the model and run its self-tests.
+    pub instructions_per_load: f64,
     /// Decisions measured.
     pub steps: u64,
-    /// Host time per `Controller::step`, µs (criterion), when measured.
-    pub host_step_us: Option<f64>,
+    /// Host time per `Controller::step`, µs, measured in the same run.
+    pub host_step_us: f64,
+}
+
+/// Multiply-accumulates of each stage of the shipped network: input grid,
+/// conv 0–2, scalars, fc1, fc2.
+fn stage_macs() -> [(&'static str, u64); 7] {
+    use crate::qnet::{CONV_CHANNELS, CONV_STRIDES, HIDDEN, OUTPUTS};
+    use firmware_core::observe::{GRID_CHANNELS, GRID_SIZE, SCALARS};
+    let mut conv = [0u64; 3];
+    let (mut inputs, mut side) = (GRID_CHANNELS, GRID_SIZE);
+    for ((macs, &out), &stride) in conv.iter_mut().zip(&CONV_CHANNELS).zip(&CONV_STRIDES) {
+        side = (side - 1) / stride + 1;
+        *macs = (side * side * out * inputs * 9) as u64;
+        inputs = out;
+    }
+    let flat = side * side * inputs;
+    [
+        ("input_grid", 0),
+        ("conv0", conv[0]),
+        ("conv1", conv[1]),
+        ("conv2", conv[2]),
+        ("scalars", 0),
+        ("fc1", ((flat + SCALARS) * HIDDEN) as u64),
+        ("fc2", (HIDDEN * OUTPUTS) as u64),
+    ]
+}
+
+/// The function group a controller symbol belongs to.
+fn group(name: &str) -> &'static str {
+    [
+        ("firmware_core::qnet::kernels", "int8 kernels"),
+        ("firmware_core::qnet", "Q-network: forward, self-tests"),
+        ("firmware_core::model", "model parser"),
+        ("firmware_core::geometry", "geometry"),
+        ("firmware_core::observe", "observation encoder"),
+        ("firmware_core::safety", "safety filter"),
+        ("firmware_core::controller", "controller step"),
+        ("firmware_core::", "actions, track, configuration"),
+        ("libm", "libm"),
+        ("rand_chacha", "ChaCha8"),
+        ("rand_core", "ChaCha8"),
+    ]
+    .iter()
+    .find(|(prefix, _)| name.contains(prefix))
+    .map_or("other", |(_, g)| g)
 }
 
 fn is_runtime(name: &str) -> bool {
@@ -122,6 +188,7 @@ pub fn size_report(
     }
     let text_index = file.section_by_name(".text").map(|s| s.index());
     let (mut controller, mut harness, mut runtime, mut trace) = (0, 0, 0, 0);
+    let mut groups = BTreeMap::new();
     for sym in file.symbols() {
         let name = format!("{:#}", rustc_demangle::demangle(sym.name().unwrap_or("")));
         if sym.kind() == SymbolKind::Data && name.contains("TRACE_OBSERVATIONS") {
@@ -136,6 +203,7 @@ pub fn size_report(
             runtime += sym.size();
         } else {
             controller += sym.size();
+            *groups.entry(group(&name).to_string()).or_insert(0) += sym.size();
         }
     }
     let get = |k: &str| sections.get(k).copied().unwrap_or(0);
@@ -146,27 +214,28 @@ pub fn size_report(
             .parse()
             .with_context(|| format!("{k} is not a number"))
     };
+    let static_ram = get(".data") + get(".bss") + get(".uninit");
+    let stack = num("stack_peak_bytes")?;
     Ok(SizeReport {
         controller_code: controller,
+        controller_code_by_group: groups,
         harness_code: harness,
         runtime_code: runtime,
         unattributed_code: text.saturating_sub(controller + harness + runtime),
         model_bytes,
         trace_bytes: trace,
         flash_bytes: get(".vector_table") + text + get(".rodata") + get(".data"),
-        static_ram_bytes: get(".data") + get(".bss") + get(".uninit"),
-        stack_peak_bytes: num("stack_peak_bytes")?,
-        stack_below_loop_bytes: num("stack_below_loop_bytes")?,
+        static_ram_bytes: static_ram,
         controller_struct_bytes: num("controller_bytes")?,
+        arena_bytes: num("arena_bytes")?,
+        stack_peak_bytes: stack,
+        ram_bytes: static_ram + stack,
         sections,
     })
 }
 
 /// Instruction counts from the image's output.
-pub fn latency_report(
-    kv: &BTreeMap<String, String>,
-    host_step_us: Option<f64>,
-) -> Result<LatencyReport> {
+pub fn latency_report(kv: &BTreeMap<String, String>, host_step_us: f64) -> Result<LatencyReport> {
     let num = |k: &str| -> Result<f64> {
         kv.get(k)
             .ok_or_else(|| anyhow!("the image did not print {k}"))?
@@ -180,12 +249,24 @@ pub fn latency_report(
     let per_step = (num("step_ticks")? / steps - empty) * per_tick;
     let per_forward = (num("forward_ticks")? / forwards - empty) * per_tick;
     let macs = crate::qnet::macs_per_forward() as u64;
+    let mut stages = Vec::new();
+    for (stage, stage_macs) in stage_macs() {
+        let instructions = num(&format!("stage_ticks_{stage}"))? / forwards * per_tick;
+        stages.push(StageLatency {
+            stage: stage.to_string(),
+            instructions,
+            macs: stage_macs,
+            instructions_per_mac: (stage_macs > 0).then(|| instructions / stage_macs as f64),
+        });
+    }
     Ok(LatencyReport {
         instructions_per_tick: per_tick,
         instructions_per_step: per_step,
         instructions_per_forward: per_forward,
         macs_per_forward: macs,
         instructions_per_mac: per_forward / macs as f64,
+        stages,
+        instructions_per_load: (num("load_ticks")? - empty) * per_tick,
         steps: steps as u64,
         host_step_us,
     })
@@ -248,23 +329,63 @@ pub fn build_and_run(root: &Path) -> Result<(Vec<u8>, String)> {
     Ok((elf, text))
 }
 
-/// Mean host time of a `Controller::step`, µs, from criterion's estimates
-/// (`cargo bench -p firmware-core --bench controller_step`), if present.
-pub fn host_step_us(root: &Path) -> Option<f64> {
-    let path = root.join("target/criterion/controller_step/new/estimates.json");
-    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(path).ok()?).ok()?;
-    v["mean"]["point_estimate"].as_f64().map(|ns| ns / 1000.0)
+/// Decisions timed on the host.
+const HOST_STEPS: u32 = 5000;
+
+/// Mean host time of a `Controller::step`, µs: the shipped model, the
+/// default configuration, three buildings, a target driving along a road,
+/// [`HOST_STEPS`] decisions with the UAV flying each setpoint.
+pub fn host_step_us(model: &[u8]) -> Result<f64> {
+    use firmware_core::controller::{Controller, Observation};
+    use firmware_core::geometry::{Obstacle, ObstacleMap};
+    let config = firmware_core::config::Config::default()
+        .validate()
+        .map_err(|e| anyhow!("default configuration: {e:?}"))?;
+    let mut map = ObstacleMap::new();
+    for (x, y, r, h) in [
+        (37.5, 62.5, 6.0, 40.0),
+        (62.5, 37.5, 8.0, 12.0),
+        (87.5, 62.5, 4.0, 25.0),
+    ] {
+        let o = Obstacle::new(x, y, r, h).map_err(|e| anyhow!("obstacle: {e:?}"))?;
+        map.push(o).map_err(|e| anyhow!("obstacle map: {e:?}"))?;
+    }
+    let model = crate::model_bytes::ModelBytes::new(model);
+    let mut controller = Controller::new(model.as_bytes(), &config, map)
+        .map_err(|e| anyhow!("the shipped model: {e}"))?;
+    let mut uav = [0.0f32, 50.0, 10.0];
+    let start = std::time::Instant::now();
+    for i in 0..HOST_STEPS {
+        let target = Some([(4.0 * i as f32) % 100.0, 50.0]);
+        let d = controller.step(u64::from(i) * 1000, &Observation { uav, target });
+        if let Some(p) = d.setpoint {
+            uav = [p.horizontal().x, p.horizontal().y, p.z()];
+        }
+    }
+    Ok(start.elapsed().as_secs_f64() * 1e6 / f64::from(HOST_STEPS))
 }
+
+/// CMSIS-NN's instructions per MAC on this network's layer shapes, as
+/// measured in issue 12 (`arm_convolve_s8`, `arm_fully_connected_per_channel_s8`,
+/// GCC 12 -O3 with DSP, the same QEMU counting): a reference, not re-measured here.
+const CMSIS_NN: [(&str, f64); 5] = [
+    ("conv0", 4.94),
+    ("conv1", 2.88),
+    ("conv2", 2.48),
+    ("fc1", 2.28),
+    ("fc2", 3.23),
+];
+
+/// CMSIS-NN's whole forward (with input quantization), same source.
+const CMSIS_NN_FORWARD: f64 = 3.51;
 
 /// The two reports as markdown.
 pub fn markdown(size: &SizeReport, latency: &LatencyReport) -> (String, String) {
     let kib = |b: u64| b as f64 / 1024.0;
-    let static_controller =
-        size.static_ram_bytes + size.controller_struct_bytes + size.stack_below_loop_bytes;
     let mut s = String::from(
         "# Cortex-M4 image: flash and RAM\n\n\
          The decision-loop image (`firmware-core/cortex-m4`, bin `decision-loop`): \
-         firmware-core's controller, the shipped model and the recorded trace, \
+         firmware-core's controller and its arena in statics, the shipped model and the recorded trace, \
          linked with cortex-m-rt and rust-lld for an STM32F405 (QEMU `netduinoplus2`), \
          release, LTO. Regenerate: `cargo run --release -p sim-host -- device-report`.\n\n\
          | section | bytes |\n|---|---|\n",
@@ -274,20 +395,28 @@ pub fn markdown(size: &SizeReport, latency: &LatencyReport) -> (String, String) 
     }
     s += &format!(
         "\n| part | bytes | KiB |\n|---|---|---|\n\
-         | controller code (firmware-core: observation, int8 network, safety filter, geometry) | {} | {:.1} |\n\
-         | model weights and tables (the `.tfdq` file) | {} | {:.1} |\n\
+         | **controller code** (firmware-core: observation, int8 network, safety filter, geometry) | {} | {:.1} |\n",
+        size.controller_code,
+        kib(size.controller_code)
+    );
+    for (group, bytes) in &size.controller_code_by_group {
+        s += &format!(
+            "| &nbsp;&nbsp;of which {group} | {bytes} | {:.1} |\n",
+            kib(*bytes)
+        );
+    }
+    s += &format!(
+        "| model weights and tables (the `.tfdq` file) | {} | {:.1} |\n\
          | runtime and startup (cortex-m-rt, semihosting, formatting, panics, builtins) | {} | {:.1} |\n\
          | measuring harness code (SysTick, stack paint) | {} | {:.1} |\n\
          | recorded trace (harness data) | {} | {:.1} |\n\
          | code not covered by a sized symbol | {} | {:.1} |\n\
          | **flash in all** | {} | {:.1} |\n\
          | static RAM (`.data` + `.bss` + `.uninit`) | {} | {:.1} |\n\
-         | peak stack of the decision loop (painted) | {} | {:.1} |\n\
-         | **RAM in all** (static + peak stack) | {} | {:.1} |\n\
-         | `size_of::<Controller>()` on the M4 (inside the stack figure) | {} | {:.1} |\n\
-         | stack below the loop's frame (the controller's calls) | {} | {:.1} |\n\
-         | RAM with the `Controller` in a static (computed from the rows above: static + `Controller` + calls) | {} | {:.1} |\n",
-        size.controller_code, kib(size.controller_code),
+         | &nbsp;&nbsp;of which the arena (`size_of::<Arena>()`) | {} | {:.1} |\n\
+         | &nbsp;&nbsp;of which the `Controller` (`size_of`, arena borrowed) | {} | {:.1} |\n\
+         | peak stack of the whole run (painted: load and self-tests, decisions, timing) | {} | {:.1} |\n\
+         | **RAM in all** (static + peak stack) | {} | {:.1} |\n",
         size.model_bytes, kib(size.model_bytes),
         size.runtime_code, kib(size.runtime_code),
         size.harness_code, kib(size.harness_code),
@@ -295,22 +424,15 @@ pub fn markdown(size: &SizeReport, latency: &LatencyReport) -> (String, String) 
         size.unattributed_code, kib(size.unattributed_code),
         size.flash_bytes, kib(size.flash_bytes),
         size.static_ram_bytes, kib(size.static_ram_bytes),
-        size.stack_peak_bytes, kib(size.stack_peak_bytes),
-        size.static_ram_bytes + size.stack_peak_bytes, kib(size.static_ram_bytes + size.stack_peak_bytes),
+        size.arena_bytes, kib(size.arena_bytes),
         size.controller_struct_bytes, kib(size.controller_struct_bytes),
-        size.stack_below_loop_bytes, kib(size.stack_below_loop_bytes),
-        static_controller, kib(static_controller),
+        size.stack_peak_bytes, kib(size.stack_peak_bytes),
+        size.ram_bytes, kib(size.ram_bytes),
     );
-    s += "\nCode is attributed by symbol after LTO: firmware-core functions inlined into the \
-          loop count as controller code. The peak stack includes the harness's `main` frame, \
-          which holds the `Controller` and the `Result` it is returned in; a firmware that keeps \
-          the `Controller` in a static needs the last row.\n";
+    s += "\nCode is attributed by symbol after LTO: a function inlined into another counts in \
+          the group of the one it landed in. The static RAM includes the harness's few statics.\n";
     let l = latency;
-    let host = l.host_step_us.map_or(
-        "not measured (run `cargo bench -p firmware-core --bench controller_step` first)".into(),
-        |us| format!("{us:.1} µs"),
-    );
-    let t = format!(
+    let mut t = format!(
         "# Cortex-M4 latency (instructions under QEMU)\n\n\
          QEMU `netduinoplus2`, `-icount shift=0`: one instruction per virtual nanosecond, \
          counted with SysTick ({:.3} instructions per tick, calibrated on a loop of known length). \
@@ -320,15 +442,37 @@ pub fn markdown(size: &SizeReport, latency: &LatencyReport) -> (String, String) 
          | instructions per `Controller::step` (mean of {} decisions of the trace) | {:.0} |\n\
          | instructions per Q-network forward | {:.0} |\n\
          | multiply-accumulates per forward | {} |\n\
-         | instructions per multiply-accumulate | {:.2} |\n\
-         | host time per `Controller::step` (criterion, x86_64) | {} |\n",
+         | **instructions per multiply-accumulate, whole forward** | **{:.2}** (CMSIS-NN: {CMSIS_NN_FORWARD}) |\n\
+         | instructions to load the model (parse, 6 layer tests, {} self-test vectors) | {:.0} |\n\
+         | host time per `Controller::step` (x86_64, this run, {HOST_STEPS} decisions) | {:.1} µs |\n\n\
+         | stage | instructions | MACs | instructions per MAC | CMSIS-NN |\n|---|---|---|---|---|\n",
         l.instructions_per_tick,
         l.steps,
         l.instructions_per_step,
         l.instructions_per_forward,
         l.macs_per_forward,
         l.instructions_per_mac,
-        host
+        firmware_core::model::MIN_SELF_TESTS,
+        l.instructions_per_load,
+        l.host_step_us,
     );
+    for stage in &l.stages {
+        let cmsis = CMSIS_NN
+            .iter()
+            .find(|(n, _)| *n == stage.stage)
+            .map_or("–".to_string(), |(_, v)| format!("{v:.2}"));
+        t += &format!(
+            "| {} | {:.0} | {} | {} | {cmsis} |\n",
+            stage.stage,
+            stage.instructions,
+            stage.macs,
+            stage
+                .instructions_per_mac
+                .map_or("–".to_string(), |v| format!("{v:.2}")),
+        );
+    }
+    t += "\nStages are timed with a probe between them (a SysTick read each, inside the figures). \
+          CMSIS-NN's figures are issue 12's measurement on the same shapes and counting, quoted, \
+          not re-measured here.\n";
     (s, t)
 }

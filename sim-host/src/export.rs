@@ -6,22 +6,30 @@
 //!    keep each tensor's range (the input grid; every layer's output; the
 //!    last convolution's output together with the scalars, which share its
 //!    quantization to form the first fully connected layer's input).
-//! 3. Quantize TFLite style: activations asymmetric per tensor, weights
-//!    symmetric per output channel (±127), biases int32 at `s_in·s_w`,
-//!    requantization multipliers in Q31 with a shift.
-//! 4. Write the file with a self-test vector whose expected Q-values come
-//!    from firmware-core's own kernels (the code that runs on the target),
-//!    then the CRC.
+//! 3. Quantize TFLite style: activations asymmetric per tensor (each of the
+//!    eight scalars its own), weights symmetric per output channel (±127),
+//!    biases int32 at `s_in·s_w`, requantization ratios as a multiplier and
+//!    an exponent. fc1 has two parts, over the last convolution and over
+//!    the scalars, each with its own weight scales; the scalars' scales are
+//!    folded into their weights.
+//! 4. Lay the tensors out as firmware-core reads them (format 2, see
+//!    `firmware_core::model`): filters channel-last, fc1's columns in the
+//!    convolution's HWC order, weight bytes interleaved for SXTB16.
+//! 5. Pick the self-test states (greedy coverage of the units they make
+//!    non-zero) and seal them with the digests firmware-core's own kernels
+//!    compute (the code that runs on the target), then the CRC.
 
 use crate::qnet::{BN_EPS, CONV_CHANNELS, CONV_STRIDES, HIDDEN, OUTPUTS};
 use anyhow::{anyhow, bail, Context, Result};
 use candle_core::{Device, Tensor};
-use firmware_core::model::{crc32, Model, FORMAT_VERSION, HEADER_LEN, MAGIC, SELF_TEST_OFFSET};
+use firmware_core::model::{
+    crc32, field, Model, FORMAT_VERSION, HEADER_LEN, MAGIC, MIN_SELF_TESTS, SELF_TEST_LEN,
+};
 use firmware_core::observe::{
     NetworkInput, GRID_CHANNELS, GRID_LEN, GRID_SIZE, OBSERVATION_LEN, SCALARS,
 };
-use firmware_core::qnet::kernels::requant_of;
-use firmware_core::qnet::{Arena, QNet};
+use firmware_core::qnet::kernels::{requant_of, Requant, INTERLEAVE};
+use firmware_core::qnet::{Arena, QNet, LAYER_TESTS};
 use std::collections::HashMap;
 use std::path::Path;
 
@@ -162,10 +170,18 @@ impl FoldedNet {
 /// Quantile of each activation's calibration values taken as its maximum.
 pub const CALIBRATION_QUANTILE: f64 = 0.9999;
 
-/// Asymmetric int8 parameters covering `[lo, hi]` (always including 0).
+/// Candidate states examined for the self-test vectors.
+const SELF_TEST_CANDIDATES: usize = 400;
+
+/// Asymmetric int8 parameters covering `[lo, hi]` (always including 0); a
+/// value that never moves gets the unit range.
 fn asymmetric(lo: f32, hi: f32) -> (f32, i32) {
     let (lo, hi) = (lo.min(0.0), hi.max(0.0));
-    let scale = ((hi - lo) / 255.0).max(1e-8);
+    let scale = if hi - lo > 1e-6 {
+        (hi - lo) / 255.0
+    } else {
+        1.0 / 255.0
+    };
     let zp = (-128.0 - lo / scale).round().clamp(-128.0, 127.0) as i32;
     (scale, zp)
 }
@@ -178,23 +194,62 @@ fn push_f32(out: &mut Vec<u8>, v: f32) {
     out.extend_from_slice(&v.to_le_bytes());
 }
 
-/// The `.tfdq` bytes of `net`, calibrated on `calibration` observations.
-pub fn quantize(net: &FoldedNet, calibration: &[NetworkInput]) -> Result<Vec<u8>> {
-    if calibration.is_empty() {
-        bail!("no calibration observations");
+/// Symmetric int8 weights of one output row (±127) and their scale.
+fn symmetric(row: &[f32]) -> (Vec<i8>, f32) {
+    let max = row.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+    let scale = (max / 127.0).max(1e-10);
+    let q = row
+        .iter()
+        .map(|v| (v / scale).round().clamp(-127.0, 127.0) as i8)
+        .collect();
+    (q, scale)
+}
+
+/// A layer's weight rows in file order: rows by pairs, groups of four
+/// inputs alternating between the two rows, each group permuted for SXTB16.
+fn interleaved(rows: &[Vec<i8>]) -> Vec<u8> {
+    let mut out = Vec::new();
+    for pair in rows.chunks(2) {
+        let (r0, r1) = (&pair[0], pair.get(1).unwrap_or(&pair[0]));
+        for (g0, g1) in r0.chunks(4).zip(r1.chunks(4)) {
+            for g in [g0, g1] {
+                out.extend(
+                    INTERLEAVE
+                        .iter()
+                        .map(|&i| g.get(i).copied().unwrap_or(0) as u8),
+                );
+            }
+        }
     }
-    // Ranges: input grid, conv0, conv1, conv2 ∪ scalars, fc1. Activations
-    // clip at the CALIBRATION_QUANTILE of their values: a rare outlier would
-    // otherwise coarsen every other value's step; the scalars keep their
-    // full range.
+    out
+}
+
+fn requant(layer: &str, ratio: f64) -> Result<Requant> {
+    requant_of(ratio).ok_or_else(|| {
+        anyhow!("{layer}: requantization ratio {ratio:e} is outside (0, 1/4): the layer cannot be exported")
+    })
+}
+
+/// The int8 file's tensors, before the self-tests.
+struct Quantized {
+    header: Vec<u8>,
+    tensors: Vec<u8>,
+}
+
+/// A calibrated value range, lowest and highest.
+type Range = (f32, f32);
+
+/// Per-tensor ranges over the calibration states: input grid, conv0..2 and
+/// fc1 outputs (clipped at [`CALIBRATION_QUANTILE`]), and each scalar.
+fn ranges(net: &FoldedNet, calibration: &[NetworkInput]) -> ([Range; 5], [Range; SCALARS]) {
     let mut values: [Vec<f32>; 5] = Default::default();
-    let mut scalars = (f32::MAX, f32::MIN);
+    let mut scalars = [(f32::MAX, f32::MIN); SCALARS];
     for obs in calibration {
         for (v, t) in values.iter_mut().zip(net.forward(obs)) {
             v.extend(t);
         }
-        for &v in &obs[GRID_LEN..] {
-            scalars = (scalars.0.min(v), scalars.1.max(v));
+        for (r, &v) in scalars.iter_mut().zip(&obs[GRID_LEN..]) {
+            *r = (r.0.min(v), r.1.max(v));
         }
     }
     let mut ranges = [(0.0f32, 0.0f32); 5];
@@ -207,105 +262,227 @@ pub fn quantize(net: &FoldedNet, calibration: &[NetworkInput]) -> Result<Vec<u8>
             (at(0.0), at(CALIBRATION_QUANTILE))
         };
     }
-    ranges[3] = (ranges[3].0.min(scalars.0), ranges[3].1.max(scalars.1));
-    let (input_scale, input_zp) = asymmetric(ranges[0].0, ranges[0].1);
+    (ranges, scalars)
+}
+
+fn quantize_layers(
+    net: &FoldedNet,
+    calibration: &[NetworkInput],
+    self_tests: usize,
+) -> Result<Quantized> {
+    let (ranges, scalar_ranges) = ranges(net, calibration);
+    let (grid_scale, grid_zp) = asymmetric(ranges[0].0, ranges[0].1);
+    // Outputs of conv0..2 and fc1 (all ReLU): scale and zero point.
     let out_q: Vec<(f32, i32)> = ranges[1..].iter().map(|r| asymmetric(r.0, r.1)).collect();
+    let scalar_q: Vec<(f32, i32)> = scalar_ranges.iter().map(|r| asymmetric(r.0, r.1)).collect();
 
-    let mut bytes = Vec::new();
-    bytes.extend_from_slice(&MAGIC);
-    bytes.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
-    bytes.extend_from_slice(&(HEADER_LEN as u16).to_le_bytes());
-    for v in [GRID_CHANNELS, GRID_SIZE, SCALARS, OUTPUTS] {
-        bytes.extend_from_slice(&(v as u16).to_le_bytes());
+    let mut h = Vec::new();
+    h.extend_from_slice(&MAGIC);
+    h.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
+    h.extend_from_slice(&(HEADER_LEN as u16).to_le_bytes());
+    for v in [
+        GRID_CHANNELS,
+        GRID_SIZE,
+        SCALARS,
+        OUTPUTS,
+        CONV_CHANNELS[0],
+        CONV_CHANNELS[1],
+        CONV_CHANNELS[2],
+        HIDDEN,
+    ] {
+        h.extend_from_slice(&(v as u16).to_le_bytes());
     }
-    for v in [CONV_CHANNELS[0], CONV_CHANNELS[1], CONV_CHANNELS[2], HIDDEN] {
-        bytes.extend_from_slice(&(v as u16).to_le_bytes());
+    h.extend(CONV_STRIDES.iter().map(|s| *s as u8));
+    h.push(self_tests as u8);
+    push_f32(&mut h, 1.0 / grid_scale);
+    push_i32(&mut h, grid_zp);
+    for &(scale, zp) in &scalar_q {
+        push_f32(&mut h, 1.0 / scale);
+        push_i32(&mut h, zp);
     }
-    bytes.extend_from_slice(&[
-        CONV_STRIDES[0] as u8,
-        CONV_STRIDES[1] as u8,
-        CONV_STRIDES[2] as u8,
-        0,
-    ]);
-    push_f32(&mut bytes, input_scale);
-    push_i32(&mut bytes, input_zp);
-    // Per layer: zero point, act min, act max, scale. ReLU layers clamp at
-    // the real zero; fc2's outputs stay int32 (its entry is unused).
-    for &(scale, zp) in &out_q {
-        push_i32(&mut bytes, zp);
-        push_i32(&mut bytes, zp);
-        push_i32(&mut bytes, 127);
-        push_f32(&mut bytes, scale);
+    // ReLU outputs, quantized over [0, max]: zero point −128, offsets
+    // 0..=255, which firmware-core assumes.
+    if let Some((i, _)) = out_q.iter().enumerate().find(|(_, (_, zp))| *zp != -128) {
+        bail!("layer {i}'s output range does not start at 0: a ReLU output was expected");
     }
-    for v in [0, -128, 127] {
-        push_i32(&mut bytes, v);
+    h.extend_from_slice(&[0u8; 4 * LAYER_TESTS]); // the layer digests, once sealed
+    if h.len() != HEADER_LEN {
+        bail!("header is {} bytes, expected {HEADER_LEN}", h.len());
     }
-    push_f32(&mut bytes, 1.0);
 
-    // Input scale of each layer: the input grid, then each layer's output.
-    let in_scales = [input_scale, out_q[0].0, out_q[1].0, out_q[2].0, out_q[3].0];
-    let mut tensors = Vec::new();
-    let mut q_scales = Vec::new();
-    for (i, layer) in net.layers.iter().enumerate() {
-        let s_in = in_scales[i];
-        let mut weights = Vec::new();
-        let (mut bias, mut mult, mut shift) = (Vec::new(), Vec::new(), Vec::new());
+    let mut t = Vec::new();
+    let record = |t: &mut Vec<u8>, bias: i32, r: Requant| {
+        push_i32(t, bias);
+        push_i32(t, r.multiplier);
+        push_i32(t, r.exponent as i32);
+    };
+    // Convolutions: rows [in][ky][kx] → [ky][kx][in].
+    let mut s_in = grid_scale;
+    let mut inputs = GRID_CHANNELS;
+    for (i, layer) in net.layers[..3].iter().enumerate() {
+        let s_out = out_q[i].0;
+        let mut records = Vec::new();
+        let mut rows = Vec::new();
         for (w, b) in layer.weights.iter().zip(&layer.bias) {
-            let max = w.iter().fold(0.0f32, |m, v| m.max(v.abs()));
-            let s_w = (max / 127.0).max(1e-10);
-            weights.extend(
-                w.iter()
-                    .map(|v| (v / s_w).round().clamp(-127.0, 127.0) as i8 as u8),
+            let hwc: Vec<f32> = (0..9 * inputs)
+                .map(|k| w[(k % inputs) * 9 + k / inputs])
+                .collect();
+            let (q, s_w) = symmetric(&hwc);
+            rows.push(q);
+            let ratio = f64::from(s_in) * f64::from(s_w) / f64::from(s_out);
+            record(
+                &mut records,
+                (f64::from(*b) / (f64::from(s_in) * f64::from(s_w))).round() as i32,
+                requant(&format!("conv{i}"), ratio)?,
             );
-            bias.push((f64::from(*b) / (f64::from(s_in) * f64::from(s_w))).round() as i32);
-            if i < 4 {
-                let r = requant_of(f64::from(s_in) * f64::from(s_w) / f64::from(out_q[i].0))
-                    .ok_or_else(|| anyhow!("layer {i}: requantization ratio out of range"))?;
-                mult.push(r.multiplier);
-                shift.push(r.shift);
-            } else {
-                mult.push(0);
-                shift.push(0);
-                q_scales.push(s_in * s_w);
+        }
+        t.extend(interleaved(&rows));
+        t.extend(records);
+        s_in = s_out;
+        inputs = layer.bias.len();
+    }
+    // fc1: the conv part (columns CHW → HWC), then the scalar part with each
+    // scalar's scale folded into its weights.
+    let side = crate::qnet::conv_output_side();
+    let pixels = side * side;
+    let flat = inputs * pixels;
+    let s_hidden = out_q[3].0;
+    let fc1 = &net.layers[3];
+    let mut records = Vec::new();
+    let mut rows = Vec::new();
+    let mut scalar_rows = Vec::new();
+    for (w, b) in fc1.weights.iter().zip(&fc1.bias) {
+        let hwc: Vec<f32> = (0..flat)
+            .map(|k| w[(k % inputs) * pixels + k / inputs])
+            .collect();
+        let (q, s_w) = symmetric(&hwc);
+        rows.push(q);
+        let ratio = f64::from(s_in) * f64::from(s_w) / f64::from(s_hidden);
+        record(
+            &mut records,
+            (f64::from(*b) / (f64::from(s_in) * f64::from(s_w))).round() as i32,
+            requant("fc1", ratio)?,
+        );
+        let folded: Vec<f32> = w[flat..]
+            .iter()
+            .zip(&scalar_q)
+            .map(|(w, (s, _))| w * s)
+            .collect();
+        scalar_rows.push(symmetric(&folded));
+    }
+    t.extend(interleaved(&rows));
+    t.extend(records);
+    let rows: Vec<Vec<i8>> = scalar_rows.iter().map(|(q, _)| q.clone()).collect();
+    t.extend(interleaved(&rows));
+    let mut records = Vec::new();
+    for (_, s_w) in &scalar_rows {
+        let r = requant("fc1 (scalars)", f64::from(*s_w) / f64::from(s_hidden))?;
+        push_i32(&mut records, r.multiplier);
+        push_i32(&mut records, r.exponent as i32);
+    }
+    t.extend(records);
+    // fc2: Q = acc·(s_hidden·s_w).
+    let fc2 = &net.layers[4];
+    let mut records = Vec::new();
+    let mut rows = Vec::new();
+    for (w, b) in fc2.weights.iter().zip(&fc2.bias) {
+        let (q, s_w) = symmetric(w);
+        rows.push(q);
+        push_i32(
+            &mut records,
+            (f64::from(*b) / (f64::from(s_hidden) * f64::from(s_w))).round() as i32,
+        );
+        push_f32(&mut records, s_hidden * s_w);
+    }
+    t.extend(interleaved(&rows));
+    t.extend(records);
+    Ok(Quantized {
+        header: h,
+        tensors: t,
+    })
+}
+
+/// Picks `n` self-test states greedily, each adding the most units (input
+/// cells, activations) not yet non-zero in the states picked before, so that
+/// together they exercise as many weights as possible.
+fn pick_self_tests(net: &FoldedNet, calibration: &[NetworkInput], n: usize) -> Vec<NetworkInput> {
+    let stride = (calibration.len() / SELF_TEST_CANDIDATES).max(1);
+    let candidates: Vec<(&NetworkInput, Vec<bool>)> = calibration
+        .iter()
+        .step_by(stride)
+        .map(|obs| {
+            let mut active: Vec<bool> = obs.iter().map(|v| *v != 0.0).collect();
+            for tensor in net.forward(obs) {
+                active.extend(tensor.iter().map(|v| *v > 0.0));
             }
+            (obs, active)
+        })
+        .collect();
+    let mut covered = vec![false; candidates.first().map_or(0, |c| c.1.len())];
+    let mut picked: Vec<usize> = Vec::new();
+    while picked.len() < n.min(candidates.len()) {
+        let gain = |a: &[bool]| a.iter().zip(&covered).filter(|(a, c)| **a && !**c).count();
+        let best = (0..candidates.len())
+            .filter(|i| !picked.contains(i))
+            .max_by_key(|&i| (gain(&candidates[i].1), std::cmp::Reverse(i)))
+            .unwrap_or(0);
+        for (c, a) in covered.iter_mut().zip(&candidates[best].1) {
+            *c |= *a;
         }
-        tensors.extend(weights);
-        for v in bias.into_iter().chain(mult).chain(shift) {
-            push_i32(&mut tensors, v);
+        picked.push(best);
+    }
+    picked.into_iter().map(|i| *candidates[i].0).collect()
+}
+
+/// The `.tfdq` bytes of `net`, calibrated on `calibration` observations,
+/// with [`MIN_SELF_TESTS`] self-test vectors drawn from them.
+pub fn quantize(net: &FoldedNet, calibration: &[NetworkInput]) -> Result<Vec<u8>> {
+    if calibration.len() < MIN_SELF_TESTS {
+        bail!(
+            "{} calibration observations: at least {MIN_SELF_TESTS} are needed",
+            calibration.len()
+        );
+    }
+    let self_tests = pick_self_tests(net, calibration, MIN_SELF_TESTS);
+    let Quantized { header, tensors } = quantize_layers(net, calibration, self_tests.len())?;
+    let mut bytes = header;
+    for state in &self_tests {
+        for v in state {
+            push_f32(&mut bytes, *v);
         }
+        push_i32(&mut bytes, 0); // the digest, below
     }
-    for s in &q_scales {
-        push_f32(&mut bytes, *s);
-    }
-    if bytes.len() != HEADER_LEN {
-        bail!("header is {} bytes, expected {HEADER_LEN}", bytes.len());
-    }
-    let self_test = &calibration[calibration.len() / 2];
-    for v in self_test {
-        push_f32(&mut bytes, *v);
-    }
-    let expected_at = bytes.len();
-    bytes.extend_from_slice(&[0u8; 4 * OUTPUTS]);
     bytes.extend_from_slice(&tensors);
     bytes.extend_from_slice(&[0u8; 4]);
-
-    // The expected Q-values are what firmware-core's kernels compute.
     let seal = |bytes: &mut Vec<u8>| {
         let n = bytes.len() - 4;
         let crc = crc32(&bytes[..n]);
         bytes[n..].copy_from_slice(&crc.to_le_bytes());
     };
     seal(&mut bytes);
-    let q = {
-        let model =
-            Model::parse(&bytes).map_err(|e| anyhow!("exported model does not parse: {e:?}"))?;
-        QNet::new(model).forward(self_test, &mut Arena::new())
+    // The digests are what firmware-core's kernels compute (the code that
+    // runs on the target).
+    let (layer_digests, digests): (_, Vec<u32>) = {
+        let aligned = crate::model_bytes::ModelBytes::new(&bytes);
+        let model = Model::parse(aligned.as_bytes())
+            .map_err(|e| anyhow!("exported model does not parse: {e}"))?;
+        let net = QNet::new(model);
+        let mut arena = Arena::new();
+        let layers = net.layer_digests(&mut arena);
+        let vectors = self_tests
+            .iter()
+            .map(|s| net.forward_digest(s, &mut arena).1)
+            .collect();
+        (layers, vectors)
     };
-    for (i, v) in q.iter().enumerate() {
-        bytes[expected_at + 4 * i..expected_at + 4 * i + 4]
-            .copy_from_slice(&v.to_bits().to_le_bytes());
+    for (i, d) in layer_digests.iter().enumerate() {
+        let at = field::LAYER_DIGESTS.start + 4 * i;
+        bytes[at..at + 4].copy_from_slice(&d.to_le_bytes());
+    }
+    for (i, d) in digests.iter().enumerate() {
+        let at = HEADER_LEN + i * SELF_TEST_LEN + 4 * OBSERVATION_LEN;
+        bytes[at..at + 4].copy_from_slice(&d.to_le_bytes());
     }
     seal(&mut bytes);
-    debug_assert_eq!(expected_at, SELF_TEST_OFFSET + 4 * OBSERVATION_LEN);
     Ok(bytes)
 }

@@ -157,7 +157,7 @@ pub fn fly(
     let raw = settings.raw();
     let core = settings.core();
     let mut controller = Controller::new(model, core, obstacles.clone())
-        .map_err(|e| anyhow!("invalid model: {e:?}"))?;
+        .map_err(|e| anyhow!("invalid model: {e}"))?;
     controller.reset(exploration_seed(seed, episode));
     let altitude = core.levels().height(raw.run.start_level);
     let flight = FlightConfig {

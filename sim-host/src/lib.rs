@@ -26,6 +26,7 @@ pub mod figures;
 pub mod fly;
 pub mod link_faults;
 pub mod metrics;
+pub mod model_bytes;
 pub mod obstacles;
 pub mod output;
 pub mod paper;

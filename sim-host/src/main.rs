@@ -666,9 +666,9 @@ fn fly_one(
     let mut bridge = bridge_options(link)?;
     // The model is loaded and checked before anything connects or flies.
     let bytes = std::fs::read(model).with_context(|| format!("cannot read {}", model.display()))?;
-    let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
+    let bytes = sim_host::model_bytes::ModelBytes::new(&bytes).leak();
     firmware_core::controller::Controller::new(bytes, s.settings.core(), Default::default())
-        .map_err(|e| anyhow::anyhow!("{}: invalid model: {e:?}", model.display()))?;
+        .map_err(|e| anyhow::anyhow!("{}: invalid model: {e}", model.display()))?;
     let staging = Staging::new(out)?;
     let tlog_name = "flight.tlog";
     bridge.tlog = match (&link.tlog, link.no_tlog) {
@@ -822,9 +822,9 @@ fn link_faults(steps: u32, seeds: u64, speedup: f64, model: &Path, out: &Path) -
     config.episode.max_steps = steps;
     let settings = config.validate()?;
     let bytes = std::fs::read(model).with_context(|| format!("cannot read {}", model.display()))?;
-    let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
+    let bytes = sim_host::model_bytes::ModelBytes::new(&bytes).leak();
     firmware_core::controller::Controller::new(bytes, settings.core(), Default::default())
-        .map_err(|e| anyhow::anyhow!("{}: invalid model: {e:?}", model.display()))?;
+        .map_err(|e| anyhow::anyhow!("{}: invalid model: {e}", model.display()))?;
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     let total = sim_host::link_faults::scenario_count() + seeds;
     let bar = ProgressBar::new(total);
@@ -860,11 +860,9 @@ fn device_report(out: &Path) -> Result<()> {
     }
     let (elf, output) = build_and_run(&root)?;
     let kv = parse_output(&output);
-    let model = std::fs::metadata(root.join("models/tfddqn.tfdq"))
-        .context("models/tfddqn.tfdq")?
-        .len();
-    let size = size_report(&elf, &kv, model)?;
-    let latency = latency_report(&kv, host_step_us(&root))?;
+    let model = std::fs::read(root.join("models/tfddqn.tfdq")).context("models/tfddqn.tfdq")?;
+    let size = size_report(&elf, &kv, model.len() as u64)?;
+    let latency = latency_report(&kv, host_step_us(&model)?)?;
     let (size_md, latency_md) = markdown(&size, &latency);
     write_text(&out.join("size.md"), &size_md)?;
     write_text(
@@ -1031,8 +1029,9 @@ fn export(
         .map(|(o, _)| o)
         .collect();
     let bytes = sim_host::export::quantize(&folded, &calibration_states)?;
-    let model = firmware_core::model::Model::parse(&bytes)
-        .map_err(|e| anyhow::anyhow!("exported model does not parse: {e:?}"))?;
+    let aligned = sim_host::model_bytes::ModelBytes::new(&bytes);
+    let model = firmware_core::model::Model::parse(aligned.as_bytes())
+        .map_err(|e| anyhow::anyhow!("exported model does not parse: {e}"))?;
     let qnet = firmware_core::qnet::QNet::new(model);
     let mut arena = firmware_core::qnet::Arena::new();
 
@@ -1055,7 +1054,7 @@ fn export(
 
     let mut int8_policy =
         QuantizedPolicy::new("TF-DDQN int8", bytes.clone(), settings.core(), None)
-            .map_err(|e| anyhow::anyhow!("exported model fails its self-test: {e:?}"))?;
+            .map_err(|e| anyhow::anyhow!("exported model fails its self-test: {e}"))?;
     let bar = progress(2 * eval_episodes);
     let f32_eval = evaluate(&settings, &mut f32_policy, &[7000], eval_episodes, |_| {
         bar.inc(1)

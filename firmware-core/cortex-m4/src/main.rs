@@ -28,10 +28,12 @@ mod vectors {
 const _: () = assert!(vectors::TRACE_OBSERVATIONS.len() == trace::TRACE_STEPS);
 
 /// The shipped model, linked into flash.
-static MODEL: &[u8] = include_bytes!(concat!(
-    env!("CARGO_MANIFEST_DIR"),
-    "/../../models/tfddqn.tfdq"
-));
+static MODEL: &[u8] = &ALIGNED_MODEL.0;
+static ALIGNED_MODEL: &firmware_core::model::Aligned<[u8]> =
+    &firmware_core::model::Aligned(*include_bytes!(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../models/tfddqn.tfdq"
+    )));
 
 /// Where the report goes: semihosting on the target, stdout on the host.
 trait Report {

@@ -72,8 +72,8 @@ pub fn observation(w: &ObservationWords) -> Observation {
 
 /// Replays the trace on `controller`, calling `check` with each decision's
 /// words.
-pub fn replay(
-    controller: &mut Controller<'_>,
+pub fn replay<A: core::borrow::BorrowMut<firmware_core::qnet::Arena>>(
+    controller: &mut Controller<'_, A>,
     observations: &[ObservationWords],
     mut check: impl FnMut(usize, [u32; DECISION_WORDS]),
 ) {

@@ -35,7 +35,11 @@ pub fn segment_hits_obstacle(a: Point3, b: Point3, obstacle: &Obstacle, inflate:
     let direction = b.horizontal - a.horizontal;
     let length_squared = direction.norm_squared();
     let t_closest = if length_squared > 0.0 {
-        (-from_centre.dot(direction) / length_squared).clamp(t_lo, t_hi)
+        // max/min, not clamp: clamp panics should its bounds cross, and
+        // they come from the data (NaN lands on t_lo).
+        (-from_centre.dot(direction) / length_squared)
+            .max(t_lo)
+            .min(t_hi)
     } else {
         t_lo
     };

@@ -1,354 +1,689 @@
-//! Int8 kernels: 3×3 convolution with padding 1 and any stride, fully
-//! connected, and the one requantization routine, TFLite style.
+//! Int8 kernels on the DSP extension's 16-bit lanes: 3×3 convolution
+//! (padding 1, stride 1 or 2), fully connected, and the one requantization
+//! rule of the crate.
 //!
-//! Tensors are int8 with a zero point `zp` and a scale `s` (`real = s·(q − zp)`),
-//! weights are symmetric per output channel (`zp = 0`), biases int32 at scale
-//! `s_in·s_w[c]`. An output is
+//! **Numbers.** A tensor is int8 with a scale `s` and a zero point `zp`
+//! (`real = s·(q − zp)`). Activations are kept as int16 *offsets* `q − zp`,
+//! two to a 32-bit word (low lane: the even channel). Padding and ReLU's
+//! floor are then 0, no zero point enters a product, and SMLAD multiplies
+//! two lanes at once. Weights are int8, symmetric per output channel;
+//! biases are int32 at `s_in·s_w[c]`:
 //!
 //! ```text
-//! acc  = bias[c] + Σ (x − zp_in)·w[c]              (int32)
-//! q    = zp_out + requantize(acc, M[c], shift[c])   (M·2^−shift ≈ s_in·s_w[c]/s_out)
-//! out  = clamp(q, act_min, act_max)                 (ReLU fused: act_min = zp_out)
+//! acc[c] = bias[c] + Σ offset·w[c]                   (int32, wrapping)
+//! out[c] = clamp(requantize(acc[c], M[c]), 0, 255)   (the next tensor's offset)
 //! ```
 //!
-//! Padding cells hold the real value 0, i.e. `zp_in`, so they add nothing.
-//! Every index is checked by slice `get`; the model parser guarantees the
-//! lengths, so the checks never fail for a parsed model, and a wrong length
-//! yields zeros rather than a panic.
+//! with `M[c] ≈ s_in·s_w[c]/s_out`. Every layer that is requantized ends in
+//! a ReLU, and a ReLU output quantized over `[0, max]` has zero point −128:
+//! its offsets are `0..=RELU_MAX`, one USAT.
+//!
+//! **Layout** (the model file stores it so; the parser checks the lengths):
+//! activations channel-last (HWC) inside a one-pixel zero border, so every
+//! 3×3 window is three contiguous runs of `3·C_in` lanes and no pixel needs
+//! an edge case. Filters are `[ky][kx][c_in]`, rows of fully connected
+//! layers `[in]`. Weights go by pairs of output channels, in groups of four
+//! inputs: `[4 bytes of channel c][4 bytes of channel c+1]`, each four stored
+//! `[w0 w2 w1 w3]` so that `SXTB16 w` and `SXTB16 w, ROR #8` are the lane
+//! pairs `(w0, w1)` and `(w2, w3)` matching the activation words `(x0, x1)`,
+//! `(x2, x3)`. A convolution gathers the windows of two pixels into one
+//! column, word pairs interleaved (`[a01 a23 b01 b23]` per four inputs), so
+//! the inner loop reads one stream of activations and one of weights.
+//!
+//! **Two paths, one result.** With the `arm-dsp` feature on ARM the three
+//! primitives below are the SXTB16 and SMLAD instructions; elsewhere they are
+//! the same integer arithmetic in Rust. Integer sums wrap, so the order of
+//! the products cannot change a bit: the QEMU parity check runs the DSP path
+//! against the host's, and the tests here check the portable path against a
+//! plain reference.
+//!
+//! No function here can panic: lengths are matched by zipped chunk
+//! iterators, and a tensor shorter than its shape says yields fewer outputs,
+//! never an out-of-bounds access.
 
-/// Fixed-point multiplier of a requantization: `M` in Q31 (`M/2^31` in
-/// `[0.5, 1)`), and a right shift.
+/// Fixed-point multiplier of a requantization: `ratio = multiplier / 2^(33 + exponent)`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Requant {
-    /// Q31 multiplier.
+    /// Multiplier; `[2^30, 2^31)` for full precision.
     pub multiplier: i32,
-    /// Right shift after the Q31 product, 0..=62 (a negative value is a left
-    /// shift, for ratios ≥ 1).
-    pub shift: i32,
+    /// Extra right shift, `0..=MAX_EXPONENT` (taken modulo 32 above that).
+    pub exponent: u32,
 }
 
-/// Shifts accepted: a ratio of at most `2^31` and at least `2^−31`.
-pub const MAX_SHIFT: i32 = 31;
+/// Largest exponent: ratios down to about `2^−64`.
+pub const MAX_EXPONENT: u32 = 31;
 
-/// `round(acc · multiplier / 2^(31 + shift))`, rounding half toward +∞,
-/// saturated to i32. The only rounding rule of the crate's integer path.
-#[inline]
+/// `floor(acc·M / 2^(33 + e) + 1/2)`: round half up, one rounding, exact.
+///
+/// As CMSIS-NN's single-rounding `arm_nn_requantize`, in 32-bit steps: the
+/// high word of the 64-bit product (one `SMMUL`), an arithmetic shift, and
+/// `(r + 1) >> 1`. `|acc·M| ≤ 2^62`, so the high word lies in `[−2^30, 2^30]`
+/// and nothing overflows for any argument.
+#[inline(always)]
 pub fn requantize(acc: i32, r: Requant) -> i32 {
-    let total = 31 + r.shift.clamp(-MAX_SHIFT, MAX_SHIFT);
-    let product = i64::from(acc) * i64::from(r.multiplier);
-    let rounded = if total > 0 {
-        (product + (1i64 << (total - 1))) >> total
+    let high = ((i64::from(acc) * i64::from(r.multiplier)) >> 32) as i32;
+    (high.wrapping_shr(r.exponent) + 1) >> 1
+}
+
+/// The multiplier and exponent of a ratio in `(0, 1/4)` (export side).
+/// `None` for a ratio that is not finite, not positive, or ≥ 1/4 (an output
+/// step under four accumulator steps, which no layer of this network has).
+pub fn requant_of(ratio: f64) -> Option<Requant> {
+    if !(ratio.is_finite() && ratio > 0.0 && ratio < 0.25) {
+        return None;
+    }
+    // ratio·2^(33+e) in [2^30, 2^31): e = floor(−log2(ratio)) − 3.
+    let mut exponent = 0u32;
+    let mut m = ratio * 8_589_934_592.0; // 2^33
+    while m < 1_073_741_824.0 && exponent < MAX_EXPONENT {
+        m *= 2.0;
+        exponent += 1;
+    }
+    let multiplier = libm::round(m);
+    // Rounding up to 2^31 leaves the i32 range: halve it and shift one less.
+    let (multiplier, exponent) = if multiplier >= 2_147_483_648.0 {
+        (multiplier / 2.0, exponent.checked_sub(1)?)
     } else {
-        product << (-total)
+        (multiplier, exponent)
     };
-    rounded.clamp(i64::from(i32::MIN), i64::from(i32::MAX)) as i32
+    Some(Requant {
+        multiplier: multiplier as i32,
+        exponent,
+    })
 }
 
-/// Quantization of one layer's output.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct OutputQuant {
-    /// Output zero point.
-    pub zero_point: i32,
-    /// Lowest output (the zero point for a fused ReLU).
-    pub act_min: i32,
-    /// Highest output.
-    pub act_max: i32,
+/// Two int16 lanes in a word: `low` in bits 0..16.
+#[inline(always)]
+pub fn pack(low: i32, high: i32) -> u32 {
+    (low as u16 as u32) | ((high as u16 as u32) << 16)
 }
 
-/// One layer's parameters, as views into the model file.
-#[derive(Clone, Copy, Debug)]
-pub struct LayerParams<'a> {
-    /// Weights `[out][in][3][3]` or `[out][in]`, int8 as raw bytes.
-    pub weights: &'a [u8],
-    /// Biases, little-endian int32.
-    pub bias: &'a [u8],
-    /// Multipliers, little-endian int32.
-    pub multiplier: &'a [u8],
-    /// Shifts, little-endian int32.
-    pub shift: &'a [u8],
+/// The low and high int16 lanes of a word.
+#[inline(always)]
+pub fn lanes(word: u32) -> (i32, i32) {
+    (
+        i32::from(word as u16 as i16),
+        i32::from((word >> 16) as u16 as i16),
+    )
 }
 
-fn le_i32(bytes: &[u8], index: usize) -> i32 {
-    let start = index * 4;
-    match bytes.get(start..start + 4) {
-        Some(&[a, b, c, d]) => i32::from_le_bytes([a, b, c, d]),
-        _ => 0,
+/// The weight-byte permutation of one group of four: `[w0 w1 w2 w3]` is
+/// stored `[w0 w2 w1 w3]` (its own inverse).
+pub const INTERLEAVE: [usize; 4] = [0, 2, 1, 3];
+
+#[cfg(all(feature = "arm-dsp", target_arch = "arm"))]
+mod dsp {
+    //! SXTB16 and SMLAD (ARMv7E-M: Cortex-M4/M7).
+
+    /// Bytes 0 and 2 sign-extended into the two lanes.
+    #[inline(always)]
+    pub fn sxtb16(w: u32) -> u32 {
+        let out: u32;
+        // SAFETY: register-only DSP arithmetic, no memory access.
+        unsafe {
+            core::arch::asm!("sxtb16 {o}, {w}", o = lateout(reg) out, w = in(reg) w,
+                options(pure, nomem, nostack, preserves_flags));
+        }
+        out
     }
-}
 
-impl LayerParams<'_> {
-    /// Bias of output channel `c`.
-    pub fn bias(&self, c: usize) -> i32 {
-        le_i32(self.bias, c)
+    /// Bytes 1 and 3 sign-extended into the two lanes.
+    #[inline(always)]
+    pub fn sxtb16_ror8(w: u32) -> u32 {
+        let out: u32;
+        // SAFETY: register-only DSP arithmetic, no memory access.
+        unsafe {
+            core::arch::asm!("sxtb16 {o}, {w}, ror #8", o = lateout(reg) out, w = in(reg) w,
+                options(pure, nomem, nostack, preserves_flags));
+        }
+        out
     }
 
-    /// Requantization of output channel `c`.
-    pub fn requant(&self, c: usize) -> Requant {
-        Requant {
-            multiplier: le_i32(self.multiplier, c),
-            shift: le_i32(self.shift, c),
+    /// [`super::conv_blocks`] in assembly: for each of `pairs` channel
+    /// pairs, the 2×2 block of `groups` groups, accumulators from zero,
+    /// stored to `out` (four per pair). Inner loop: r0 column, r1 weights,
+    /// r2 groups left, r4–r7 accumulators, r8–r11 four activation words,
+    /// r12/lr two weight words, r3 scratch; the outer loop's counters live
+    /// on the stack.
+    ///
+    /// # Safety
+    /// `column` must be valid for `4·groups` words, `weights` for
+    /// `2·groups·pairs` words, `out` for `4·pairs` words.
+    #[unsafe(naked)]
+    unsafe extern "C" fn conv_blocks_loop(
+        column: *const u32,
+        weights: *const u32,
+        groups: usize,
+        pairs: usize,
+        out: *mut i32,
+    ) {
+        core::arch::naked_asm!(
+            "push {{r4-r11, lr}}",
+            // [sp]: column, [sp+4]: groups, [sp+8]: pairs; `out` was at [sp+36], now [sp+48].
+            "push {{r0, r2, r3}}",
+            "cbz r3, 4f",
+            "3:",
+            "ldr r0, [sp]",
+            "ldr r2, [sp, #4]",
+            "movs r4, #0",
+            "movs r5, #0",
+            "movs r6, #0",
+            "movs r7, #0",
+            "cbz r2, 2f",
+            "1:",
+            "ldm r0!, {{r8, r9, r10, r11}}",
+            "ldrd r12, lr, [r1], #8",
+            "sxtb16 r3, r12",
+            "smlad r4, r8, r3, r4",
+            "smlad r6, r10, r3, r6",
+            "sxtb16 r12, r12, ror #8",
+            "smlad r4, r9, r12, r4",
+            "smlad r6, r11, r12, r6",
+            "sxtb16 r3, lr",
+            "smlad r5, r8, r3, r5",
+            "smlad r7, r10, r3, r7",
+            "sxtb16 lr, lr, ror #8",
+            "smlad r5, r9, lr, r5",
+            "smlad r7, r11, lr, r7",
+            "subs r2, r2, #1",
+            "bne 1b",
+            "2:",
+            "ldr r3, [sp, #48]",
+            "stm r3!, {{r4, r5, r6, r7}}",
+            "str r3, [sp, #48]",
+            "ldr r3, [sp, #8]",
+            "subs r3, r3, #1",
+            "str r3, [sp, #8]",
+            "bne 3b",
+            "4:",
+            "add sp, sp, #12",
+            "pop {{r4-r11, pc}}",
+        );
+    }
+
+    /// `Σ x·w` for one input vector and a pair of rows, eight inputs per
+    /// pass: r0 inputs, r1 weights, r2 passes left, r4/r5 accumulators,
+    /// r6–r9 four activation words, r10–r12/lr four weight words, r3
+    /// scratch.
+    ///
+    /// # Safety
+    /// `x` must be valid for `4·octets` words, `weights` for `4·octets`
+    /// words, `acc` for 2 accumulators.
+    #[unsafe(naked)]
+    unsafe extern "C" fn dot_1x2_loop(
+        x: *const u32,
+        weights: *const u32,
+        octets: usize,
+        acc: *mut i32,
+    ) {
+        core::arch::naked_asm!(
+            "push {{r4-r11, lr}}",
+            "push {{r3}}",
+            "ldrd r4, r5, [r3]",
+            "cbz r2, 2f",
+            "1:",
+            "ldm r0!, {{r6, r7, r8, r9}}",
+            "ldm r1!, {{r10, r11, r12, lr}}",
+            "sxtb16 r3, r10",
+            "smlad r4, r6, r3, r4",
+            "sxtb16 r10, r10, ror #8",
+            "smlad r4, r7, r10, r4",
+            "sxtb16 r3, r11",
+            "smlad r5, r6, r3, r5",
+            "sxtb16 r11, r11, ror #8",
+            "smlad r5, r7, r11, r5",
+            "sxtb16 r3, r12",
+            "smlad r4, r8, r3, r4",
+            "sxtb16 r12, r12, ror #8",
+            "smlad r4, r9, r12, r4",
+            "sxtb16 r3, lr",
+            "smlad r5, r8, r3, r5",
+            "sxtb16 lr, lr, ror #8",
+            "smlad r5, r9, lr, r5",
+            "subs r2, r2, #1",
+            "bne 1b",
+            "2:",
+            "pop {{r3}}",
+            "strd r4, r5, [r3]",
+            "pop {{r4-r11, pc}}",
+        );
+    }
+
+    /// `Σ x·w` over the first `octets` eight-input passes both slices hold.
+    #[inline(always)]
+    pub fn dot_1x2_octets(x: &[u32], weights: &[u32], octets: usize) -> (i32, i32) {
+        let octets = octets.min(x.len() / 4).min(weights.len() / 4);
+        let mut acc = [0i32; 2];
+        // SAFETY: both slices hold at least `4·octets` words; `acc` is 2.
+        unsafe { dot_1x2_loop(x.as_ptr(), weights.as_ptr(), octets, acc.as_mut_ptr()) };
+        (acc[0], acc[1])
+    }
+
+    /// The 2×2 blocks of every channel pair whose filters `weights` holds
+    /// whole, into `out` (four accumulators per pair, from zero).
+    #[inline(always)]
+    pub fn conv_blocks(column: &[[u32; 4]], weights: &[u32], out: &mut [[i32; 4]]) {
+        let groups = column.len();
+        let pairs = weights
+            .len()
+            .checked_div(2 * groups)
+            .unwrap_or(0)
+            .min(out.len());
+        // SAFETY: `weights` holds `pairs` pairs of `2·groups` words, `column`
+        // `groups` groups, `out` at least `pairs` blocks.
+        unsafe {
+            conv_blocks_loop(
+                column.as_ptr().cast(),
+                weights.as_ptr(),
+                groups,
+                pairs,
+                out.as_mut_ptr().cast(),
+            );
         }
     }
+
+    /// `acc + x.lo·y.lo + x.hi·y.hi`, wrapping.
+    #[inline(always)]
+    pub fn smlad(x: u32, y: u32, acc: i32) -> i32 {
+        let out: i32;
+        // SAFETY: register-only DSP arithmetic (sets only the sticky Q flag).
+        unsafe {
+            core::arch::asm!("smlad {o}, {x}, {y}, {a}", o = lateout(reg) out, x = in(reg) x,
+                y = in(reg) y, a = in(reg) acc, options(pure, nomem, nostack));
+        }
+        out
+    }
 }
 
-/// Shape of a 3×3 convolution.
+#[cfg(not(all(feature = "arm-dsp", target_arch = "arm")))]
+mod dsp {
+    //! The same three instructions in portable Rust.
+    use super::{lanes, pack};
+
+    /// Bytes 0 and 2 sign-extended into the two lanes.
+    #[inline(always)]
+    pub fn sxtb16(w: u32) -> u32 {
+        pack(i32::from(w as u8 as i8), i32::from((w >> 16) as u8 as i8))
+    }
+
+    /// Bytes 1 and 3 sign-extended into the two lanes.
+    #[inline(always)]
+    pub fn sxtb16_ror8(w: u32) -> u32 {
+        sxtb16(w.rotate_right(8))
+    }
+
+    /// `acc + x.lo·y.lo + x.hi·y.hi`, wrapping.
+    #[inline(always)]
+    pub fn smlad(x: u32, y: u32, acc: i32) -> i32 {
+        let ((a, b), (c, d)) = (lanes(x), lanes(y));
+        acc.wrapping_add(a * c).wrapping_add(b * d)
+    }
+}
+
+#[cfg(all(feature = "arm-dsp", target_arch = "arm"))]
+use dsp::conv_blocks;
+use dsp::{smlad, sxtb16, sxtb16_ror8};
+
+/// The 2×2 blocks of every channel pair whose filters `weights` holds
+/// whole, into `out` (four accumulators per pair, from zero).
+#[cfg(not(all(feature = "arm-dsp", target_arch = "arm")))]
+fn conv_blocks(column: &[[u32; 4]], weights: &[u32], out: &mut [[i32; 4]]) {
+    let (pairs, _) = weights.as_chunks::<2>();
+    for (filters, out) in pairs.chunks_exact(column.len().max(1)).zip(out) {
+        *out = block_2x2(column, filters, [0; 4]);
+    }
+}
+
+/// `Σ x·w` for 2 pixels × 2 output channels: `column` holds the two
+/// pixels' inputs interleaved (`[a01 a23 b01 b23]` per four inputs),
+/// `weights` the channel pair's (`[c: 4 bytes][c+1: 4 bytes]` per four
+/// inputs). Returns `acc + [a·w_c, a·w_c+1, b·w_c, b·w_c+1]`.
+///
+/// Sixteen multiply-accumulates per pass: two loads, four SXTB16 and
+/// eight SMLAD. On the M4 the loop is `dsp::conv_blocks`, written out
+/// because its fourteen live values need every register (LLVM, keeping r7
+/// as frame pointer, spills); elsewhere this loop, the same sums.
+#[cfg(not(all(feature = "arm-dsp", target_arch = "arm")))]
+fn block_2x2(column: &[[u32; 4]], weights: &[[u32; 2]], acc: [i32; 4]) -> [i32; 4] {
+    let [mut a0, mut a1, mut b0, mut b1] = acc;
+    for (x, w) in column.iter().zip(weights) {
+        let [x0, x1, x2, x3] = *x;
+        let (w0, w1) = (u32::from_le(w[0]), u32::from_le(w[1]));
+        let lo = sxtb16(w0);
+        a0 = smlad(x0, lo, a0);
+        b0 = smlad(x2, lo, b0);
+        let hi = sxtb16_ror8(w0);
+        a0 = smlad(x1, hi, a0);
+        b0 = smlad(x3, hi, b0);
+        let lo = sxtb16(w1);
+        a1 = smlad(x0, lo, a1);
+        b1 = smlad(x2, lo, b1);
+        let hi = sxtb16_ror8(w1);
+        a1 = smlad(x1, hi, a1);
+        b1 = smlad(x3, hi, b1);
+    }
+    [a0, a1, b0, b1]
+}
+
+/// `Σ x·w` of one input vector against a pair of rows (`[c: 4 bytes][c+1:
+/// 4 bytes]` per four inputs): on the M4 eight inputs per pass in
+/// assembly ([`dsp::dot_1x2_octets`]), the odd group here.
+#[inline(always)]
+fn dot_1x2(x: &[u32], weights: &[u32]) -> (i32, i32) {
+    #[cfg(all(feature = "arm-dsp", target_arch = "arm"))]
+    {
+        let groups = (x.len() / 2).min(weights.len() / 2);
+        let even = groups - groups % 2;
+        let (a, b) = dsp::dot_1x2_octets(x, weights, even / 2);
+        let (c, d) = dot_1x2_groups(
+            x.get(2 * even..).unwrap_or(&[]),
+            weights.get(2 * even..).unwrap_or(&[]),
+        );
+        (a.wrapping_add(c), b.wrapping_add(d))
+    }
+    #[cfg(not(all(feature = "arm-dsp", target_arch = "arm")))]
+    dot_1x2_groups(x, weights)
+}
+
+/// [`dot_1x2`], four inputs per pass.
+#[inline(always)]
+fn dot_1x2_groups(x: &[u32], weights: &[u32]) -> (i32, i32) {
+    let (x, _) = x.as_chunks::<2>();
+    let (w, _) = weights.as_chunks::<2>();
+    let (mut a0, mut a1) = (0i32, 0i32);
+    for (x, w) in x.iter().zip(w) {
+        let (w0, w1) = (u32::from_le(w[0]), u32::from_le(w[1]));
+        a0 = smlad(x[1], sxtb16_ror8(w0), smlad(x[0], sxtb16(w0), a0));
+        a1 = smlad(x[1], sxtb16_ror8(w1), smlad(x[0], sxtb16(w1), a1));
+    }
+    (a0, a1)
+}
+
+/// Words of a record of a requantized output channel: bias, multiplier,
+/// exponent (little-endian int32 each).
+pub const CHANNEL_RECORD: usize = 3;
+
+/// Bias and requantization of one channel record.
+#[inline(always)]
+fn channel(record: &[u32; CHANNEL_RECORD]) -> (i32, Requant) {
+    let [bias, multiplier, exponent] = record.map(u32::from_le);
+    (
+        bias as i32,
+        Requant {
+            multiplier: multiplier as i32,
+            exponent,
+        },
+    )
+}
+
+/// Highest offset of a ReLU output (zero point −128).
+pub const RELU_MAX: i32 = 255;
+
+/// A requantized ReLU output: the offset `0..=RELU_MAX`.
+#[inline(always)]
+fn relu(v: i32) -> i32 {
+    v.clamp(0, RELU_MAX)
+}
+
+/// The clamp of an offset.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct OutputRange {
+    /// Lowest offset (0 for a fused ReLU).
+    pub lo: i32,
+    /// Highest offset.
+    pub hi: i32,
+}
+
+impl OutputRange {
+    /// `v` clamped into the range (`lo` wins should `lo > hi`; the parser
+    /// never lets that through).
+    #[inline(always)]
+    pub fn clamp(self, v: i32) -> i32 {
+        v.min(self.hi).max(self.lo)
+    }
+}
+
+/// Shape of a 3×3 convolution with padding 1.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct ConvShape {
-    /// Input channels.
+    /// Input channels (a multiple of 4).
     pub inputs: usize,
-    /// Output channels.
+    /// Output channels (a multiple of 4).
     pub outputs: usize,
-    /// Input side (square).
+    /// Input side (square, without the border).
     pub in_side: usize,
     /// Stride.
     pub stride: usize,
 }
 
 impl ConvShape {
-    /// Output side with padding 1.
+    /// Output side: `(in_side − 1) / stride + 1`.
     pub fn out_side(&self) -> usize {
-        (self.in_side + 2)
-            .saturating_sub(3)
-            .checked_div(self.stride)
-            .map_or(0, |s| s + 1)
+        self.in_side
+            .checked_sub(1)
+            .and_then(|s| s.checked_div(self.stride))
+            .map_or(0, |s| s.saturating_add(1))
+    }
+
+    /// Weight bytes of one filter.
+    pub fn filter_len(&self) -> usize {
+        self.inputs.saturating_mul(9)
     }
 }
 
-/// Longest im2col column: every input channel's 3×3 taps.
-pub const MAX_COLUMN: usize = crate::model::MAX_CONV_CHANNELS * 9;
+/// Words of a channel-last tensor of `side`² pixels with `channels` lanes,
+/// with a one-pixel border (`padded`) or without.
+pub fn tensor_words(side: usize, channels: usize, padded: bool) -> usize {
+    let side = if padded { side.saturating_add(2) } else { side };
+    side.saturating_mul(side).saturating_mul(channels / 2)
+}
 
-/// `Σ x[i]·w[i]` over int8 values (weights as raw bytes), wrapping in i32.
+/// Words of the column of a pixel pair: two windows of up to
+/// [`crate::model::MAX_CONV_CHANNELS`] inputs.
+pub const COLUMN_WORDS: usize = 9 * crate::model::MAX_CONV_CHANNELS;
+
+/// Accumulators of one pixel pair: four per channel pair.
+pub const BLOCK_WORDS: usize = 2 * crate::model::MAX_CONV_CHANNELS;
+
+/// 3×3 convolution with ReLU: `input` a bordered channel-last tensor of
+/// `shape.in_side`, `output` channel-last of the output side, bordered when
+/// `padded_output` (its border must already be zero); `column` and
+/// `blocks` are scratch for [`COLUMN_WORDS`] and [`BLOCK_WORDS`].
 ///
-/// On the Cortex-M4 (`arm-dsp` feature) four products at a time: `SXTB16`
-/// splits each word into two pairs of int16 lanes and `SMLAD` adds both
-/// products of a pair. The same integers are summed in another order, so the
-/// result is bit for bit the portable loop's (the QEMU parity check runs
-/// this path against the host's).
-#[inline]
-pub fn dot_i8(x: &[i8], w: &[u8]) -> i32 {
-    let n = x.len().min(w.len());
-    let (x, w) = (x.get(..n).unwrap_or(&[]), w.get(..n).unwrap_or(&[]));
-    let split = n - n % 4;
-    let (x4, x_tail) = x.split_at(split);
-    let (w4, w_tail) = w.split_at(split);
-    let mut acc = dot_blocks_of_four(x4, w4);
-    for (a, b) in x_tail.iter().zip(w_tail) {
-        acc = acc.wrapping_add(i32::from(*a) * i32::from(*b as i8));
-    }
-    acc
-}
-
-#[cfg(all(feature = "arm-dsp", target_arch = "arm"))]
-#[inline]
-fn dot_blocks_of_four(x: &[i8], w: &[u8]) -> i32 {
-    let mut acc = 0i32;
-    for (xs, ws) in x.chunks_exact(4).zip(w.chunks_exact(4)) {
-        let (&[a, b, c, d], &[e, f, g, h]) = (xs, ws) else {
-            continue;
-        };
-        let xv = u32::from_le_bytes([a as u8, b as u8, c as u8, d as u8]);
-        let wv = u32::from_le_bytes([e, f, g, h]);
-        // SAFETY: register-only DSP arithmetic (ARMv7E-M), no memory access.
-        unsafe {
-            core::arch::asm!(
-                "sxtb16 {x02}, {x}",
-                "sxtb16 {x13}, {x}, ror #8",
-                "sxtb16 {w02}, {w}",
-                "sxtb16 {w13}, {w}, ror #8",
-                "smlad {acc}, {x02}, {w02}, {acc}",
-                "smlad {acc}, {x13}, {w13}, {acc}",
-                x = in(reg) xv,
-                w = in(reg) wv,
-                x02 = out(reg) _,
-                x13 = out(reg) _,
-                w02 = out(reg) _,
-                w13 = out(reg) _,
-                acc = inout(reg) acc,
-                options(pure, nomem, nostack),
-            );
-        }
-    }
-    acc
-}
-
-#[cfg(not(all(feature = "arm-dsp", target_arch = "arm")))]
-#[inline]
-fn dot_blocks_of_four(x: &[i8], w: &[u8]) -> i32 {
-    x.iter().zip(w).fold(0i32, |acc, (a, b)| {
-        acc.wrapping_add(i32::from(*a) * i32::from(*b as i8))
-    })
-}
-
-/// 3×3 convolution, padding 1: `input` `[in][side][side]` → `output`
-/// `[out][out_side][out_side]`.
-///
-/// Loop order (output-stationary, im2col): for each output pixel its input
-/// column (every channel's 3×3 taps, padding cells holding `zp_in`) is
-/// gathered once and dotted with each output channel's filter, which is
-/// contiguous in the model file. `Σ (x − zp)·w = Σ x·w − zp·Σ w`, so the zero
-/// point costs one dot product per channel and layer (`zp_in` dotted with the
-/// filter), not one subtraction per product. Shapes over [`MAX_COLUMN`]
-/// leave `output` unwritten, and the zero point must be an int8 value (the
-/// model parser guarantees both).
+/// Output-stationary, 2 pixels × 2 output channels per block: the windows
+/// of two pixels are gathered once into `column`, then every channel pair's
+/// filters are dotted with it, so an activation word loaded serves two
+/// filters and a weight word two pixels. An odd last pixel is computed as
+/// its own pair and stored once. `probe` sees every accumulator (the
+/// self-tests digest them; the forward pass gives a no-op, which compiles
+/// away).
+#[allow(clippy::too_many_arguments)]
 pub fn conv3x3(
     shape: ConvShape,
-    params: &LayerParams<'_>,
-    input: &[i8],
-    input_zero_point: i32,
-    quant: OutputQuant,
-    output: &mut [i8],
+    weights: &[u32],
+    records: &[u32],
+    input: &[u32],
+    padded_output: bool,
+    column: &mut [u32],
+    blocks: &mut [i32],
+    output: &mut [u32],
+    probe: &mut impl FnMut(i32),
 ) {
-    let side = shape.in_side;
     let out_side = shape.out_side();
-    let taps = shape.inputs * 9;
-    if taps > MAX_COLUMN || shape.outputs > crate::model::MAX_CONV_CHANNELS {
+    let filter = shape.filter_len();
+    if out_side == 0 || filter == 0 {
         return;
     }
-    let zp = input_zero_point.clamp(-128, 127) as i8;
-    let mut column = [zp; MAX_COLUMN];
-    let column = column.get_mut(..taps).unwrap_or(&mut []);
-    // Per output channel, read once per layer rather than per pixel:
-    // bias − zp·Σw, and the requantization.
-    let mut offset = [0i32; crate::model::MAX_CONV_CHANNELS];
-    let mut requants = [Requant {
-        multiplier: 0,
-        shift: 0,
-    }; crate::model::MAX_CONV_CHANNELS];
-    for (c, (o, r)) in offset
-        .iter_mut()
-        .zip(requants.iter_mut())
-        .enumerate()
-        .take(shape.outputs)
+    let in_pitch = shape.in_side.wrapping_add(2);
+    let in_pixel_words = shape.inputs / 2;
+    let run = in_pixel_words.wrapping_mul(3); // words of one window row
+    let (out_pitch, out_origin) = if padded_output {
+        (out_side.wrapping_add(2), out_side.wrapping_add(3))
+    } else {
+        (out_side, 0)
+    };
+    let out_pixel_words = shape.outputs / 2;
+    // Index arithmetic wraps rather than panics: a shape that does not fit
+    // its tensors only makes `get` miss.
+    let window_row = |(oy, ox): (usize, usize), ky: usize| -> &[[u32; 2]] {
+        let start = oy
+            .wrapping_mul(shape.stride)
+            .wrapping_add(ky)
+            .wrapping_mul(in_pitch)
+            .wrapping_add(ox.wrapping_mul(shape.stride))
+            .wrapping_mul(in_pixel_words);
+        let row = input.get(start..start.wrapping_add(run)).unwrap_or(&[]);
+        row.as_chunks::<2>().0
+    };
+    let out_at = |(oy, ox): (usize, usize)| {
+        out_origin
+            .wrapping_add(oy.wrapping_mul(out_pitch))
+            .wrapping_add(ox)
+            .wrapping_mul(out_pixel_words)
+    };
+    let next = |(oy, ox): (usize, usize)| {
+        if ox + 1 < out_side {
+            (oy, ox + 1)
+        } else {
+            (oy + 1, 0)
+        }
+    };
+    let (column, _) = column.as_chunks_mut::<4>();
+    let column = column.get_mut(..filter / 4).unwrap_or(&mut []);
+    let (blocks, _) = blocks.as_chunks_mut::<4>();
+    let blocks = blocks.get_mut(..out_pixel_words).unwrap_or(&mut []);
+    let weights = weights.get(..out_pixel_words * filter / 2).unwrap_or(&[]);
+    let pixels = out_side.saturating_mul(out_side);
+    let mut a = (0, 0);
+    for p in (0..pixels).step_by(2) {
+        let single = p + 1 == pixels;
+        let b = if single { a } else { next(a) };
+        // The two windows, row by row, word pairs interleaved.
+        let rows = column.chunks_exact_mut((column.len() / 3).max(1));
+        for (ky, slots) in rows.enumerate() {
+            let pairs = window_row(a, ky).iter().zip(window_row(b, ky));
+            for (slot, (x, y)) in slots.iter_mut().zip(pairs) {
+                *slot = [x[0], x[1], y[0], y[1]];
+            }
+        }
+        conv_blocks(column, weights, blocks);
+        let (oa, ob) = (out_at(a), out_at(b));
+        let pairs = records.as_chunks::<{ 2 * CHANNEL_RECORD }>().0;
+        for (c, (block, records)) in blocks.iter().zip(pairs).enumerate() {
+            let [b0, m0, e0, b1, m1, e1] = records.map(u32::from_le);
+            let mut out = |acc: i32, bias: u32, m: u32, e: u32| {
+                let acc = acc.wrapping_add(bias as i32);
+                probe(acc);
+                relu(requantize(
+                    acc,
+                    Requant {
+                        multiplier: m as i32,
+                        exponent: e,
+                    },
+                ))
+            };
+            let [x0, x1, y0, y1] = *block;
+            let word = pack(out(x0, b0, m0, e0), out(x1, b1, m1, e1));
+            if let Some(o) = output.get_mut(oa.wrapping_add(c)) {
+                *o = word;
+            }
+            if !single {
+                let word = pack(out(y0, b0, m0, e0), out(y1, b1, m1, e1));
+                if let Some(o) = output.get_mut(ob.wrapping_add(c)) {
+                    *o = word;
+                }
+            }
+        }
+        a = next(b);
+    }
+}
+
+const ZERO: Requant = Requant {
+    multiplier: 0,
+    exponent: 0,
+};
+
+/// The int32 accumulators `acc[c] += Σ x·w[c]` of a fully connected layer,
+/// two outputs per pass (`acc` has an even length; each pair of rows is
+/// `x.len()` weight words, interleaved).
+pub fn fully_connected(weights: &[u32], x: &[u32], acc: &mut [i32]) {
+    if x.is_empty() {
+        return;
+    }
+    let (acc, _) = acc.as_chunks_mut::<2>();
+    for (acc, rows) in acc.iter_mut().zip(weights.chunks_exact(x.len())) {
+        let (d0, d1) = dot_1x2(x, rows);
+        acc[0] = acc[0].wrapping_add(d0);
+        acc[1] = acc[1].wrapping_add(d1);
+    }
+}
+
+/// A requantized fully connected layer with ReLU into offset words:
+/// `out[c] = relu(requantize(bias[c] + Σ x·w[c], M[c]) + extra[c])`, where
+/// `extra` is a second input's contribution already in the output's units.
+/// `probe` sees every accumulator.
+pub fn fully_connected_requantized(
+    weights: &[u32],
+    records: &[u32],
+    x: &[u32],
+    extra: &[i32],
+    output: &mut [u32],
+    probe: &mut impl FnMut(i32),
+) {
+    if x.is_empty() {
+        return;
+    }
+    let pairs = records.as_chunks::<{ 2 * CHANNEL_RECORD }>().0;
+    let (extra, _) = extra.as_chunks::<2>();
+    for (((rows, records), extra), out) in weights
+        .chunks_exact(x.len())
+        .zip(pairs)
+        .zip(extra)
+        .zip(output.iter_mut())
     {
-        let filter = params.weights.get(c * taps..(c + 1) * taps).unwrap_or(&[]);
-        *o = params.bias(c).wrapping_sub(dot_i8(column, filter));
-        *r = params.requant(c);
-    }
-    let plane_len = out_side * out_side;
-    for oy in 0..out_side {
-        for ox in 0..out_side {
-            gather_column(
-                input,
-                side,
-                oy * shape.stride,
-                ox * shape.stride,
-                zp,
-                column,
-            );
-            for (c, (o, r)) in offset.iter().zip(&requants).enumerate().take(shape.outputs) {
-                let filter = params.weights.get(c * taps..(c + 1) * taps).unwrap_or(&[]);
-                let acc = o.wrapping_add(dot_i8(column, filter));
-                let q = quant.zero_point.saturating_add(requantize(acc, *r));
-                if let Some(out) = output.get_mut(c * plane_len + oy * out_side + ox) {
-                    *out = q.clamp(quant.act_min, quant.act_max) as i8;
-                }
-            }
-        }
+        let (bias0, m0) = records.first_chunk().map_or((0, ZERO), channel);
+        let (bias1, m1) = records.last_chunk().map_or((0, ZERO), channel);
+        let (d0, d1) = dot_1x2(x, rows);
+        let (a0, a1) = (bias0.wrapping_add(d0), bias1.wrapping_add(d1));
+        probe(a0);
+        probe(a1);
+        *out = pack(
+            relu(requantize(a0, m0).wrapping_add(extra[0])),
+            relu(requantize(a1, m1).wrapping_add(extra[1])),
+        );
     }
 }
 
-/// The 3×3 taps around input `(y0 + 1, x0 + 1)` of every channel, in filter
-/// order `[channel][ky][kx]`; cells outside the input hold `zp`.
-fn gather_column(input: &[i8], side: usize, y0: usize, x0: usize, zp: i8, column: &mut [i8]) {
-    let plane = side * side;
-    let interior_columns = x0 >= 1 && x0 + 1 < side;
-    for (i, taps) in column.chunks_exact_mut(9).enumerate() {
-        for (ky, row) in taps.chunks_exact_mut(3).enumerate() {
-            // Input row y0 + ky − 1, columns x0 − 1 ..= x0 + 1.
-            let y = (y0 + ky).checked_sub(1).filter(|y| *y < side);
-            if let (Some(y), true) = (y, interior_columns) {
-                // All three cells inside: one copy.
-                let start = i * plane + y * side + x0 - 1;
-                if let Some(cells) = input.get(start..start + 3) {
-                    row.copy_from_slice(cells);
-                    continue;
-                }
-            }
-            for (kx, cell) in row.iter_mut().enumerate() {
-                let x = (x0 + kx).checked_sub(1).filter(|x| *x < side);
-                *cell = match (y, x) {
-                    (Some(y), Some(x)) => {
-                        input.get(i * plane + y * side + x).copied().unwrap_or(zp)
-                    }
-                    _ => zp,
-                };
-            }
-        }
-    }
-}
+/// Words of a record of a requantization without bias: multiplier, exponent.
+pub const REQUANT_RECORD: usize = 2;
 
-/// The int32 accumulators of a fully connected layer: `acc[c] = bias[c] +
-/// Σ (x − zp)·w[c]`.
-pub fn fully_connected_acc(
-    params: &LayerParams<'_>,
-    input: &[i8],
-    input_zero_point: i32,
-    acc: &mut [i32],
+/// `out[c] = requantize(Σ x·w[c], M[c])`: a second input of a layer brought
+/// into the layer's output units (no bias, no clamp). `probe` sees every
+/// accumulator.
+pub fn fully_connected_partial(
+    weights: &[u32],
+    records: &[u32],
+    x: &[u32],
+    out: &mut [i32],
+    probe: &mut impl FnMut(i32),
 ) {
-    let inputs = input.len();
-    for (c, out) in acc.iter_mut().enumerate() {
-        let row = params
-            .weights
-            .get(c * inputs..(c + 1) * inputs)
-            .unwrap_or(&[]);
-        let weight_sum = row
-            .iter()
-            .fold(0i32, |s, w| s.wrapping_add(i32::from(*w as i8)));
-        *out = params
-            .bias(c)
-            .wrapping_add(dot_i8(input, row))
-            .wrapping_sub(input_zero_point.wrapping_mul(weight_sum));
+    if x.is_empty() {
+        return;
     }
-}
-
-/// A fully connected layer with requantized int8 outputs.
-pub fn fully_connected(
-    params: &LayerParams<'_>,
-    input: &[i8],
-    input_zero_point: i32,
-    quant: OutputQuant,
-    acc: &mut [i32],
-    output: &mut [i8],
-) {
-    fully_connected_acc(params, input, input_zero_point, acc);
-    for (c, (a, out)) in acc.iter().zip(output.iter_mut()).enumerate() {
-        let q = quant
-            .zero_point
-            .saturating_add(requantize(*a, params.requant(c)));
-        *out = q.clamp(quant.act_min, quant.act_max) as i8;
+    let pairs = records.as_chunks::<{ 2 * REQUANT_RECORD }>().0;
+    let (out, _) = out.as_chunks_mut::<2>();
+    for ((rows, records), out) in weights.chunks_exact(x.len()).zip(pairs).zip(out) {
+        let [m0, e0, m1, e1] = records.map(u32::from_le);
+        let requant = |multiplier: u32, exponent| Requant {
+            multiplier: multiplier as i32,
+            exponent,
+        };
+        let (m0, m1) = (requant(m0, e0), requant(m1, e1));
+        let (d0, d1) = dot_1x2(x, rows);
+        probe(d0);
+        probe(d1);
+        *out = [requantize(d0, m0), requantize(d1, m1)];
     }
-}
-
-/// Q31 multiplier and shift of a positive real ratio (export side; also
-/// used by the tests). `None` when the ratio is not finite and positive or
-/// out of the shift range.
-pub fn requant_of(ratio: f64) -> Option<Requant> {
-    if !(ratio.is_finite() && ratio > 0.0) {
-        return None;
-    }
-    // ratio = m · 2^exp with m in [0.5, 1).
-    let mut exp = 0i32;
-    let mut m = ratio;
-    while m >= 1.0 && exp < 64 {
-        m /= 2.0;
-        exp += 1;
-    }
-    while m < 0.5 && exp > -64 {
-        m *= 2.0;
-        exp -= 1;
-    }
-    let mut q = libm::round(m * (1u64 << 31) as f64) as i64;
-    if q == 1i64 << 31 {
-        q /= 2;
-        exp += 1;
-    }
-    let shift = -exp;
-    (-MAX_SHIFT..=MAX_SHIFT)
-        .contains(&shift)
-        .then_some(Requant {
-            multiplier: q as i32,
-            shift,
-        })
 }
 
 #[cfg(test)]
@@ -358,92 +693,152 @@ mod tests {
     use proptest::prelude::*;
     use std::vec::Vec;
 
-    fn le(values: &[i32]) -> Vec<u8> {
-        values.iter().flat_map(|v| v.to_le_bytes()).collect()
+    /// `floor(acc·M/2^(33+e) + 1/2)` in exact 128-bit arithmetic.
+    fn reference_requant(acc: i32, r: Requant) -> i32 {
+        let t = 33 + r.exponent;
+        let num = 2 * acc as i128 * r.multiplier as i128 + (1i128 << t);
+        num.div_euclid(1i128 << (t + 1)) as i32
     }
 
-    /// A straightforward reference: `floor(acc·M/2^t + 1/2)` in exact
-    /// 128-bit rational arithmetic.
-    fn reference_requant(acc: i32, r: Requant) -> i32 {
-        let t = 31 + r.shift;
-        let num = 2 * acc as i128 * r.multiplier as i128 + (1i128 << t);
-        let q = num.div_euclid(1i128 << (t + 1));
-        q.clamp(i32::MIN as i128, i32::MAX as i128) as i32
+    /// Weights (`rows` rows) in file order: row pairs, groups of four
+    /// alternating, each group permuted.
+    fn interleaved(w: &[i8], rows: usize) -> Vec<u32> {
+        let k = w.len() / rows;
+        let mut out = Vec::new();
+        for pair in w.chunks(2 * k) {
+            let (r0, r1) = pair.split_at(k);
+            for (g0, g1) in r0.chunks(4).zip(r1.chunks(4)) {
+                out.push(u32::from_le_bytes(INTERLEAVE.map(|i| g0[i] as u8)));
+                out.push(u32::from_le_bytes(INTERLEAVE.map(|i| g1[i] as u8)));
+            }
+        }
+        out
+    }
+
+    fn records(bias: &[i32], r: &[Requant]) -> Vec<u32> {
+        bias.iter()
+            .zip(r)
+            .flat_map(|(b, r)| [*b as u32, r.multiplier as u32, r.exponent])
+            .collect()
+    }
+
+    fn words_of(lanes: &[i32]) -> Vec<u32> {
+        lanes.chunks(2).map(|p| pack(p[0], p[1])).collect()
+    }
+
+    struct Lcg(u64);
+    impl Lcg {
+        fn next(&mut self) -> i32 {
+            self.0 = self
+                .0
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (self.0 >> 33) as i32
+        }
     }
 
     #[test]
     fn requantize_rounds_half_up() {
-        let half = Requant {
-            multiplier: 1 << 30,
-            shift: 0,
-        }; // × 0.5
-        assert_eq!(requantize(3, half), 2); // 1.5 → 2
-        assert_eq!(requantize(-3, half), -1); // −1.5 → −1
-        assert_eq!(requantize(4, half), 2);
-        let r = requant_of(0.25).unwrap();
-        assert_eq!((r.multiplier, r.shift), (1 << 30, 1));
-        assert!(requant_of(0.0).is_none() && requant_of(f64::NAN).is_none());
+        let quarter = requant_of(0.125).unwrap();
+        assert_eq!(requantize(12, quarter), 2); // 1.5 → 2
+        assert_eq!(requantize(-12, quarter), -1); // −1.5 → −1
+        assert_eq!(requantize(16, quarter), 2);
+        assert!(requant_of(0.25).is_none() && requant_of(0.0).is_none());
+        assert!(requant_of(f64::NAN).is_none() && requant_of(-0.1).is_none());
+    }
+
+    #[test]
+    fn the_primitives_are_the_instructions() {
+        // SXTB16 of bytes [0x80, 0x7F, 0x01, 0xFF]: lanes (−128, 1), (127, −1).
+        let w = u32::from_le_bytes([0x80, 0x7F, 0x01, 0xFF]);
+        assert_eq!(lanes(sxtb16(w)), (-128, 1));
+        assert_eq!(lanes(sxtb16_ror8(w)), (127, -1));
+        // 2^30 + 2^30 wraps past i32::MAX, as SMLAD's sum does.
+        assert_eq!(
+            smlad(pack(-32768, -32768), pack(-32768, -32768), 5),
+            5i32.wrapping_add(i32::MIN)
+        );
+        assert_eq!(smlad(pack(3, -2), pack(-7, 5), 1), 1 - 21 - 10);
     }
 
     proptest! {
         #![proptest_config(ProptestConfig::with_cases(4096))]
 
         #[test]
-        fn requantize_matches_real_arithmetic(acc in any::<i32>(), ratio in 1e-6f64..4.0) {
-            let r = requant_of(ratio).unwrap();
-            prop_assert!((r.multiplier as f64 / 2f64.powi(31 + r.shift) - ratio).abs() <= ratio * 1e-9);
+        fn requantize_is_exact_and_total(acc in any::<i32>(), m in any::<i32>(), e in 0u32..=MAX_EXPONENT) {
+            let r = Requant { multiplier: m, exponent: e };
             prop_assert_eq!(requantize(acc, r), reference_requant(acc, r));
         }
 
         #[test]
-        fn dot_matches_a_widened_sum(pairs in proptest::collection::vec((any::<i8>(), any::<u8>()), 0..300)) {
-            let (x, w): (Vec<i8>, Vec<u8>) = pairs.into_iter().unzip();
-            let exact: i64 = x.iter().zip(&w).map(|(a, b)| i64::from(*a) * i64::from(*b as i8)).sum();
-            prop_assert_eq!(i64::from(dot_i8(&x, &w)), exact);
+        fn requant_of_matches_the_ratio(ratio in 1e-12f64..0.2499) {
+            let r = requant_of(ratio).unwrap();
+            let real = r.multiplier as f64 / 2f64.powi(33 + r.exponent as i32);
+            prop_assert!((real - ratio).abs() <= ratio * 1e-9);
+            prop_assert!(r.multiplier >= 1 << 30);
         }
 
         #[test]
         fn conv_matches_a_reference(
-            inputs in 1usize..4, outputs in 1usize..4, side in 1usize..7, stride in 1usize..3,
-            seed in any::<u64>(), zp in -20i32..20, out_zp in -128i32..0,
+            inputs in (1usize..4).prop_map(|n| 4 * n), outputs in (1usize..3).prop_map(|n| 4 * n),
+            side in 1usize..7, stride in 1usize..3, padded_output in any::<bool>(),
+            seed in any::<u64>(),
         ) {
             let shape = ConvShape { inputs, outputs, in_side: side, stride };
-            let mut s = seed;
-            let mut next = || { s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407); (s >> 33) as i32 };
-            let input: Vec<i8> = (0..inputs * side * side).map(|_| (next() % 256 - 128) as i8).collect();
-            let weights: Vec<u8> = (0..outputs * inputs * 9).map(|_| (next() % 255 - 127) as i8 as u8).collect();
-            let bias: Vec<i32> = (0..outputs).map(|_| next() % 2000 - 1000).collect();
-            let reqs: Vec<Requant> = (0..outputs).map(|_| requant_of(0.001 + (next() % 1000) as f64 / 20000.0).unwrap()).collect();
-            let (bias_b, mult_b, shift_b) = (
-                le(&bias),
-                le(&reqs.iter().map(|r| r.multiplier).collect::<Vec<_>>()),
-                le(&reqs.iter().map(|r| r.shift).collect::<Vec<_>>()),
-            );
-            let params = LayerParams { weights: &weights, bias: &bias_b, multiplier: &mult_b, shift: &shift_b };
-            let quant = OutputQuant { zero_point: out_zp, act_min: out_zp, act_max: 127 };
+            let mut g = Lcg(seed);
+            let x: Vec<i32> = (0..side * side * inputs).map(|_| g.next() % 256).collect();
+            let w: Vec<i8> = (0..outputs * 9 * inputs).map(|_| (g.next() % 255 - 127) as i8).collect();
+            let bias: Vec<i32> = (0..outputs).map(|_| g.next() % 4000 - 2000).collect();
+            let req: Vec<Requant> = (0..outputs).map(|_| requant_of(0.0005 + (g.next() % 1000) as f64 / 10000.0).unwrap()).collect();
+            // The bordered input.
+            let pitch = side + 2;
+            let mut padded = std::vec![0i32; pitch * pitch * inputs];
+            for y in 0..side {
+                for xx in 0..side {
+                    for c in 0..inputs {
+                        padded[((y + 1) * pitch + xx + 1) * inputs + c] = x[(y * side + xx) * inputs + c];
+                    }
+                }
+            }
             let out_side = shape.out_side();
-            let mut out = std::vec![0i8; outputs * out_side * out_side];
-            conv3x3(shape, &params, &input, zp, quant, &mut out);
-            for c in 0..outputs {
-                for oy in 0..out_side {
-                    for ox in 0..out_side {
-                        let mut acc = bias[c] as i64;
-                        for i in 0..inputs {
-                            for ky in 0..3 {
-                                for kx in 0..3 {
-                                    let y = (oy * stride + ky) as i64 - 1;
-                                    let x = (ox * stride + kx) as i64 - 1;
-                                    let v = if y < 0 || x < 0 || y >= side as i64 || x >= side as i64 {
-                                        zp as i64
-                                    } else {
-                                        input[(i * side + y as usize) * side + x as usize] as i64
-                                    };
-                                    acc += (v - zp as i64) * weights[((c * inputs + i) * 3 + ky) * 3 + kx] as i8 as i64;
+            let mut out = std::vec![0u32; tensor_words(out_side, outputs, padded_output)];
+            let (mut column, mut blocks) = (std::vec![0u32; COLUMN_WORDS], std::vec![0i32; BLOCK_WORDS]);
+            conv3x3(shape, &interleaved(&w, outputs), &records(&bias, &req),
+                &words_of(&padded), padded_output, &mut column, &mut blocks, &mut out, &mut |_| {});
+            let out_pitch = if padded_output { out_side + 2 } else { out_side };
+            let origin = usize::from(padded_output);
+            for oy in 0..out_side {
+                for ox in 0..out_side {
+                    for c in 0..outputs {
+                        let mut acc = i64::from(bias[c]);
+                        for ky in 0..3 {
+                            for kx in 0..3 {
+                                let (y, xx) = ((oy * stride + ky) as i64 - 1, (ox * stride + kx) as i64 - 1);
+                                if y < 0 || xx < 0 || y >= side as i64 || xx >= side as i64 {
+                                    continue;
+                                }
+                                for i in 0..inputs {
+                                    acc += i64::from(x[(y as usize * side + xx as usize) * inputs + i])
+                                        * i64::from(w[((c * 3 + ky) * 3 + kx) * inputs + i]);
                                 }
                             }
                         }
-                        let q = (out_zp + reference_requant(acc as i32, reqs[c])).clamp(out_zp, 127);
-                        prop_assert_eq!(out[(c * out_side + oy) * out_side + ox] as i32, q);
+                        let expect = reference_requant(acc as i32, req[c]).clamp(0, RELU_MAX);
+                        let at = ((oy + origin) * out_pitch + ox + origin) * outputs + c;
+                        let (l, h) = lanes(out[at / 2]);
+                        prop_assert_eq!(if at % 2 == 0 { l } else { h }, expect);
+                    }
+                }
+            }
+            if padded_output {
+                // The border is left as it was (zero).
+                for oy in 0..out_pitch {
+                    for ox in 0..out_pitch {
+                        if oy == 0 || ox == 0 || oy == out_pitch - 1 || ox == out_pitch - 1 {
+                            for c in 0..outputs / 2 {
+                                prop_assert_eq!(out[(oy * out_pitch + ox) * outputs / 2 + c], 0);
+                            }
+                        }
                     }
                 }
             }
@@ -451,24 +846,34 @@ mod tests {
 
         #[test]
         fn fully_connected_matches_a_reference(
-            inputs in 1usize..40, outputs in 1usize..8, seed in any::<u64>(), zp in -128i32..127,
+            inputs in (1usize..12).prop_map(|n| 4 * n), outputs in (1usize..5).prop_map(|n| 2 * n),
+            seed in any::<u64>(),
         ) {
-            let mut s = seed;
-            let mut next = || { s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407); (s >> 33) as i32 };
-            let input: Vec<i8> = (0..inputs).map(|_| (next() % 256 - 128) as i8).collect();
-            let weights: Vec<u8> = (0..outputs * inputs).map(|_| (next() % 255 - 127) as i8 as u8).collect();
-            let bias: Vec<i32> = (0..outputs).map(|_| next() % 2000 - 1000).collect();
-            let r = requant_of(0.003).unwrap();
-            let (b, m, sh) = (le(&bias), le(&std::vec![r.multiplier; outputs]), le(&std::vec![r.shift; outputs]));
-            let params = LayerParams { weights: &weights, bias: &b, multiplier: &m, shift: &sh };
-            let quant = OutputQuant { zero_point: 3, act_min: -128, act_max: 127 };
-            let mut acc = std::vec![0i32; outputs];
-            let mut out = std::vec![0i8; outputs];
-            fully_connected(&params, &input, zp, quant, &mut acc, &mut out);
+            let mut g = Lcg(seed);
+            let x: Vec<i32> = (0..inputs).map(|_| g.next() % 511 - 255).collect();
+            let w: Vec<i8> = (0..outputs * inputs).map(|_| (g.next() % 255 - 127) as i8).collect();
+            let bias: Vec<i32> = (0..outputs).map(|_| g.next() % 4000 - 2000).collect();
+            let extra: Vec<i32> = (0..outputs).map(|_| g.next() % 20 - 10).collect();
+            let req: Vec<Requant> = (0..outputs).map(|_| requant_of(0.0001 + (g.next() % 1000) as f64 / 20000.0).unwrap()).collect();
+            let dot = |c: usize| (0..inputs).map(|i| i64::from(x[i]) * i64::from(w[c * inputs + i])).sum::<i64>() as i32;
+
+            let mut acc = bias.clone();
+            fully_connected(&interleaved(&w, outputs), &words_of(&x), &mut acc);
             for c in 0..outputs {
-                let expect: i64 = bias[c] as i64 + (0..inputs).map(|i| (input[i] as i64 - zp as i64) * weights[c * inputs + i] as i8 as i64).sum::<i64>();
-                prop_assert_eq!(acc[c] as i64, expect);
-                prop_assert_eq!(out[c] as i32, (3 + reference_requant(expect as i32, r)).clamp(-128, 127));
+                prop_assert_eq!(acc[c], bias[c] + dot(c));
+            }
+            let mut partial = std::vec![0i32; outputs];
+            let req_records: Vec<u32> = req.iter().flat_map(|r| [r.multiplier as u32, r.exponent]).collect();
+            let mut seen = Vec::new();
+            fully_connected_partial(&interleaved(&w, outputs), &req_records, &words_of(&x), &mut partial, &mut |a| seen.push(a));
+            prop_assert_eq!(seen, (0..outputs).map(dot).collect::<Vec<_>>());
+            let mut out = std::vec![0u32; outputs / 2];
+            fully_connected_requantized(&interleaved(&w, outputs), &records(&bias, &req), &words_of(&x), &extra, &mut out, &mut |_| {});
+            for c in 0..outputs {
+                prop_assert_eq!(partial[c], reference_requant(dot(c), req[c]));
+                let (l, h) = lanes(out[c / 2]);
+                let expect = (reference_requant(bias[c] + dot(c), req[c]) + extra[c]).clamp(0, 255);
+                prop_assert_eq!(if c % 2 == 0 { l } else { h }, expect);
             }
         }
     }

@@ -1,40 +1,56 @@
 //! Int8 inference of the TF-DDQN Q-network, in a fixed activation arena.
 //!
 //! ```text
-//! observation ─quantize─ grid 4×12×12 ─conv─conv─conv─ flatten ┐
-//!             ─quantize (at conv3's output scale)─ scalars 8 ──┴─ fc1 (ReLU) ─ fc2 ─ ×scale ─ Q[6]
+//! grid 4×12×12 ─quantize─ conv0 ─ conv1 ─ conv2 ─ fc1 (conv part) ─┐
+//! scalars 8 ────quantize (each its own scale) ──── fc1 (scalar part) ┴─ ReLU ─ fc2 ─ ×scale ─ Q[6]
 //! ```
 //!
-//! Once [`crate::model::Model::parse`] returned `Ok`, [`QNet::forward`]
-//! reads no slice out of bounds: every length was checked against the
-//! capacities that size [`Arena`].
+//! The two inputs of fc1 have their own scales, each part its own weight
+//! scales; the scalar part is requantized into fc1's output units and added
+//! there (as a quantized `Add` does).
+//!
+//! Once [`crate::model::Model::parse`] returned `Ok`, every tensor fits its
+//! buffer in [`Arena`] and [`QNet::forward`] returns finite Q-values.
 
 pub mod kernels;
 
 use crate::action::ACTION_COUNT;
-use crate::model::{Model, MAX_CONV_CHANNELS, MAX_HIDDEN};
-use crate::observe::{NetworkInput, GRID_LEN, GRID_SIZE};
-use kernels::{conv3x3, fully_connected, fully_connected_acc};
+use crate::model::{Model, MAX_HIDDEN};
+use crate::observe::{NetworkInput, GRID_CHANNELS, GRID_LEN, GRID_SIZE, SCALARS};
+use kernels::{
+    conv3x3, fully_connected, fully_connected_partial, fully_connected_requantized, pack,
+    tensor_words, BLOCK_WORDS, COLUMN_WORDS,
+};
 
-/// Bytes of each of the two ping-pong activation buffers: the largest
-/// convolution output the capacities allow.
-pub const ACTIVATION_LEN: usize = MAX_CONV_CHANNELS * GRID_SIZE * GRID_SIZE;
+/// Words (two int16 lanes each) of each of the two ping-pong activation
+/// buffers: the largest bordered tensor the parser admits.
+pub const ACTIVATION_WORDS: usize = 1024;
 
 /// The activation memory of one forward pass, fixed at compile time.
 #[derive(Clone, Debug)]
 pub struct Arena {
-    a: [i8; ACTIVATION_LEN],
-    b: [i8; ACTIVATION_LEN],
-    acc: [i32; MAX_HIDDEN],
+    a: [u32; ACTIVATION_WORDS],
+    b: [u32; ACTIVATION_WORDS],
+    column: [u32; COLUMN_WORDS],
+    blocks: [i32; BLOCK_WORDS],
+    scalars: [u32; SCALARS / 2],
+    partial: [i32; MAX_HIDDEN],
+    hidden: [u32; MAX_HIDDEN / 2],
+    q: [i32; ACTION_COUNT],
 }
 
 impl Arena {
     /// Zeroed buffers.
     pub const fn new() -> Self {
         Self {
-            a: [0; ACTIVATION_LEN],
-            b: [0; ACTIVATION_LEN],
-            acc: [0; MAX_HIDDEN],
+            a: [0; ACTIVATION_WORDS],
+            b: [0; ACTIVATION_WORDS],
+            column: [0; COLUMN_WORDS],
+            blocks: [0; BLOCK_WORDS],
+            scalars: [0; SCALARS / 2],
+            partial: [0; MAX_HIDDEN],
+            hidden: [0; MAX_HIDDEN / 2],
+            q: [0; ACTION_COUNT],
         }
     }
 }
@@ -48,16 +64,33 @@ impl Default for Arena {
 /// Bytes of the arena.
 pub const ARENA_BYTES: usize = core::mem::size_of::<Arena>();
 
-/// `clamp(round(x/scale) + zero_point)` into int8 (NaN maps to the zero
-/// point); `round` is half away from zero (`libm::roundf`).
-pub fn quantize(x: f32, scale: f32, zero_point: i32) -> i8 {
-    let q = libm::roundf(x / scale);
-    let q = if q.is_nan() {
-        0.0
-    } else {
-        q.clamp(-256.0, 256.0)
-    };
-    (q as i32 + zero_point).clamp(-128, 127) as i8
+/// FNV-1a over words: the self-test digest of a forward pass.
+pub fn digest(hash: u32, words: &[u32]) -> u32 {
+    words
+        .iter()
+        .fold(hash, |h, w| (h ^ w).wrapping_mul(0x0100_0193))
+}
+
+/// The FNV-1a offset basis: the digest of nothing.
+pub const DIGEST_BASIS: u32 = 0x811C_9DC5;
+
+/// Layers self-tested one by one: three convolutions, fc1's two parts, fc2.
+pub const LAYER_TESTS: usize = 6;
+
+/// Seed of the layer tests' generated inputs (xorshift32).
+const LAYER_TEST_SEED: u32 = 0x9E37_79B9;
+
+/// Fills `words` with lanes in `1..=127` from a xorshift32 stream.
+fn fill_nonzero(words: &mut [u32], state: &mut u32) {
+    for w in words {
+        let mut lane = || {
+            *state ^= *state << 13;
+            *state ^= *state >> 17;
+            *state ^= *state << 5;
+            1 + (*state % 127) as i32
+        };
+        *w = pack(lane(), lane());
+    }
 }
 
 /// The network of a parsed model.
@@ -65,6 +98,15 @@ pub fn quantize(x: f32, scale: f32, zero_point: i32) -> i8 {
 pub struct QNet<'a> {
     model: Model<'a>,
 }
+
+const _: () = assert!(
+    GRID_CHANNELS == 4,
+    "the grid is quantized as two words per pixel"
+);
+
+/// Pixels of the grid, and the bordered grid's row pitch.
+const GRID_PIXELS: usize = GRID_SIZE * GRID_SIZE;
+const GRID_PITCH: usize = GRID_SIZE + 2;
 
 impl<'a> QNet<'a> {
     /// The network of `model`.
@@ -79,73 +121,287 @@ impl<'a> QNet<'a> {
 
     /// Q-values of `input`.
     pub fn forward(&self, input: &NetworkInput, arena: &mut Arena) -> [f32; ACTION_COUNT] {
+        self.forward_probed(input, arena, &mut Silent)
+    }
+
+    /// Q-values of `input` and the digest of every accumulator and every
+    /// tensor the pass wrote: what a self-test vector compares.
+    pub fn forward_digest(
+        &self,
+        input: &NetworkInput,
+        arena: &mut Arena,
+    ) -> ([f32; ACTION_COUNT], u32) {
+        let mut d = Digest(DIGEST_BASIS);
+        let q = self.forward_probed(input, arena, &mut d);
+        (q, d.0)
+    }
+
+    /// Each layer run alone on generated inputs (every lane non-zero, so
+    /// that every weight meets a non-zero input), digesting its
+    /// accumulators: the three convolutions, fc1's two parts, fc2. A weight
+    /// changed by any amount changes an accumulator, so its digest.
+    pub fn layer_digests(&self, arena: &mut Arena) -> [u32; LAYER_TESTS] {
         let m = &self.model;
-        let (scale, zp) = m.input_quant();
-        let Arena { a, b, acc } = arena;
-        for (q, x) in a.iter_mut().zip(input.iter().take(GRID_LEN)) {
-            *q = quantize(*x, scale, zp);
+        let mut digests = [DIGEST_BASIS; LAYER_TESTS];
+        let mut state = LAYER_TEST_SEED;
+        let Arena {
+            a,
+            b,
+            column,
+            blocks,
+            scalars,
+            partial,
+            hidden,
+            q,
+        } = arena;
+        for (i, (layer, hash)) in m.convs.iter().zip(digests.iter_mut()).enumerate() {
+            let s = layer.shape;
+            let padded = i + 1 < m.convs.len();
+            let input = a
+                .get_mut(..tensor_words(s.in_side, s.inputs, true))
+                .unwrap_or(&mut []);
+            input.fill(0);
+            let (pitch, pixel_words) = (s.in_side + 2, s.inputs / 2);
+            for y in 1..=s.in_side {
+                let row = input
+                    .get_mut((y * pitch + 1) * pixel_words..)
+                    .unwrap_or(&mut []);
+                fill_nonzero(
+                    row.get_mut(..s.in_side * pixel_words).unwrap_or(&mut []),
+                    &mut state,
+                );
+            }
+            let out = b
+                .get_mut(..tensor_words(s.out_side(), s.outputs, padded))
+                .unwrap_or(&mut []);
+            out.fill(0);
+            let mut probe = |acc: i32| *hash = digest(*hash, &[acc as u32]);
+            conv3x3(
+                s,
+                layer.weights,
+                layer.records,
+                input,
+                padded,
+                column,
+                blocks,
+                out,
+                &mut probe,
+            );
         }
-        let shapes = m.shapes();
-        let params = m.params();
-        let quants = m.quants();
-        // conv0: a → b, conv1: b → a, conv2: a → b.
-        let mut zero_point = zp;
-        let mut flat = 0;
-        for layer in 0..3 {
-            let (Some(shape), Some(p), Some(q)) =
-                (shapes.get(layer), params.get(layer), quants.get(layer))
-            else {
-                return [f32::NAN; ACTION_COUNT];
-            };
-            let conv = shape.conv();
-            let len_in = shape.inputs * shape.in_side * shape.in_side;
-            let len_out = shape.outputs * shape.out_side() * shape.out_side();
-            let (src, dst) = if layer % 2 == 0 {
+        let [.., fc1_grid, fc1_scalars, fc2] = &mut digests;
+        let units = m.fc1_grid.outputs;
+        let x = a.get_mut(..m.fc1_grid.inputs / 2).unwrap_or(&mut []);
+        fill_nonzero(x, &mut state);
+        let extra = partial.get_mut(..units).unwrap_or(&mut []);
+        extra.fill(0);
+        let out = hidden.get_mut(..units / 2).unwrap_or(&mut []);
+        let mut probe = |acc: i32| *fc1_grid = digest(*fc1_grid, &[acc as u32]);
+        fully_connected_requantized(
+            m.fc1_grid.weights,
+            m.fc1_grid.records,
+            x,
+            extra,
+            out,
+            &mut probe,
+        );
+        fill_nonzero(scalars, &mut state);
+        let mut probe = |acc: i32| *fc1_scalars = digest(*fc1_scalars, &[acc as u32]);
+        fully_connected_partial(
+            m.fc1_scalars.weights,
+            m.fc1_scalars.records,
+            scalars,
+            extra,
+            &mut probe,
+        );
+        fill_nonzero(out, &mut state);
+        q.fill(0);
+        fully_connected(m.fc2.weights, out, q);
+        *fc2 = q.iter().fold(*fc2, |h, acc| digest(h, &[*acc as u32]));
+        digests
+    }
+
+    /// The forward pass, reporting to `probe` as it goes: every
+    /// accumulator, each tensor's words once written, the end of each
+    /// [`Stage`] (the self-tests digest; the Cortex-M4 report times stages).
+    #[inline(always)]
+    pub fn forward_probed(
+        &self,
+        input: &NetworkInput,
+        arena: &mut Arena,
+        probe: &mut impl Probe,
+    ) -> [f32; ACTION_COUNT] {
+        let m = &self.model;
+        let Arena {
+            a,
+            b,
+            column,
+            blocks,
+            scalars,
+            partial,
+            hidden,
+            q,
+        } = arena;
+
+        // The grid, CHW f32 → bordered HWC offsets in `a`.
+        let grid_words = tensor_words(GRID_SIZE, GRID_CHANNELS, true);
+        let grid = a.get_mut(..grid_words).unwrap_or(&mut []);
+        grid.fill(0);
+        let (planes, _) = input.as_chunks::<GRID_PIXELS>();
+        if let [p0, p1, p2, p3, ..] = planes {
+            let g = m.grid_quant;
+            // Row y of the grid lands in bordered row y + 1, from column 1.
+            let (rows, _) = grid.as_chunks_mut::<{ 2 * GRID_PITCH }>();
+            let inside = rows.iter_mut().skip(1).zip(
+                p0.as_chunks::<GRID_SIZE>()
+                    .0
+                    .iter()
+                    .zip(p1.as_chunks::<GRID_SIZE>().0)
+                    .zip(
+                        p2.as_chunks::<GRID_SIZE>()
+                            .0
+                            .iter()
+                            .zip(p3.as_chunks::<GRID_SIZE>().0),
+                    ),
+            );
+            for (row, ((r0, r1), (r2, r3))) in inside {
+                let (pixels, _) = row.as_chunks_mut::<2>();
+                let cells = r0.iter().zip(r1).zip(r2.iter().zip(r3));
+                for (pixel, ((v0, v1), (v2, v3))) in pixels.iter_mut().skip(1).zip(cells) {
+                    *pixel = [
+                        pack(g.offset(*v0), g.offset(*v1)),
+                        pack(g.offset(*v2), g.offset(*v3)),
+                    ];
+                }
+            }
+        }
+        grid.iter().for_each(|w| probe.word(*w));
+        probe.stage(Stage::InputGrid);
+
+        // conv0: a → b, conv1: b → a (both bordered), conv2: a → b.
+        let mut flat_words = 0;
+        for (i, layer) in m.convs.iter().enumerate() {
+            let s = layer.shape;
+            let padded = i + 1 < m.convs.len();
+            let in_words = tensor_words(s.in_side, s.inputs, true);
+            let out_words = tensor_words(s.out_side(), s.outputs, padded);
+            let (src, dst) = if i % 2 == 0 {
                 (&*a, &mut *b)
             } else {
                 (&*b, &mut *a)
             };
+            let dst = dst.get_mut(..out_words).unwrap_or(&mut []);
+            if padded {
+                dst.fill(0);
+            }
             conv3x3(
-                conv,
-                p,
-                src.get(..len_in).unwrap_or(&[]),
-                zero_point,
-                *q,
-                dst.get_mut(..len_out).unwrap_or(&mut []),
+                s,
+                layer.weights,
+                layer.records,
+                src.get(..in_words).unwrap_or(&[]),
+                padded,
+                column,
+                blocks,
+                dst,
+                &mut |acc| probe.accumulator(acc),
             );
-            zero_point = q.zero_point;
-            flat = len_out;
+            dst.iter().for_each(|w| probe.word(*w));
+            probe.stage(Stage::Conv(i as u8));
+            flat_words = out_words;
         }
-        // The scalars join conv2's output in b, at its scale and zero point.
-        let conv_out_scale = m.conv_output_scale();
-        for (q, x) in b.iter_mut().skip(flat).zip(input.iter().skip(GRID_LEN)) {
-            *q = quantize(*x, conv_out_scale, zero_point);
+        let flat = b.get(..flat_words).unwrap_or(&[]);
+
+        // The scalars, each with its own scale.
+        let values = input.get(GRID_LEN..).unwrap_or(&[]);
+        for ((word, pair), quant) in scalars
+            .iter_mut()
+            .zip(values.as_chunks::<2>().0)
+            .zip(m.scalar_quant.as_chunks::<2>().0)
+        {
+            *word = pack(quant[0].offset(pair[0]), quant[1].offset(pair[1]));
         }
-        let (Some(fc1), Some(fc2)) = (shapes.get(3), shapes.get(4)) else {
-            return [f32::NAN; ACTION_COUNT];
-        };
-        let (Some(p1), Some(q1), Some(p2)) = (params.get(3), quants.get(3), params.get(4)) else {
-            return [f32::NAN; ACTION_COUNT];
-        };
-        fully_connected(
-            p1,
-            b.get(..fc1.inputs).unwrap_or(&[]),
-            zero_point,
-            *q1,
-            acc.get_mut(..fc1.outputs).unwrap_or(&mut []),
-            a.get_mut(..fc1.outputs).unwrap_or(&mut []),
+        scalars.iter().for_each(|w| probe.word(*w));
+        probe.stage(Stage::Scalars);
+
+        // fc1: the scalar part in fc1's output units, then the conv part
+        // with it added, ReLU.
+        let units = m.fc1_grid.outputs;
+        let partial = partial.get_mut(..units).unwrap_or(&mut []);
+        fully_connected_partial(
+            m.fc1_scalars.weights,
+            m.fc1_scalars.records,
+            scalars,
+            partial,
+            &mut |acc| probe.accumulator(acc),
         );
-        let mut q_acc = [0i32; ACTION_COUNT];
-        fully_connected_acc(
-            p2,
-            a.get(..fc2.inputs).unwrap_or(&[]),
-            q1.zero_point,
-            &mut q_acc,
+        let hidden = hidden.get_mut(..units / 2).unwrap_or(&mut []);
+        fully_connected_requantized(
+            m.fc1_grid.weights,
+            m.fc1_grid.records,
+            flat,
+            partial,
+            hidden,
+            &mut |acc| probe.accumulator(acc),
         );
-        let mut q = [0.0f32; ACTION_COUNT];
-        for ((out, a), s) in q.iter_mut().zip(q_acc).zip(m.q_scales()) {
-            *out = a as f32 * s;
+        hidden.iter().for_each(|w| probe.word(*w));
+        probe.stage(Stage::Fc1);
+
+        // fc2: int32 accumulators, then Q = acc·scale.
+        let records = m.fc2.records.as_chunks::<2>().0;
+        for (acc, r) in q.iter_mut().zip(records) {
+            *acc = u32::from_le(r[0]) as i32;
         }
-        q
+        fully_connected(m.fc2.weights, hidden, q);
+        let mut out = [0.0f32; ACTION_COUNT];
+        for ((value, acc), r) in out.iter_mut().zip(q.iter()).zip(records) {
+            probe.accumulator(*acc);
+            let scale = f32::from_bits(u32::from_le(r[1]));
+            *value = *acc as f32 * scale;
+        }
+        probe.stage(Stage::Fc2);
+        out
+    }
+}
+
+/// A stage of the forward pass.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Stage {
+    /// The grid quantized into the bordered input tensor.
+    InputGrid,
+    /// Convolution 0, 1 or 2.
+    Conv(u8),
+    /// The scalars quantized.
+    Scalars,
+    /// fc1, both parts, ReLU.
+    Fc1,
+    /// fc2 and the Q-values.
+    Fc2,
+}
+
+/// What a forward pass reports as it runs; every method does nothing
+/// unless overridden, so [`QNet::forward`]'s probe compiles away.
+pub trait Probe {
+    /// An accumulator, before requantization.
+    fn accumulator(&mut self, _acc: i32) {}
+    /// A word of a tensor just written.
+    fn word(&mut self, _word: u32) {}
+    /// A stage finished.
+    fn stage(&mut self, _stage: Stage) {}
+}
+
+/// The probe of the plain forward pass.
+struct Silent;
+
+impl Probe for Silent {}
+
+/// FNV-1a of everything a pass reports.
+struct Digest(u32);
+
+impl Probe for Digest {
+    fn accumulator(&mut self, acc: i32) {
+        self.0 = digest(self.0, &[acc as u32]);
+    }
+
+    fn word(&mut self, word: u32) {
+        self.0 = digest(self.0, &[word]);
     }
 }

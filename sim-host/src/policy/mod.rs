@@ -60,7 +60,7 @@ pub fn by_name(name: &str, settings: &ValidSettings) -> Result<Box<dyn Policy>> 
             let bytes = std::fs::read(path).with_context(|| format!("cannot read {path}"))?;
             Box::new(
                 QuantizedPolicy::new("TF-DDQN int8", bytes, settings.core(), None)
-                    .map_err(|e| anyhow::anyhow!("{path}: invalid model: {e:?}"))?,
+                    .map_err(|e| anyhow::anyhow!("{path}: invalid model: {e}"))?,
             )
         }
         other => bail!(

@@ -34,7 +34,7 @@ impl QuantizedPolicy {
         config: &ValidConfig,
         training_hours: Option<f64>,
     ) -> Result<Self, ModelError> {
-        let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
+        let bytes = crate::model_bytes::ModelBytes::new(&bytes).leak();
         let controller =
             Controller::new(bytes, config, firmware_core::geometry::ObstacleMap::new())?;
         Ok(Self {

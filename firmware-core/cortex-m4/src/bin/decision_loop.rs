@@ -1,9 +1,11 @@
 //! The decision loop on a Cortex-M4F: firmware-core's controller and the
 //! shipped model in flash, fed the recorded parity trace. Under QEMU with
 //! `-icount shift=0` (one instruction per virtual nanosecond) it measures,
-//! with SysTick, the instructions of a `Controller::step` and of a Q-network
-//! forward, and the peak stack by painting it; it prints one `key: value`
-//! line per figure for `sim-host device-report`.
+//! with SysTick, the instructions of a `Controller::step`, of loading the
+//! model (with its self-tests), and of a Q-network forward, whole and stage
+//! by stage, and the peak stack by painting it; it prints one `key: value`
+//! line per figure for `sim-host device-report`. The `Controller` and its
+//! arena are statics, as in a firmware.
 //!
 //! These are instructions, not cycles: QEMU models no pipeline, no flash wait
 //! states.
@@ -22,14 +24,18 @@ mod recorded {
 use firmware_core::controller::Controller;
 
 /// The shipped model, linked into flash.
-static MODEL: &[u8] = include_bytes!(concat!(
-    env!("CARGO_MANIFEST_DIR"),
-    "/../../models/tfddqn.tfdq"
-));
+static MODEL: &[u8] = &ALIGNED_MODEL.0;
+static ALIGNED_MODEL: &firmware_core::model::Aligned<[u8]> =
+    &firmware_core::model::Aligned(*include_bytes!(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../models/tfddqn.tfdq"
+    )));
 
 /// One pass of the decision loop over the trace; returns a checksum of the
 /// decisions so none is optimised away.
-fn decision_loop(controller: &mut Controller<'_>) -> u32 {
+fn decision_loop<A: core::borrow::BorrowMut<firmware_core::qnet::Arena>>(
+    controller: &mut Controller<'_, A>,
+) -> u32 {
     controller.reset(0);
     let mut sum = 0u32;
     trace::replay(controller, &recorded::TRACE_OBSERVATIONS, |_, words| {
@@ -42,20 +48,42 @@ fn decision_loop(controller: &mut Controller<'_>) -> u32 {
 mod target {
     use super::{decision_loop, recorded, trace, MODEL};
     use core::arch::asm;
+    use core::mem::MaybeUninit;
     use cortex_m::peripheral::{syst::SystClkSource, Peripherals, SYST};
     use cortex_m_rt::entry;
-    use cortex_m_semihosting::{debug, hprintln};
+    use cortex_m_semihosting::debug;
     use firmware_core::controller::Controller;
-    use firmware_core::qnet::Arena;
+    use firmware_core::qnet::{Arena, Probe, Stage};
+
+    /// One `key: value` line on the semihosting console; nothing in the
+    /// panic-proof build, which must not link the formatting machinery
+    /// (its own panic paths would fail the proof).
+    macro_rules! report {
+        ($fmt:literal $(, $arg:expr)* $(,)?) => {
+            #[cfg(not(feature = "panic-proof"))]
+            cortex_m_semihosting::hprintln!($fmt $(, $arg)*);
+            #[cfg(feature = "panic-proof")]
+            {
+                $(let _ = &$arg;)*
+            }
+        };
+    }
 
     /// Passes over the trace per measurement.
     const PASSES: usize = 2;
+    /// Forwards timed stage by stage.
+    const FORWARDS: u32 = 20;
     /// SysTick counts down over 24 bits.
     const SYST_MASK: u32 = 0x00FF_FFFF;
     /// Iterations of the calibration loop (two instructions each).
     const CALIBRATION_ITERATIONS: u32 = 1_000_000;
     /// The pattern the free stack is painted with.
     const PAINT: u32 = 0xC0FF_EE55;
+
+    /// The controller and its arena live in statics, as in a firmware.
+    static mut ARENA: Arena = Arena::new();
+    static mut CONTROLLER: MaybeUninit<Controller<'static, &'static mut Arena>> =
+        MaybeUninit::uninit();
 
     extern "C" {
         /// End of the statics (cortex-m-rt): the stack may grow down to here.
@@ -65,8 +93,7 @@ mod target {
     }
 
     /// Ticks `f` takes (it must take fewer than 2^24).
-    fn ticks(syst: &mut SYST, f: impl FnOnce()) -> u32 {
-        syst.clear_current();
+    fn ticks(f: impl FnOnce()) -> u32 {
         let start = SYST::get_current();
         f();
         let end = SYST::get_current();
@@ -110,95 +137,167 @@ mod target {
     }
 
     fn run() -> bool {
+        let stack_top = core::ptr::addr_of!(_stack_start) as usize;
+        let painted = paint();
         let Some(mut p) = Peripherals::take() else {
             return false;
         };
         p.SYST.set_clock_source(SystClkSource::Core);
         p.SYST.set_reload(SYST_MASK);
+        p.SYST.clear_current();
         p.SYST.enable_counter();
 
-        let syst = &mut p.SYST;
-        let calibration = ticks(syst, || {
+        let calibration = ticks(|| {
             let mut n = CALIBRATION_ITERATIONS;
             // SAFETY: a register countdown, no memory touched.
             unsafe { asm!("1:", "subs {0}, {0}, #1", "bne 1b", inout(reg) n) };
             let _ = n;
         });
-        hprintln!("calibration_instructions: {}", 2 * CALIBRATION_ITERATIONS);
-        hprintln!("calibration_ticks: {}", calibration);
-        hprintln!("empty_ticks: {}", ticks(syst, || {}));
+        report!("calibration_instructions: {}", 2 * CALIBRATION_ITERATIONS);
+        report!("calibration_ticks: {}", calibration);
+        report!("empty_ticks: {}", ticks(|| {}));
 
-        let stack_top = core::ptr::addr_of!(_stack_start) as usize;
-        let loop_frame = cortex_m::register::msp::read() as usize;
-        let painted = paint();
         let Some(config) = trace::config() else {
             return false;
         };
-        let Ok(mut controller) = Controller::new(MODEL, &config, trace::obstacles()) else {
-            hprintln!("error: the model does not load");
+        // SAFETY: `run` is called once, before anything else could reach the
+        // statics (no interrupt uses them): these are their only references.
+        let (arena, slot) = (&raw mut ARENA, &raw mut CONTROLLER);
+        let (arena, slot) = unsafe { (&mut *arena, &mut *slot) };
+        let mut load = 0;
+        let loaded = ticks(|| {
+            load = match Controller::with_arena(MODEL, &config, trace::obstacles(), arena) {
+                Ok(c) => {
+                    slot.write(c);
+                    1
+                }
+                Err(_) => 0,
+            }
+        });
+        if load == 0 {
+            report!("error: the model does not load");
             return false;
-        };
+        }
+        // SAFETY: written just above.
+        let controller = unsafe { slot.assume_init_mut() };
+        report!("load_ticks: {}", loaded);
+
         let mut checksum = 0;
         let mut step_ticks = 0u64;
         let steps = recorded::TRACE_OBSERVATIONS.len();
         for _ in 0..PASSES {
+            controller.reset(0);
             for (i, o) in recorded::TRACE_OBSERVATIONS.iter().enumerate() {
-                if i == 0 {
-                    controller.reset(0);
-                }
                 let observation = trace::observation(o);
-                step_ticks += u64::from(ticks(syst, || {
+                step_ticks += u64::from(ticks(|| {
                     let d = controller.step(i as u64 * trace::STEP_MS, &observation);
                     checksum ^= trace::words(&d)[6];
                 }));
             }
         }
-        checksum ^= decision_loop(&mut controller);
-        let lowest = lowest_used(painted);
-        hprintln!("steps: {}", steps * PASSES);
-        hprintln!("step_ticks: {}", step_ticks);
-        hprintln!("stack_peak_bytes: {}", stack_top - lowest);
-        hprintln!(
-            "stack_below_loop_bytes: {}",
-            loop_frame.saturating_sub(lowest)
-        );
-
-        checksum ^= time_forwards(syst, &controller);
-        hprintln!("checksum: {:#010x}", checksum);
-        hprintln!(
+        checksum ^= decision_loop(controller);
+        report!("steps: {}", steps * PASSES);
+        report!("step_ticks: {}", step_ticks);
+        checksum ^= time_forwards(controller);
+        report!("stack_peak_bytes: {}", stack_top - lowest_used(painted));
+        report!("checksum: {:#010x}", checksum);
+        report!(
             "controller_bytes: {}",
-            core::mem::size_of::<Controller<'static>>()
+            core::mem::size_of::<Controller<'static, &'static mut Arena>>()
         );
+        report!("arena_bytes: {}", core::mem::size_of::<Arena>());
         true
     }
 
-    /// Times Q-network forwards alone (its own arena lives in this frame, so
-    /// it is not counted in the decision loop's stack).
+    /// Ticks per stage of a forward pass, summed.
+    struct StageTimer {
+        last: u32,
+        ticks: [u64; STAGES],
+    }
+
+    /// Stages of a forward: input grid, conv 0–2, scalars, fc1, fc2.
+    const STAGES: usize = 7;
+    const STAGE_NAMES: [&str; STAGES] = [
+        "input_grid",
+        "conv0",
+        "conv1",
+        "conv2",
+        "scalars",
+        "fc1",
+        "fc2",
+    ];
+
+    impl Probe for StageTimer {
+        fn stage(&mut self, stage: Stage) {
+            let now = SYST::get_current();
+            let i = match stage {
+                Stage::InputGrid => 0,
+                Stage::Conv(c) => 1 + usize::from(c),
+                Stage::Scalars => 4,
+                Stage::Fc1 => 5,
+                Stage::Fc2 => 6,
+            };
+            if let Some(t) = self.ticks.get_mut(i) {
+                *t += u64::from(self.last.wrapping_sub(now) & SYST_MASK);
+            }
+            self.last = SYST::get_current();
+        }
+    }
+
+    /// Times Q-network forwards in the controller's own arena, whole and
+    /// stage by stage, on a recorded observation.
     #[inline(never)]
-    fn time_forwards(syst: &mut SYST, controller: &Controller<'_>) -> u32 {
-        let net = controller.net();
-        let mut arena = Arena::new();
-        let input = [0.25f32; firmware_core::observe::OBSERVATION_LEN];
-        let forwards = 20u32;
-        let mut forward_ticks = 0u64;
+    fn time_forwards(controller: &mut Controller<'static, &'static mut Arena>) -> u32 {
+        let (net, arena) = controller.net_and_arena();
+        let mut input = [0.0f32; firmware_core::observe::OBSERVATION_LEN];
+        if net.model().self_test(0, &mut input).is_none() {
+            return 0;
+        }
         let mut checksum = 0;
-        for _ in 0..forwards {
-            forward_ticks += u64::from(ticks(syst, || {
-                let q = net.forward(&input, &mut arena);
+        let mut forward_ticks = 0u64;
+        for _ in 0..FORWARDS {
+            forward_ticks += u64::from(ticks(|| {
+                let q = net.forward(&input, arena);
                 checksum ^= q[0].to_bits();
             }));
         }
-        hprintln!("forwards: {}", forwards);
-        hprintln!("forward_ticks: {}", forward_ticks);
+        let mut timer = StageTimer {
+            last: 0,
+            ticks: [0; STAGES],
+        };
+        for _ in 0..FORWARDS {
+            timer.last = SYST::get_current();
+            let q = net.forward_probed(&input, arena, &mut timer);
+            checksum ^= q[1].to_bits();
+        }
+        report!("forwards: {}", FORWARDS);
+        report!("forward_ticks: {}", forward_ticks);
+        for (name, t) in STAGE_NAMES.iter().zip(timer.ticks) {
+            report!("stage_ticks_{}: {}", name, t);
+        }
         checksum
     }
 
+    #[cfg(not(feature = "panic-proof"))]
     #[panic_handler]
     fn panic(info: &core::panic::PanicInfo) -> ! {
-        hprintln!("panic on target: {}", info);
+        report!("panic on target: {}", info);
         debug::exit(debug::EXIT_FAILURE);
         #[allow(clippy::empty_loop)]
         loop {}
+    }
+
+    /// The proof build: a panic handler that cannot link. If any path to a
+    /// panic survives optimisation anywhere in the image, the linker must
+    /// resolve this symbol, and cannot.
+    #[cfg(feature = "panic-proof")]
+    #[panic_handler]
+    fn panic(_: &core::panic::PanicInfo) -> ! {
+        extern "C" {
+            fn a_panic_path_survived_in_the_decision_loop_image() -> !;
+        }
+        // SAFETY: never called in an image that links (that is the proof).
+        unsafe { a_panic_path_survived_in_the_decision_loop_image() }
     }
 }
 

@@ -91,7 +91,8 @@ pub struct Controller<'a, A: BorrowMut<Arena> = Arena> {
 
 /// `p` as a threshold on a uniform `u32`.
 fn threshold(p: f32) -> u64 {
-    (f64::from(p.clamp(0.0, 1.0)) * 4_294_967_296.0) as u64
+    // × 2^32 is exact in f32: no double-precision (soft-float) code.
+    (p.clamp(0.0, 1.0) * 4_294_967_296.0) as u64
 }
 
 /// Step 6: the command for Q-values `q` under `mask`, exploring with
@@ -136,6 +137,7 @@ impl<'a> Controller<'a> {
 impl<'a, A: BorrowMut<Arena>> Controller<'a, A> {
     /// As [`Controller::new`], with the arena given (e.g. a `&'static mut
     /// Arena` in a firmware's statics).
+    #[inline(never)]
     pub fn with_arena(
         model_bytes: &'a [u8],
         config: &ValidConfig,
@@ -213,6 +215,7 @@ impl<'a, A: BorrowMut<Arena>> Controller<'a, A> {
     }
 
     /// One decision at time `now_ms`.
+    #[inline(never)]
     pub fn step(&mut self, now_ms: u64, observation: &Observation) -> Decision {
         if self.last_ms.is_some_and(|last| now_ms < last) {
             // Hold for this call only: the next call is measured from here,

@@ -2,7 +2,8 @@
 //! from flash.
 //!
 //! Once [`Model::parse`] returns `Ok`, every tensor has the length its layer
-//! needs, every activation fits [`crate::qnet::ACTIVATION_WORDS`], every scale
+//! needs, every activation fits its buffer ([`crate::qnet::PING_WORDS`],
+//! [`crate::qnet::PONG_WORDS`]), every scale
 //! is finite and within [`SCALE_RANGE`], and every requantization is in
 //! range, so [`crate::qnet::QNet::forward`] reads nothing out of bounds and
 //! returns finite Q-values. The self-tests run when a
@@ -37,7 +38,7 @@
 use crate::action::ACTION_COUNT;
 use crate::observe::{GRID_CHANNELS, GRID_SIZE, OBSERVATION_LEN, SCALARS};
 use crate::qnet::kernels::{self, ConvShape, CHANNEL_RECORD, MAX_EXPONENT, REQUANT_RECORD};
-use crate::qnet::{ACTIVATION_WORDS, LAYER_TESTS};
+use crate::qnet::{LAYER_TESTS, PING_WORDS, PONG_WORDS};
 
 /// Offsets of the header's fields (smoltcp's `mod field` style).
 pub mod field {
@@ -341,6 +342,7 @@ fn check_records(records: &[u32], record: usize, requant_at: usize) -> Result<()
 impl<'a> Model<'a> {
     /// Checks magic, version, header, CRC, every shape against the encoder
     /// and the capacities, and every quantization parameter.
+    #[inline(never)]
     pub fn parse(bytes: &'a [u8]) -> Result<Self, ModelError> {
         if bytes.len() > MAX_MODEL_BYTES {
             return Err(ModelError::TrailingBytes);
@@ -393,7 +395,16 @@ impl<'a> Model<'a> {
         // Shapes, and every activation against the arena.
         let mut shapes = [EMPTY_SHAPE; CONV_LAYERS];
         let (mut inputs, mut side) = (GRID_CHANNELS, GRID_SIZE);
-        let mut fits = kernels::tensor_words(side, inputs, true) <= ACTIVATION_WORDS;
+        // The grid and conv1's output go to the ping buffer, conv0's and
+        // conv2's to the pong buffer.
+        let capacity = |layer: usize| {
+            if layer.is_multiple_of(2) {
+                PONG_WORDS
+            } else {
+                PING_WORDS
+            }
+        };
+        let mut fits = kernels::tensor_words(side, inputs, true) <= PING_WORDS;
         for (i, (shape, (&outputs, &stride))) in shapes
             .iter_mut()
             .zip(channels.iter().zip(&strides))
@@ -408,7 +419,7 @@ impl<'a> Model<'a> {
             side = shape.out_side();
             inputs = outputs;
             let padded = i + 1 < CONV_LAYERS;
-            fits &= kernels::tensor_words(side, outputs, padded) <= ACTIVATION_WORDS;
+            fits &= kernels::tensor_words(side, outputs, padded) <= capacity(i);
         }
         let flat = side * side * inputs;
         if !fits {
@@ -509,12 +520,13 @@ impl<'a> Model<'a> {
         digest.first_chunk::<4>().map(|d| u32::from_le_bytes(*d))
     }
 
-    /// Weight bytes of the network.
+    /// Weight bytes of the network (four to a word).
     pub fn weight_bytes(&self) -> usize {
-        self.convs.iter().map(|c| c.weights.len()).sum::<usize>()
+        let words = self.convs.iter().map(|c| c.weights.len()).sum::<usize>()
             + self.fc1_grid.weights.len()
             + self.fc1_scalars.weights.len()
-            + self.fc2.weights.len()
+            + self.fc2.weights.len();
+        4 * words
     }
 
     /// The whole file.

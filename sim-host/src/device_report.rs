@@ -476,3 +476,58 @@ pub fn markdown(size: &SizeReport, latency: &LatencyReport) -> (String, String) 
           not re-measured here.\n";
     (s, t)
 }
+
+/// The goals of issue 12, each with its measured figure: the README's
+/// Cortex-M4 section (pasted by `sim-host readme`).
+pub fn summary(size: &SizeReport, latency: &LatencyReport) -> String {
+    let met = |ok: bool| if ok { "met" } else { "not met" };
+    let worst = latency
+        .stages
+        .iter()
+        .filter_map(|s| s.instructions_per_mac.map(|v| (s.stage.as_str(), v)))
+        .fold(("–", 0.0f64), |w, s| if s.1 > w.1 { s } else { w });
+    let mut t = format!(
+        "QEMU `netduinoplus2`, `-icount shift=0`, SysTick calibrated on a loop of known length: \
+         instructions, not cycles. Full tables: [reports/size.md](reports/size.md), \
+         [reports/latency.md](reports/latency.md).\n\n\
+         | what | value | goal |\n|---|---|---|\n\
+         | instructions per `Controller::step` | {:.0} | |\n\
+         | instructions per Q-network forward / per MAC | {:.0} / {:.2} | ≤ 1.5 per MAC: {} (CMSIS-NN on these shapes: {CMSIS_NN_FORWARD}) |\n\
+         | most instructions per MAC in one layer | {} {:.2} | ≤ 2.0: {} |\n\
+         | instructions to load the model and run its self-tests | {:.0} | |\n\
+         | host time per `Controller::step` (x86_64, same run) | {:.1} µs | |\n\
+         | controller code (flash) | {} B | ≤ 16 KiB: {} |\n\
+         | model in flash / whole image | {} B / {} B | |\n\
+         | RAM: static (arena {} B, `Controller` {} B) + peak stack | {} B + {} B = {} B | ≤ 16 KiB: {} |\n\n\
+         | layer | instructions per MAC | CMSIS-NN |\n|---|---|---|\n",
+        latency.instructions_per_step,
+        latency.instructions_per_forward,
+        latency.instructions_per_mac,
+        met(latency.instructions_per_mac <= 1.5),
+        worst.0,
+        worst.1,
+        met(worst.1 <= 2.0),
+        latency.instructions_per_load,
+        latency.host_step_us,
+        size.controller_code,
+        met(size.controller_code <= 16 * 1024),
+        size.model_bytes,
+        size.flash_bytes,
+        size.arena_bytes,
+        size.controller_struct_bytes,
+        size.static_ram_bytes,
+        size.stack_peak_bytes,
+        size.ram_bytes,
+        met(size.ram_bytes <= 16 * 1024),
+    );
+    for stage in &latency.stages {
+        if let Some(v) = stage.instructions_per_mac {
+            let cmsis = CMSIS_NN
+                .iter()
+                .find(|(n, _)| *n == stage.stage)
+                .map_or("–".to_string(), |(_, c)| format!("{c:.2}"));
+            t += &format!("| {} | {v:.2} | {cmsis} |\n", stage.stage);
+        }
+    }
+    t
+}

@@ -15,11 +15,15 @@
 //! 4. Lay the tensors out as firmware-core reads them (format 2, see
 //!    `firmware_core::model`): filters channel-last, fc1's columns in the
 //!    convolution's HWC order, weight bytes interleaved for SXTB16.
-//! 5. Pick the self-test states (greedy coverage of the units they make
+//! 5. Adaptive rounding of fc1 and fc2 on the calibration states
+//!    ([`crate::rounding`]): the device's decisions, not the weights'
+//!    values, are what has to match.
+//! 6. Pick the self-test states (greedy coverage of the units they make
 //!    non-zero) and seal them with the digests firmware-core's own kernels
 //!    compute (the code that runs on the target), then the CRC.
 
 use crate::qnet::{BN_EPS, CONV_CHANNELS, CONV_STRIDES, HIDDEN, OUTPUTS};
+use crate::rounding::{self, Activations, Fc1, Fc2, Targets};
 use anyhow::{anyhow, bail, Context, Result};
 use candle_core::{Device, Tensor};
 use firmware_core::model::{
@@ -30,6 +34,7 @@ use firmware_core::observe::{
 };
 use firmware_core::qnet::kernels::{requant_of, Requant, INTERLEAVE};
 use firmware_core::qnet::{Arena, QNet, LAYER_TESTS};
+use firmware_core::safety::ActionMask;
 use std::collections::HashMap;
 use std::path::Path;
 
@@ -233,7 +238,38 @@ fn requant(layer: &str, ratio: f64) -> Result<Requant> {
 /// The int8 file's tensors, before the self-tests.
 struct Quantized {
     header: Vec<u8>,
-    tensors: Vec<u8>,
+    /// The three convolutions' tensors.
+    convs: Vec<u8>,
+    fc1: Fc1,
+    fc2: Fc2,
+}
+
+/// The file's fc1 sections: the conv part's weights and (bias, multiplier,
+/// exponent) per unit, then the scalar part's weights and (multiplier,
+/// exponent) per unit.
+fn fc1_bytes(fc1: &Fc1) -> Vec<u8> {
+    let mut out = interleaved(&fc1.rows);
+    for (b, r) in fc1.bias.iter().zip(&fc1.requant) {
+        push_i32(&mut out, *b);
+        push_i32(&mut out, r.multiplier);
+        push_i32(&mut out, r.exponent as i32);
+    }
+    out.extend(interleaved(&fc1.scalar_rows));
+    for r in &fc1.scalar_requant {
+        push_i32(&mut out, r.multiplier);
+        push_i32(&mut out, r.exponent as i32);
+    }
+    out
+}
+
+/// The file's fc2 section: weights, then (bias, scale) per action.
+fn fc2_bytes(fc2: &Fc2) -> Vec<u8> {
+    let mut out = interleaved(&fc2.rows);
+    for (b, s) in fc2.bias.iter().zip(&fc2.scale) {
+        push_i32(&mut out, *b);
+        push_f32(&mut out, *s);
+    }
+    out
 }
 
 /// A calibrated value range, lowest and highest.
@@ -347,22 +383,25 @@ fn quantize_layers(
     let pixels = side * side;
     let flat = inputs * pixels;
     let s_hidden = out_q[3].0;
-    let fc1 = &net.layers[3];
-    let mut records = Vec::new();
-    let mut rows = Vec::new();
+    let layer = &net.layers[3];
+    let mut fc1 = Fc1 {
+        rows: Vec::new(),
+        bias: Vec::new(),
+        requant: Vec::new(),
+        scalar_rows: Vec::new(),
+        scalar_requant: Vec::new(),
+    };
     let mut scalar_rows = Vec::new();
-    for (w, b) in fc1.weights.iter().zip(&fc1.bias) {
+    for (w, b) in layer.weights.iter().zip(&layer.bias) {
         let hwc: Vec<f32> = (0..flat)
             .map(|k| w[(k % inputs) * pixels + k / inputs])
             .collect();
         let (q, s_w) = symmetric(&hwc);
-        rows.push(q);
+        fc1.rows.push(q);
         let ratio = f64::from(s_in) * f64::from(s_w) / f64::from(s_hidden);
-        record(
-            &mut records,
-            (f64::from(*b) / (f64::from(s_in) * f64::from(s_w))).round() as i32,
-            requant("fc1", ratio)?,
-        );
+        fc1.bias
+            .push((f64::from(*b) / (f64::from(s_in) * f64::from(s_w))).round() as i32);
+        fc1.requant.push(requant("fc1", ratio)?);
         let folded: Vec<f32> = w[flat..]
             .iter()
             .zip(&scalar_q)
@@ -370,35 +409,32 @@ fn quantize_layers(
             .collect();
         scalar_rows.push(symmetric(&folded));
     }
-    t.extend(interleaved(&rows));
-    t.extend(records);
-    let rows: Vec<Vec<i8>> = scalar_rows.iter().map(|(q, _)| q.clone()).collect();
-    t.extend(interleaved(&rows));
-    let mut records = Vec::new();
-    for (_, s_w) in &scalar_rows {
-        let r = requant("fc1 (scalars)", f64::from(*s_w) / f64::from(s_hidden))?;
-        push_i32(&mut records, r.multiplier);
-        push_i32(&mut records, r.exponent as i32);
+    for (q, s_w) in scalar_rows {
+        fc1.scalar_rows.push(q);
+        fc1.scalar_requant.push(requant(
+            "fc1 (scalars)",
+            f64::from(s_w) / f64::from(s_hidden),
+        )?);
     }
-    t.extend(records);
     // fc2: Q = acc·(s_hidden·s_w).
-    let fc2 = &net.layers[4];
-    let mut records = Vec::new();
-    let mut rows = Vec::new();
-    for (w, b) in fc2.weights.iter().zip(&fc2.bias) {
+    let layer = &net.layers[4];
+    let mut fc2 = Fc2 {
+        rows: Vec::new(),
+        bias: Vec::new(),
+        scale: Vec::new(),
+    };
+    for (w, b) in layer.weights.iter().zip(&layer.bias) {
         let (q, s_w) = symmetric(w);
-        rows.push(q);
-        push_i32(
-            &mut records,
-            (f64::from(*b) / (f64::from(s_hidden) * f64::from(s_w))).round() as i32,
-        );
-        push_f32(&mut records, s_hidden * s_w);
+        fc2.rows.push(q);
+        fc2.bias
+            .push((f64::from(*b) / (f64::from(s_hidden) * f64::from(s_w))).round() as i32);
+        fc2.scale.push(s_hidden * s_w);
     }
-    t.extend(interleaved(&rows));
-    t.extend(records);
     Ok(Quantized {
         header: h,
-        tensors: t,
+        convs: t,
+        fc1,
+        fc2,
     })
 }
 
@@ -434,17 +470,104 @@ fn pick_self_tests(net: &FoldedNet, calibration: &[NetworkInput], n: usize) -> V
     picked.into_iter().map(|i| *candidates[i].0).collect()
 }
 
-/// The `.tfdq` bytes of `net`, calibrated on `calibration` observations,
-/// with [`MIN_SELF_TESTS`] self-test vectors drawn from them.
-pub fn quantize(net: &FoldedNet, calibration: &[NetworkInput]) -> Result<Vec<u8>> {
+/// The integer activations the device computes for each state, as
+/// [`rounding`](crate::rounding) needs them: fc1's two inputs.
+fn activations(model_bytes: &[u8], states: &[(NetworkInput, ActionMask)]) -> Result<Activations> {
+    use firmware_core::qnet::kernels::lanes;
+    use firmware_core::qnet::{Probe, Stage};
+    /// Collects the words of conv2's output and of the scalars.
+    #[derive(Default)]
+    struct Capture {
+        last: Option<Stage>,
+        conv2: Vec<u32>,
+        scalars: Vec<u32>,
+    }
+    impl Probe for Capture {
+        fn word(&mut self, word: u32) {
+            match self.last {
+                Some(Stage::Conv(1)) => self.conv2.push(word),
+                Some(Stage::Conv(2)) => self.scalars.push(word),
+                _ => {}
+            }
+        }
+        fn stage(&mut self, stage: Stage) {
+            self.last = Some(stage);
+        }
+    }
+    let aligned = crate::model_bytes::ModelBytes::new(model_bytes);
+    let model =
+        Model::parse(aligned.as_bytes()).map_err(|e| anyhow!("model does not parse: {e}"))?;
+    let net = QNet::new(model);
+    let mut arena = Arena::new();
+    let lanes_of = |words: &[u32]| -> Vec<i32> {
+        words
+            .iter()
+            .flat_map(|w| <[i32; 2]>::from(lanes(*w)))
+            .collect()
+    };
+    let mut out = Activations {
+        x: Vec::new(),
+        s: Vec::new(),
+    };
+    for (obs, _) in states {
+        let mut c = Capture::default();
+        net.forward_probed(obs, &mut arena, &mut c);
+        out.x.push(lanes_of(&c.conv2));
+        out.s.push(lanes_of(&c.scalars));
+    }
+    Ok(out)
+}
+
+/// The `.tfdq` bytes of `net`, calibrated on `calibration` states (their
+/// observations and safety masks), with [`MIN_SELF_TESTS`] self-test
+/// vectors drawn from them. Also returns the agreement with the f32
+/// network on the calibration states before and after the adaptive
+/// rounding of fc1 and fc2 ([`crate::rounding`]).
+pub fn quantize(
+    net: &FoldedNet,
+    calibration: &[(NetworkInput, ActionMask)],
+) -> Result<(Vec<u8>, (f64, f64))> {
     if calibration.len() < MIN_SELF_TESTS {
         bail!(
             "{} calibration observations: at least {MIN_SELF_TESTS} are needed",
             calibration.len()
         );
     }
-    let self_tests = pick_self_tests(net, calibration, MIN_SELF_TESTS);
-    let Quantized { header, tensors } = quantize_layers(net, calibration, self_tests.len())?;
+    let observations: Vec<NetworkInput> = calibration.iter().map(|(o, _)| *o).collect();
+    let self_tests = pick_self_tests(net, &observations, MIN_SELF_TESTS);
+    let Quantized {
+        header,
+        convs,
+        mut fc1,
+        mut fc2,
+    } = quantize_layers(net, &observations, self_tests.len())?;
+    let tensors = |fc1: &Fc1, fc2: &Fc2| {
+        let mut t = convs.clone();
+        t.extend(fc1_bytes(fc1));
+        t.extend(fc2_bytes(fc2));
+        t
+    };
+    // Adaptive rounding on the device's own activations of the calibration
+    // states (self-test digests still zero: parsing does not run them).
+    let mut draft = header.clone();
+    draft.extend(std::iter::repeat_n(0u8, self_tests.len() * SELF_TEST_LEN));
+    draft.extend(tensors(&fc1, &fc2));
+    draft.extend(crc32(&draft).to_le_bytes());
+    let acts = activations(&draft, calibration)?;
+    let teacher: Vec<[f32; OUTPUTS]> = observations
+        .iter()
+        .map(|o| {
+            let q = net.q_values(o);
+            std::array::from_fn(|c| q[c])
+        })
+        .collect();
+    let masks: Vec<ActionMask> = calibration.iter().map(|(_, m)| *m).collect();
+    let targets = Targets::new(&teacher, &masks);
+    let before = rounding::agreement(&fc1, &fc2, &acts, &targets);
+    rounding::refine_fc2(&mut fc2, &fc1, &acts, &targets);
+    rounding::refine_fc1(&mut fc1, &fc2, &acts, &targets);
+    rounding::refine_fc2(&mut fc2, &fc1, &acts, &targets);
+    let agreement = (before, rounding::agreement(&fc1, &fc2, &acts, &targets));
     let mut bytes = header;
     for state in &self_tests {
         for v in state {
@@ -452,7 +575,7 @@ pub fn quantize(net: &FoldedNet, calibration: &[NetworkInput]) -> Result<Vec<u8>
         }
         push_i32(&mut bytes, 0); // the digest, below
     }
-    bytes.extend_from_slice(&tensors);
+    bytes.extend(tensors(&fc1, &fc2));
     bytes.extend_from_slice(&[0u8; 4]);
     let seal = |bytes: &mut Vec<u8>| {
         let n = bytes.len() - 4;
@@ -484,5 +607,5 @@ pub fn quantize(net: &FoldedNet, calibration: &[NetworkInput]) -> Result<Vec<u8>
         bytes[at..at + 4].copy_from_slice(&d.to_le_bytes());
     }
     seal(&mut bytes);
-    Ok(bytes)
+    Ok((bytes, agreement))
 }

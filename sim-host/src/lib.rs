@@ -39,6 +39,7 @@ pub mod render;
 pub mod replay;
 pub mod reward;
 pub mod roads;
+pub mod rounding;
 pub mod settings;
 pub mod sitl;
 pub mod table;

@@ -117,8 +117,9 @@ enum Command {
         /// The `.tfdq` to write; the metadata goes beside it as `.json`.
         #[arg(long)]
         out: PathBuf,
-        /// Episodes recorded to calibrate activation ranges.
-        #[arg(long, default_value_t = 10)]
+        /// Episodes recorded to calibrate activation ranges and fc2's
+        /// adaptive rounding (500 states each).
+        #[arg(long, default_value_t = 80)]
         calibration_episodes: u64,
         /// Episodes of recorded states for the int8/f32 argmax agreement
         /// (500 states each).
@@ -182,7 +183,7 @@ enum Command {
     /// `-icount shift=0`, and write the flash/RAM and latency reports
     /// (markdown and JSON). Run from the repository's root.
     DeviceReport {
-        /// Output directory: size.md, size.json, latency.md, latency.json.
+        /// Output directory: size.md, size.json, latency.md, latency.json, device.md (the README section).
         #[arg(long, default_value = "reports")]
         out: PathBuf,
     },
@@ -852,7 +853,7 @@ fn link_faults(steps: u32, seeds: u64, speedup: f64, model: &Path, out: &Path) -
 
 fn device_report(out: &Path) -> Result<()> {
     use sim_host::device_report::{
-        build_and_run, host_step_us, latency_report, markdown, parse_output, size_report,
+        build_and_run, host_step_us, latency_report, markdown, parse_output, size_report, summary,
     };
     let root = std::env::current_dir()?;
     if !root.join("firmware-core/cortex-m4/Cargo.toml").exists() {
@@ -870,6 +871,7 @@ fn device_report(out: &Path) -> Result<()> {
         &serde_json::to_string_pretty(&size)?,
     )?;
     write_text(&out.join("latency.md"), &latency_md)?;
+    write_text(&out.join("device.md"), &summary(&size, &latency))?;
     write_text(
         &out.join("latency.json"),
         &serde_json::to_string_pretty(&latency)?,
@@ -1024,11 +1026,10 @@ fn export(
         );
     }
     println!("recording {calibration} calibration episodes");
-    let calibration_states: Vec<_> = record_states(&settings, &mut f32_policy, 5000, calibration)?
-        .into_iter()
-        .map(|(o, _)| o)
-        .collect();
-    let bytes = sim_host::export::quantize(&folded, &calibration_states)?;
+    let calibration_states = record_states(&settings, &mut f32_policy, 5000, calibration)?;
+    let (bytes, (rounding_before, rounding_after)) =
+        sim_host::export::quantize(&folded, &calibration_states)?;
+    println!("adaptive rounding of fc1 and fc2: agreement on the calibration states {rounding_before:.2}% → {rounding_after:.2}%");
     let aligned = sim_host::model_bytes::ModelBytes::new(&bytes);
     let model = firmware_core::model::Model::parse(aligned.as_bytes())
         .map_err(|e| anyhow::anyhow!("exported model does not parse: {e}"))?;
@@ -1090,6 +1091,7 @@ fn export(
             "controller_bytes": std::mem::size_of::<firmware_core::controller::Controller<'static>>(),
         },
         "agreement": {
+            "adaptive_rounding_calibration_pct": [rounding_before, rounding_after],
             "states": states.len(),
             "int8_vs_f32_argmax_pct": agreement_pct,
             "folded_f32_vs_f32_argmax_pct": folded_pct,
@@ -1103,11 +1105,47 @@ fn export(
             "delta_dis": int8_eval.summary.dis.mean - f32_eval.summary.dis.mean,
         },
     });
+    let (f, q) = (&f32_eval.summary, &int8_eval.summary);
+    let summary = format!(
+        "`sim-host export --run {run} --out {out}` ({calibration} calibration episodes), \
+         metadata in [{json}]({json}).\n\n\
+         | what | value | goal |\n|---|---|---|\n\
+         | file | {bytes} bytes, format {format}, sha256 `{sha_head}…{sha_tail}` | |\n\
+         | parameters / MACs per forward | {params} / {macs} | |\n\
+         | int8 weight bytes / activation arena | {weights} / {arena} | |\n\
+         | int8 vs f32 argmax agreement | {agreement_pct:.2}% of {states} recorded states (seed 6000) | ≥ 99.5%: {met} |\n\
+         | adaptive rounding of fc1 and fc2 (on the calibration states) | {rounding_before:.2}% → {rounding_after:.2}% | |\n\
+         | TIME %, f32 → int8 ({eval_episodes} episodes, seed 7000) | {ft:.1} ± {ftc:.1} → {qt:.1} ± {qtc:.1} | int8 within f32's CI: {time_met} |\n\
+         | DIS m, f32 → int8 | {fd:.1} ± {fdc:.1} → {qd:.1} ± {qdc:.1} | |\n",
+        run = run.display(),
+        out = out.display(),
+        json = out.with_extension("json").display(),
+        bytes = bytes.len(),
+        format = firmware_core::model::FORMAT_VERSION,
+        sha_head = &sha256[..8],
+        sha_tail = &sha256[sha256.len() - 7..],
+        params = sim_host::qnet::parameter_count(),
+        macs = sim_host::qnet::macs_per_forward(),
+        weights = qnet.model().weight_bytes(),
+        arena = firmware_core::qnet::ARENA_BYTES,
+        states = states.len(),
+        met = if agreement_pct >= 99.5 { "met" } else { "not met" },
+        ft = f.time_pct.mean,
+        ftc = f.time_pct.ci95,
+        qt = q.time_pct.mean,
+        qtc = q.time_pct.ci95,
+        time_met = if (q.time_pct.mean - f.time_pct.mean).abs() <= f.time_pct.ci95 { "met" } else { "not met" },
+        fd = f.dis.mean,
+        fdc = f.dis.ci95,
+        qd = q.dis.mean,
+        qdc = q.dis.ci95,
+    );
     write_atomic(out, |w| Ok(w.write_all(&bytes)?))?;
     write_text(
         &out.with_extension("json"),
         &serde_json::to_string_pretty(&metadata)?,
     )?;
+    write_text(&out.with_extension("md"), &summary)?;
     println!(
         "f32: TIME {:.1}% DIS {:.1}; int8: TIME {:.1}% DIS {:.1}",
         f32_eval.summary.time_pct.mean,

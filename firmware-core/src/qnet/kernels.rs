@@ -115,6 +115,28 @@ pub const INTERLEAVE: [usize; 4] = [0, 2, 1, 3];
 mod dsp {
     //! SXTB16 and SMLAD (ARMv7E-M: Cortex-M4/M7).
 
+    /// The 2×2 block's sixteen multiply-accumulates of one group: activation
+    /// words a01 a23 b01 b23 in r8–r11, the channel pair's weight words in
+    /// r12 and lr, accumulators a·c, a·c+1, b·c, b·c+1 in r4–r7, r3 scratch.
+    macro_rules! sixteen_macs {
+        () => {
+            concat!(
+                "sxtb16 r3, r12\n",
+                "smlad r4, r8, r3, r4\n",
+                "smlad r6, r10, r3, r6\n",
+                "sxtb16 r12, r12, ror #8\n",
+                "smlad r4, r9, r12, r4\n",
+                "smlad r6, r11, r12, r6\n",
+                "sxtb16 r3, lr\n",
+                "smlad r5, r8, r3, r5\n",
+                "smlad r7, r10, r3, r7\n",
+                "sxtb16 lr, lr, ror #8\n",
+                "smlad r5, r9, lr, r5\n",
+                "smlad r7, r11, lr, r7",
+            )
+        };
+    }
+
     /// Bytes 0 and 2 sign-extended into the two lanes.
     #[inline(always)]
     pub fn sxtb16(w: u32) -> u32 {
@@ -173,18 +195,7 @@ mod dsp {
             "1:",
             "ldm r0!, {{r8, r9, r10, r11}}",
             "ldrd r12, lr, [r1], #8",
-            "sxtb16 r3, r12",
-            "smlad r4, r8, r3, r4",
-            "smlad r6, r10, r3, r6",
-            "sxtb16 r12, r12, ror #8",
-            "smlad r4, r9, r12, r4",
-            "smlad r6, r11, r12, r6",
-            "sxtb16 r3, lr",
-            "smlad r5, r8, r3, r5",
-            "smlad r7, r10, r3, r7",
-            "sxtb16 lr, lr, ror #8",
-            "smlad r5, r9, lr, r5",
-            "smlad r7, r11, lr, r7",
+            sixteen_macs!(),
             "subs r2, r2, #1",
             "bne 1b",
             "2:",
@@ -257,6 +268,104 @@ mod dsp {
         // SAFETY: both slices hold at least `4·octets` words; `acc` is 2.
         unsafe { dot_1x2_loop(x.as_ptr(), weights.as_ptr(), octets, acc.as_mut_ptr()) };
         (acc[0], acc[1])
+    }
+
+    /// [`conv_blocks_loop`] reading the two windows in place: for four input
+    /// channels (two words a pixel) and stride 1, the pair's interleaved
+    /// group of a tap is the four words at the tap's pixel in pixel a's
+    /// window (pixel b's tap is the next pixel), so no column is gathered.
+    /// `rows` rows of `taps` taps, `skip` bytes from a row's end to the next
+    /// row's start.
+    ///
+    /// # Safety
+    /// `window` must be valid for every word read: `rows − 1` row pitches
+    /// (`8·taps + skip` bytes each) plus `8·taps + 8` bytes; `weights` for
+    /// `2·rows·taps·pairs` words, `out` for `4·pairs` words.
+    #[unsafe(naked)]
+    unsafe extern "C" fn conv_blocks_in_place_loop(
+        window: *const u32,
+        weights: *const u32,
+        taps: usize,
+        pairs: usize,
+        out: *mut i32,
+        rows: usize,
+        skip: usize,
+    ) {
+        core::arch::naked_asm!(
+            "push {{r4-r11, lr}}",
+            "sub sp, sp, #4",
+            // [sp]: window, [sp+4]: taps, [sp+8]: pairs, [sp+12]: rows left;
+            // out, rows, skip at [sp+52], [sp+56], [sp+60].
+            "push {{r0, r2, r3}}",
+            "cbz r3, 9f",
+            "3:",
+            "ldr r0, [sp]",
+            "movs r4, #0",
+            "movs r5, #0",
+            "movs r6, #0",
+            "movs r7, #0",
+            "ldr r3, [sp, #56]",
+            "str r3, [sp, #12]",
+            "4:",
+            "ldr r2, [sp, #4]",
+            "5:",
+            "ldm r0, {{r8, r9, r10, r11}}",
+            "adds r0, r0, #8",
+            "ldrd r12, lr, [r1], #8",
+            sixteen_macs!(),
+            "subs r2, r2, #1",
+            "bne 5b",
+            "ldr r3, [sp, #60]",
+            "add r0, r0, r3",
+            "ldr r3, [sp, #12]",
+            "subs r3, r3, #1",
+            "str r3, [sp, #12]",
+            "bne 4b",
+            "ldr r3, [sp, #52]",
+            "stm r3!, {{r4, r5, r6, r7}}",
+            "str r3, [sp, #52]",
+            "ldr r3, [sp, #8]",
+            "subs r3, r3, #1",
+            "str r3, [sp, #8]",
+            "bne 3b",
+            "9:",
+            "add sp, sp, #16",
+            "pop {{r4-r11, pc}}",
+        );
+    }
+
+    /// The 2×2 blocks of a pixel pair read in place (four input channels,
+    /// stride 1, pixel b right of pixel a): `window` starts at pixel a's
+    /// window's top-left pixel, rows `pitch` words apart. Returns `false`,
+    /// writing nothing, if `window` is too short.
+    #[inline(always)]
+    pub fn conv_blocks_in_place(
+        window: &[u32],
+        pitch: usize,
+        weights: &[u32],
+        out: &mut [[i32; 4]],
+    ) -> bool {
+        const TAPS: usize = 3;
+        // Two words a pixel; the last tap of the last row reads pixel b's too.
+        let needed = (2 * pitch).saturating_add(2 * TAPS + 2);
+        let pairs = (weights.len() / (2 * TAPS * TAPS)).min(out.len());
+        if window.len() < needed || pitch < 2 * TAPS {
+            return false;
+        }
+        // SAFETY: `window` holds the `needed` words the rows read, `weights`
+        // `pairs` pairs of 18 words, `out` at least `pairs` blocks.
+        unsafe {
+            conv_blocks_in_place_loop(
+                window.as_ptr(),
+                weights.as_ptr(),
+                TAPS,
+                pairs,
+                out.as_mut_ptr().cast(),
+                TAPS,
+                4 * (pitch - 2 * TAPS),
+            );
+        }
+        true
     }
 
     /// The 2×2 blocks of every channel pair whose filters `weights` holds
@@ -482,6 +591,31 @@ pub fn tensor_words(side: usize, channels: usize, padded: bool) -> usize {
 /// [`crate::model::MAX_CONV_CHANNELS`] inputs.
 pub const COLUMN_WORDS: usize = 9 * crate::model::MAX_CONV_CHANNELS;
 
+/// The blocks of the pixel pair at `a` (and its right neighbour), the
+/// windows read in place; `false` where that path does not exist.
+#[cfg(all(feature = "arm-dsp", target_arch = "arm"))]
+#[inline(always)]
+fn read_in_place(
+    (oy, ox): (usize, usize),
+    input: &[u32],
+    in_pitch: usize,
+    weights: &[u32],
+    blocks: &mut [[i32; 4]],
+) -> bool {
+    let pitch = in_pitch.wrapping_mul(2);
+    let start = oy.wrapping_mul(pitch).wrapping_add(ox.wrapping_mul(2));
+    input
+        .get(start..)
+        .is_some_and(|window| dsp::conv_blocks_in_place(window, pitch, weights, blocks))
+}
+
+/// Elsewhere the windows are always gathered.
+#[cfg(not(all(feature = "arm-dsp", target_arch = "arm")))]
+#[inline(always)]
+fn read_in_place(_: (usize, usize), _: &[u32], _: usize, _: &[u32], _: &mut [[i32; 4]]) -> bool {
+    false
+}
+
 /// Accumulators of one pixel pair: four per channel pair.
 pub const BLOCK_WORDS: usize = 2 * crate::model::MAX_CONV_CHANNELS;
 
@@ -554,19 +688,27 @@ pub fn conv3x3(
     let blocks = blocks.get_mut(..out_pixel_words).unwrap_or(&mut []);
     let weights = weights.get(..out_pixel_words * filter / 2).unwrap_or(&[]);
     let pixels = out_side.saturating_mul(out_side);
+    // Four input channels at stride 1 with pairs inside rows: on the M4 the
+    // windows are read in place (`dsp::conv_blocks_in_place`).
+    let in_place = cfg!(all(feature = "arm-dsp", target_arch = "arm"))
+        && shape.inputs == 4
+        && shape.stride == 1
+        && out_side.is_multiple_of(2);
     let mut a = (0, 0);
     for p in (0..pixels).step_by(2) {
         let single = p + 1 == pixels;
         let b = if single { a } else { next(a) };
-        // The two windows, row by row, word pairs interleaved.
-        let rows = column.chunks_exact_mut((column.len() / 3).max(1));
-        for (ky, slots) in rows.enumerate() {
-            let pairs = window_row(a, ky).iter().zip(window_row(b, ky));
-            for (slot, (x, y)) in slots.iter_mut().zip(pairs) {
-                *slot = [x[0], x[1], y[0], y[1]];
+        if !(in_place && read_in_place(a, input, in_pitch, weights, blocks)) {
+            // The two windows, row by row, word pairs interleaved.
+            let rows = column.chunks_exact_mut((column.len() / 3).max(1));
+            for (ky, slots) in rows.enumerate() {
+                let pairs = window_row(a, ky).iter().zip(window_row(b, ky));
+                for (slot, (x, y)) in slots.iter_mut().zip(pairs) {
+                    *slot = [x[0], x[1], y[0], y[1]];
+                }
             }
+            conv_blocks(column, weights, blocks);
         }
-        conv_blocks(column, weights, blocks);
         let (oa, ob) = (out_at(a), out_at(b));
         let pairs = records.as_chunks::<{ 2 * CHANNEL_RECORD }>().0;
         for (c, (block, records)) in blocks.iter().zip(pairs).enumerate() {

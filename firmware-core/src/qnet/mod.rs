@@ -22,15 +22,18 @@ use kernels::{
     tensor_words, BLOCK_WORDS, COLUMN_WORDS,
 };
 
-/// Words (two int16 lanes each) of each of the two ping-pong activation
-/// buffers: the largest bordered tensor the parser admits.
-pub const ACTIVATION_WORDS: usize = 1024;
+/// Words (two int16 lanes each) of the "ping" activation buffer: the
+/// bordered grid and conv1's output (this network: 392 and 512).
+pub const PING_WORDS: usize = 512;
+/// Words of the "pong" buffer: conv0's and conv2's outputs (this network:
+/// 784 and 72). The parser checks every tensor against its buffer.
+pub const PONG_WORDS: usize = 800;
 
 /// The activation memory of one forward pass, fixed at compile time.
 #[derive(Clone, Debug)]
 pub struct Arena {
-    a: [u32; ACTIVATION_WORDS],
-    b: [u32; ACTIVATION_WORDS],
+    a: [u32; PING_WORDS],
+    b: [u32; PONG_WORDS],
     column: [u32; COLUMN_WORDS],
     blocks: [i32; BLOCK_WORDS],
     scalars: [u32; SCALARS / 2],
@@ -43,8 +46,8 @@ impl Arena {
     /// Zeroed buffers.
     pub const fn new() -> Self {
         Self {
-            a: [0; ACTIVATION_WORDS],
-            b: [0; ACTIVATION_WORDS],
+            a: [0; PING_WORDS],
+            b: [0; PONG_WORDS],
             column: [0; COLUMN_WORDS],
             blocks: [0; BLOCK_WORDS],
             scalars: [0; SCALARS / 2],
@@ -120,12 +123,14 @@ impl<'a> QNet<'a> {
     }
 
     /// Q-values of `input`.
+    #[inline(never)]
     pub fn forward(&self, input: &NetworkInput, arena: &mut Arena) -> [f32; ACTION_COUNT] {
         self.forward_probed(input, arena, &mut Silent)
     }
 
     /// Q-values of `input` and the digest of every accumulator and every
     /// tensor the pass wrote: what a self-test vector compares.
+    #[inline(never)]
     pub fn forward_digest(
         &self,
         input: &NetworkInput,
@@ -140,6 +145,7 @@ impl<'a> QNet<'a> {
     /// that every weight meets a non-zero input), digesting its
     /// accumulators: the three convolutions, fc1's two parts, fc2. A weight
     /// changed by any amount changes an accumulator, so its digest.
+    #[inline(never)]
     pub fn layer_digests(&self, arena: &mut Arena) -> [u32; LAYER_TESTS] {
         let m = &self.model;
         let mut digests = [DIGEST_BASIS; LAYER_TESTS];
@@ -157,7 +163,13 @@ impl<'a> QNet<'a> {
         for (i, (layer, hash)) in m.convs.iter().zip(digests.iter_mut()).enumerate() {
             let s = layer.shape;
             let padded = i + 1 < m.convs.len();
-            let input = a
+            // The buffers the forward pass uses for this layer.
+            let (input, out): (&mut [u32], &mut [u32]) = if i % 2 == 0 {
+                (&mut a[..], &mut b[..])
+            } else {
+                (&mut b[..], &mut a[..])
+            };
+            let input = input
                 .get_mut(..tensor_words(s.in_side, s.inputs, true))
                 .unwrap_or(&mut []);
             input.fill(0);
@@ -171,7 +183,7 @@ impl<'a> QNet<'a> {
                     &mut state,
                 );
             }
-            let out = b
+            let out = out
                 .get_mut(..tensor_words(s.out_side(), s.outputs, padded))
                 .unwrap_or(&mut []);
             out.fill(0);
@@ -284,10 +296,10 @@ impl<'a> QNet<'a> {
             let padded = i + 1 < m.convs.len();
             let in_words = tensor_words(s.in_side, s.inputs, true);
             let out_words = tensor_words(s.out_side(), s.outputs, padded);
-            let (src, dst) = if i % 2 == 0 {
-                (&*a, &mut *b)
+            let (src, dst): (&[u32], &mut [u32]) = if i % 2 == 0 {
+                (&a[..], &mut b[..])
             } else {
-                (&*b, &mut *a)
+                (&b[..], &mut a[..])
             };
             let dst = dst.get_mut(..out_words).unwrap_or(&mut []);
             if padded {

@@ -20,6 +20,7 @@ use sim_host::relay::{Cut, Direction, Impairment};
 
 #[test]
 fn flights_through_30_percent_loss_both_ways_complete() {
+    let _one = end_to_end::one_flight_at_a_time();
     for seed in 0..3 {
         let impairment = Impairment {
             loss: 0.3,
@@ -52,6 +53,7 @@ fn flights_through_30_percent_loss_both_ways_complete() {
 
 #[test]
 fn a_cut_of_the_vehicle_to_bridge_link_for_1_8_s_is_held_through_and_recovered() {
+    let _one = end_to_end::one_flight_at_a_time();
     let impairment = Impairment {
         // Take-off ends some 2–4 s of vehicle time after start: the cut
         // falls inside the flight.

@@ -71,6 +71,7 @@ fn fly_with_gcs(
 
 #[test]
 fn pymavlink_decodes_our_frames_and_its_mode_change_makes_the_bridge_yield() {
+    let _one = end_to_end::one_flight_at_a_time();
     let Some(python) = python() else { return };
     let tlog = std::env::temp_dir().join(format!("e2e-{}.tlog", std::process::id()));
     let bridge = BridgeOptions {
@@ -120,6 +121,7 @@ fn pymavlink_decodes_our_frames_and_its_mode_change_makes_the_bridge_yield() {
 
 #[test]
 fn a_signed_flight_interoperates_with_pymavlink_signing_both_ways() {
+    let _one = end_to_end::one_flight_at_a_time();
     let Some(python) = python() else { return };
     let key: [u8; 32] = std::array::from_fn(|i| (i as u8).wrapping_mul(37).wrapping_add(11));
     let hex: String = key.iter().map(|b| format!("{b:02x}")).collect();

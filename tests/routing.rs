@@ -21,6 +21,7 @@ const AFTER_THE_VEHICLE: Duration = Duration::from_millis(500);
 
 #[test]
 fn a_peer_spoofing_the_vehicle_and_the_target_from_another_port_changes_nothing() {
+    let _one = end_to_end::one_flight_at_a_time();
     let (link, port) = bridge_link();
     let stop = Arc::new(AtomicBool::new(false));
     // As the vehicle (1:1): a position 40 m away, stamps racing ahead.
@@ -86,6 +87,7 @@ fn a_peer_spoofing_the_vehicle_and_the_target_from_another_port_changes_nothing(
 
 #[test]
 fn a_peer_that_speaks_first_as_another_autopilot_is_never_flown() {
+    let _one = end_to_end::one_flight_at_a_time();
     let (link, port) = bridge_link();
     let stop = Arc::new(AtomicBool::new(false));
     let heartbeat = |_| {

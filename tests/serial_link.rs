@@ -10,6 +10,7 @@ use sim_host::sitl::SitlOptions;
 
 #[test]
 fn a_flight_over_a_serial_line_matches_the_simulator() {
+    let _one = end_to_end::one_flight_at_a_time();
     let (master, slave) = TTYPort::pair().unwrap();
     let path = slave.name().unwrap();
     let bridge_link = Link::open(&format!("serial:{path}:921600")).unwrap();

@@ -21,6 +21,7 @@ use std::time::{Duration, Instant};
 
 #[test]
 fn a_flight_over_udp_follows_the_target_like_the_simulator() {
+    let _one = end_to_end::one_flight_at_a_time();
     let settings = settings(200);
     let vehicle = Vehicle::sitl_over_udp(test_options()).unwrap();
     let report = fly(
@@ -78,6 +79,7 @@ fn a_flight_over_udp_follows_the_target_like_the_simulator() {
 
 #[test]
 fn an_ardupilot_flavoured_flight_takes_off_by_command_and_completes() {
+    let _one = end_to_end::one_flight_at_a_time();
     let options = SitlOptions {
         flavour: Flavour::ArduPilot,
         ..test_options()
@@ -112,6 +114,7 @@ fn an_ardupilot_flavoured_flight_takes_off_by_command_and_completes() {
 /// cancels the take-off, and the copter disarms on the ground.
 #[test]
 fn the_ardupilot_sitl_cancels_a_take_off_interrupted_on_the_ground() {
+    let _one = end_to_end::one_flight_at_a_time();
     let (link, port) = bridge_link();
     let sitl_link = Link::open(&format!("udpout:127.0.0.1:{port}")).unwrap();
     let options = SitlOptions {

@@ -20,6 +20,7 @@ const PX4_MAIN_MODE_POSCTL: u32 = 3;
 
 #[test]
 fn stale_telemetry_makes_the_bridge_hold() {
+    let _one = end_to_end::one_flight_at_a_time();
     let options = SitlOptions {
         telemetry_gap_ms: Some((10_000, 13_000)),
         ..test_options()
@@ -57,6 +58,7 @@ fn stale_telemetry_makes_the_bridge_hold() {
 
 #[test]
 fn a_target_that_falls_silent_ends_in_hold_after_the_timeout() {
+    let _one = end_to_end::one_flight_at_a_time();
     let options = SitlOptions {
         target_silent_after_ms: Some(5_000),
         ..test_options()
@@ -95,6 +97,7 @@ fn a_target_that_falls_silent_ends_in_hold_after_the_timeout() {
 
 #[test]
 fn garbage_and_bad_crc_datagrams_are_dropped_and_counted() {
+    let _one = end_to_end::one_flight_at_a_time();
     let options = SitlOptions {
         noise_every_ms: Some(500),
         ..test_options()
@@ -150,6 +153,7 @@ fn gcs(mut link: Endpoint, after: Duration) -> anyhow::Result<()> {
 
 #[test]
 fn a_mode_change_by_a_gcs_makes_the_bridge_yield() {
+    let _one = end_to_end::one_flight_at_a_time();
     let (vehicle, gcs_port) = sitl_with_gcs_port();
     let gcs_link = Endpoint::new(
         Link::open(&format!("udpout:127.0.0.1:{gcs_port}")).unwrap(),
@@ -186,6 +190,7 @@ fn a_mode_change_by_a_gcs_makes_the_bridge_yield() {
 
 #[test]
 fn a_silent_vehicle_is_given_up_on() {
+    let _one = end_to_end::one_flight_at_a_time();
     let options = SitlOptions {
         silent_after_ms: Some(5_000),
         ..test_options()

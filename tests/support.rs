@@ -6,6 +6,17 @@ use sim_host::fly::{fly, BridgeOptions, FlightReport, Vehicle};
 use sim_host::settings::{SimConfig, ValidSettings};
 use sim_host::sitl::SitlOptions;
 use std::path::PathBuf;
+use std::sync::{Mutex, MutexGuard};
+
+/// One real-time SITL flight at a time in a test binary: three flights at
+/// 10x on two cores starved each other's setpoint streams past PX4's 1 s
+/// offboard-loss limit (a flight yielded to the failsafe in a clean-clone
+/// CI run). Hold the guard for the test's length.
+pub fn one_flight_at_a_time() -> MutexGuard<'static, ()> {
+    static FLIGHTS: Mutex<()> = Mutex::new(());
+    // A test that failed while flying poisons the lock, not the others.
+    FLIGHTS.lock().unwrap_or_else(|e| e.into_inner())
+}
 
 /// The repository's root.
 pub fn root() -> PathBuf {

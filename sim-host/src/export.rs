@@ -242,6 +242,8 @@ struct Quantized {
     convs: Vec<u8>,
     fc1: Fc1,
     fc2: Fc2,
+    /// The f32 network's Q-values of each calibration state.
+    teacher: Vec<[f32; OUTPUTS]>,
 }
 
 /// The file's fc1 sections: the conv part's weights and (bias, multiplier,
@@ -277,11 +279,22 @@ type Range = (f32, f32);
 
 /// Per-tensor ranges over the calibration states: input grid, conv0..2 and
 /// fc1 outputs (clipped at [`CALIBRATION_QUANTILE`]), and each scalar.
-fn ranges(net: &FoldedNet, calibration: &[NetworkInput]) -> ([Range; 5], [Range; SCALARS]) {
+/// Also returns each state's f32 Q-values (the pass's last tensor), which
+/// the adaptive rounding needs: one f32 pass per state, not two.
+fn ranges(
+    net: &FoldedNet,
+    calibration: &[NetworkInput],
+) -> ([Range; 5], [Range; SCALARS], Vec<[f32; OUTPUTS]>) {
     let mut values: [Vec<f32>; 5] = Default::default();
     let mut scalars = [(f32::MAX, f32::MIN); SCALARS];
+    let mut teacher = Vec::with_capacity(calibration.len());
     for obs in calibration {
-        for (v, t) in values.iter_mut().zip(net.forward(obs)) {
+        let tensors = net.forward(obs);
+        let q = tensors.last().map_or(&[][..], Vec::as_slice);
+        teacher.push(std::array::from_fn(|c| {
+            q.get(c).copied().unwrap_or(f32::NAN)
+        }));
+        for (v, t) in values.iter_mut().zip(tensors) {
             v.extend(t);
         }
         for (r, &v) in scalars.iter_mut().zip(&obs[GRID_LEN..]) {
@@ -298,7 +311,7 @@ fn ranges(net: &FoldedNet, calibration: &[NetworkInput]) -> ([Range; 5], [Range;
             (at(0.0), at(CALIBRATION_QUANTILE))
         };
     }
-    (ranges, scalars)
+    (ranges, scalars, teacher)
 }
 
 fn quantize_layers(
@@ -306,7 +319,7 @@ fn quantize_layers(
     calibration: &[NetworkInput],
     self_tests: usize,
 ) -> Result<Quantized> {
-    let (ranges, scalar_ranges) = ranges(net, calibration);
+    let (ranges, scalar_ranges, teacher) = ranges(net, calibration);
     let (grid_scale, grid_zp) = asymmetric(ranges[0].0, ranges[0].1);
     // Outputs of conv0..2 and fc1 (all ReLU): scale and zero point.
     let out_q: Vec<(f32, i32)> = ranges[1..].iter().map(|r| asymmetric(r.0, r.1)).collect();
@@ -435,6 +448,7 @@ fn quantize_layers(
         convs: t,
         fc1,
         fc2,
+        teacher,
     })
 }
 
@@ -540,6 +554,7 @@ pub fn quantize(
         convs,
         mut fc1,
         mut fc2,
+        teacher,
     } = quantize_layers(net, &observations, self_tests.len())?;
     let tensors = |fc1: &Fc1, fc2: &Fc2| {
         let mut t = convs.clone();
@@ -554,13 +569,6 @@ pub fn quantize(
     draft.extend(tensors(&fc1, &fc2));
     draft.extend(crc32(&draft).to_le_bytes());
     let acts = activations(&draft, calibration)?;
-    let teacher: Vec<[f32; OUTPUTS]> = observations
-        .iter()
-        .map(|o| {
-            let q = net.q_values(o);
-            std::array::from_fn(|c| q[c])
-        })
-        .collect();
     let masks: Vec<ActionMask> = calibration.iter().map(|(_, m)| *m).collect();
     let targets = Targets::new(&teacher, &masks);
     let before = rounding::agreement(&fc1, &fc2, &acts, &targets);

@@ -534,24 +534,6 @@ fn relu(v: i32) -> i32 {
     v.clamp(0, RELU_MAX)
 }
 
-/// The clamp of an offset.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct OutputRange {
-    /// Lowest offset (0 for a fused ReLU).
-    pub lo: i32,
-    /// Highest offset.
-    pub hi: i32,
-}
-
-impl OutputRange {
-    /// `v` clamped into the range (`lo` wins should `lo > hi`; the parser
-    /// never lets that through).
-    #[inline(always)]
-    pub fn clamp(self, v: i32) -> i32 {
-        v.min(self.hi).max(self.lo)
-    }
-}
-
 /// Shape of a 3×3 convolution with padding 1.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct ConvShape {

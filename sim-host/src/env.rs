@@ -14,6 +14,7 @@ use crate::obstacles::{obstacle_map, ObstacleError};
 use crate::percept::Percept;
 use crate::reward::{classify, reward, RewardKind};
 use crate::roads::RoadGrid;
+use crate::seeds::{stream, Purpose};
 use crate::settings::ValidSettings;
 use crate::target::{JunctionEvent, Target};
 use crate::wind::Wind;
@@ -23,23 +24,7 @@ use firmware_core::geometry::{
 };
 use firmware_core::safety::Command;
 use firmware_core::track::TargetTrack;
-use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-
-/// What a ChaCha8 stream of an episode is for.
-#[derive(Clone, Copy)]
-enum Stream {
-    Obstacles = 0,
-    Target = 1,
-    Wind = 2,
-}
-
-/// The ChaCha8 stream of `purpose` in episode `episode` of `seed`.
-fn stream(seed: u64, episode: u64, purpose: Stream) -> ChaCha8Rng {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    rng.set_stream(episode.wrapping_mul(4).wrapping_add(purpose as u64));
-    rng
-}
 
 /// What happened in one step.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -134,11 +119,16 @@ impl Env {
         let obstacles = obstacle_map(
             settings,
             &grid,
-            &mut stream(seed, map_episode, Stream::Obstacles),
+            &mut stream(
+                seed,
+                Purpose::Obstacles {
+                    episode: map_episode,
+                },
+            ),
         )?;
-        let mut target_rng = stream(seed, episode, Stream::Target);
+        let mut target_rng = stream(seed, Purpose::Target { episode });
         let target = Target::random_start(&grid, &mut target_rng);
-        let mut wind_rng = stream(seed, episode, Stream::Wind);
+        let mut wind_rng = stream(seed, Purpose::Wind { episode });
         let wind = Wind::new(&raw.wind, &mut wind_rng);
         let start = target.position(&grid);
         let uav = UavState::new(

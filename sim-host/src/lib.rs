@@ -5,18 +5,20 @@
 //! Geometry, motion and the safety filter are firmware-core's: one
 //! implementation for the simulator and the device.
 //!
-//! - [`settings`]: the TOML configuration, validated;
+//! - [`settings`]: the TOML configuration, validated; [`seeds`]: every
+//!   random stream, from one seed;
 //! - [`roads`], [`target`], [`obstacles`], [`wind`]: the world;
 //! - [`reward`]: Algorithm 1;
 //! - [`env`]: one episode, step by step; [`percept`]: what the UAV knows;
 //! - [`policy`]: the [`policy::Policy`] trait and the baselines;
 //! - [`trajectory`], [`metrics`], [`aggregate`]: the evaluation scheme;
 //! - [`evaluate`]: running policies over episodes and seeds;
-//! - [`qnet`], [`replay`], [`train`]: the Q-network (candle), the replay
-//!   buffer and TF-DQN / TF-DDQN training;
+//! - [`qnet`], [`replay`], [`adam`], [`train`]: the Q-network (candle), the
+//!   replay buffer, the optimiser and TF-DQN / TF-DDQN training;
 //! - [`output`], [`table`], [`render`]: files, markdown tables, pictures.
 
 pub mod ablation;
+pub mod adam;
 pub mod aggregate;
 pub mod device_report;
 pub mod env;
@@ -40,6 +42,7 @@ pub mod replay;
 pub mod reward;
 pub mod roads;
 pub mod rounding;
+pub mod seeds;
 pub mod settings;
 pub mod sitl;
 pub mod table;

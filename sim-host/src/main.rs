@@ -7,7 +7,7 @@
 //! ```
 
 use anyhow::{bail, Context, Result};
-use clap::{Parser, Subcommand};
+use clap::{CommandFactory, FromArgMatches, Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 use mavlink_bridge::autopilot::{EndAction, Flavour};
 use mavlink_bridge::link::Link;
@@ -885,43 +885,52 @@ fn train_run(
     world: &WorldArgs,
     args: &TrainArgs,
     out: &Path,
-    resume: bool,
+    resume: Option<&[String]>,
     init_from: Option<&Path>,
 ) -> Result<()> {
-    let settings = world.settings()?;
-    let [s] = settings.as_slice() else {
-        bail!("train runs one setting: give one value each to --obstacles, --wind and --fov-deg");
-    };
-    if !resume && out.join("checkpoint.json").exists() {
-        bail!(
-            "{} holds a run already: pass --resume to continue it, or another --out",
-            out.display()
-        );
-    }
-    write_text(
-        &out.join("config.toml"),
-        &toml::to_string(s.settings.raw())?,
-    )?;
     let bar = progress(args.episodes);
-    let (checkpoint, curve) = train(&s.settings, args, out, resume, init_from, |p| {
+    let report = |r: &sim_host::train::EpisodeReport| {
+        let p = &r.point;
         bar.set_message(format!(
             "eps {:.2} REW {:.0} TIME {:.0}% loss {:.3} {:.0} env steps/s {:.0} grad steps/s",
-            p.epsilon, p.rew, p.time_pct, p.loss, p.env_steps_per_s, p.gradient_steps_per_s
+            p.epsilon, p.rew, p.time_pct, p.loss, r.env_steps_per_s, r.gradient_steps_per_s
         ));
         bar.inc(1);
-    })?;
-    bar.finish_and_clear();
-    let all = if resume {
-        sim_host::train::read_curve(&out.join("curve.csv"))?
-    } else {
-        curve
     };
+    let (checkpoint, _) = match resume {
+        Some(explicit) => {
+            if !explicit.is_empty() {
+                bail!(
+                    "--resume continues {} with the arguments and world it saved; drop {}",
+                    out.display(),
+                    explicit.join(", ")
+                );
+            }
+            sim_host::train::resume(out, args.episodes, report)?
+        }
+        None => {
+            let settings = world.settings()?;
+            let [s] = settings.as_slice() else {
+                bail!("train runs one setting: give one value each to --obstacles, --wind and --fov-deg");
+            };
+            train(&s.settings, args, out, init_from, report)?
+        }
+    };
+    bar.finish_and_clear();
+    let settings = SimConfig::load(&out.join("config.toml"))?;
+    let eval_episodes = args.eval_episodes;
+    let args = &checkpoint.args;
+    let all = sim_host::train::read_curve(&out.join("curve.csv"))?;
+    let (obstacles, wind) = (
+        settings.raw().world.obstacle_count,
+        settings.raw().wind.strength,
+    );
     let name = args.algo.paper_name();
     sim_host::render::render_curve(
         &all,
         &format!(
             "{name}: n = {}, wind {}, seed {}",
-            s.obstacles, s.wind, args.seed
+            obstacles, wind, args.seed
         ),
         &out.join("curve.png"),
     )?;
@@ -932,22 +941,18 @@ fn train_run(
         checkpoint.gradient_steps,
         checkpoint.training_seconds / 60.0
     );
-    let mut policy = load_policy(&out.join("model.safetensors"), &s.settings)?;
+    let mut policy = load_policy(&out.join("model.safetensors"), &settings)?;
     let eval_seed = args.seed + 1000;
-    let bar = progress(args.eval_episodes);
-    let evaluation = evaluate(
-        &s.settings,
-        &mut policy,
-        &[eval_seed],
-        args.eval_episodes,
-        |_| bar.inc(1),
-    )?;
+    let bar = progress(eval_episodes);
+    let evaluation = evaluate(&settings, &mut policy, &[eval_seed], eval_episodes, |_| {
+        bar.inc(1)
+    })?;
     bar.finish_and_clear();
     let eval_dir = out.join("eval");
     write_run(&eval_dir, &evaluation, false)?;
     let rows = [Row {
-        obstacles: s.obstacles,
-        wind: s.wind,
+        obstacles,
+        wind,
         model: name.to_string(),
         summary: evaluation.summary,
         computation: evaluation.computation,
@@ -956,7 +961,7 @@ fn train_run(
         &rows,
         &format!(
             "{} evaluation episodes, seed {eval_seed} (unseen in training).",
-            args.eval_episodes
+            eval_episodes
         ),
     );
     write_text(&eval_dir.join("table.md"), &table)?;
@@ -964,10 +969,10 @@ fn train_run(
         &eval_dir.join("summary.json"),
         &serde_json::to_string_pretty(&serde_json::json!({
             "model": name,
-            "obstacles": s.obstacles,
-            "wind": s.wind,
+            "obstacles": obstacles,
+            "wind": wind,
             "seed": eval_seed,
-            "episodes": args.eval_episodes,
+            "episodes": eval_episodes,
             "summary": evaluation.summary,
             "computation": evaluation.computation,
             "training": checkpoint,
@@ -1178,12 +1183,37 @@ fn main() -> std::process::ExitCode {
     }
 }
 
+/// The flags of subcommand `name` given on the command line, but `except`,
+/// as `--long`.
+fn flags_given(matches: &clap::ArgMatches, name: &str, except: &[&str]) -> Vec<String> {
+    let command = Cli::command();
+    let (Some(sub), Some(given)) = (
+        command.find_subcommand(name),
+        matches.subcommand_matches(name),
+    ) else {
+        return Vec::new();
+    };
+    sub.get_arguments()
+        .filter(|arg| !except.contains(&arg.get_id().as_str()))
+        .filter(|arg| {
+            given.value_source(arg.get_id().as_str())
+                == Some(clap::parser::ValueSource::CommandLine)
+        })
+        .filter_map(|arg| arg.get_long().map(|long| format!("--{long}")))
+        .collect()
+}
+
 fn run() -> Result<()> {
     if std::env::var_os("RAYON_NUM_THREADS").is_none() {
         // Before any thread exists, so no other thread reads the environment.
         std::env::set_var("RAYON_NUM_THREADS", DEFAULT_KERNEL_THREADS);
     }
-    match Cli::parse().command {
+    let matches = Cli::command().get_matches();
+    let cli = match Cli::from_arg_matches(&matches) {
+        Ok(cli) => cli,
+        Err(e) => e.exit(),
+    };
+    match cli.command {
         Command::Eval {
             world,
             policy,
@@ -1205,7 +1235,15 @@ fn run() -> Result<()> {
             out,
             resume,
             init_from,
-        } => train_run(&world, &args, &out, resume, init_from.as_deref()),
+        } => {
+            let explicit = flags_given(
+                &matches,
+                "train",
+                &["out", "resume", "episodes", "eval_episodes"],
+            );
+            let resume = resume.then_some(explicit.as_slice());
+            train_run(&world, &args, &out, resume, init_from.as_deref())
+        }
         Command::Export {
             run,
             out,

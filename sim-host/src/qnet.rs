@@ -21,6 +21,9 @@ use candle_nn::{
     VarMap,
 };
 use firmware_core::observe::{GRID_CHANNELS, GRID_LEN, GRID_SIZE, OBSERVATION_LEN, SCALARS};
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
 
 /// Output channels of the three convolutions.
 pub const CONV_CHANNELS: [usize; 3] = [8, 16, 16];
@@ -36,6 +39,52 @@ pub const OUTPUTS: usize = firmware_core::action::ACTION_COUNT;
 const BN_MOMENTUM: f64 = 0.01;
 /// Batch-norm epsilon.
 pub const BN_EPS: f64 = 1e-5;
+
+/// Draws every random variable of `varmap` from `rng`, in name order, with
+/// candle-nn's distributions (PyTorch's): weights of rank ≥ 2 (convolutions,
+/// linear layers) Kaiming-normal, `N(0, 2/fan_in)`; their biases uniform in
+/// `±1/√inputs`, `inputs` being the weight's second dimension (candle-nn
+/// uses the input channels, not the fan-in, for a convolution's bias).
+/// Batch-norm scales, shifts and running statistics keep their constants.
+pub fn initialize(varmap: &VarMap, rng: &mut ChaCha8Rng) -> Result<()> {
+    let vars = varmap
+        .data()
+        .lock()
+        .map_err(|_| candle_core::Error::Msg("poisoned var map".into()))?;
+    let mut names: Vec<&String> = vars.keys().collect();
+    names.sort();
+    let weight_dims = |layer: &str| {
+        vars.get(&format!("{layer}.weight"))
+            .map(|w| w.dims().to_vec())
+            .filter(|dims| dims.len() >= 2)
+    };
+    for name in names {
+        let Some((layer, field)) = name.rsplit_once('.') else {
+            continue;
+        };
+        let (Some(dims), Some(var)) = (weight_dims(layer), vars.get(name)) else {
+            continue;
+        };
+        let count = var.elem_count();
+        let values: Vec<f32> = match field {
+            "weight" => {
+                let fan_in: usize = dims.iter().skip(1).product();
+                let normal = Normal::new(0.0, (2.0 / fan_in as f64).sqrt())
+                    .map_err(|e| candle_core::Error::Msg(e.to_string()))?;
+                (0..count).map(|_| normal.sample(rng) as f32).collect()
+            }
+            "bias" => {
+                let bound = 1.0 / (dims[1] as f64).sqrt();
+                (0..count)
+                    .map(|_| rng.random_range(-bound..bound) as f32)
+                    .collect()
+            }
+            _ => continue,
+        };
+        var.set(&Tensor::from_vec(values, var.shape(), var.device())?)?;
+    }
+    Ok(())
+}
 
 /// Spatial side after the convolutions.
 pub fn conv_output_side() -> usize {
@@ -151,9 +200,9 @@ pub struct QNet {
 }
 
 impl QNet {
-    /// A network whose variables live in `varmap` (fresh ones are
-    /// initialised as candle-nn does: Kaiming-normal convolutions, uniform
-    /// linear layers).
+    /// A network whose variables live in `varmap`. Fresh ones get
+    /// candle-nn's values from candle's unseeded generator: a training run
+    /// then calls [`initialize`] to draw them from its own seed.
     pub fn new(varmap: &VarMap, device: &Device) -> Result<Self> {
         let vb = VarBuilder::from_varmap(varmap, DType::F32, device);
         let mut inputs = GRID_CHANNELS;

@@ -11,8 +11,7 @@
 //! from the same socket to the bridge; the bridge answers the relay, which
 //! passes it on to the vehicle's address (learned from its first datagram).
 
-use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha8Rng;
+use rand::Rng;
 use std::collections::BinaryHeap;
 use std::io;
 use std::net::{SocketAddr, UdpSocket};
@@ -160,7 +159,7 @@ fn run(
     seed: u64,
     stop: &AtomicBool,
 ) -> io::Result<RelayStats> {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut rng = crate::seeds::stream(seed, crate::seeds::Purpose::Relay);
     let start = Instant::now();
     let vehicle_ms =
         |at: Instant| (at.duration_since(start).as_secs_f64() * 1000.0 * speedup) as u64;

@@ -4,11 +4,25 @@
 //! `mask(s')` is the safety filter's mask at the next state: the target's
 //! max (DQN) or argmax (Double DQN) runs over the actions the controller may
 //! actually fly there.
+//!
+//! A training checkpoint saves the buffer ([`ReplayBuffer::save`]), so that
+//! a resumed run samples from the same transitions as an uninterrupted one:
+//! zstd over the filled rows, little-endian, after a header of magic,
+//! capacity, length and write position.
 
+use anyhow::{bail, Context, Result};
 use firmware_core::action::ACTION_COUNT;
 use firmware_core::observe::OBSERVATION_LEN;
 use firmware_core::safety::ActionMask;
 use rand::Rng;
+use std::io::Read;
+use std::path::Path;
+
+/// The largest buffer (transitions); one takes 4.7 kB.
+pub const MAX_CAPACITY: usize = 1_000_000;
+
+/// First bytes of a saved buffer (format 1).
+const MAGIC: &[u8; 8] = b"TFRB\0\0\0\x01";
 
 /// Penalty added to the Q-value of a masked action before a max or argmax.
 pub const MASKED_Q: f32 = -1.0e9;
@@ -45,9 +59,10 @@ pub struct ReplayBuffer {
 }
 
 impl ReplayBuffer {
-    /// An empty buffer of `capacity` transitions (memory is taken up front).
+    /// An empty buffer of `capacity` transitions, at least 1 and at most
+    /// [`MAX_CAPACITY`] (memory is taken up front).
     pub fn new(capacity: usize) -> Self {
-        let capacity = capacity.max(1);
+        let capacity = capacity.clamp(1, MAX_CAPACITY);
         Self {
             capacity,
             len: 0,
@@ -130,6 +145,121 @@ impl ReplayBuffer {
     }
 }
 
+impl ReplayBuffer {
+    /// Writes the buffer to `path` (atomically).
+    pub fn save(&self, path: &Path) -> Result<()> {
+        let rows = self.len;
+        let floats = |v: &[f32], width: usize| -> Vec<u8> {
+            v[..rows * width]
+                .iter()
+                .flat_map(|x| x.to_le_bytes())
+                .collect()
+        };
+        let mut raw = Vec::new();
+        raw.extend_from_slice(MAGIC);
+        for n in [self.capacity, self.len, self.next] {
+            raw.extend_from_slice(&(n as u64).to_le_bytes());
+        }
+        raw.extend(floats(&self.observations, OBSERVATION_LEN));
+        raw.extend(floats(&self.next_observations, OBSERVATION_LEN));
+        raw.extend(self.actions[..rows].iter().flat_map(|a| a.to_le_bytes()));
+        raw.extend(floats(&self.rewards, 1));
+        raw.extend(floats(&self.next_mask, ACTION_COUNT));
+        raw.extend(floats(&self.terminal, 1));
+        let packed = ruzstd::encoding::compress_to_vec(
+            raw.as_slice(),
+            ruzstd::encoding::CompressionLevel::Fastest,
+        );
+        crate::output::write_atomic(path, |w| Ok(w.write_all(&packed)?))
+    }
+
+    /// Reads a buffer written by [`ReplayBuffer::save`].
+    pub fn load(path: &Path) -> Result<Self> {
+        let context = || format!("cannot read replay buffer {}", path.display());
+        let file = std::fs::File::open(path).with_context(context)?;
+        let mut reader = std::io::BufReader::new(file);
+        let mut decoder =
+            ruzstd::decoding::StreamingDecoder::new(&mut reader).with_context(context)?;
+        let mut raw = Vec::new();
+        decoder.read_to_end(&mut raw).with_context(context)?;
+        let mut bytes = Bytes {
+            rest: raw.as_slice(),
+            path,
+        };
+        if bytes.take(MAGIC.len())? != MAGIC {
+            bail!("{}: not a replay buffer of format 1", path.display());
+        }
+        let (capacity, len, next) = (bytes.word()?, bytes.word()?, bytes.word()?);
+        let row_bytes = 4 * (2 * OBSERVATION_LEN + ACTION_COUNT + 3);
+        if capacity == 0
+            || capacity > MAX_CAPACITY
+            || len > capacity
+            || next >= capacity
+            || (len < capacity && next != len)
+            || bytes.rest.len() != len * row_bytes
+        {
+            bail!(
+                "{}: inconsistent header (capacity {capacity}, length {len}, next {next}) \
+                 or size ({} bytes of rows)",
+                path.display(),
+                bytes.rest.len()
+            );
+        }
+        let mut buffer = Self::new(capacity);
+        buffer.len = len;
+        buffer.next = next;
+        bytes.floats(&mut buffer.observations[..len * OBSERVATION_LEN])?;
+        bytes.floats(&mut buffer.next_observations[..len * OBSERVATION_LEN])?;
+        for (action, b) in buffer.actions[..len]
+            .iter_mut()
+            .zip(bytes.take(len * 4)?.chunks_exact(4))
+        {
+            *action = u32::from_le_bytes(b.try_into()?);
+        }
+        bytes.floats(&mut buffer.rewards[..len])?;
+        bytes.floats(&mut buffer.next_mask[..len * ACTION_COUNT])?;
+        bytes.floats(&mut buffer.terminal[..len])?;
+        if !bytes.rest.is_empty() {
+            bail!(
+                "{}: {} bytes after the last row",
+                path.display(),
+                bytes.rest.len()
+            );
+        }
+        Ok(buffer)
+    }
+}
+
+/// A saved buffer being read.
+struct Bytes<'a> {
+    rest: &'a [u8],
+    path: &'a Path,
+}
+
+impl<'a> Bytes<'a> {
+    fn take(&mut self, n: usize) -> Result<&'a [u8]> {
+        if self.rest.len() < n {
+            bail!("{}: truncated", self.path.display());
+        }
+        let (head, tail) = self.rest.split_at(n);
+        self.rest = tail;
+        Ok(head)
+    }
+
+    fn word(&mut self) -> Result<usize> {
+        let bytes: [u8; 8] = self.take(8)?.try_into()?;
+        Ok(usize::try_from(u64::from_le_bytes(bytes))?)
+    }
+
+    fn floats(&mut self, dst: &mut [f32]) -> Result<()> {
+        let bytes = self.take(dst.len() * 4)?;
+        for (d, b) in dst.iter_mut().zip(bytes.chunks_exact(4)) {
+            *d = f32::from_le_bytes(b.try_into()?);
+        }
+        Ok(())
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -166,6 +296,28 @@ mod tests {
             assert_eq!(batch.next_observations[b * OBSERVATION_LEN], *r + 0.5);
             assert_eq!(batch.actions[b], *r as u32 % 6);
         }
+    }
+
+    #[test]
+    fn a_saved_buffer_samples_like_the_original() {
+        let path = std::env::temp_dir().join(format!("replay-{}.zst", std::process::id()));
+        for pushes in [2, 5] {
+            let mut buffer = ReplayBuffer::new(3);
+            for k in 0..pushes {
+                let mask = ActionMask::NONE.with(Action::Up);
+                buffer.push(&obs(k as f32), k % 6, -(k as f32), &obs(0.5), mask, k == 1);
+            }
+            buffer.save(&path).unwrap();
+            let loaded = ReplayBuffer::load(&path).unwrap();
+            let (mut a, mut b) = (Batch::default(), Batch::default());
+            buffer.sample(50, &mut ChaCha8Rng::seed_from_u64(1), &mut a);
+            loaded.sample(50, &mut ChaCha8Rng::seed_from_u64(1), &mut b);
+            assert_eq!(format!("{a:?}"), format!("{b:?}"));
+            assert_eq!((loaded.len, loaded.next), (buffer.len, buffer.next));
+        }
+        std::fs::write(&path, b"not zstd").unwrap();
+        assert!(ReplayBuffer::load(&path).is_err());
+        let _ = std::fs::remove_file(&path);
     }
 
     #[test]

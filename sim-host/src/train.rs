@@ -22,6 +22,7 @@
 //! clips the error the same way).
 
 use crate::ablation::Ablation;
+use crate::adam::{Adam, AdamParams};
 use crate::env::Env;
 use crate::metrics::episode_metrics;
 use crate::output::{write_atomic, write_text};
@@ -29,13 +30,13 @@ use crate::policy::learned::LearnedPolicy;
 use crate::policy::Policy;
 use crate::qnet::{copy_vars, QNet};
 use crate::replay::{Batch, ReplayBuffer};
+use crate::seeds::{self, Purpose};
 use crate::settings::ValidSettings;
-use anyhow::{Context, Result};
+use anyhow::{bail, Context, Result};
 use candle_core::{DType, Device, Tensor, D};
-use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarMap};
+use candle_nn::VarMap;
 use firmware_core::observe::OBSERVATION_LEN;
 use firmware_core::safety::Command;
-use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -67,7 +68,8 @@ pub struct TrainArgs {
     /// Bootstrap target: dqn (TF-DQN) or ddqn (TF-DDQN).
     #[arg(long, value_enum, default_value = "ddqn")]
     pub algo: Algorithm,
-    /// Training episodes (each a new world: obstacles, target path, wind).
+    /// Training episodes of the run, in all (each a new world: obstacles,
+    /// target path, wind); with `--resume`, the total to continue to.
     #[arg(long, default_value_t = 250)]
     pub episodes: u64,
     /// Discount γ. The paper's Table 1 gives 0.1, a horizon of about one
@@ -114,6 +116,46 @@ pub struct TrainArgs {
     pub ablate: Ablation,
 }
 
+impl TrainArgs {
+    /// Refuses values that would divide by zero, allocate without bound or
+    /// make the loss meaningless, with the flag to change.
+    pub fn check(&self) -> Result<()> {
+        let problems = [
+            (
+                self.episodes > seeds::MAX_EPISODES,
+                "--episodes must be at most 2^38",
+            ),
+            (
+                !(0.0..=1.0).contains(&self.gamma),
+                "--gamma must lie in [0, 1]",
+            ),
+            (
+                !(self.learning_rate > 0.0 && self.learning_rate.is_finite()),
+                "--learning-rate must be positive and finite",
+            ),
+            (self.batch_size == 0, "--batch-size must be at least 1"),
+            (
+                self.buffer_size == 0 || self.buffer_size > crate::replay::MAX_CAPACITY,
+                "--buffer-size must lie in 1..=1000000",
+            ),
+            (self.train_every == 0, "--train-every must be at least 1"),
+            (self.target_sync == 0, "--target-sync must be at least 1"),
+            (
+                self.checkpoint_every == 0,
+                "--checkpoint-every must be at least 1",
+            ),
+            (
+                !(self.reward_scale > 0.0 && self.reward_scale.is_finite()),
+                "--reward-scale must be positive and finite",
+            ),
+        ];
+        match problems.iter().find(|(bad, _)| *bad) {
+            Some((_, message)) => bail!("{message}"),
+            None => Ok(()),
+        }
+    }
+}
+
 /// Exploration probability of episode `k` (Appendix A).
 pub fn exploration_probability(k: u64, alpha: f64, p_sat: f64) -> f64 {
     (1.0 - p_sat) * (-alpha * k as f64).exp() + p_sat
@@ -151,24 +193,32 @@ pub fn bootstrap(
     Ok((rewards + (next_value * not_done)?.affine(gamma, 0.0)?)?.detach())
 }
 
-/// What the run directory records between sessions.
+/// What the run directory records between sessions: with the files beside
+/// it (`model.safetensors`, `target.safetensors`, `optimizer.safetensors`,
+/// `replay.zst`, `config.toml`) everything a resumed run needs to continue
+/// exactly where an uninterrupted one would be.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Checkpoint {
-    /// The hyperparameters.
+    /// The hyperparameters; `episodes` is the run's total.
     pub args: TrainArgs,
     /// Episodes trained so far (the exploration schedule's `k`).
     pub episodes_done: u64,
     /// Environment steps so far.
     pub env_steps: u64,
-    /// Gradient steps so far.
+    /// Gradient steps so far (Adam's `t`).
     pub gradient_steps: u64,
     /// Wall-clock training time so far, seconds.
     pub training_seconds: f64,
     /// Weights the run started from, if fine-tuned.
     pub init_from: Option<PathBuf>,
+    /// Position of the replay-sampling stream, in 32-bit words (a decimal
+    /// string: JSON numbers lose precision beyond 2^53).
+    #[serde(default)]
+    pub replay_word_pos: String,
 }
 
-/// One line of the training curve.
+/// One line of the training curve: only what the run computes, no
+/// wall-clock figure, so a repeated run writes the same bytes.
 #[derive(Clone, Copy, Debug, Serialize, Deserialize)]
 pub struct CurvePoint {
     /// Episode index.
@@ -183,10 +233,47 @@ pub struct CurvePoint {
     pub collisions: u32,
     /// Mean loss of the episode's gradient steps.
     pub loss: f64,
+}
+
+/// Progress of one episode: its curve point and how fast it ran.
+#[derive(Clone, Copy, Debug)]
+pub struct EpisodeReport {
+    /// What goes into `curve.csv`.
+    pub point: CurvePoint,
     /// Environment steps per second in this episode.
     pub env_steps_per_s: f64,
     /// Gradient steps per second in this episode.
     pub gradient_steps_per_s: f64,
+}
+
+/// Files of a run directory.
+struct RunFiles {
+    model: PathBuf,
+    target: PathBuf,
+    optimizer: PathBuf,
+    replay: PathBuf,
+    checkpoint: PathBuf,
+    config: PathBuf,
+    curve: PathBuf,
+}
+
+impl RunFiles {
+    fn in_dir(out: &Path) -> Self {
+        Self {
+            model: out.join("model.safetensors"),
+            target: out.join("target.safetensors"),
+            optimizer: out.join("optimizer.safetensors"),
+            replay: out.join("replay.zst"),
+            checkpoint: out.join("checkpoint.json"),
+            config: out.join("config.toml"),
+            curve: out.join("curve.csv"),
+        }
+    }
+}
+
+/// Whether a variable is learned (batch norm's running statistics are not).
+fn trainable(name: &str) -> bool {
+    !name.contains("running")
 }
 
 /// The networks and optimiser of a run.
@@ -197,42 +284,34 @@ pub struct Learner {
     pub online: QNet,
     target_vars: VarMap,
     target: QNet,
-    optimizer: AdamW,
+    optimizer: Adam,
     device: Device,
     batch: Batch,
 }
 
 impl Learner {
-    /// Fresh networks, seeded by candle's global RNG through `seed`, or the
-    /// weights of `init`.
+    /// Fresh networks: θ drawn from the run's weight stream, or the weights
+    /// of `init`; θ⁻ = θ; zero Adam moments.
     pub fn new(args: &TrainArgs, init: Option<&Path>) -> Result<Self> {
         let device = Device::Cpu;
-        device.set_seed(args.seed).ok();
         let mut online_vars = VarMap::new();
         let online = QNet::new(&online_vars, &device)?;
-        if let Some(path) = init {
-            online_vars
+        match init {
+            Some(path) => online_vars
                 .load(path)
-                .with_context(|| format!("cannot load weights from {}", path.display()))?;
+                .with_context(|| format!("cannot load weights from {}", path.display()))?,
+            None => crate::qnet::initialize(
+                &online_vars,
+                &mut seeds::stream(args.seed, Purpose::Weights),
+            )?,
         }
         let target_vars = VarMap::new();
         let target = QNet::new(&target_vars, &device)?;
         copy_vars(&online_vars, &target_vars)?;
-        let trainable = online_vars
-            .data()
-            .lock()
-            .map_err(|_| anyhow::anyhow!("poisoned var map"))?
-            .iter()
-            .filter(|(name, _)| !name.contains("running"))
-            .map(|(_, v)| v.clone())
-            .collect();
-        let optimizer = AdamW::new(
+        let optimizer = Adam::new(
+            &online_vars,
             trainable,
-            ParamsAdamW {
-                lr: args.learning_rate,
-                weight_decay: 0.0,
-                ..Default::default()
-            },
+            AdamParams::with_lr(args.learning_rate),
         )?;
         Ok(Self {
             online_vars,
@@ -243,6 +322,17 @@ impl Learner {
             device,
             batch: Batch::default(),
         })
+    }
+
+    /// The learner a checkpoint saved after `gradient_steps` steps.
+    fn restore(args: &TrainArgs, files: &RunFiles, gradient_steps: u64) -> Result<Self> {
+        let mut learner = Self::new(args, Some(&files.model))?;
+        learner
+            .target_vars
+            .load(&files.target)
+            .with_context(|| format!("cannot load {}", files.target.display()))?;
+        learner.optimizer.load(&files.optimizer, gradient_steps)?;
+        Ok(learner)
     }
 
     /// One Adam step on a batch from `buffer`; returns the loss.
@@ -288,12 +378,24 @@ impl Learner {
         Ok(copy_vars(&self.online_vars, &self.target_vars)?)
     }
 
-    /// Saves θ atomically.
-    pub fn save(&self, path: &Path) -> Result<()> {
-        let partial = path.with_extension("partial.safetensors");
-        self.online_vars.save(&partial)?;
-        std::fs::rename(&partial, path).with_context(|| format!("cannot write {}", path.display()))
+    /// Saves θ, θ⁻ and the optimiser's moments, each atomically.
+    fn save(&self, files: &RunFiles) -> Result<()> {
+        save_vars(&self.online_vars, &files.model)?;
+        save_vars(&self.target_vars, &files.target)?;
+        let partial = files.optimizer.with_extension("partial.safetensors");
+        self.optimizer.save(&partial)?;
+        rename(&partial, &files.optimizer)
     }
+}
+
+fn save_vars(vars: &VarMap, path: &Path) -> Result<()> {
+    let partial = path.with_extension("partial.safetensors");
+    vars.save(&partial)?;
+    rename(&partial, path)
+}
+
+fn rename(from: &Path, to: &Path) -> Result<()> {
+    std::fs::rename(from, to).with_context(|| format!("cannot write {}", to.display()))
 }
 
 /// Loads a trained network for evaluation.
@@ -326,53 +428,114 @@ pub fn load_policy(path: &Path, settings: &ValidSettings) -> Result<LearnedPolic
     Ok(policy)
 }
 
-/// Trains in `settings` for `args.episodes` more episodes, writing into
-/// `out`; `resume` continues the run found there, `init` starts from other
-/// weights (lifelong learning / curriculum). `on_episode` reports progress.
+/// Everything a run carries from one episode to the next.
+struct RunState {
+    checkpoint: Checkpoint,
+    learner: Learner,
+    buffer: ReplayBuffer,
+    replay_rng: ChaCha8Rng,
+}
+
+/// Starts a run in `out` (which must not hold one) and trains it for
+/// `args.episodes` episodes in `settings`; `init` starts from other weights
+/// (lifelong learning / curriculum). Every random stream comes from
+/// `args.seed` (module [`crate::seeds`]), so the same call writes the same
+/// `model.safetensors` and `curve.csv`. `on_episode` reports progress.
 pub fn train(
     settings: &ValidSettings,
     args: &TrainArgs,
     out: &Path,
-    resume: bool,
     init: Option<&Path>,
-    mut on_episode: impl FnMut(&CurvePoint),
+    on_episode: impl FnMut(&EpisodeReport),
 ) -> Result<(Checkpoint, Vec<CurvePoint>)> {
+    args.check()?;
+    let files = RunFiles::in_dir(out);
+    if files.checkpoint.exists() {
+        bail!(
+            "{} holds a run already: resume it, or choose another directory",
+            out.display()
+        );
+    }
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
-    let model_path = out.join("model.safetensors");
-    let checkpoint_path = out.join("checkpoint.json");
-    let mut checkpoint = if resume {
-        let text = std::fs::read_to_string(&checkpoint_path)
-            .with_context(|| format!("no run to resume in {}", out.display()))?;
-        serde_json::from_str(&text).context("checkpoint.json")?
-    } else {
-        Checkpoint {
+    write_text(&files.config, &toml::to_string(settings.raw())?)?;
+    let state = RunState {
+        checkpoint: Checkpoint {
             args: args.clone(),
             episodes_done: 0,
             env_steps: 0,
             gradient_steps: 0,
             training_seconds: 0.0,
             init_from: init.map(Path::to_path_buf),
-        }
+            replay_word_pos: String::new(),
+        },
+        learner: Learner::new(args, init)?,
+        buffer: ReplayBuffer::new(args.buffer_size),
+        replay_rng: seeds::stream(args.seed, Purpose::Replay),
     };
-    let weights = if resume {
-        Some(model_path.as_path())
-    } else {
-        init
+    run(settings, state, &files, on_episode)
+}
+
+/// Continues the run in `out` up to `episodes` episodes in all, with the
+/// arguments, world, weights, optimiser state, replay buffer and sampling
+/// stream its last checkpoint saved: the result is the run that
+/// `train` with `episodes` would have written in one go.
+pub fn resume(
+    out: &Path,
+    episodes: u64,
+    on_episode: impl FnMut(&EpisodeReport),
+) -> Result<(Checkpoint, Vec<CurvePoint>)> {
+    let files = RunFiles::in_dir(out);
+    let text = std::fs::read_to_string(&files.checkpoint)
+        .with_context(|| format!("no run to resume in {}", out.display()))?;
+    let mut checkpoint: Checkpoint = serde_json::from_str(&text)
+        .with_context(|| format!("malformed {}", files.checkpoint.display()))?;
+    if episodes < checkpoint.episodes_done {
+        bail!(
+            "{} has trained {} episodes already; ask for at least that many",
+            out.display(),
+            checkpoint.episodes_done
+        );
+    }
+    let word_pos: u128 = checkpoint.replay_word_pos.parse().with_context(|| {
+        format!(
+            "{} was written before exact resume (no replay_word_pos): retrain it",
+            files.checkpoint.display()
+        )
+    })?;
+    let settings = crate::settings::SimConfig::load(&files.config)?;
+    checkpoint.args.episodes = episodes;
+    let args = &checkpoint.args;
+    let mut replay_rng = seeds::stream(args.seed, Purpose::Replay);
+    replay_rng.set_word_pos(word_pos);
+    let state = RunState {
+        learner: Learner::restore(args, &files, checkpoint.gradient_steps)?,
+        buffer: ReplayBuffer::load(&files.replay)?,
+        replay_rng,
+        checkpoint,
     };
-    let mut learner = Learner::new(args, weights)?;
-    let mut buffer = ReplayBuffer::new(args.buffer_size);
-    let mut rng = ChaCha8Rng::seed_from_u64(args.seed);
-    rng.set_stream(3 << 40);
+    run(&settings, state, &files, on_episode)
+}
+
+/// The training loop, from `state.checkpoint.episodes_done` to
+/// `state.checkpoint.args.episodes`.
+fn run(
+    settings: &ValidSettings,
+    mut state: RunState,
+    files: &RunFiles,
+    mut on_episode: impl FnMut(&EpisodeReport),
+) -> Result<(Checkpoint, Vec<CurvePoint>)> {
+    let args = state.checkpoint.args.clone();
+    args.check()?;
     let core = settings.core();
     let exploration = &core.config().exploration;
-    let mut policy = LearnedPolicy::new("training", learner.online.clone(), core, None);
+    let mut policy = LearnedPolicy::new("training", state.learner.online.clone(), core, None);
     policy.ablation = args.ablate;
     let mut curve = Vec::new();
-    let first = checkpoint.episodes_done;
-    let curve_path = out.join("curve.csv");
+    let first = state.checkpoint.episodes_done;
     let mut unsaved = 0;
-    for k in first..first + args.episodes {
+    for k in first..args.episodes {
         let started = Instant::now();
+        let checkpoint = &mut state.checkpoint;
         let epsilon = exploration_probability(
             k,
             f64::from(exploration.alpha),
@@ -393,7 +556,7 @@ pub fn train(
             let next = policy.observe(&env.percept());
             if let Command::Move(action) = command {
                 let terminal = outcome.done && outcome.collision || next.mask.is_empty();
-                buffer.push(
+                state.buffer.push(
                     &situation.input,
                     action.index(),
                     outcome.reward * args.reward_scale,
@@ -405,13 +568,17 @@ pub fn train(
             situation = next;
             checkpoint.env_steps += 1;
             if checkpoint.env_steps >= args.learning_starts
-                && checkpoint.env_steps % args.train_every == 0
+                && checkpoint.env_steps.is_multiple_of(args.train_every)
             {
-                loss_sum += f64::from(learner.gradient_step(args, &buffer, &mut rng)?);
+                let loss =
+                    state
+                        .learner
+                        .gradient_step(&args, &state.buffer, &mut state.replay_rng)?;
+                loss_sum += f64::from(loss);
                 losses += 1;
                 checkpoint.gradient_steps += 1;
-                if checkpoint.gradient_steps % args.target_sync == 0 {
-                    learner.sync_target()?;
+                if checkpoint.gradient_steps.is_multiple_of(args.target_sync) {
+                    state.learner.sync_target()?;
                 }
                 // The acting policy shares θ's storage: it sees every update.
             }
@@ -431,26 +598,31 @@ pub fn train(
             } else {
                 f64::NAN
             },
+        };
+        on_episode(&EpisodeReport {
+            point,
             env_steps_per_s: (checkpoint.env_steps - steps_before) as f64 / seconds,
             gradient_steps_per_s: (checkpoint.gradient_steps - grads_before) as f64 / seconds,
-        };
-        on_episode(&point);
+        });
         curve.push(point);
         unsaved += 1;
-        let last = k + 1 == first + args.episodes;
-        if (k + 1) % args.checkpoint_every.max(1) == 0 || last {
-            // The curve, the weights and the counters describe the same episode.
-            let fresh = !resume && curve.len() == unsaved;
-            append_curve(&curve_path, &curve[curve.len() - unsaved..], fresh)?;
+        let last = k + 1 == args.episodes;
+        if (k + 1).is_multiple_of(args.checkpoint_every) || last {
+            // The curve, the weights, the buffer and the counters describe
+            // the same episode; checkpoint.json goes last, so a crash in
+            // between leaves the previous checkpoint's counters.
+            append_curve(&files.curve, &curve[curve.len() - unsaved..])?;
             unsaved = 0;
-            learner.save(&model_path)?;
+            state.learner.save(files)?;
+            state.buffer.save(&files.replay)?;
+            checkpoint.replay_word_pos = state.replay_rng.get_word_pos().to_string();
             write_text(
-                &checkpoint_path,
+                &files.checkpoint,
                 &serde_json::to_string_pretty(&checkpoint)?,
             )?;
         }
     }
-    Ok((checkpoint, curve))
+    Ok((state.checkpoint, curve))
 }
 
 /// The training curve recorded in `path` (empty when there is none yet).
@@ -467,13 +639,18 @@ pub fn read_curve(path: &Path) -> Result<Vec<CurvePoint>> {
         .with_context(|| format!("malformed training curve {}", path.display()))
 }
 
-/// Writes (or, unless `fresh`, extends) the training curve CSV.
-fn append_curve(path: &Path, curve: &[CurvePoint], fresh: bool) -> Result<()> {
-    let mut rows = if fresh { Vec::new() } else { read_curve(path)? };
-    rows.extend_from_slice(curve);
+/// Extends the training curve CSV with `rows`, dropping any line from
+/// their first episode on (left by a run stopped between two saves).
+fn append_curve(path: &Path, rows: &[CurvePoint]) -> Result<()> {
+    let first = rows.first().map_or(u64::MAX, |p| p.episode);
+    let mut all: Vec<CurvePoint> = read_curve(path)?
+        .into_iter()
+        .filter(|p| p.episode < first)
+        .collect();
+    all.extend_from_slice(rows);
     write_atomic(path, |w| {
         let mut writer = csv::Writer::from_writer(w);
-        for p in &rows {
+        for p in &all {
             writer.serialize(p)?;
         }
         writer.flush()?;

@@ -182,3 +182,62 @@ fn fly_refuses_bad_input_in_one_line_before_flying() {
     }
     std::fs::remove_dir_all(&out).unwrap();
 }
+
+/// `train --resume` continues with what the run saved and refuses flags
+/// that would change it.
+#[test]
+fn resume_takes_the_saved_run_and_refuses_other_flags() {
+    let out = scratch("resume");
+    std::fs::create_dir_all(&out).unwrap();
+    let config = out.join("short.toml");
+    std::fs::write(&config, "[episode]\nmax_steps = 30\n").unwrap();
+    let run = out.join("run");
+    let train = |extra: &[&str]| {
+        sim_host()
+            .args(["train", "--eval-episodes", "1", "--out"])
+            .arg(&run)
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    let config_arg = config.to_string_lossy().to_string();
+    let first = train(&[
+        "--config",
+        &config_arg,
+        "--algo",
+        "dqn",
+        "--episodes",
+        "1",
+        "--learning-starts",
+        "10",
+    ]);
+    assert!(
+        first.status.success(),
+        "{}",
+        String::from_utf8_lossy(&first.stderr)
+    );
+    let conflicting = train(&[
+        "--resume",
+        "--episodes",
+        "2",
+        "--algo",
+        "ddqn",
+        "--obstacles",
+        "5",
+    ]);
+    assert!(!conflicting.status.success());
+    let stderr = String::from_utf8_lossy(&conflicting.stderr);
+    assert!(stderr.contains("drop --obstacles, --algo"), "{stderr}");
+    let resumed = train(&["--resume", "--episodes", "2"]);
+    assert!(
+        resumed.status.success(),
+        "{}",
+        String::from_utf8_lossy(&resumed.stderr)
+    );
+    let checkpoint = std::fs::read_to_string(run.join("checkpoint.json")).unwrap();
+    assert!(checkpoint.contains("\"episodes_done\": 2"), "{checkpoint}");
+    assert!(checkpoint.contains("\"algo\": \"dqn\""), "{checkpoint}");
+    let config = std::fs::read_to_string(run.join("config.toml")).unwrap();
+    assert!(config.contains("max_steps = 30"), "{config}");
+    std::fs::remove_dir_all(&out).unwrap();
+}

@@ -61,11 +61,11 @@ fn tf_ddqn_learns_to_keep_a_standing_target_in_view() {
     };
     // One episode without a gradient step: the untrained network.
     let before = dir.join("before");
-    train(&settings, &args("1"), &before, false, None, |_| {}).unwrap();
+    train(&settings, &args("1"), &before, None, |_| {}).unwrap();
     let untrained = greedy_time_pct(&settings, &before);
 
     let after = dir.join("after");
-    let (checkpoint, curve) = train(&settings, &args("40"), &after, false, None, |_| {}).unwrap();
+    let (checkpoint, curve) = train(&settings, &args("40"), &after, None, |_| {}).unwrap();
     assert_eq!(checkpoint.episodes_done, 40);
     assert_eq!(curve.len(), 40);
     assert!(checkpoint.gradient_steps > 900, "{checkpoint:?}");

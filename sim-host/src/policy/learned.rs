@@ -13,15 +13,13 @@ use super::Policy;
 use crate::ablation::Ablation;
 use crate::percept::Percept;
 use crate::qnet::QNet;
+use crate::seeds::{stream, Purpose};
 use candle_core::Device;
 use firmware_core::config::ValidConfig;
 use firmware_core::observe::{encode, NetworkInput};
 use firmware_core::safety::{ActionMask, Command};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-
-/// Stream offset of the policy's own random choices.
-const LEARNED_STREAM: u64 = 2 << 40;
 
 /// What a decision is made from: the network input, the safety mask and
 /// `t_nv` (for search-space exploration).
@@ -115,8 +113,7 @@ impl Policy for LearnedPolicy {
     }
 
     fn begin_episode(&mut self, seed: u64, episode: u64) {
-        self.rng = ChaCha8Rng::seed_from_u64(seed);
-        self.rng.set_stream(LEARNED_STREAM + episode);
+        self.rng = stream(seed, Purpose::Learned { episode });
     }
 
     fn act(&mut self, percept: &Percept<'_>) -> Command {

@@ -8,15 +8,13 @@
 
 use super::Policy;
 use crate::percept::Percept;
+use crate::seeds::{stream, Purpose};
 use firmware_core::action::Action;
 use firmware_core::config::ValidConfig;
 use firmware_core::geometry::ObstacleMap;
 use firmware_core::safety::{ActionMask, Command};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-
-/// Stream offset of the baseline's own random choices.
-const VISION_STREAM: u64 = 1 << 40;
 
 /// The vision baseline.
 #[derive(Clone, Debug)]
@@ -55,8 +53,7 @@ impl Policy for VisionBaseline {
     }
 
     fn begin_episode(&mut self, seed: u64, episode: u64) {
-        self.rng = ChaCha8Rng::seed_from_u64(seed);
-        self.rng.set_stream(VISION_STREAM + episode);
+        self.rng = stream(seed, Purpose::Vision { episode });
     }
 
     fn act(&mut self, percept: &Percept<'_>) -> Command {

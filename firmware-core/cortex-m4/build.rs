@@ -94,6 +94,7 @@ impl Inputs {
                         self.uniform(1.0, 40.0),
                     ]);
                 }
+                v.push(self.uniform(0.0, 3.0));
                 v
             }
         }

@@ -18,7 +18,7 @@ use crate::geometry::world::MAX_OBSTACLE_SIZE_M;
 use crate::geometry::{
     AltitudeLevels, FieldOfView, FovShape, Geofence, MAX_ALTITUDE_LEVELS, MAX_OBSTACLES,
 };
-use crate::safety::{SafetyFilter, MAX_SAFETY_MARGIN_M};
+use crate::safety::{SafetyFilter, MAX_DRIFT_BOUND_M, MAX_SAFETY_MARGIN_M};
 
 /// Largest accepted side of the target's square, metres.
 pub const MAX_SIDE_M: f32 = 10_000.0;
@@ -78,9 +78,17 @@ pub struct VehicleConfig {
     pub fov_half_angle_deg: f32,
     /// Footprint shape: circle (default) or the paper's square.
     pub fov_shape: FovShape,
-    /// Distance kept from every obstacle by the safety filter, metres. Not in
-    /// the paper.
+    /// Distance the safety filter keeps from every obstacle *after* the
+    /// worst drift (`drift_bound_m`), metres: with the default 1 m and 1 m of
+    /// drift a move must end 2 m clear. Not in the paper (its reward keeps
+    /// none).
     pub safety_margin_m: f32,
+    /// Largest sideways drift one step can add (wind, position error),
+    /// metres: the safety filter keeps its margin after it and checks an
+    /// escape exists. At most half of `step_m` (a step must out-run the
+    /// drift, in either direction). Not
+    /// in the paper; the default covers its wind strength 2 (1 m per step).
+    pub drift_bound_m: f32,
 }
 
 /// How the not-visible penalty of Algorithm 1 depends on `t_nv`.
@@ -206,7 +214,8 @@ impl Default for VehicleConfig {
             step_m: 5.0,
             fov_half_angle_deg: 30.0,
             fov_shape: FovShape::Circle,
-            safety_margin_m: 2.0,
+            safety_margin_m: 1.0,
+            drift_bound_m: 1.0,
         }
     }
 }
@@ -457,6 +466,11 @@ impl Config {
             v.safety_margin_m,
             AllowedRange::closed(0.0, MAX_SAFETY_MARGIN_M),
         )?;
+        check(
+            "vehicle.drift_bound_m",
+            v.drift_bound_m,
+            AllowedRange::closed(0.0, MAX_DRIFT_BOUND_M.min(v.step_m * 0.5)),
+        )?;
 
         let r = &self.reward;
         penalty("reward.collision", r.collision)?;
@@ -536,7 +550,7 @@ impl Config {
         Ok(ValidConfig {
             config: *self,
             fov,
-            safety: SafetyFilter::new(motion, geofence, v.safety_margin_m),
+            safety: SafetyFilter::new(motion, geofence, v.safety_margin_m, v.drift_bound_m),
         })
     }
 }
@@ -602,7 +616,7 @@ mod tests {
     /// Every numeric field, with a setter and a value its range rejects.
     type Mutation = (&'static str, fn(&mut Config, f32));
 
-    const MUTATIONS: [Mutation; 24] = [
+    const MUTATIONS: [Mutation; 25] = [
         ("world.side_m", |c, v| c.world.side_m = v),
         ("world.geofence_margin_m", |c, v| {
             c.world.geofence_margin_m = v
@@ -634,6 +648,7 @@ mod tests {
         ("vehicle.safety_margin_m", |c, v| {
             c.vehicle.safety_margin_m = v
         }),
+        ("vehicle.drift_bound_m", |c, v| c.vehicle.drift_bound_m = v),
         ("reward.collision", |c, v| c.reward.collision = v),
         ("reward.obstruction", |c, v| c.reward.obstruction = v),
         ("reward.visible_distance", |c, v| {
@@ -690,6 +705,7 @@ mod tests {
             p in 0.0f32..=1.0,
         ) {
             let mut c = Config::default();
+            c.vehicle.drift_bound_m = p * (0.5 * step).min(MAX_DRIFT_BOUND_M);
             c.world.side_m = side;
             c.vehicle.h_min_m = h_min;
             c.vehicle.h_max_m = h_min + span;
@@ -698,6 +714,9 @@ mod tests {
             c.vehicle.fov_half_angle_deg = angle;
             c.exploration.p_sat = p;
             prop_assert!(c.validate().is_ok());
+            // A drift bound above half the step is refused.
+            c.vehicle.drift_bound_m = 0.51 * step;
+            prop_assert_eq!(c.validate().unwrap_err().field, "vehicle.drift_bound_m");
         }
     }
 }

@@ -8,7 +8,9 @@
 //!   4. encode the observation (observe::encode)
 //!   5. int8 Q-network → 6 Q-values
 //!   6. safety mask; search-space exploration (p_SS, ChaCha8) once t_nv > threshold,
-//!      else the allowed action of highest Q (lowest index on ties); Hold if none
+//!      else the allowed action of highest Q (lowest index on ties); if none is
+//!      allowed (or a Q-value is not finite), the filter's fallback: Hold where
+//!      a drift cannot reach the margin, else its escape move
 //!   7. Decision { command, setpoint, q, flags }
 //! ```
 //!
@@ -46,7 +48,8 @@ pub enum HoldReason {
     InvalidPosition(WorldError),
     /// `now_ms` went backwards (this call only; the next is measured from it).
     ClockWentBackwards,
-    /// The safety filter allows no action.
+    /// The safety filter allows no action, and holding is safe or no move
+    /// is safer.
     NoSafeAction,
     /// A Q-value is NaN or infinite (a parsed model cannot produce one; the
     /// check is the last line of defence, not the first).
@@ -69,6 +72,9 @@ pub struct Decision {
     pub target_visible: bool,
     /// The action was drawn at random (search-space exploration).
     pub exploring: bool,
+    /// The action is the safety filter's escape: nothing was allowed (or
+    /// the Q-values were unusable) and holding was not safe.
+    pub escaping: bool,
     /// The actions the safety filter allowed.
     pub mask: ActionMask,
     /// Decision index, from 0.
@@ -95,21 +101,42 @@ fn threshold(p: f32) -> u64 {
     (p.clamp(0.0, 1.0) * 4_294_967_296.0) as u64
 }
 
+/// What step 6 decided.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+struct Choice {
+    command: Command,
+    exploring: bool,
+    escaping: bool,
+    hold_reason: Option<HoldReason>,
+}
+
 /// Step 6: the command for Q-values `q` under `mask`, exploring with
-/// probability `p_explore`; whether it explored; why it holds, if it does.
-/// Non-finite Q-values hold (no argmax over NaN, and no random move either:
-/// a broken network is not a reason to fly).
+/// probability `p_explore`. When nothing is allowed, or a Q-value is NaN or
+/// infinite (no argmax over NaN, and no random move either: a broken network
+/// is not a reason to explore), the safety filter's `fallback`.
 fn choose(
     q: &[f32; ACTION_COUNT],
     mask: ActionMask,
     p_explore: f32,
     rng: &mut ChaCha8Rng,
-) -> (Command, bool, Option<HoldReason>) {
-    if !q.iter().all(|v| v.is_finite()) {
-        return (Command::Hold, false, Some(HoldReason::NonFiniteQ));
+    fallback: impl FnOnce() -> Command,
+) -> Choice {
+    let finite = q.iter().all(|v| v.is_finite());
+    if !finite || mask.is_empty() {
+        let command = fallback();
+        let reason = if finite {
+            HoldReason::NoSafeAction
+        } else {
+            HoldReason::NonFiniteQ
+        };
+        return Choice {
+            command,
+            exploring: false,
+            escaping: command != Command::Hold,
+            hold_reason: (command == Command::Hold).then_some(reason),
+        };
     }
-    let exploring =
-        p_explore > 0.0 && !mask.is_empty() && u64::from(rng.next_u32()) < threshold(p_explore);
+    let exploring = p_explore > 0.0 && u64::from(rng.next_u32()) < threshold(p_explore);
     let command = if exploring {
         let pick = (u64::from(rng.next_u32()) * u64::from(mask.count())) >> 32;
         mask.iter()
@@ -118,8 +145,12 @@ fn choose(
     } else {
         mask.best_by(|a| q.get(a.index()).copied().unwrap_or(f32::NAN))
     };
-    let hold_reason = (command == Command::Hold).then_some(HoldReason::NoSafeAction);
-    (command, exploring, hold_reason)
+    Choice {
+        command,
+        exploring,
+        escaping: false,
+        hold_reason: (command == Command::Hold).then_some(HoldReason::NoSafeAction),
+    }
 }
 
 impl<'a> Controller<'a> {
@@ -209,6 +240,7 @@ impl<'a, A: BorrowMut<Arena>> Controller<'a, A> {
             q: [f32::NAN; ACTION_COUNT],
             target_visible: false,
             exploring: false,
+            escaping: false,
             mask: ActionMask::NONE,
             step: self.step,
         }
@@ -254,18 +286,24 @@ impl<'a, A: BorrowMut<Arena>> Controller<'a, A> {
         let e = &self.config.config().exploration;
         let lost = self.track.steps_not_visible() > u32::from(e.search_space_threshold_steps);
         let p_explore = if lost { e.p_search_space } else { 0.0 };
-        let (command, exploring, hold_reason) = choose(&q, mask, p_explore, &mut self.rng);
+        let safety = self.config.safety();
+        let obstacles = &self.obstacles;
+        let choice = choose(&q, mask, p_explore, &mut self.rng, || {
+            safety.fallback(&state, obstacles)
+        });
+        let command = choice.command;
         let setpoint = match command {
             Command::Move(a) => self.config.motion().apply(&state, a).position(),
             Command::Hold => state.position(),
         };
         let decision = Decision {
             command,
-            hold_reason,
+            hold_reason: choice.hold_reason,
             setpoint: Some(setpoint),
             q,
             target_visible: seen.is_some(),
-            exploring,
+            exploring: choice.exploring,
+            escaping: choice.escaping,
             mask,
             step: self.step,
         };
@@ -279,27 +317,46 @@ mod tests {
     use super::*;
     use crate::action::Action;
 
+    fn choice(command: Command, escaping: bool, hold: Option<HoldReason>) -> Choice {
+        Choice {
+            command,
+            exploring: false,
+            escaping,
+            hold_reason: hold,
+        }
+    }
+
     #[test]
-    fn non_finite_q_values_hold_with_their_own_reason() {
+    fn non_finite_q_values_and_empty_masks_take_the_fallback() {
         let mut rng = ChaCha8Rng::seed_from_u64(1);
         let finite = [0.0, 2.0, 1.0, 0.0, 0.0, 0.0];
+        let hold = || Command::Hold;
+        let escape = || Command::Move(Action::Up);
         assert_eq!(
-            choose(&finite, ActionMask::ALL, 0.0, &mut rng),
-            (Command::Move(Action::South), false, None)
+            choose(&finite, ActionMask::ALL, 0.0, &mut rng, hold),
+            choice(Command::Move(Action::South), false, None)
         );
         for bad in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY] {
             let mut q = finite;
             q[4] = bad;
             for p in [0.0, 1.0] {
                 assert_eq!(
-                    choose(&q, ActionMask::ALL, p, &mut rng),
-                    (Command::Hold, false, Some(HoldReason::NonFiniteQ))
+                    choose(&q, ActionMask::ALL, p, &mut rng, hold),
+                    choice(Command::Hold, false, Some(HoldReason::NonFiniteQ))
+                );
+                assert_eq!(
+                    choose(&q, ActionMask::ALL, p, &mut rng, escape),
+                    choice(Command::Move(Action::Up), true, None)
                 );
             }
         }
         assert_eq!(
-            choose(&finite, ActionMask::NONE, 1.0, &mut rng),
-            (Command::Hold, false, Some(HoldReason::NoSafeAction))
+            choose(&finite, ActionMask::NONE, 1.0, &mut rng, hold),
+            choice(Command::Hold, false, Some(HoldReason::NoSafeAction))
+        );
+        assert_eq!(
+            choose(&finite, ActionMask::NONE, 1.0, &mut rng, escape),
+            choice(Command::Move(Action::Up), true, None)
         );
     }
 }

@@ -13,6 +13,7 @@
 //! - [`policy`]: the [`policy::Policy`] trait and the baselines;
 //! - [`trajectory`], [`metrics`], [`aggregate`]: the evaluation scheme;
 //! - [`evaluate`]: running policies over episodes and seeds;
+//!   [`filter_check`]: the safety filter under the random policy, at scale;
 //! - [`qnet`], [`replay`], [`adam`], [`train`]: the Q-network (candle), the
 //!   replay buffer, the optimiser and TF-DQN / TF-DDQN training;
 //! - [`output`], [`table`], [`render`]: files, markdown tables, pictures.
@@ -25,6 +26,7 @@ pub mod env;
 pub mod evaluate;
 pub mod export;
 pub mod figures;
+pub mod filter_check;
 pub mod fly;
 pub mod link_faults;
 pub mod metrics;
@@ -36,6 +38,7 @@ pub mod percept;
 pub mod policy;
 pub mod qnet;
 pub mod readme;
+pub mod readme_tables;
 pub mod relay;
 pub mod render;
 pub mod replay;

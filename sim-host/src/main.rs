@@ -206,6 +206,31 @@ enum Command {
         #[arg(long, default_value = "reports/paper")]
         out: PathBuf,
     },
+    /// The safety filter at scale: the random policy in crowded, windy
+    /// worlds, counting collision steps and steps with no action allowed.
+    FilterCheck {
+        /// TOML configuration (defaults: the paper's Table 1).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Obstacle counts, one table row each per wind.
+        #[arg(long, value_delimiter = ',', default_value = "7,16")]
+        obstacles: Vec<u8>,
+        /// Wind strengths.
+        #[arg(long, value_delimiter = ',', default_value = "2,3,4")]
+        wind: Vec<f32>,
+        /// Episodes per cell (1 to 10^7).
+        #[arg(long, default_value_t = 10_000)]
+        episodes: u64,
+        /// Seed of the worlds and of the policy.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Worker threads.
+        #[arg(long, default_value_t = 2)]
+        threads: usize,
+        /// Output directory: filter-check.md and .json.
+        #[arg(long, default_value = "reports/filter-check")]
+        out: PathBuf,
+    },
     /// Print the default configuration as TOML.
     Config,
 }
@@ -371,6 +396,59 @@ impl WorldArgs {
         }
         Ok(out)
     }
+}
+
+fn filter_check(
+    config: Option<&Path>,
+    obstacles: &[u8],
+    wind: &[f32],
+    episodes: u64,
+    seed: u64,
+    threads: usize,
+    out: &Path,
+) -> Result<()> {
+    use sim_host::filter_check::{cell_settings, markdown, run_cell, Cell};
+    if !(1..=10_000_000).contains(&episodes) {
+        bail!("--episodes must lie in 1..=10000000");
+    }
+    let base = config_or_default(config)?;
+    // Every cell is validated before the first runs.
+    let mut cells = Vec::new();
+    for &n in obstacles {
+        for &w in wind {
+            let settings =
+                cell_settings(&base, n, w).with_context(|| format!("{n} obstacles, wind {w}"))?;
+            sim_host::env::Env::new(&settings, seed, 0)
+                .with_context(|| format!("{n} obstacles, wind {w}"))?;
+            cells.push((n, w, settings));
+        }
+    }
+    let mut rows = Vec::new();
+    for (n, w, settings) in &cells {
+        let bar = progress(episodes);
+        bar.set_message(format!("{n} obstacles, wind {w}"));
+        let counts = run_cell(settings, seed, episodes, threads, &|| bar.inc(1))?;
+        bar.finish_and_clear();
+        println!(
+            "{n} obstacles, wind {w}: {} collision steps, {} steps with no action allowed",
+            counts.collision_steps, counts.no_action_steps
+        );
+        rows.push(Cell {
+            obstacles: *n,
+            wind: *w,
+            drift_bound_m: settings.core().safety().drift_m(),
+            counts,
+        });
+    }
+    let md = markdown(&rows, seed);
+    write_text(&out.join("filter-check.md"), &md)?;
+    write_text(
+        &out.join("filter-check.json"),
+        &serde_json::to_string_pretty(&rows)?,
+    )?;
+    println!("{md}");
+    println!("wrote {}", out.display());
+    Ok(())
 }
 
 fn progress(total: u64) -> ProgressBar {
@@ -1274,10 +1352,32 @@ fn run() -> Result<()> {
             out,
         } => link_faults(steps, seeds, speedup, &model, &out),
         Command::Readme => {
+            let tables = sim_host::readme_tables::write_all(Path::new("."))?;
+            println!(
+                "{}: {tables} tables from the evaluations",
+                sim_host::readme_tables::TABLE_DIR
+            );
             let n = sim_host::readme::sync(Path::new("README.md"), Path::new("."))?;
             println!("README.md: {n} sections from reports/");
             Ok(())
         }
+        Command::FilterCheck {
+            config,
+            obstacles,
+            wind,
+            episodes,
+            seed,
+            threads,
+            out,
+        } => filter_check(
+            config.as_deref(),
+            &obstacles,
+            &wind,
+            episodes,
+            seed,
+            threads,
+            &out,
+        ),
         Command::Paper {
             config,
             episodes,

@@ -77,6 +77,20 @@ pub fn filled(readme: &str, root: &Path) -> Result<String> {
     Ok(out)
 }
 
+/// The report paths of the sections of `readme` whose text is not their
+/// report under `root` (empty when the README is current).
+pub fn stale_sections(readme: &str, root: &Path) -> Result<Vec<String>> {
+    let mut stale = Vec::new();
+    for s in sections(readme)? {
+        let report = std::fs::read_to_string(root.join(&s.path))
+            .with_context(|| format!("cannot read the report {}", s.path))?;
+        if s.body != report {
+            stale.push(s.path);
+        }
+    }
+    Ok(stale)
+}
+
 /// Rewrites `readme` from the reports under `root`; how many sections.
 pub fn sync(readme: &Path, root: &Path) -> Result<usize> {
     let text = std::fs::read_to_string(readme)

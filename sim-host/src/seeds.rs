@@ -33,6 +33,8 @@ pub enum Purpose {
     Vision { episode: u64 },
     /// The learned policy's exploration and search-space moves.
     Learned { episode: u64 },
+    /// The random policy's choices.
+    Random { episode: u64 },
     /// Replay-batch sampling of a training run.
     Replay,
     /// Initial weights of a training run.
@@ -54,6 +56,7 @@ impl Purpose {
             Purpose::Replay => 3 << 40,
             Purpose::Weights => 4 << 40,
             Purpose::Relay => 5 << 40,
+            Purpose::Random { episode } => (6 << 40) + episode,
         }
     }
 }
@@ -82,6 +85,7 @@ mod tests {
                     Purpose::Wind { episode },
                     Purpose::Vision { episode },
                     Purpose::Learned { episode },
+                    Purpose::Random { episode },
                 ]
                 .map(Purpose::stream_id),
             );

@@ -187,6 +187,19 @@ pub enum SettingsError {
     /// A core field out of its range.
     #[error("{0}")]
     Core(ConfigError),
+    /// The wind drifts the UAV more per step than the safety filter can
+    /// out-fly.
+    #[error(
+        "wind.strength × wind.drift_m_per_unit = {drift_m} m of drift per step exceeds half \
+         of vehicle.step_m = {step_m} m: the safety filter could not guarantee an escape; \
+         lower wind.strength or raise vehicle.step_m"
+    )]
+    WindTooStrong {
+        /// Drift per step, metres.
+        drift_m: f32,
+        /// The step, metres.
+        step_m: f32,
+    },
     /// A simulator field out of its range.
     #[error("{field} = {value} is out of range: allowed {allowed}")]
     Range {
@@ -236,11 +249,16 @@ impl SimConfig {
         })
     }
 
-    /// The core's part.
+    /// The core's part. The safety filter's drift bound covers this
+    /// world's wind: `vehicle.drift_bound_m` is raised to the wind's drift
+    /// per step when that is larger (the configured value is a floor, for
+    /// position error on top of the wind).
     pub fn core(&self) -> Config {
+        let mut vehicle = self.vehicle;
+        vehicle.drift_bound_m = vehicle.drift_bound_m.max(self.wind.drift_m());
         Config {
             world: self.world,
-            vehicle: self.vehicle,
+            vehicle,
             reward: self.reward,
             exploration: self.exploration,
             episode: self.episode,
@@ -249,6 +267,20 @@ impl SimConfig {
 
     /// Checks every field.
     pub fn validate(self) -> Result<ValidSettings, SettingsError> {
+        check("wind.strength", self.wind.strength.into(), 0.0, 100.0)?;
+        check(
+            "wind.drift_m_per_unit",
+            self.wind.drift_m_per_unit.into(),
+            0.0,
+            10.0,
+        )?;
+        let step = self.vehicle.step_m;
+        if step.is_finite() && self.wind.drift_m() > step / 2.0 {
+            return Err(SettingsError::WindTooStrong {
+                drift_m: self.wind.drift_m(),
+                step_m: step,
+            });
+        }
         let core = self.core().validate().map_err(SettingsError::Core)?;
         let side = f64::from(self.world.side_m);
         let r = &self.roads;
@@ -264,13 +296,6 @@ impl SimConfig {
             r.obstacle_clearance_m.into(),
             0.0,
             f64::from(r.spacing_m) / 2.0,
-        )?;
-        check("wind.strength", self.wind.strength.into(), 0.0, 100.0)?;
-        check(
-            "wind.drift_m_per_unit",
-            self.wind.drift_m_per_unit.into(),
-            0.0,
-            10.0,
         )?;
         check(
             "run.start_level",

@@ -6,12 +6,12 @@
 //! word. Inputs and outputs are raw `u32` words (`f32` as its bits), so the
 //! comparison is bit for bit.
 
-use firmware_core::action::{Action, Motion, UavState};
+use firmware_core::action::{Action, Motion, UavState, ACTION_COUNT};
 use firmware_core::geometry::{
     collides, line_of_sight_clear, AltitudeLevels, FieldOfView, FovShape, Geofence, Obstacle,
     ObstacleMap, TargetPosition, UavPosition,
 };
-use firmware_core::safety::SafetyFilter;
+use firmware_core::safety::{Command, SafetyFilter};
 
 /// Input words per case.
 pub const INPUT_WORDS: usize = 16;
@@ -34,8 +34,8 @@ pub enum Kind {
     Collision,
     /// `[h_min, h_max, n_h, level, z]` → `[height(level), nearest(z), up, down, spacing]`.
     Altitude,
-    /// `[x, y, level, margin, step, (ox, oy, r, h) × 2]` →
-    /// `[mask, (next x, next y, next z) × 6]`.
+    /// `[x, y, level, margin, step, (ox, oy, r, h) × 2, drift]` →
+    /// `[mask, (next x, next y, next z) × 6, fallback (action index, 6 = hold)]`.
     SafetyFilter,
 }
 
@@ -141,8 +141,15 @@ pub fn evaluate(kind: Kind, input: &[u32; INPUT_WORDS]) -> [u32; OUTPUT_WORDS] {
                     }
                 }
             }
-            let filter = SafetyFilter::new(motion, fence, f(input, 3));
+            let drift_at = 5 + 4 * SAFETY_OBSTACLES;
+            let filter = SafetyFilter::new(motion, fence, f(input, 3), f(input, drift_at));
             out[0] = u32::from(filter.mask(&state, &map).bits());
+            if let Some(slot) = out.get_mut(1 + 3 * ACTION_COUNT) {
+                *slot = match filter.fallback(&state, &map) {
+                    Command::Move(a) => a.index() as u32,
+                    Command::Hold => ACTION_COUNT as u32,
+                };
+            }
             for (i, action) in Action::ALL.into_iter().enumerate() {
                 let next = motion.apply(&state, action).position();
                 let words = [

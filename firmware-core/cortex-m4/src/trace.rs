@@ -15,7 +15,8 @@ use firmware_core::safety::Command;
 /// Decisions in the trace.
 pub const TRACE_STEPS: usize = 240;
 /// Words of a decision: six Q-value bits, the command (action index, 6 for
-/// Hold), flags (bit 0 target visible, bit 1 exploring), the mask.
+/// Hold), flags (bit 0 target visible, bit 1 exploring, bit 2 escaping), the
+/// mask.
 pub const DECISION_WORDS: usize = 9;
 /// Milliseconds between decisions.
 pub const STEP_MS: u64 = 1000;
@@ -50,7 +51,7 @@ pub fn words(d: &Decision) -> [u32; DECISION_WORDS] {
         Command::Move(a) => a.index() as u32,
         Command::Hold => 6,
     };
-    w[7] = u32::from(d.target_visible) | u32::from(d.exploring) << 1;
+    w[7] = u32::from(d.target_visible) | u32::from(d.exploring) << 1 | u32::from(d.escaping) << 2;
     w[8] = u32::from(d.mask.bits());
     w
 }

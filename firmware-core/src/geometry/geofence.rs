@@ -57,6 +57,14 @@ impl Geofence {
     pub fn contains(&self, point: Vec2) -> bool {
         (self.min.x..=self.max.x).contains(&point.x) && (self.min.y..=self.max.y).contains(&point.y)
     }
+
+    /// Whether every point within `radius` of `centre` lies inside or on
+    /// the fence (a negative radius is taken as zero).
+    pub fn contains_disc(&self, centre: Vec2, radius: f32) -> bool {
+        let r = radius.max(0.0);
+        (self.min.x + r..=self.max.x - r).contains(&centre.x)
+            && (self.min.y + r..=self.max.y - r).contains(&centre.y)
+    }
 }
 
 #[cfg(test)]
@@ -68,6 +76,12 @@ mod tests {
         let fence = Geofence::around_square(100.0, 10.0).unwrap();
         assert!(fence.contains(Vec2::new(-10.0, 110.0)));
         assert!(!fence.contains(Vec2::new(-10.1, 50.0)));
+        assert!(fence.contains_disc(Vec2::new(-8.0, 108.0), 2.0));
+        assert!(!fence.contains_disc(Vec2::new(-8.0, 108.0), 2.1));
+        assert!(
+            !fence.contains_disc(Vec2::new(50.0, 50.0), 61.0),
+            "wider than the fence"
+        );
         assert!(!fence.contains(Vec2::new(f32::NAN, 50.0)));
     }
 

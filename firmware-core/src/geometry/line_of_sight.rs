@@ -24,9 +24,25 @@ use super::world::{Obstacle, ObstacleMap, Point3, TargetPosition, UavPosition};
 /// taken as zero).
 pub fn segment_hits_obstacle(a: Point3, b: Point3, obstacle: &Obstacle, inflate: f32) -> bool {
     let inflate = inflate.max(0.0);
-    let radius = obstacle.radius() + inflate;
-    let height = obstacle.height() + inflate;
+    segment_hits_cylinder(
+        a,
+        b,
+        obstacle,
+        obstacle.radius() + inflate,
+        obstacle.height() + inflate,
+    )
+}
 
+/// Whether the segment from `a` to `b` meets the solid cylinder on
+/// `obstacle`'s axis with the given `radius` and `height` (the safety filter
+/// grows obstacles sideways only: wind drifts the UAV horizontally).
+pub fn segment_hits_cylinder(
+    a: Point3,
+    b: Point3,
+    obstacle: &Obstacle,
+    radius: f32,
+    height: f32,
+) -> bool {
     let Some((t_lo, t_hi)) = height_interval(a.z, b.z, height) else {
         return false;
     };

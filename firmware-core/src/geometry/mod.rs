@@ -17,7 +17,9 @@ pub use altitude::{AltitudeError, AltitudeLevels, MAX_ALTITUDE_LEVELS};
 pub use collision::{collides, collides_with_any};
 pub use fov::{FieldOfView, FovError, FovShape};
 pub use geofence::{Geofence, GeofenceError};
-pub use line_of_sight::{first_blocker, line_of_sight_clear, segment_hits_obstacle};
+pub use line_of_sight::{
+    first_blocker, line_of_sight_clear, segment_hits_cylinder, segment_hits_obstacle,
+};
 pub use visibility::Sighting;
 pub use world::{
     MapFull, Obstacle, ObstacleMap, Point3, Quantity, TargetPosition, UavPosition, Vec2,

@@ -7,7 +7,7 @@
 //!   `p_SS` once `t_nv > t_nv^threshold` (search-space exploration), a
 //!   uniformly random allowed action;
 //! - otherwise the allowed action of highest Q-value, lowest index on ties;
-//! - `Hold` when the safety filter allows nothing.
+//! - the safety filter's fallback when it allows nothing.
 
 use super::Policy;
 use crate::ablation::Ablation;
@@ -31,6 +31,8 @@ pub struct Situation {
     pub mask: ActionMask,
     /// Consecutive steps without a sighting.
     pub steps_not_visible: u32,
+    /// The safety filter's fallback, flown when the mask is empty.
+    pub fallback: Command,
 }
 
 /// The learned policy.
@@ -79,10 +81,17 @@ impl LearnedPolicy {
             percept.step,
         );
         self.ablation.apply(&mut input);
+        let safety = self.config.safety();
+        let mask = safety.mask(&percept.uav, percept.obstacles);
         Situation {
             input,
-            mask: self.config.safety().mask(&percept.uav, percept.obstacles),
+            mask,
             steps_not_visible: percept.track.steps_not_visible(),
+            fallback: if mask.is_empty() {
+                safety.fallback(&percept.uav, percept.obstacles)
+            } else {
+                Command::Hold
+            },
         }
     }
 
@@ -93,7 +102,10 @@ impl LearnedPolicy {
         let lost = situation.steps_not_visible > u32::from(e.search_space_threshold_steps);
         let explore = self.rng.random_bool(self.epsilon.clamp(0.0, 1.0))
             || lost && self.rng.random_bool(f64::from(e.p_search_space));
-        if explore && !mask.is_empty() {
+        if mask.is_empty() {
+            return situation.fallback;
+        }
+        if explore {
             let pick = self.rng.random_range(0..mask.count() as usize);
             if let Some(action) = mask.iter().nth(pick) {
                 return Command::Move(action);

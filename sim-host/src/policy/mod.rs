@@ -6,18 +6,21 @@
 pub mod learned;
 pub mod pursuit;
 pub mod quantized;
+pub mod random;
 pub mod vision;
 
 use crate::percept::Percept;
 use crate::settings::ValidSettings;
 use crate::train::load_policy;
 use anyhow::{bail, Context, Result};
-use firmware_core::safety::Command;
+use firmware_core::safety::{ActionMask, Command};
+use rand::Rng;
 use std::path::Path;
 
 pub use learned::LearnedPolicy;
 pub use pursuit::PursuitBaseline;
 pub use quantized::QuantizedPolicy;
+pub use random::RandomPolicy;
 pub use vision::VisionBaseline;
 
 /// A controller under evaluation.
@@ -44,11 +47,22 @@ pub trait Policy {
     }
 }
 
-/// The policy a command line names: `vision`, `pursuit`, a trained
-/// network's `.safetensors` file or an int8 `.tfdq` model.
+/// A uniformly random allowed action, or `Hold` when none is.
+pub(crate) fn random_allowed(mask: ActionMask, rng: &mut impl Rng) -> Command {
+    let count = mask.count() as usize;
+    if count == 0 {
+        return Command::Hold;
+    }
+    let pick = rng.random_range(0..count);
+    mask.iter().nth(pick).map_or(Command::Hold, Command::Move)
+}
+
+/// The policy a command line names: `random`, `vision`, `pursuit`, a
+/// trained network's `.safetensors` file or an int8 `.tfdq` model.
 pub fn by_name(name: &str, settings: &ValidSettings) -> Result<Box<dyn Policy>> {
     let raw = settings.raw();
     Ok(match name {
+        "random" => Box::new(RandomPolicy::new(settings.core())),
         "vision" => Box::new(VisionBaseline::new(settings.core())),
         "pursuit" => Box::new(PursuitBaseline::new(
             settings.core(),
@@ -64,7 +78,7 @@ pub fn by_name(name: &str, settings: &ValidSettings) -> Result<Box<dyn Policy>> 
             )
         }
         other => bail!(
-            "unknown policy {other:?}: expected vision, pursuit, a .safetensors or a .tfdq file"
+            "unknown policy {other:?}: expected random, vision, pursuit, a .safetensors or a .tfdq file"
         ),
     })
 }

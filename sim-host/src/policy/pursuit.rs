@@ -107,9 +107,12 @@ impl Policy for PursuitBaseline {
         let goal = self.predicted(percept, 1);
         let mask = self.config.safety().mask(&percept.uav, percept.obstacles);
         let motion = self.config.motion();
-        mask.best_by(|action: Action| {
+        let pick = mask.best_by(|action: Action| {
             let next = motion.apply(&percept.uav, action);
             -self.cost(&next, goal, wanted, percept.obstacles)
-        })
+        });
+        self.config
+            .safety()
+            .or_fallback(pick, &percept.uav, percept.obstacles)
     }
 }

@@ -6,14 +6,14 @@
 //! can hit one it has not seen, as the paper's baseline does. Variants by FOV
 //! radius are runs with another `vehicle.fov_half_angle_deg`.
 
-use super::Policy;
+use super::{random_allowed, Policy};
 use crate::percept::Percept;
 use crate::seeds::{stream, Purpose};
 use firmware_core::action::Action;
 use firmware_core::config::ValidConfig;
 use firmware_core::geometry::ObstacleMap;
-use firmware_core::safety::{ActionMask, Command};
-use rand::{Rng, SeedableRng};
+use firmware_core::safety::Command;
+use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 /// The vision baseline.
@@ -57,32 +57,23 @@ impl Policy for VisionBaseline {
     }
 
     fn act(&mut self, percept: &Percept<'_>) -> Command {
-        let mask = self
-            .config
-            .safety()
-            .mask(&percept.uav, &self.seen_obstacles(percept));
+        let known = self.seen_obstacles(percept);
+        let safety = self.config.safety();
+        let mask = safety.mask(&percept.uav, &known);
         let Some(target) = percept.target_report else {
-            return random_allowed(mask, &mut self.rng);
+            let pick = random_allowed(mask, &mut self.rng);
+            return safety.or_fallback(pick, &percept.uav, &known);
         };
         let offset = target.horizontal() - percept.uav.position().horizontal();
         let step = self.config.motion().step_m();
         // Toward the target in the horizontal plane; altitude changes only
         // when no horizontal move is allowed.
-        mask.best_by(|action| match action {
+        let pick = mask.best_by(|action| match action {
             Action::Up | Action::Down => -offset.norm() - 2.0 * step,
             _ => -(offset - action.direction() * step).norm(),
-        })
+        });
+        safety.or_fallback(pick, &percept.uav, &known)
     }
-}
-
-/// A uniformly random allowed action, or `Hold` when none is.
-fn random_allowed(mask: ActionMask, rng: &mut impl Rng) -> Command {
-    let count = mask.count() as usize;
-    if count == 0 {
-        return Command::Hold;
-    }
-    let pick = rng.random_range(0..count);
-    mask.iter().nth(pick).map_or(Command::Hold, Command::Move)
 }
 
 #[cfg(test)]

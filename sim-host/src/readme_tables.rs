@@ -1,0 +1,352 @@
+//! The README's comparison tables, composed from the committed evaluation
+//! summaries (`summary.json` of `sim-host eval`) and written to
+//! `reports/tables/` by `sim-host readme`, which then pastes them into the
+//! README's report sections. A test recomposes them from the JSON, so a
+//! table cannot fall behind its evaluation.
+//!
+//! Distances are labelled by kind: DIS is the 3-D distance UAV–target, the
+//! checkpoint RMSE the horizontal one.
+
+use anyhow::{bail, Context, Result};
+use serde_json::Value;
+use std::path::Path;
+
+/// Where the tables go, relative to the repository.
+pub const TABLE_DIR: &str = "reports/tables";
+
+/// One composed table: its file name under [`TABLE_DIR`] and its text.
+pub struct Table {
+    /// File name.
+    pub name: &'static str,
+    /// Markdown.
+    pub text: String,
+}
+
+/// Every table, composed from the reports under `root`.
+pub fn compose_all(root: &Path) -> Result<Vec<Table>> {
+    Ok(vec![
+        Table {
+            name: "baselines.md",
+            text: baselines(root)?,
+        },
+        Table {
+            name: "learned.md",
+            text: learned(root)?,
+        },
+        Table {
+            name: "curriculum.md",
+            text: curriculum(root)?,
+        },
+        Table {
+            name: "ablation.md",
+            text: ablation(root)?,
+        },
+        Table {
+            name: "paper-comparison.md",
+            text: paper_comparison(root)?,
+        },
+    ])
+}
+
+/// Writes every table; returns how many.
+pub fn write_all(root: &Path) -> Result<usize> {
+    let tables = compose_all(root)?;
+    for t in &tables {
+        crate::output::write_text(&root.join(TABLE_DIR).join(t.name), &t.text)?;
+    }
+    Ok(tables.len())
+}
+
+fn rows(root: &Path, report: &str) -> Result<Vec<Value>> {
+    let path = root.join(report).join("summary.json");
+    let text = std::fs::read_to_string(&path)
+        .with_context(|| format!("cannot read {}", path.display()))?;
+    match serde_json::from_str(&text).with_context(|| format!("malformed {}", path.display()))? {
+        Value::Array(rows) => Ok(rows),
+        _ => bail!("{}: expected a list of rows", path.display()),
+    }
+}
+
+/// `mean ± ci95` of a summary field.
+fn estimate(row: &Value, field: &str, digits: usize) -> Result<String> {
+    let e = &row["summary"][field];
+    let (Some(mean), Some(ci)) = (e["mean"].as_f64(), e["ci95"].as_f64()) else {
+        bail!("summary row without {field}: {row}");
+    };
+    Ok(if ci == 0.0 && mean == 0.0 {
+        "0".into()
+    } else {
+        format!("{mean:.digits$} ± {ci:.digits$}")
+    })
+}
+
+fn text<'a>(row: &'a Value, field: &str) -> Result<&'a str> {
+    row[field]
+        .as_str()
+        .with_context(|| format!("summary row without {field}"))
+}
+
+fn number(row: &Value, field: &str) -> Result<f64> {
+    row[field]
+        .as_f64()
+        .with_context(|| format!("summary row without {field}"))
+}
+
+/// Episodes and seeds of a report, for its caption.
+fn scope(rows: &[Value]) -> Result<String> {
+    let first = rows.first().context("an empty evaluation")?;
+    Ok(format!(
+        "{} episodes, seeds {}",
+        number(first, "episodes_per_seed")?,
+        first["seeds"]
+    ))
+}
+
+/// A model's name for a table: the policy, or the training run behind a
+/// `.safetensors` path (its algorithm and episodes from `checkpoint.json`).
+fn model_label(root: &Path, model: &str) -> String {
+    if model.ends_with(".tfdq") {
+        return format!("**TF-DDQN int8** (`{model}`, firmware-core's Controller)");
+    }
+    let Some(run) = Path::new(model).parent() else {
+        return model.into();
+    };
+    let checkpoint: Option<Value> = std::fs::read_to_string(root.join(run).join("checkpoint.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok());
+    let Some(c) = checkpoint else {
+        return model.into();
+    };
+    let algo = match c["args"]["algo"].as_str() {
+        Some("dqn") => "TF-DQN",
+        Some("ddqn") => "TF-DDQN",
+        _ => "learned",
+    };
+    let run_name = run
+        .file_name()
+        .map_or(String::new(), |n| n.to_string_lossy().into());
+    let how = match (
+        run_name.strip_prefix("curriculum_"),
+        c["args"]["ablate"].as_str(),
+    ) {
+        (Some(c), _) => format!("curriculum {}", c.replace("to", "→")),
+        (None, Some(ablated)) if ablated != "none" => ablated.replace('-', " "),
+        _ => "f32".into(),
+    };
+    format!("{algo} ({how}, {} episodes)", c["episodes_done"])
+}
+
+/// The row of `rows` whose model path contains `run`.
+fn row_of<'a>(rows: &'a [Value], run: &str) -> Result<&'a Value> {
+    rows.iter()
+        .find(|r| r["model"].as_str().is_some_and(|m| m.contains(run)))
+        .with_context(|| format!("no evaluation of {run}"))
+}
+
+/// The curriculum runs against TF-DDQN trained from scratch in the same
+/// setting, on the same worlds.
+pub fn curriculum(root: &Path) -> Result<String> {
+    let mut md = String::from(
+        "| curriculum | evaluated at | TIME % ↑ | DIS (3-D, m) ↓ | REW ↑ | \
+         TF-DDQN from scratch: TIME % |\n|---|---|---|---|---|---|\n",
+    );
+    for (run, from, to) in [
+        ("curriculum_3to5", 3, 5),
+        ("curriculum_5to7", 5, 7),
+        ("curriculum_3to7", 3, 7),
+    ] {
+        let rows = rows(root, &format!("reports/learned_n{to}"))?;
+        let (c, scratch) = (row_of(&rows, run)?, row_of(&rows, &format!("ddqn_n{to}"))?);
+        md.push_str(&format!(
+            "| {from} → {to} | n = {to} | {} | {} | {} | {} |\n",
+            estimate(c, "time_pct", 1)?,
+            estimate(c, "dis", 1)?,
+            estimate(c, "rew", 1)?,
+            estimate(scratch, "time_pct", 1)?,
+        ));
+    }
+    Ok(md)
+}
+
+/// TF-DDQN with parts of the observation blanked, beside the full one.
+pub fn ablation(root: &Path) -> Result<String> {
+    let rows = rows(root, "reports/ablation/eval")?;
+    let mut md = format!(
+        "{}, n = 3, wind 2.\n\n\
+         | observation | DIS (3-D, m) ↓ | TIME % ↑ | REW ↑ | collisions/ep |\n\
+         |---|---|---|---|---|\n",
+        scope(&rows)?
+    );
+    for (run, label) in [
+        ("ddqn_n3", "full (4 grid channels + 8 scalars)"),
+        (
+            "no_target_mark",
+            "without the fading target mark (grid channel 2)",
+        ),
+        ("no_scalars", "without the 8 scalars"),
+    ] {
+        let r = row_of(&rows, run)?;
+        md.push_str(&format!(
+            "| {label} | {} | {} | {} | {} |\n",
+            estimate(r, "dis", 1)?,
+            estimate(r, "time_pct", 1)?,
+            estimate(r, "rew", 1)?,
+            estimate(r, "collisions", 2)?,
+        ));
+    }
+    Ok(md)
+}
+
+/// The vision and pursuit baselines at n = 3, 5, 7.
+pub fn baselines(root: &Path) -> Result<String> {
+    let rows = rows(root, "reports/baselines")?;
+    let mut md = format!(
+        "{}, wind 2. Mean ± 95% CI over episodes.\n\n\
+         | n | Model | DIS (3-D, m) ↓ | TIME ↑ (steps of 500) | REW ↑ | collisions/ep | \
+         Tracking Time % | Tracking Success % | RMSE (horizontal, m) ↓ |\n\
+         |---|---|---|---|---|---|---|---|---|\n",
+        scope(&rows)?
+    );
+    for r in &rows {
+        md.push_str(&format!(
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
+            number(r, "obstacles")?,
+            text(r, "model")?,
+            estimate(r, "dis", 1)?,
+            estimate(r, "time_steps", 1)?,
+            estimate(r, "rew", 1)?,
+            estimate(r, "collisions", 2)?,
+            estimate(r, "tracking_time_pct", 1)?,
+            estimate(r, "tracking_success_pct", 1)?,
+            estimate(r, "rmse", 1)?,
+        ));
+    }
+    Ok(md)
+}
+
+/// The learned policies beside the baselines at n = 3, 5, 7.
+pub fn learned(root: &Path) -> Result<String> {
+    let mut md = String::new();
+    for n in [3, 5, 7] {
+        let rows = rows(root, &format!("reports/learned_n{n}"))?;
+        if n == 3 {
+            md.push_str(&format!(
+                "{} per setting (unseen in training), wind 2. Mean ± 95% CI over episodes.\n\n\
+                 | n | Model | DIS (3-D, m) ↓ | TIME % ↑ | REW ↑ | collisions/ep | \
+                 Tracking Success % ↑ |\n|---|---|---|---|---|---|---|\n",
+                scope(&rows)?
+            ));
+        }
+        for r in &rows {
+            md.push_str(&format!(
+                "| {n} | {} | {} | {} | {} | {} | {} |\n",
+                model_label(root, text(r, "model")?),
+                estimate(r, "dis", 1)?,
+                estimate(r, "time_pct", 1)?,
+                estimate(r, "rew", 1)?,
+                estimate(r, "collisions", 2)?,
+                estimate(r, "tracking_success_pct", 1)?,
+            ));
+        }
+    }
+    Ok(md)
+}
+
+/// `field` of `run` in the learned-policy evaluations at n = 3, 5 and 7,
+/// joined by " / ".
+fn across_n(root: &Path, run: &str, field: &str) -> Result<String> {
+    let mut parts = Vec::new();
+    for n in [3, 5, 7] {
+        let rows = rows(root, &format!("reports/learned_n{n}"))?;
+        let name = if run == "vision" {
+            "vision".to_string()
+        } else {
+            format!("{run}_n{n}")
+        };
+        let r = row_of(&rows, &name)?;
+        let e = &r["summary"][field]["mean"];
+        parts.push(format!("{:.1}", e.as_f64().context("no mean")?));
+    }
+    Ok(parts.join(" / "))
+}
+
+fn mean(row: &Value, field: &str) -> Result<String> {
+    let m = row["summary"][field]["mean"].as_f64().context("no mean")?;
+    Ok(format!("{m:.1}"))
+}
+
+/// Our results beside the paper's (its Tables 2–4 and the curriculum
+/// table; the paper's figures are constants here, ours come from the
+/// evaluations). The paper's TIME and REW are totals over its episodes and
+/// its REW scale differs, so only orderings compare across the columns.
+pub fn paper_comparison(root: &Path) -> Result<String> {
+    let n3 = rows(root, "reports/learned_n3")?;
+    let (ddqn, dqn, vision) = (
+        row_of(&n3, "ddqn_n3")?,
+        row_of(&n3, "/dqn_n3")?,
+        row_of(&n3, "vision")?,
+    );
+    let int8 = row_of(&n3, ".tfdq")?;
+    let mut md = String::from("| | paper | here |\n|---|---|---|\n");
+    md.push_str(&format!(
+        "| generalized, n = 3 / 5 / 7 | TF-DDQN DIS 30.5 / 32.4 / 35.8 (distance not stated), \
+         best of TF-DDQN, TF-DQN and vision on DIS, TIME and REW at every n | \
+         TF-DDQN DIS (3-D) {} m, TIME {} %; TF-DQN {} m, {} %; vision {} m, {} % |\n",
+        across_n(root, "ddqn", "dis")?,
+        across_n(root, "ddqn", "time_pct")?,
+        across_n(root, "/dqn", "dis")?,
+        across_n(root, "/dqn", "time_pct")?,
+        across_n(root, "vision", "dis")?,
+        across_n(root, "vision", "time_pct")?,
+    ));
+    md.push_str(&format!(
+        "| tracking success (n = 3), TF-DDQN / TF-DQN / vision | 93.3 / 86.7 / 40.0 % | \
+         {} / {} / {} % (int8: {} %) |\n",
+        mean(ddqn, "tracking_success_pct")?,
+        mean(dqn, "tracking_success_pct")?,
+        mean(vision, "tracking_success_pct")?,
+        mean(int8, "tracking_success_pct")?,
+    ));
+    md.push_str(&format!(
+        "| checkpoint RMSE (n = 3), TF-DDQN / TF-DQN / vision | 26.2 / 28.6 / 48.5 m \
+         (distance not stated) | {} / {} / {} m (horizontal) |\n",
+        mean(ddqn, "rmse")?,
+        mean(dqn, "rmse")?,
+        mean(vision, "rmse")?,
+    ));
+    let mut curriculum = Vec::new();
+    for (run, to) in [
+        ("curriculum_3to5", 5),
+        ("curriculum_5to7", 7),
+        ("curriculum_3to7", 7),
+    ] {
+        let rows = rows(root, &format!("reports/learned_n{to}"))?;
+        curriculum.push(format!(
+            "{} vs {}",
+            mean(row_of(&rows, run)?, "time_pct")?,
+            mean(row_of(&rows, &format!("ddqn_n{to}"))?, "time_pct")?
+        ));
+    }
+    md.push_str(&format!(
+        "| curriculum 3→5 / 5→7 / 3→7, TF-DDQN TIME fine-tuned vs from scratch | \
+         180.8 vs 188.8 / 140.0 vs 143.2 / 126.8 vs 143.2 (steps) | {} (%) |\n",
+        curriculum.join(" / ")
+    ));
+    Ok(md)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_estimate_prints_mean_and_half_width_or_a_plain_zero() {
+        let row: Value = serde_json::from_str(
+            r#"{"summary": {"dis": {"mean": 23.64, "ci95": 1.41}, "collisions": {"mean": 0.0, "ci95": 0.0}}}"#,
+        )
+        .unwrap();
+        assert_eq!(estimate(&row, "dis", 1).unwrap(), "23.6 ± 1.4");
+        assert_eq!(estimate(&row, "collisions", 2).unwrap(), "0");
+        assert!(estimate(&row, "rew", 1).is_err());
+    }
+}

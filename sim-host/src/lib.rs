@@ -16,6 +16,7 @@
 //!   [`filter_check`]: the safety filter under the random policy, at scale;
 //! - [`qnet`], [`replay`], [`adam`], [`train`]: the Q-network (candle), the
 //!   replay buffer, the optimiser and TF-DQN / TF-DDQN training;
+//! - [`sweep`]: manifests of training cells for any batch engine;
 //! - [`output`], [`table`], [`render`]: files, markdown tables, pictures.
 
 pub mod ablation;
@@ -48,6 +49,7 @@ pub mod rounding;
 pub mod seeds;
 pub mod settings;
 pub mod sitl;
+pub mod sweep;
 pub mod table;
 pub mod target;
 pub mod train;

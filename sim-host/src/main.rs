@@ -231,8 +231,60 @@ enum Command {
         #[arg(long, default_value = "reports/filter-check")]
         out: PathBuf,
     },
+    /// Sweeps of training cells that any batch engine can run (plan, run
+    /// here or one cell at a time, report).
+    Sweep {
+        #[command(subcommand)]
+        action: SweepAction,
+    },
     /// Print the default configuration as TOML.
     Config,
+}
+
+#[derive(Subcommand)]
+enum SweepAction {
+    /// Write the paper's sweep manifest: TF-DQN and TF-DDQN at n = 3, 5, 7,
+    /// the curriculum, and scratch runs at the curriculum's budget, per seed.
+    Plan {
+        /// Directory of the sweep: manifest.json, then one folder per cell.
+        #[arg(long, default_value = "sweeps/paper")]
+        out: PathBuf,
+        /// Training seeds.
+        #[arg(long, value_delimiter = ',', default_value = "1,2,3")]
+        seeds: Vec<u64>,
+        /// Training episodes of every from-scratch cell.
+        #[arg(long, default_value_t = 250)]
+        episodes: u64,
+        /// Further episodes of a curriculum cell.
+        #[arg(long, default_value_t = 150)]
+        curriculum_episodes: u64,
+        /// Evaluation episodes after training (seed + 1000).
+        #[arg(long, default_value_t = 100)]
+        eval_episodes: u64,
+        /// TOML configuration every cell trains in (default: the paper's
+        /// Table 1).
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
+    /// Run the unfinished cells (skipping finished ones, continuing stopped
+    /// ones exactly), or one cell.
+    Run {
+        /// The manifest.
+        #[arg(long, default_value = "sweeps/paper/manifest.json")]
+        manifest: PathBuf,
+        /// Cells at a time.
+        #[arg(long, default_value_t = 1)]
+        jobs: usize,
+        /// Run only this cell (e.g. `--cell $SLURM_ARRAY_TASK_ID`).
+        #[arg(long)]
+        cell: Option<usize>,
+    },
+    /// Aggregate the finished cells: across-seed means and CIs per group.
+    Report {
+        /// The manifest.
+        #[arg(long, default_value = "sweeps/paper/manifest.json")]
+        manifest: PathBuf,
+    },
 }
 
 /// The autopilot flavour of the built-in SITL vehicle.
@@ -448,6 +500,191 @@ fn filter_check(
     )?;
     println!("{md}");
     println!("wrote {}", out.display());
+    Ok(())
+}
+
+fn sweep(action: SweepAction) -> Result<()> {
+    use sim_host::sweep;
+    match action {
+        SweepAction::Plan {
+            out,
+            seeds,
+            episodes,
+            curriculum_episodes,
+            eval_episodes,
+            config,
+        } => {
+            if let Some(path) = &config {
+                config_or_default(Some(path))?.validate()?;
+            }
+            if seeds.is_empty() || episodes == 0 || curriculum_episodes == 0 {
+                bail!("a sweep needs at least one seed and at least one episode per cell");
+            }
+            let manifest = sweep::paper_plan(
+                &out,
+                &seeds,
+                episodes,
+                curriculum_episodes,
+                eval_episodes,
+                config.as_deref(),
+            );
+            let path = out.join("manifest.json");
+            let text = serde_json::to_string_pretty(&manifest)?;
+            if path.exists() && std::fs::read_to_string(&path)? != text {
+                bail!(
+                    "{} holds another sweep: remove it or choose another --out",
+                    path.display()
+                );
+            }
+            write_text(&path, &text)?;
+            println!(
+                "{}: {} cells ({})",
+                path.display(),
+                manifest.cells.len(),
+                manifest.description
+            );
+            Ok(())
+        }
+        SweepAction::Run {
+            manifest,
+            jobs,
+            cell,
+        } => {
+            let plan = sweep::load(&manifest)?;
+            match cell {
+                Some(id) => sweep_one(&manifest, &plan, id),
+                None => sweep_all(&manifest, &plan, jobs.max(1)),
+            }
+        }
+        SweepAction::Report { manifest } => {
+            let plan = sweep::load(&manifest)?;
+            let groups = sweep::report(&manifest)?;
+            let md = sweep::markdown(&plan, &groups);
+            let dir = manifest.parent().unwrap_or(Path::new("."));
+            write_text(&dir.join("report.md"), &md)?;
+            write_text(
+                &dir.join("report.json"),
+                &serde_json::to_string_pretty(&groups)?,
+            )?;
+            println!("{md}");
+            Ok(())
+        }
+    }
+}
+
+/// Runs one cell in the foreground.
+fn sweep_one(manifest: &Path, plan: &sim_host::sweep::Manifest, id: usize) -> Result<()> {
+    use sim_host::sweep;
+    let Some(cell) = plan.cells.get(id) else {
+        bail!("{} has cells 0..{}", manifest.display(), plan.cells.len());
+    };
+    if sweep::is_done(manifest, cell) {
+        println!("cell {id} ({}) is finished", cell.name);
+        return Ok(());
+    }
+    if let Some(why) = sweep::blocked_by(manifest, plan, cell) {
+        bail!("cell {id} ({}) {why}", cell.name);
+    }
+    let status = std::process::Command::new(std::env::current_exe()?)
+        .args(sweep::command(manifest, cell))
+        .status()
+        .context("cannot start sim-host train")?;
+    if !status.success() {
+        bail!("cell {id} ({}) failed: {status}", cell.name);
+    }
+    Ok(())
+}
+
+/// Runs every unfinished cell, `jobs` at a time, each with its log in its
+/// folder; a failed cell stops its dependents, not the others.
+fn sweep_all(manifest: &Path, plan: &sim_host::sweep::Manifest, jobs: usize) -> Result<()> {
+    use sim_host::sweep;
+    let exe = std::env::current_exe()?;
+    let mut pending: Vec<&sweep::Cell> = plan
+        .cells
+        .iter()
+        .filter(|c| !sweep::is_done(manifest, c))
+        .collect();
+    let total = pending.len();
+    println!(
+        "{}: {} of {} cells to run, {jobs} at a time",
+        manifest.display(),
+        total,
+        plan.cells.len()
+    );
+    let mut running: Vec<(&sweep::Cell, std::process::Child, std::time::Instant)> = Vec::new();
+    let mut failed: Vec<usize> = Vec::new();
+    let mut finished = 0;
+    while !pending.is_empty() || !running.is_empty() {
+        // Cells whose sources failed can never run.
+        pending.retain(|c| {
+            let doomed = c.after.iter().any(|a| failed.contains(a));
+            if doomed {
+                println!(
+                    "cell {} ({}) skipped: a cell it starts from failed",
+                    c.id, c.name
+                );
+                failed.push(c.id);
+            }
+            !doomed
+        });
+        while running.len() < jobs {
+            let Some(at) = pending
+                .iter()
+                .position(|c| sweep::blocked_by(manifest, plan, c).is_none())
+            else {
+                break;
+            };
+            let cell = pending.remove(at);
+            let dir = sweep::cell_dir(manifest, cell);
+            std::fs::create_dir_all(&dir)
+                .with_context(|| format!("cannot create {}", dir.display()))?;
+            let log = std::fs::OpenOptions::new()
+                .create(true)
+                .append(true)
+                .open(dir.join("log.txt"))?;
+            let child = std::process::Command::new(&exe)
+                .args(sweep::command(manifest, cell))
+                .stdout(log.try_clone()?)
+                .stderr(log)
+                .spawn()
+                .context("cannot start sim-host train")?;
+            println!("started cell {} ({})", cell.id, cell.name);
+            running.push((cell, child, std::time::Instant::now()));
+        }
+        if running.is_empty() {
+            break; // what is left waits for a cell that never finishes
+        }
+        std::thread::sleep(std::time::Duration::from_millis(500));
+        let mut still = Vec::new();
+        for (cell, mut child, started) in running {
+            match child.try_wait()? {
+                None => still.push((cell, child, started)),
+                Some(status) => {
+                    finished += 1;
+                    let minutes = started.elapsed().as_secs_f64() / 60.0;
+                    if status.success() {
+                        println!(
+                            "finished cell {} ({}) in {minutes:.1} min [{finished}/{total}]",
+                            cell.id, cell.name
+                        );
+                    } else {
+                        println!(
+                            "cell {} ({}) failed ({status}); its log: {}",
+                            cell.id,
+                            cell.name,
+                            sweep::cell_dir(manifest, cell).join("log.txt").display()
+                        );
+                        failed.push(cell.id);
+                    }
+                }
+            }
+        }
+        running = still;
+    }
+    if !failed.is_empty() {
+        bail!("{} cells did not finish: {failed:?}", failed.len());
+    }
     Ok(())
 }
 
@@ -1012,8 +1249,11 @@ fn train_run(
         ),
         &out.join("curve.png"),
     )?;
+    let cpu = checkpoint
+        .cpu_seconds
+        .map_or(String::new(), |s| format!(", {:.1} min of CPU", s / 60.0));
     println!(
-        "trained {} episodes ({} env steps, {} gradient steps) in {:.1} min",
+        "trained {} episodes ({} env steps, {} gradient steps) in {:.1} min{cpu}",
         checkpoint.episodes_done,
         checkpoint.env_steps,
         checkpoint.gradient_steps,
@@ -1393,6 +1633,7 @@ fn run() -> Result<()> {
             println!("wrote {}", out.display());
             Ok(())
         }
+        Command::Sweep { action } => sweep(action),
         Command::Config => {
             print!("{}", toml::to_string(&SimConfig::default())?);
             Ok(())

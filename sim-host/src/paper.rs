@@ -51,6 +51,34 @@ fn models(root: &Path, n: u8) -> Vec<(String, String)> {
     m
 }
 
+/// The training episodes of the learned models, from their checkpoints:
+/// "250 training episodes each", or each run's count where they differ.
+fn training_budgets(root: &Path) -> String {
+    let mut runs = Vec::new();
+    for n in COUNTS {
+        for dir in ["dqn", "ddqn"] {
+            let name = format!("{dir}_n{n}");
+            let path = root.join(format!("reports/training/{name}/checkpoint.json"));
+            let episodes = std::fs::read_to_string(&path)
+                .ok()
+                .and_then(|t| serde_json::from_str::<crate::train::Checkpoint>(&t).ok())
+                .map(|c| c.episodes_done);
+            if let Some(e) = episodes {
+                runs.push((name, e));
+            }
+        }
+    }
+    match runs.first() {
+        Some((_, first)) if runs.iter().all(|(_, e)| e == first) => {
+            format!("{first} training episodes each")
+        }
+        _ => {
+            let each: Vec<String> = runs.iter().map(|(n, e)| format!("{n} {e}")).collect();
+            format!("training episodes: {}", each.join(", "))
+        }
+    }
+}
+
 fn row(
     settings: &ValidSettings,
     name: &str,
@@ -78,7 +106,8 @@ pub fn run(root: &Path, base: &SimConfig, episodes: u64, seed: u64, out: &Path) 
         "# The paper's evaluation, reproduced at this machine's scale\n\n\
          `sim-host paper --episodes {episodes} --seed {seed}`: {episodes} unseen episodes per cell \
          (the paper does not state its count), seed {seed}; the models of `reports/training/` \
-         (250 training episodes each, where the paper trains longer).\n\n"
+         ({}, where the paper trains longer).\n\n",
+        training_budgets(root)
     );
 
     eprintln!("tables: n = 3, 5, 7 at wind 2");

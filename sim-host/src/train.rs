@@ -209,6 +209,11 @@ pub struct Checkpoint {
     pub gradient_steps: u64,
     /// Wall-clock training time so far, seconds.
     pub training_seconds: f64,
+    /// Process CPU time of the training so far, seconds (all threads; it
+    /// does not grow while the process waits for a core, so runs compare
+    /// under varying load). `None` where the platform does not report it.
+    #[serde(default)]
+    pub cpu_seconds: Option<f64>,
     /// Weights the run started from, if fine-tuned.
     pub init_from: Option<PathBuf>,
     /// Position of the replay-sampling stream, in 32-bit words (a decimal
@@ -422,7 +427,7 @@ pub fn load_policy(path: &Path, settings: &ValidSettings) -> Result<LearnedPolic
         &name,
         net,
         settings.core(),
-        checkpoint.map(|c| c.training_seconds / 3600.0),
+        checkpoint.map(|c| c.cpu_seconds.unwrap_or(c.training_seconds) / 3600.0),
     );
     policy.ablation = ablation;
     Ok(policy)
@@ -465,6 +470,7 @@ pub fn train(
             env_steps: 0,
             gradient_steps: 0,
             training_seconds: 0.0,
+            cpu_seconds: process_cpu_seconds().map(|_| 0.0),
             init_from: init.map(Path::to_path_buf),
             replay_word_pos: String::new(),
         },
@@ -535,6 +541,7 @@ fn run(
     let mut unsaved = 0;
     for k in first..args.episodes {
         let started = Instant::now();
+        let cpu_started = process_cpu_seconds();
         let checkpoint = &mut state.checkpoint;
         let epsilon = exploration_probability(
             k,
@@ -585,6 +592,11 @@ fn run(
         }
         let seconds = started.elapsed().as_secs_f64();
         checkpoint.training_seconds += seconds;
+        checkpoint.cpu_seconds = match (checkpoint.cpu_seconds, cpu_started, process_cpu_seconds())
+        {
+            (Some(total), Some(from), Some(to)) => Some(total + (to - from)),
+            _ => None,
+        };
         checkpoint.episodes_done = k + 1;
         let metrics = episode_metrics(&trajectory, &settings.raw().evaluation);
         let point = CurvePoint {
@@ -625,6 +637,20 @@ fn run(
     Ok((state.checkpoint, curve))
 }
 
+/// CPU time this process has used, user and system, seconds: fields 14 and
+/// 15 of `/proc/self/stat`, in the kernel's `USER_HZ` ticks (100 per second
+/// on every Linux architecture). `None` off Linux.
+pub fn process_cpu_seconds() -> Option<f64> {
+    const USER_HZ: f64 = 100.0;
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    // The command name (field 2) is in parentheses and may hold spaces.
+    let after_name = stat.get(stat.rfind(')')? + 1..)?;
+    let mut fields = after_name.split_whitespace().skip(11);
+    let user: u64 = fields.next()?.parse().ok()?;
+    let system: u64 = fields.next()?.parse().ok()?;
+    Some((user + system) as f64 / USER_HZ)
+}
+
 /// The training curve recorded in `path` (empty when there is none yet).
 /// NaN losses (episodes before learning starts) are written as `NaN`.
 pub fn read_curve(path: &Path) -> Result<Vec<CurvePoint>> {
@@ -661,6 +687,21 @@ fn append_curve(path: &Path, rows: &[CurvePoint]) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn cpu_time_grows_with_work() {
+        let Some(before) = process_cpu_seconds() else {
+            return; // not Linux
+        };
+        let started = Instant::now();
+        let mut x = 0u64;
+        while started.elapsed().as_secs_f64() < 0.1 {
+            x = x.wrapping_mul(6364136223846793005).wrapping_add(1);
+        }
+        std::hint::black_box(x);
+        let after = process_cpu_seconds().unwrap();
+        assert!(after - before >= 0.05, "{before} → {after}");
+    }
 
     #[test]
     fn exploration_schedule_values() {

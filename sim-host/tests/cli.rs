@@ -241,3 +241,77 @@ fn resume_takes_the_saved_run_and_refuses_other_flags() {
     assert!(config.contains("max_steps = 30"), "{config}");
     std::fs::remove_dir_all(&out).unwrap();
 }
+
+/// A sweep plans, refuses a cell before the cell it starts from, runs the
+/// rest two at a time, continues a stopped cell, and reports across seeds.
+#[test]
+fn a_sweep_runs_its_cells_in_order_and_reports_across_seeds() {
+    let out = scratch("sweep");
+    std::fs::create_dir_all(&out).unwrap();
+    let config = out.join("short.toml");
+    std::fs::write(&config, "[episode]\nmax_steps = 20\n").unwrap();
+    let dir = out.join("sweep");
+    let run = |args: &[&str]| sim_host().args(args).output().unwrap();
+    let (dir_arg, config_arg) = (
+        dir.to_string_lossy().to_string(),
+        config.to_string_lossy().to_string(),
+    );
+    let plan = run(&[
+        "sweep",
+        "plan",
+        "--out",
+        &dir_arg,
+        "--seeds",
+        "1,2",
+        "--episodes",
+        "1",
+        "--curriculum-episodes",
+        "1",
+        "--eval-episodes",
+        "2",
+        "--config",
+        &config_arg,
+    ]);
+    assert!(
+        plan.status.success(),
+        "{}",
+        String::from_utf8_lossy(&plan.stderr)
+    );
+    let manifest = dir.join("manifest.json");
+    let manifest_arg = manifest.to_string_lossy().to_string();
+    let text = std::fs::read_to_string(&manifest).unwrap();
+    assert_eq!(text.matches("\"group\"").count(), 22, "11 cells per seed");
+    // Cell 6 is the curriculum 3→5 of seed 1, from cell 3 (TF-DDQN n = 3).
+    let early = run(&["sweep", "run", "--manifest", &manifest_arg, "--cell", "6"]);
+    assert!(!early.status.success());
+    let stderr = String::from_utf8_lossy(&early.stderr);
+    assert!(stderr.contains("waits for cell 3 (ddqn_n3_s1)"), "{stderr}");
+    // A cell stopped after training, before its evaluation, continues.
+    let one = run(&["sweep", "run", "--manifest", &manifest_arg, "--cell", "0"]);
+    assert!(
+        one.status.success(),
+        "{}",
+        String::from_utf8_lossy(&one.stderr)
+    );
+    std::fs::remove_file(dir.join("dqn_n3_s1/eval/summary.json")).unwrap();
+    let all = run(&["sweep", "run", "--manifest", &manifest_arg, "--jobs", "2"]);
+    let stdout = String::from_utf8_lossy(&all.stdout);
+    assert!(
+        all.status.success(),
+        "{stdout}{}",
+        String::from_utf8_lossy(&all.stderr)
+    );
+    assert!(stdout.contains("22 of 22 cells to run"), "{stdout}");
+    let again = run(&["sweep", "run", "--manifest", &manifest_arg, "--jobs", "2"]);
+    assert!(String::from_utf8_lossy(&again.stdout).contains("0 of 22 cells to run"));
+    let report = run(&["sweep", "report", "--manifest", &manifest_arg]);
+    assert!(
+        report.status.success(),
+        "{}",
+        String::from_utf8_lossy(&report.stderr)
+    );
+    let md = std::fs::read_to_string(dir.join("report.md")).unwrap();
+    assert!(md.contains("22 of 22 cells finished"), "{md}");
+    assert!(md.contains("| curriculum_3to5 | 1, 2 |"), "{md}");
+    std::fs::remove_dir_all(&out).unwrap();
+}

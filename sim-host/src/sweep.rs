@@ -1,0 +1,383 @@
+//! Sweeps that any batch engine can run: a manifest of cells (setting ×
+//! algorithm × training seed), each cell one deterministic `sim-host train`
+//! command writing its own folder.
+//!
+//! - `sweep plan` writes `manifest.json`: per cell its id, name, group (the
+//!   cells that differ only by seed), the command's arguments, and the cells
+//!   it starts from (a curriculum cell fine-tunes another cell's model);
+//! - `sweep run --jobs N` runs every unfinished cell here, N at a time, in
+//!   dependency order; a cell stopped midway continues with `train --resume`
+//!   (exact, so the result is the uninterrupted run's);
+//! - `sweep run --cell K` runs cell K alone, for a Slurm job array
+//!   (`--cell $SLURM_ARRAY_TASK_ID`), GNU parallel or any other engine;
+//! - `sweep report` aggregates the finished cells: per group the mean and
+//!   95 % CI across training seeds of the cells' evaluation means, and over
+//!   all evaluation episodes pooled.
+//!
+//! A cell is finished when its `eval/summary.json` exists (train writes it
+//! last).
+
+use crate::aggregate::Estimate;
+use anyhow::{bail, Context, Result};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// One cell.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Cell {
+    /// Index in the manifest (the `--cell` argument).
+    pub id: usize,
+    /// Folder name under the sweep's directory.
+    pub name: String,
+    /// Cells differing only by seed share a group.
+    pub group: String,
+    /// Training seed.
+    pub seed: u64,
+    /// Training episodes of the cell.
+    pub episodes: u64,
+    /// Arguments of `sim-host train`, `--out` excluded.
+    pub train_args: Vec<String>,
+    /// Cells whose model this one starts from.
+    pub after: Vec<usize>,
+}
+
+/// A sweep.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Manifest {
+    /// What the sweep is.
+    pub description: String,
+    /// The cells.
+    pub cells: Vec<Cell>,
+}
+
+/// Where a manifest keeps its cells: beside it.
+pub fn cell_dir(manifest_path: &Path, cell: &Cell) -> PathBuf {
+    manifest_path
+        .parent()
+        .unwrap_or(Path::new("."))
+        .join(&cell.name)
+}
+
+/// Whether a cell has finished.
+pub fn is_done(manifest_path: &Path, cell: &Cell) -> bool {
+    cell_dir(manifest_path, cell)
+        .join("eval/summary.json")
+        .exists()
+}
+
+/// The paper's sweep: TF-DQN and TF-DDQN at n = 3, 5, 7 with `episodes`
+/// each, the TF-DDQN curriculum 3→5, 5→7, 3→7 (`curriculum_episodes` more,
+/// from the same seed's model), and TF-DDQN from scratch at n = 5 and 7
+/// with the curriculum's total budget, for every seed in `seeds`.
+pub fn paper_plan(
+    dir: &Path,
+    seeds: &[u64],
+    episodes: u64,
+    curriculum_episodes: u64,
+    eval_episodes: u64,
+    config: Option<&Path>,
+) -> Manifest {
+    let mut cells: Vec<Cell> = Vec::new();
+    let mut add = |name: String,
+                   group: String,
+                   seed: u64,
+                   episodes: u64,
+                   extra: Vec<String>,
+                   after: Vec<usize>| {
+        let id = cells.len();
+        let mut train_args = vec![
+            "--seed".to_string(),
+            seed.to_string(),
+            "--episodes".into(),
+            episodes.to_string(),
+            "--eval-episodes".into(),
+            eval_episodes.to_string(),
+        ];
+        if let Some(path) = config {
+            train_args.push("--config".into());
+            train_args.push(path.to_string_lossy().into_owned());
+        }
+        train_args.extend(extra);
+        cells.push(Cell {
+            id,
+            name,
+            group,
+            seed,
+            episodes,
+            train_args,
+            after,
+        });
+        id
+    };
+    let strings = |v: &[&str]| v.iter().map(|s| s.to_string()).collect::<Vec<_>>();
+    for &seed in seeds {
+        let mut scratch = std::collections::HashMap::new();
+        for algo in ["dqn", "ddqn"] {
+            for n in [3u8, 5, 7] {
+                let group = format!("{algo}_n{n}");
+                let id = add(
+                    format!("{group}_s{seed}"),
+                    group,
+                    seed,
+                    episodes,
+                    strings(&["--algo", algo, "--obstacles", &n.to_string()]),
+                    Vec::new(),
+                );
+                scratch.insert((algo, n), id);
+            }
+        }
+        for (from, to) in [(3u8, 5u8), (5, 7), (3, 7)] {
+            let source = scratch[&("ddqn", from)];
+            let source_name = format!("ddqn_n{from}_s{seed}");
+            let init = dir.join(source_name).join("model.safetensors");
+            let group = format!("curriculum_{from}to{to}");
+            add(
+                format!("{group}_s{seed}"),
+                group,
+                seed,
+                curriculum_episodes,
+                vec![
+                    "--algo".into(),
+                    "ddqn".into(),
+                    "--obstacles".into(),
+                    to.to_string(),
+                    "--init-from".into(),
+                    init.to_string_lossy().into_owned(),
+                ],
+                vec![source],
+            );
+        }
+        for n in [5u8, 7] {
+            let total = episodes + curriculum_episodes;
+            let group = format!("ddqn_n{n}_{total}ep");
+            add(
+                format!("{group}_s{seed}"),
+                group,
+                seed,
+                total,
+                strings(&["--algo", "ddqn", "--obstacles", &n.to_string()]),
+                Vec::new(),
+            );
+        }
+    }
+    Manifest {
+        description: format!(
+            "the paper's cells, seeds {seeds:?}: TF-DQN and TF-DDQN at n = 3, 5, 7 \
+             ({episodes} episodes), the TF-DDQN curriculum 3→5, 5→7, 3→7 \
+             ({curriculum_episodes} more), TF-DDQN at n = 5, 7 with {} episodes; \
+             {eval_episodes} evaluation episodes each (seed + 1000)",
+            episodes + curriculum_episodes
+        ),
+        cells,
+    }
+}
+
+/// Reads a manifest.
+pub fn load(path: &Path) -> Result<Manifest> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let manifest: Manifest =
+        serde_json::from_str(&text).with_context(|| format!("malformed {}", path.display()))?;
+    for (i, c) in manifest.cells.iter().enumerate() {
+        if c.id != i || c.after.iter().any(|a| *a >= i) {
+            bail!(
+                "{}: cell {i} has id {} or starts from a later cell",
+                path.display(),
+                c.id
+            );
+        }
+    }
+    Ok(manifest)
+}
+
+/// The `sim-host train` arguments that run (or continue) `cell`.
+pub fn command(manifest_path: &Path, cell: &Cell) -> Vec<String> {
+    let dir = cell_dir(manifest_path, cell);
+    let out = dir.to_string_lossy().into_owned();
+    if dir.join("checkpoint.json").exists() {
+        // Exact resume: the saved arguments, up to the cell's episodes.
+        vec![
+            "train".into(),
+            "--resume".into(),
+            "--out".into(),
+            out,
+            "--episodes".into(),
+            cell.episodes.to_string(),
+        ]
+    } else {
+        let mut args = vec!["train".to_string(), "--out".into(), out];
+        args.extend(cell.train_args.iter().cloned());
+        args
+    }
+}
+
+/// Why `cell` cannot run yet, if it cannot.
+pub fn blocked_by(manifest_path: &Path, manifest: &Manifest, cell: &Cell) -> Option<String> {
+    let waiting: Vec<String> = cell
+        .after
+        .iter()
+        .filter_map(|&a| manifest.cells.get(a))
+        .filter(|a| !is_done(manifest_path, a))
+        .map(|a| format!("cell {} ({})", a.id, a.name))
+        .collect();
+    (!waiting.is_empty()).then(|| format!("waits for {}", waiting.join(", ")))
+}
+
+/// One group's aggregate.
+#[derive(Clone, Debug, Serialize)]
+pub struct GroupResult {
+    /// The group.
+    pub group: String,
+    /// Finished seeds.
+    pub seeds: Vec<u64>,
+    /// TIME % across seeds (of each seed's evaluation mean).
+    pub time_pct_across_seeds: Estimate,
+    /// DIS (3-D) across seeds.
+    pub dis_across_seeds: Estimate,
+    /// REW across seeds.
+    pub rew_across_seeds: Estimate,
+    /// TIME % over every evaluation episode of every seed.
+    pub time_pct_over_episodes: Estimate,
+    /// Process CPU hours of training, across seeds (wall hours where a
+    /// run did not record CPU time).
+    pub train_cpu_hours: Estimate,
+    /// Wall-clock hours of training, across seeds.
+    pub train_wall_hours: Estimate,
+}
+
+#[derive(Deserialize)]
+struct EpisodeRow {
+    time_pct: f64,
+}
+
+fn summary_mean(summary: &serde_json::Value, field: &str) -> Result<f64> {
+    summary["summary"][field]["mean"]
+        .as_f64()
+        .with_context(|| format!("summary without {field}"))
+}
+
+/// Aggregates the finished cells of the manifest at `manifest_path`, by
+/// group in manifest order.
+pub fn report(manifest_path: &Path) -> Result<Vec<GroupResult>> {
+    let manifest = load(manifest_path)?;
+    let mut groups: Vec<String> = Vec::new();
+    for c in &manifest.cells {
+        if !groups.contains(&c.group) {
+            groups.push(c.group.clone());
+        }
+    }
+    let mut results = Vec::new();
+    for group in groups {
+        let (mut seeds, mut time, mut dis, mut rew, mut episodes, mut cpu, mut wall) =
+            (vec![], vec![], vec![], vec![], vec![], vec![], vec![]);
+        for c in manifest.cells.iter().filter(|c| c.group == group) {
+            if !is_done(manifest_path, c) {
+                continue;
+            }
+            let dir = cell_dir(manifest_path, c);
+            let path = dir.join("eval/summary.json");
+            let summary: serde_json::Value = serde_json::from_str(
+                &std::fs::read_to_string(&path)
+                    .with_context(|| format!("cannot read {}", path.display()))?,
+            )
+            .with_context(|| format!("malformed {}", path.display()))?;
+            seeds.push(c.seed);
+            time.push(summary_mean(&summary, "time_pct")?);
+            dis.push(summary_mean(&summary, "dis")?);
+            rew.push(summary_mean(&summary, "rew")?);
+            let training = &summary["training"];
+            let wall_s = training["training_seconds"].as_f64().unwrap_or(f64::NAN);
+            wall.push(wall_s / 3600.0);
+            cpu.push(training["cpu_seconds"].as_f64().unwrap_or(wall_s) / 3600.0);
+            let csv_path = dir.join("eval/episodes.csv");
+            let mut reader = csv::Reader::from_path(&csv_path)
+                .with_context(|| format!("cannot read {}", csv_path.display()))?;
+            for row in reader.deserialize::<EpisodeRow>() {
+                episodes.push(
+                    row.with_context(|| format!("malformed {}", csv_path.display()))?
+                        .time_pct,
+                );
+            }
+        }
+        if seeds.is_empty() {
+            continue;
+        }
+        results.push(GroupResult {
+            group,
+            seeds,
+            time_pct_across_seeds: Estimate::of(&time),
+            dis_across_seeds: Estimate::of(&dis),
+            rew_across_seeds: Estimate::of(&rew),
+            time_pct_over_episodes: Estimate::of(&episodes),
+            train_cpu_hours: Estimate::of(&cpu),
+            train_wall_hours: Estimate::of(&wall),
+        });
+    }
+    Ok(results)
+}
+
+/// The markdown table of a report.
+pub fn markdown(manifest: &Manifest, groups: &[GroupResult]) -> String {
+    let done: usize = groups.iter().map(|g| g.seeds.len()).sum();
+    let mut md = format!(
+        "Sweep: {} ({done} of {} cells finished; `sim-host sweep report`). Mean ± 95 % CI \
+         across training seeds (Student's t on the seeds' evaluation means), and TIME over \
+         all evaluation episodes pooled.\n\n\
+         | group | seeds | TIME % (across seeds) | DIS (3-D, m) | REW | TIME % (over episodes) | \
+         training CPU h | wall h |\n|---|---|---|---|---|---|---|---|\n",
+        manifest.description,
+        manifest.cells.len()
+    );
+    for g in groups {
+        let seeds: Vec<String> = g.seeds.iter().map(u64::to_string).collect();
+        md.push_str(&format!(
+            "| {} | {} | {} | {} | {} | {} | {} | {} |\n",
+            g.group,
+            seeds.join(", "),
+            g.time_pct_across_seeds.display(1),
+            g.dis_across_seeds.display(1),
+            g.rew_across_seeds.display(1),
+            g.time_pct_over_episodes.display(1),
+            g.train_cpu_hours.display(2),
+            g.train_wall_hours.display(2),
+        ));
+    }
+    md
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_paper_plan_orders_dependencies_and_names_every_cell_once() {
+        let dir = Path::new("sweeps/paper");
+        let m = paper_plan(dir, &[1, 2, 3], 250, 150, 100, None);
+        assert_eq!(m.cells.len(), 3 * (6 + 3 + 2));
+        let mut names: Vec<&str> = m.cells.iter().map(|c| c.name.as_str()).collect();
+        names.sort_unstable();
+        names.dedup();
+        assert_eq!(names.len(), m.cells.len());
+        for c in &m.cells {
+            assert!(c.after.iter().all(|a| *a < c.id), "{c:?}");
+            if c.group.starts_with("curriculum") {
+                let source = &m.cells[c.after[0]];
+                assert_eq!(source.seed, c.seed);
+                let init = c
+                    .train_args
+                    .iter()
+                    .position(|a| a == "--init-from")
+                    .unwrap();
+                assert_eq!(
+                    PathBuf::from(&c.train_args[init + 1]),
+                    dir.join(&source.name).join("model.safetensors")
+                );
+            }
+        }
+        let path = dir.join("manifest.json");
+        assert_eq!(
+            command(&path, &m.cells[0])[..3],
+            ["train", "--out", "sweeps/paper/dqn_n3_s1"]
+        );
+    }
+}

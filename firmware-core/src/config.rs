@@ -28,6 +28,9 @@ pub const MIN_SIDE_M: f32 = 10.0;
 pub const MAX_GEOFENCE_MARGIN_M: f32 = 1_000.0;
 /// Largest accepted magnitude of a reward constant.
 pub const MAX_REWARD_MAGNITUDE: f32 = 1.0e6;
+/// Shortest accepted step, metres: below a centimetre a UAV cannot follow
+/// anything (a 1e-45 m step once validated and ran).
+pub const MIN_STEP_M: f32 = 0.01;
 /// Longest accepted episode, steps.
 pub const MAX_EPISODE_STEPS: u32 = 100_000;
 
@@ -454,7 +457,7 @@ impl Config {
         check(
             "vehicle.step_m",
             v.step_m,
-            AllowedRange::above(0.0, MAX_STEP_M),
+            AllowedRange::closed(MIN_STEP_M, MAX_STEP_M),
         )?;
         check(
             "vehicle.fov_half_angle_deg",

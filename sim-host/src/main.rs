@@ -41,14 +41,14 @@ struct WorldArgs {
     /// TOML configuration (defaults: the paper's Table 1; see `sim-host config`).
     #[arg(long)]
     config: Option<PathBuf>,
-    /// Override `world.obstacle_count`; a list runs each.
+    /// Override `world.obstacle_count` (eval: a list runs each).
     #[arg(long, value_delimiter = ',')]
     obstacles: Vec<u8>,
-    /// Override `wind.strength`; a list runs each.
+    /// Override `wind.strength` (eval: a list runs each).
     #[arg(long, value_delimiter = ',')]
     wind: Vec<f32>,
-    /// Override `vehicle.fov_half_angle_deg`; a list runs each (the paper's
-    /// vision-baseline variants by FOV).
+    /// Override `vehicle.fov_half_angle_deg` (eval: a list runs each, as the
+    /// paper's vision-baseline variants by FOV).
     #[arg(long, value_delimiter = ',')]
     fov_deg: Vec<f32>,
 }
@@ -59,10 +59,11 @@ enum Command {
     Eval {
         #[command(flatten)]
         world: WorldArgs,
-        /// Policies: vision, pursuit, or a trained model's `.safetensors` file.
+        /// Policies: random, vision, pursuit, a trained model's
+        /// `.safetensors` file or an int8 `.tfdq` model.
         #[arg(long, value_delimiter = ',', default_value = "vision,pursuit")]
         policy: Vec<String>,
-        /// Episodes per seed.
+        /// Episodes per seed (1 to 1000000).
         #[arg(long, default_value_t = 100)]
         episodes: u64,
         /// Seeds; episodes of all seeds are pooled.
@@ -79,7 +80,8 @@ enum Command {
     Render {
         #[command(flatten)]
         world: WorldArgs,
-        /// Policy: vision, pursuit, or a trained model's `.safetensors` file.
+        /// Policy: random, vision, pursuit, a trained model's `.safetensors`
+        /// file or an int8 `.tfdq` model.
         #[arg(long, default_value = "pursuit")]
         policy: String,
         /// Seed.
@@ -147,8 +149,9 @@ enum Command {
         /// Episode index.
         #[arg(long, default_value_t = 0)]
         episode: u64,
-        /// Output directory: flight.png, flight.csv, flight.json, flight.tlog.
-        #[arg(long, default_value = "reports/flight")]
+        /// Output directory: flight.png, flight.csv, flight.json, flight.tlog
+        /// (the committed report is `--out reports/flight`).
+        #[arg(long, default_value = "runs/flight")]
         out: PathBuf,
     },
     /// Fly the SITL through each link fault (loss, jitter, duplicates,
@@ -437,8 +440,12 @@ impl WorldArgs {
                     c.world.obstacle_count = n;
                     c.wind.strength = w;
                     c.vehicle.fov_half_angle_deg = fov;
+                    let settings = c.validate()?;
+                    // A setting that validates must also build a world.
+                    sim_host::env::Env::new(&settings, 0, 0)
+                        .with_context(|| format!("{n} obstacles, wind {w}, FOV {fov}°"))?;
                     out.push(Setting {
-                        settings: c.validate()?,
+                        settings,
                         obstacles: n,
                         wind: w,
                         fov_deg: fov,
@@ -449,6 +456,9 @@ impl WorldArgs {
         Ok(out)
     }
 }
+
+/// Most evaluation episodes per seed one command runs.
+const MAX_EVAL_EPISODES: u64 = 1_000_000;
 
 fn filter_check(
     config: Option<&Path>,
@@ -699,7 +709,23 @@ fn progress(total: u64) -> ProgressBar {
     bar
 }
 
-fn label(model: &str, s: &Setting, several_fov: bool) -> String {
+/// A policy's short name for folders: a model file by its run's folder
+/// (`reports/training/ddqn_n3/model.safetensors` → `ddqn_n3`) or its stem
+/// (`models/tfddqn.tfdq` → `tfddqn`).
+fn short_name(policy: &str) -> String {
+    let path = Path::new(policy);
+    let named = |p: Option<&std::ffi::OsStr>| p.map(|n| n.to_string_lossy().into_owned());
+    if policy.ends_with(".safetensors") {
+        named(path.parent().and_then(Path::file_name)).unwrap_or_else(|| policy.into())
+    } else if policy.ends_with(".tfdq") {
+        named(path.file_stem()).unwrap_or_else(|| policy.into())
+    } else {
+        policy.into()
+    }
+}
+
+fn label(policy: &str, s: &Setting, several_fov: bool) -> String {
+    let model = short_name(policy);
     if several_fov {
         format!("{model}_fov{}_n{}_w{}", s.fov_deg, s.obstacles, s.wind)
     } else {
@@ -736,6 +762,13 @@ fn eval(
     out: &Path,
     trajectories: bool,
 ) -> Result<()> {
+    if !(1..=MAX_EVAL_EPISODES).contains(&episodes) {
+        bail!("--episodes must lie in 1..={MAX_EVAL_EPISODES}");
+    }
+    if seeds.is_empty() {
+        bail!("--seed needs at least one seed");
+    }
+    // Every cell and policy is checked before anything is written.
     let settings = world.settings()?;
     for s in &settings {
         for p in policies {
@@ -743,6 +776,16 @@ fn eval(
         }
     }
     let several_fov = world.fov_deg.len() > 1;
+    let mut folders: Vec<String> = Vec::new();
+    for s in &settings {
+        for p in policies {
+            let name = label(p, s, several_fov);
+            if folders.contains(&name) {
+                bail!("two policies would write {name}: give their models distinct folder names");
+            }
+            folders.push(name);
+        }
+    }
     let total = (settings.len() * policies.len()) as u64 * episodes * seeds.len() as u64;
     let bar = progress(total);
     let mut rows = Vec::new();

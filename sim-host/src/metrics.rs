@@ -147,7 +147,15 @@ pub fn episode_metrics(trajectory: &Trajectory, evaluation: &EvaluationSettings)
     let time_steps = flown.iter().filter(|s| s.visible()).count() as u32;
     let radius = f64::from(evaluation.checkpoint_radius_m);
 
-    let by_step = |t: u32| trajectory.steps.iter().find(|s| s.t == t);
+    // Steps are in time order: checkpoints are found by binary search, so
+    // the metrics stay O(steps + checkpoints · log steps).
+    let steps = &trajectory.steps;
+    let by_step = |t: u32| {
+        steps
+            .binary_search_by_key(&t, |s| s.t)
+            .ok()
+            .and_then(|i| steps.get(i))
+    };
     let errors: Vec<f64> = dense_checkpoint_steps(flown.len() as u32, evaluation.dense_checkpoints)
         .into_iter()
         .filter_map(by_step)
@@ -164,10 +172,12 @@ pub fn episode_metrics(trajectory: &Trajectory, evaluation: &EvaluationSettings)
             let until = sparse
                 .get(i + 1)
                 .map_or(u32::MAX, |next| next.0.saturating_sub(1));
-            trajectory
-                .steps
+            let from = steps.partition_point(|s| s.t < *t);
+            steps
+                .get(from..)
+                .unwrap_or_default()
                 .iter()
-                .filter(|s| s.t >= *t && s.t <= until.max(*t))
+                .take_while(|s| s.t <= until.max(*t))
                 .any(|s| f64::from((s.uav_x - x).hypot(s.uav_y - y)) <= radius)
         })
         .count();

@@ -224,6 +224,21 @@ fn check(field: &str, value: f64, min: f64, max: f64) -> Result<(), SettingsErro
     }
 }
 
+/// Longest parser message passed on, characters.
+pub const MAX_ERROR_CHARS: usize = 600;
+
+/// `message` cut to [`MAX_ERROR_CHARS`] characters, marked where cut.
+fn shortened(message: &str) -> String {
+    match message.char_indices().nth(MAX_ERROR_CHARS) {
+        Some((at, _)) => format!(
+            "{}… ({} more characters)",
+            &message[..at],
+            message[at..].chars().count()
+        ),
+        None => message.to_string(),
+    }
+}
+
 /// A checked configuration, ready to run.
 #[derive(Clone, Debug)]
 pub struct ValidSettings {
@@ -241,11 +256,12 @@ impl SimConfig {
         Self::from_toml(&text, &path.display().to_string())?.validate()
     }
 
-    /// Parses TOML text (`origin` names it in errors).
+    /// Parses TOML text (`origin` names it in errors, which are cut to
+    /// [`MAX_ERROR_CHARS`]: a 10 MiB key must not make a 31 MB message).
     pub fn from_toml(text: &str, origin: &str) -> Result<Self, SettingsError> {
         toml::from_str(text).map_err(|e| SettingsError::Parse {
             path: origin.to_string(),
-            message: e.to_string(),
+            message: shortened(&e.to_string()),
         })
     }
 
@@ -357,6 +373,15 @@ impl ValidSettings {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_huge_key_gives_a_short_error() {
+        let key = "k".repeat(10 << 20);
+        let e = SimConfig::from_toml(&format!("[world]\n{key} = 1\n"), "big.toml").unwrap_err();
+        let text = e.to_string();
+        assert!(text.len() < 2 * MAX_ERROR_CHARS, "{} bytes", text.len());
+        assert!(text.contains("more characters"), "{text}");
+    }
 
     #[test]
     fn empty_file_gives_the_defaults() {

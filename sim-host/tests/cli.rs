@@ -315,3 +315,45 @@ fn a_sweep_runs_its_cells_in_order_and_reports_across_seeds() {
     assert!(md.contains("| curriculum_3to5 | 1, 2 |"), "{md}");
     std::fs::remove_dir_all(&out).unwrap();
 }
+
+/// `eval` refuses counts it cannot run and settings that build no world,
+/// before it writes anything.
+#[test]
+fn eval_refuses_bad_counts_and_unbuildable_cells_before_writing() {
+    let out = scratch("bounds");
+    std::fs::create_dir_all(&out).unwrap();
+    let results = out.join("results");
+    for episodes in ["0", "18446744073709551615", "100000000000"] {
+        let r = sim_host()
+            .args(["eval", "--episodes", episodes, "--out"])
+            .arg(&results)
+            .output()
+            .unwrap();
+        assert_eq!(r.status.code(), Some(1), "--episodes {episodes}");
+        let stderr = String::from_utf8_lossy(&r.stderr);
+        assert!(
+            stderr.contains("--episodes must lie in 1..=1000000"),
+            "{stderr}"
+        );
+        assert!(!results.exists());
+    }
+    let config = out.join("wide.toml");
+    std::fs::write(
+        &config,
+        "[world]\nobstacle_radius_min_m = 12.0\nobstacle_radius_max_m = 12.0\n\
+         [roads]\nspacing_m = 50.0\n",
+    )
+    .unwrap();
+    let r = sim_host()
+        .args(["eval", "--episodes", "1", "--obstacles", "3,16", "--config"])
+        .arg(&config)
+        .arg("--out")
+        .arg(&results)
+        .output()
+        .unwrap();
+    assert_eq!(r.status.code(), Some(1));
+    let stderr = String::from_utf8_lossy(&r.stderr);
+    assert!(stderr.contains("16 obstacles"), "{stderr}");
+    assert!(!results.exists(), "nothing written for the cell that fits");
+    std::fs::remove_dir_all(&out).unwrap();
+}

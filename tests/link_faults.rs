@@ -4,7 +4,7 @@
 //! `sim-host link-faults`.
 
 use end_to_end::{settings, shipped_model, test_options};
-use sim_host::sitl::SitlOptions;
+use sim_host::sitl::vehicle::SitlOptions;
 
 /// Three flights share two cores with their relays here: half the other
 /// tests' speed keeps a starved thread from looking like a lost link.
@@ -15,8 +15,8 @@ fn relayed_options() -> SitlOptions {
     }
 }
 use mavlink_bridge::flight::{FlightEnd, Hold};
-use sim_host::fly::{fly, BridgeOptions, Vehicle};
-use sim_host::relay::{Cut, Direction, Impairment};
+use sim_host::sitl::fly::{fly, BridgeOptions, Vehicle};
+use sim_host::sitl::relay::{Cut, Direction, Impairment};
 
 #[test]
 fn flights_through_30_percent_loss_both_ways_complete() {

@@ -6,7 +6,7 @@
 use end_to_end::{root, settings, shipped_model, sitl_with_gcs_port};
 use mavlink_bridge::flight::FlightEnd;
 use mavlink_bridge::signing::SigningKey;
-use sim_host::fly::{fly, BridgeOptions};
+use sim_host::sitl::fly::{fly, BridgeOptions};
 use std::path::PathBuf;
 use std::process::Command;
 
@@ -53,7 +53,7 @@ fn fly_with_gcs(
     python: PathBuf,
     bridge: &BridgeOptions,
     gcs_args: Vec<String>,
-) -> (sim_host::fly::FlightReport, serde_json::Value) {
+) -> (sim_host::sitl::fly::FlightReport, serde_json::Value) {
     let (vehicle, gcs_port) = sitl_with_gcs_port();
     let gcs = std::thread::spawn(move || {
         let mut args = vec![

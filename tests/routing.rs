@@ -10,7 +10,7 @@ use mavlink::dialects::common::{
 };
 use mavlink_bridge::flight::FlightEnd;
 use mavlink_bridge::MavMessage;
-use sim_host::fly::{fly, BridgeOptions};
+use sim_host::sitl::fly::{fly, BridgeOptions};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;

@@ -5,8 +5,8 @@ use end_to_end::{settings, shipped_model};
 use mavlink_bridge::flight::FlightEnd;
 use mavlink_bridge::link::Link;
 use serialport::{SerialPort, TTYPort};
-use sim_host::fly::{fly, BridgeOptions, Vehicle};
-use sim_host::sitl::SitlOptions;
+use sim_host::sitl::fly::{fly, BridgeOptions, Vehicle};
+use sim_host::sitl::vehicle::SitlOptions;
 
 #[test]
 fn a_flight_over_a_serial_line_matches_the_simulator() {

@@ -12,8 +12,8 @@ use mavlink_bridge::endpoint::Endpoint;
 use mavlink_bridge::flight::{FlightEnd, Hold};
 use mavlink_bridge::link::Link;
 use mavlink_bridge::MavMessage;
-use sim_host::fly::{fly, BridgeOptions};
-use sim_host::sitl::SitlOptions;
+use sim_host::sitl::fly::{fly, BridgeOptions};
+use sim_host::sitl::vehicle::SitlOptions;
 use std::time::{Duration, Instant};
 
 const PX4_MAIN_MODE_POSCTL: u32 = 3;

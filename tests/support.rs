@@ -2,9 +2,9 @@
 //! the default world.
 
 use mavlink_bridge::link::Link;
-use sim_host::fly::{fly, BridgeOptions, FlightReport, Vehicle};
-use sim_host::settings::{SimConfig, ValidSettings};
-use sim_host::sitl::SitlOptions;
+use sim_host::sitl::fly::{fly, BridgeOptions, FlightReport, Vehicle};
+use sim_host::sitl::vehicle::SitlOptions;
+use sim_host::world::settings::{SimConfig, ValidSettings};
 use std::path::PathBuf;
 use std::sync::{Mutex, MutexGuard};
 
@@ -30,7 +30,7 @@ pub fn root() -> PathBuf {
 pub fn shipped_model() -> &'static [u8] {
     let path = root().join("models/tfddqn.tfdq");
     let bytes = std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    sim_host::model_bytes::ModelBytes::new(&bytes).leak()
+    sim_host::policy::model_bytes::ModelBytes::new(&bytes).leak()
 }
 
 /// The default world (n = 3, wind 2) with episodes of `steps` steps.

@@ -4,8 +4,8 @@
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use firmware_core::action::Action;
 use firmware_core::safety::Command;
-use sim_host::env::Env;
-use sim_host::settings::SimConfig;
+use sim_host::world::env::Env;
+use sim_host::world::settings::SimConfig;
 use std::hint::black_box;
 
 /// Steps per measured iteration: one full episode.

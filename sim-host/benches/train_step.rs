@@ -7,8 +7,8 @@ use firmware_core::observe::OBSERVATION_LEN;
 use firmware_core::safety::ActionMask;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use sim_host::replay::ReplayBuffer;
-use sim_host::train::{Learner, TrainArgs};
+use sim_host::learn::replay::ReplayBuffer;
+use sim_host::learn::train::{Learner, TrainArgs};
 
 #[derive(Parser)]
 struct Args {

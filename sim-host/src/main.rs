@@ -14,15 +14,16 @@ use mavlink_bridge::link::Link;
 use mavlink_bridge::session::SessionConfig;
 use mavlink_bridge::signing::SigningKey;
 use mavlink_bridge::telemetry::TargetSource;
-use sim_host::evaluate::{evaluate, run_episode, Evaluation};
-use sim_host::fly::{fly, BridgeOptions, Vehicle};
+use sim_host::eval::evaluate::{evaluate, run_episode, Evaluation};
+use sim_host::eval::table::{markdown, Row};
+use sim_host::learn::train::{train, TrainArgs};
 use sim_host::output::{write_atomic, write_text};
+use sim_host::policy::LearnedPolicy;
 use sim_host::policy::{by_name, Policy, QuantizedPolicy};
-use sim_host::render::render_episode;
-use sim_host::settings::{SimConfig, ValidSettings};
-use sim_host::sitl::SitlOptions;
-use sim_host::table::{markdown, Row};
-use sim_host::train::{load_policy, train, TrainArgs};
+use sim_host::report::render::render_episode;
+use sim_host::sitl::fly::{fly, BridgeOptions, Vehicle};
+use sim_host::sitl::vehicle::SitlOptions;
+use sim_host::world::settings::{SimConfig, ValidSettings};
 use std::path::{Path, PathBuf};
 
 #[derive(Parser)]
@@ -442,7 +443,7 @@ impl WorldArgs {
                     c.vehicle.fov_half_angle_deg = fov;
                     let settings = c.validate()?;
                     // A setting that validates must also build a world.
-                    sim_host::env::Env::new(&settings, 0, 0)
+                    sim_host::world::env::Env::new(&settings, 0, 0)
                         .with_context(|| format!("{n} obstacles, wind {w}, FOV {fov}°"))?;
                     out.push(Setting {
                         settings,
@@ -469,7 +470,7 @@ fn filter_check(
     threads: usize,
     out: &Path,
 ) -> Result<()> {
-    use sim_host::filter_check::{cell_settings, markdown, run_cell, Cell};
+    use sim_host::eval::filter_check::{cell_settings, markdown, run_cell, Cell};
     if !(1..=10_000_000).contains(&episodes) {
         bail!("--episodes must lie in 1..=10000000");
     }
@@ -480,7 +481,7 @@ fn filter_check(
         for &w in wind {
             let settings =
                 cell_settings(&base, n, w).with_context(|| format!("{n} obstacles, wind {w}"))?;
-            sim_host::env::Env::new(&settings, seed, 0)
+            sim_host::world::env::Env::new(&settings, seed, 0)
                 .with_context(|| format!("{n} obstacles, wind {w}"))?;
             cells.push((n, w, settings));
         }
@@ -514,7 +515,7 @@ fn filter_check(
 }
 
 fn sweep(action: SweepAction) -> Result<()> {
-    use sim_host::sweep;
+    use sim_host::learn::sweep;
     match action {
         SweepAction::Plan {
             out,
@@ -583,8 +584,8 @@ fn sweep(action: SweepAction) -> Result<()> {
 }
 
 /// Runs one cell in the foreground.
-fn sweep_one(manifest: &Path, plan: &sim_host::sweep::Manifest, id: usize) -> Result<()> {
-    use sim_host::sweep;
+fn sweep_one(manifest: &Path, plan: &sim_host::learn::sweep::Manifest, id: usize) -> Result<()> {
+    use sim_host::learn::sweep;
     let Some(cell) = plan.cells.get(id) else {
         bail!("{} has cells 0..{}", manifest.display(), plan.cells.len());
     };
@@ -607,8 +608,8 @@ fn sweep_one(manifest: &Path, plan: &sim_host::sweep::Manifest, id: usize) -> Re
 
 /// Runs every unfinished cell, `jobs` at a time, each with its log in its
 /// folder; a failed cell stops its dependents, not the others.
-fn sweep_all(manifest: &Path, plan: &sim_host::sweep::Manifest, jobs: usize) -> Result<()> {
-    use sim_host::sweep;
+fn sweep_all(manifest: &Path, plan: &sim_host::learn::sweep::Manifest, jobs: usize) -> Result<()> {
+    use sim_host::learn::sweep;
     let exe = std::env::current_exe()?;
     let mut pending: Vec<&sweep::Cell> = plan
         .cells
@@ -858,7 +859,8 @@ fn render_one(world: &WorldArgs, policy: &str, seed: u64, episode: u64, out: &Pa
     }
     let mut p = by_name(policy, &s.settings)?;
     let trajectory = run_episode(&s.settings, p.as_mut(), seed, episode)?;
-    let metrics = sim_host::metrics::episode_metrics(&trajectory, &s.settings.raw().evaluation);
+    let metrics =
+        sim_host::eval::metrics::episode_metrics(&trajectory, &s.settings.raw().evaluation);
     let title = format!(
         "{policy}: n = {}, wind {}, seed {seed}, episode {episode} (TIME {:.0}%, DIS {:.1} m, collisions {})",
         s.obstacles, s.wind, metrics.time_pct, metrics.dis, metrics.collisions
@@ -910,7 +912,7 @@ fn bridge_options(link: &FlyArgs) -> Result<BridgeOptions> {
 
 /// The flight's table and summary, as the README shows them.
 fn flight_markdown(
-    report: &sim_host::fly::FlightReport,
+    report: &sim_host::sitl::fly::FlightReport,
     seed: u64,
     episode: u64,
     s: &Setting,
@@ -930,7 +932,7 @@ fn flight_markdown(
          |---|---|---|---|---|---|---|\n",
         s.obstacles, s.wind, raw.episode.max_steps
     );
-    let mut row = |name: &str, m: &sim_host::metrics::EpisodeMetrics| {
+    let mut row = |name: &str, m: &sim_host::eval::metrics::EpisodeMetrics| {
         md.push_str(&format!(
             "| {name} | {:.1} | {:.2} | {:.2} | {} | {:.2} | {:.1} |\n",
             m.time_pct, m.dis, m.rew, m.collisions, m.rmse, m.tracking_success_pct
@@ -1025,7 +1027,7 @@ fn fly_one(
     let mut bridge = bridge_options(link)?;
     // The model is loaded and checked before anything connects or flies.
     let bytes = std::fs::read(model).with_context(|| format!("cannot read {}", model.display()))?;
-    let bytes = sim_host::model_bytes::ModelBytes::new(&bytes).leak();
+    let bytes = sim_host::policy::model_bytes::ModelBytes::new(&bytes).leak();
     firmware_core::controller::Controller::new(bytes, s.settings.core(), Default::default())
         .map_err(|e| anyhow::anyhow!("{}: invalid model: {e}", model.display()))?;
     let staging = Staging::new(out)?;
@@ -1099,7 +1101,7 @@ fn fly_one(
     );
     println!("\n| run | TIME % | DIS m | REW | collisions | RMSE m | tracking success % |");
     println!("|---|---|---|---|---|---|---|");
-    let row = |name: &str, m: &sim_host::metrics::EpisodeMetrics| {
+    let row = |name: &str, m: &sim_host::eval::metrics::EpisodeMetrics| {
         println!(
             "| {name} | {:.1} | {:.2} | {:.2} | {} | {:.2} | {:.1} |",
             m.time_pct, m.dis, m.rew, m.collisions, m.rmse, m.tracking_success_pct
@@ -1181,22 +1183,22 @@ fn link_faults(steps: u32, seeds: u64, speedup: f64, model: &Path, out: &Path) -
     config.episode.max_steps = steps;
     let settings = config.validate()?;
     let bytes = std::fs::read(model).with_context(|| format!("cannot read {}", model.display()))?;
-    let bytes = sim_host::model_bytes::ModelBytes::new(&bytes).leak();
+    let bytes = sim_host::policy::model_bytes::ModelBytes::new(&bytes).leak();
     firmware_core::controller::Controller::new(bytes, settings.core(), Default::default())
         .map_err(|e| anyhow::anyhow!("{}: invalid model: {e}", model.display()))?;
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
-    let total = sim_host::link_faults::scenario_count() + seeds;
+    let total = sim_host::sitl::link_faults::scenario_count() + seeds;
     let bar = ProgressBar::new(total);
     bar.set_style(
         ProgressStyle::with_template("{bar:30} {pos}/{len} flights, {elapsed} ({eta} left) {msg}")
             .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
-    let (table, sweep) = sim_host::link_faults::run(&settings, bytes, speedup, seeds, |o| {
+    let (table, sweep) = sim_host::sitl::link_faults::run(&settings, bytes, speedup, seeds, |o| {
         bar.set_message(format!("{} (seed {}): {}", o.scenario, o.seed, o.end));
         bar.inc(1);
     })?;
     bar.finish_and_clear();
-    let md = sim_host::link_faults::markdown(&table, &sweep, steps, speedup);
+    let md = sim_host::sitl::link_faults::markdown(&table, &sweep, steps, speedup);
     write_text(&out.join("link-faults.md"), &md)?;
     let json =
         serde_json::json!({ "steps": steps, "speedup": speedup, "table": table, "sweep": sweep });
@@ -1210,7 +1212,7 @@ fn link_faults(steps: u32, seeds: u64, speedup: f64, model: &Path, out: &Path) -
 }
 
 fn device_report(out: &Path) -> Result<()> {
-    use sim_host::device_report::{
+    use sim_host::report::device_report::{
         build_and_run, host_step_us, latency_report, markdown, parse_output, size_report, summary,
     };
     let root = std::env::current_dir()?;
@@ -1247,7 +1249,7 @@ fn train_run(
     init_from: Option<&Path>,
 ) -> Result<()> {
     let bar = progress(args.episodes);
-    let report = |r: &sim_host::train::EpisodeReport| {
+    let report = |r: &sim_host::learn::train::EpisodeReport| {
         let p = &r.point;
         bar.set_message(format!(
             "eps {:.2} REW {:.0} TIME {:.0}% loss {:.3} {:.0} env steps/s {:.0} grad steps/s",
@@ -1264,7 +1266,7 @@ fn train_run(
                     explicit.join(", ")
                 );
             }
-            sim_host::train::resume(out, args.episodes, report)?
+            sim_host::learn::train::resume(out, args.episodes, report)?
         }
         None => {
             let settings = world.settings()?;
@@ -1278,13 +1280,13 @@ fn train_run(
     let settings = SimConfig::load(&out.join("config.toml"))?;
     let eval_episodes = args.eval_episodes;
     let args = &checkpoint.args;
-    let all = sim_host::train::read_curve(&out.join("curve.csv"))?;
+    let all = sim_host::learn::train::read_curve(&out.join("curve.csv"))?;
     let (obstacles, wind) = (
         settings.raw().world.obstacle_count,
         settings.raw().wind.strength,
     );
     let name = args.algo.paper_name();
-    sim_host::render::render_curve(
+    sim_host::report::render::render_curve(
         &all,
         &format!(
             "{name}: n = {}, wind {}, seed {}",
@@ -1302,7 +1304,7 @@ fn train_run(
         checkpoint.gradient_steps,
         checkpoint.training_seconds / 60.0
     );
-    let mut policy = load_policy(&out.join("model.safetensors"), &settings)?;
+    let mut policy = LearnedPolicy::load(&out.join("model.safetensors"), &settings)?;
     let eval_seed = args.seed + 1000;
     let bar = progress(eval_episodes);
     let evaluation = evaluate(&settings, &mut policy, &[eval_seed], eval_episodes, |_| {
@@ -1357,7 +1359,7 @@ fn record_states(
 > {
     let mut states = Vec::new();
     for episode in 0..episodes {
-        let mut env = sim_host::env::Env::new(settings, seed, episode)?;
+        let mut env = sim_host::world::env::Env::new(settings, seed, episode)?;
         policy.begin_episode(seed, episode);
         while !env.is_done() {
             let situation = policy.observe(&env.percept());
@@ -1382,9 +1384,9 @@ fn export(
         &std::fs::read_to_string(run.join("checkpoint.json"))
             .with_context(|| format!("{} is not a training run", run.display()))?,
     )?;
-    let folded = sim_host::export::FoldedNet::load(&weights)?;
-    let mut f32_policy = load_policy(&weights, &settings)?;
-    if f32_policy.ablation != sim_host::ablation::Ablation::None {
+    let folded = sim_host::learn::export::FoldedNet::load(&weights)?;
+    let mut f32_policy = LearnedPolicy::load(&weights, &settings)?;
+    if f32_policy.ablation != sim_host::policy::ablation::Ablation::None {
         bail!(
             "{} was trained with --ablate {}: the device computes the full observation, so it cannot be exported",
             run.display(),
@@ -1394,9 +1396,9 @@ fn export(
     println!("recording {calibration} calibration episodes");
     let calibration_states = record_states(&settings, &mut f32_policy, 5000, calibration)?;
     let (bytes, (rounding_before, rounding_after)) =
-        sim_host::export::quantize(&folded, &calibration_states)?;
+        sim_host::learn::export::quantize(&folded, &calibration_states)?;
     println!("adaptive rounding of fc1 and fc2: agreement on the calibration states {rounding_before:.2}% → {rounding_after:.2}%");
-    let aligned = sim_host::model_bytes::ModelBytes::new(&bytes);
+    let aligned = sim_host::policy::model_bytes::ModelBytes::new(&bytes);
     let model = firmware_core::model::Model::parse(aligned.as_bytes())
         .map_err(|e| anyhow::anyhow!("exported model does not parse: {e}"))?;
     let qnet = firmware_core::qnet::QNet::new(model);
@@ -1450,8 +1452,8 @@ fn export(
         "training": checkpoint,
         "config": settings.raw(),
         "network": {
-            "parameters": sim_host::qnet::parameter_count(),
-            "macs_per_forward": sim_host::qnet::macs_per_forward(),
+            "parameters": sim_host::policy::qnet::parameter_count(),
+            "macs_per_forward": sim_host::policy::qnet::macs_per_forward(),
             "weight_bytes": qnet.model().weight_bytes(),
             "arena_bytes": firmware_core::qnet::ARENA_BYTES,
             "controller_bytes": std::mem::size_of::<firmware_core::controller::Controller<'static>>(),
@@ -1490,8 +1492,8 @@ fn export(
         format = firmware_core::model::FORMAT_VERSION,
         sha_head = &sha256[..8],
         sha_tail = &sha256[sha256.len() - 7..],
-        params = sim_host::qnet::parameter_count(),
-        macs = sim_host::qnet::macs_per_forward(),
+        params = sim_host::policy::qnet::parameter_count(),
+        macs = sim_host::policy::qnet::macs_per_forward(),
         weights = qnet.model().weight_bytes(),
         arena = firmware_core::qnet::ARENA_BYTES,
         states = states.len(),
@@ -1635,12 +1637,12 @@ fn run() -> Result<()> {
             out,
         } => link_faults(steps, seeds, speedup, &model, &out),
         Command::Readme => {
-            let tables = sim_host::readme_tables::write_all(Path::new("."))?;
+            let tables = sim_host::report::readme_tables::write_all(Path::new("."))?;
             println!(
                 "{}: {tables} tables from the evaluations",
-                sim_host::readme_tables::TABLE_DIR
+                sim_host::report::readme_tables::TABLE_DIR
             );
-            let n = sim_host::readme::sync(Path::new("README.md"), Path::new("."))?;
+            let n = sim_host::report::readme::sync(Path::new("README.md"), Path::new("."))?;
             println!("README.md: {n} sections from reports/");
             Ok(())
         }
@@ -1671,7 +1673,13 @@ fn run() -> Result<()> {
             if episodes == 0 {
                 bail!("--episodes must be at least 1");
             }
-            let md = sim_host::paper::run(&std::env::current_dir()?, &base, episodes, seed, &out)?;
+            let md = sim_host::report::paper::run(
+                &std::env::current_dir()?,
+                &base,
+                episodes,
+                seed,
+                &out,
+            )?;
             println!("{md}");
             println!("wrote {}", out.display());
             Ok(())

@@ -1,8 +1,8 @@
 //! The README's report sections hold exactly the committed reports (run
 //! `sim-host readme` after regenerating a report).
 
-use sim_host::readme::{sections, stale_sections};
-use sim_host::readme_tables::{compose_all, TABLE_DIR};
+use sim_host::report::readme::{sections, stale_sections};
+use sim_host::report::readme_tables::{compose_all, TABLE_DIR};
 use std::path::Path;
 
 #[test]

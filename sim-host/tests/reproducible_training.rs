@@ -5,8 +5,8 @@
 //! buffer that wraps, a gradient step every second step.
 
 use clap::Parser;
-use sim_host::settings::{SimConfig, ValidSettings};
-use sim_host::train::{resume, train, TrainArgs};
+use sim_host::learn::train::{resume, train, TrainArgs};
+use sim_host::world::settings::{SimConfig, ValidSettings};
 use std::path::{Path, PathBuf};
 
 #[derive(Parser)]

@@ -6,9 +6,9 @@
 use firmware_core::action::Action;
 use firmware_core::safety::Command;
 use rand::{Rng, SeedableRng};
-use sim_host::env::Env;
-use sim_host::filter_check::{cell_settings, run_cell};
-use sim_host::settings::SimConfig;
+use sim_host::eval::filter_check::{cell_settings, run_cell};
+use sim_host::world::env::Env;
+use sim_host::world::settings::SimConfig;
 
 const EPISODES: u64 = 400;
 

@@ -4,10 +4,11 @@
 //! which the untrained network does not do.
 
 use clap::Parser;
-use sim_host::evaluate::run_episode;
-use sim_host::metrics::episode_metrics;
-use sim_host::settings::{SimConfig, ValidSettings};
-use sim_host::train::{load_policy, train, TrainArgs};
+use sim_host::eval::evaluate::run_episode;
+use sim_host::eval::metrics::episode_metrics;
+use sim_host::learn::train::{train, TrainArgs};
+use sim_host::policy::LearnedPolicy;
+use sim_host::world::settings::{SimConfig, ValidSettings};
 
 #[derive(Parser)]
 struct Cli {
@@ -26,7 +27,7 @@ fn trivial_world() -> ValidSettings {
 
 /// Mean TIME % of the greedy policy in `run` over ten unseen episodes.
 fn greedy_time_pct(settings: &ValidSettings, run: &std::path::Path) -> f64 {
-    let mut policy = load_policy(&run.join("model.safetensors"), settings).unwrap();
+    let mut policy = LearnedPolicy::load(&run.join("model.safetensors"), settings).unwrap();
     let total: f64 = (0..10)
         .map(|e| {
             let t = run_episode(settings, &mut policy, 4242, e).unwrap();

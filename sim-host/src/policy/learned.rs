@@ -10,16 +10,58 @@
 //! - the safety filter's fallback when it allows nothing.
 
 use super::Policy;
-use crate::ablation::Ablation;
-use crate::percept::Percept;
-use crate::qnet::QNet;
+use crate::policy::ablation::Ablation;
+use crate::policy::qnet::QNet;
 use crate::seeds::{stream, Purpose};
+use crate::world::percept::Percept;
+use crate::world::settings::ValidSettings;
+use anyhow::{Context, Result};
 use candle_core::Device;
+use candle_nn::VarMap;
 use firmware_core::config::ValidConfig;
 use firmware_core::observe::{encode, NetworkInput};
 use firmware_core::safety::{ActionMask, Command};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// Which bootstrap target.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum Algorithm {
+    /// TF-DQN: the target network picks and evaluates `max_a'`.
+    Dqn,
+    /// TF-DDQN: the online network picks `argmax_a'`, the target network evaluates it.
+    Ddqn,
+}
+
+impl Algorithm {
+    /// The paper's name.
+    pub fn paper_name(self) -> &'static str {
+        match self {
+            Algorithm::Dqn => "TF-DQN",
+            Algorithm::Ddqn => "TF-DDQN",
+        }
+    }
+}
+
+/// What [`LearnedPolicy::load`] reads of a training run's
+/// `checkpoint.json` (the trainer writes more).
+#[derive(Deserialize)]
+struct RunRecord {
+    args: RunArgs,
+    training_seconds: f64,
+    #[serde(default)]
+    cpu_seconds: Option<f64>,
+}
+
+#[derive(Deserialize)]
+struct RunArgs {
+    algo: Algorithm,
+    #[serde(default)]
+    ablate: Ablation,
+}
 
 /// What a decision is made from: the network input, the safety mask and
 /// `t_nv` (for search-space exploration).
@@ -51,6 +93,31 @@ pub struct LearnedPolicy {
 }
 
 impl LearnedPolicy {
+    /// The trained network in `path` (safetensors), named and timed from
+    /// its run's `checkpoint.json` when there is one beside it.
+    pub fn load(path: &Path, settings: &ValidSettings) -> Result<Self> {
+        let mut vars = VarMap::new();
+        let net = QNet::new(&vars, &Device::Cpu)?;
+        vars.load(path)
+            .with_context(|| format!("cannot load weights from {}", path.display()))?;
+        let dir = path.parent().unwrap_or(Path::new("."));
+        let run: Option<RunRecord> = std::fs::read_to_string(dir.join("checkpoint.json"))
+            .ok()
+            .and_then(|t| serde_json::from_str(&t).ok());
+        let name = run.as_ref().map_or("learned".to_string(), |r| {
+            let algo = r.args.algo.paper_name();
+            match r.args.ablate {
+                Ablation::None => algo.to_string(),
+                a => format!("{algo} ({})", a.label()),
+            }
+        });
+        let ablation = run.as_ref().map_or(Ablation::None, |r| r.args.ablate);
+        let hours = run.map(|r| r.cpu_seconds.unwrap_or(r.training_seconds) / 3600.0);
+        let mut policy = Self::new(&name, net, settings.core(), hours);
+        policy.ablation = ablation;
+        Ok(policy)
+    }
+
     /// A policy around `net`.
     pub fn new(name: &str, net: QNet, config: &ValidConfig, training_hours: Option<f64>) -> Self {
         Self {
@@ -114,7 +181,7 @@ impl LearnedPolicy {
         let q = self
             .net
             .q_values(&situation.input, &self.device)
-            .unwrap_or([f32::NAN; crate::qnet::OUTPUTS]);
+            .unwrap_or([f32::NAN; crate::policy::qnet::OUTPUTS]);
         mask.best_by(|a| q[a.index()])
     }
 }
@@ -134,7 +201,7 @@ impl Policy for LearnedPolicy {
     }
 
     fn parameter_count(&self) -> usize {
-        crate::qnet::parameter_count()
+        crate::policy::qnet::parameter_count()
     }
 
     fn training_hours(&self) -> Option<f64> {

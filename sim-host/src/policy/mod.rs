@@ -2,16 +2,21 @@
 //!
 //! The baselines here and the learned TF-DQN / TF-DDQN policies implement
 //! the one [`Policy`] trait, so the evaluation scheme treats them alike.
+//! [`qnet`] is the f32 Q-network the learned policy runs (and training
+//! fits), [`ablation`] the observation parts an ablation blanks,
+//! [`model_bytes`] the aligned bytes of an int8 model file.
 
+pub mod ablation;
 pub mod learned;
+pub mod model_bytes;
 pub mod pursuit;
+pub mod qnet;
 pub mod quantized;
 pub mod random;
 pub mod vision;
 
-use crate::percept::Percept;
-use crate::settings::ValidSettings;
-use crate::train::load_policy;
+use crate::world::percept::Percept;
+use crate::world::settings::ValidSettings;
 use anyhow::{bail, Context, Result};
 use firmware_core::safety::{ActionMask, Command};
 use rand::Rng;
@@ -69,7 +74,7 @@ pub fn by_name(name: &str, settings: &ValidSettings) -> Result<Box<dyn Policy>> 
             raw.world.side_m,
             raw.roads.target_speed_m,
         )),
-        path if path.ends_with(".safetensors") => Box::new(load_policy(Path::new(path), settings)?),
+        path if path.ends_with(".safetensors") => Box::new(LearnedPolicy::load(Path::new(path), settings)?),
         path if path.ends_with(".tfdq") => {
             let bytes = std::fs::read(path).with_context(|| format!("cannot read {path}"))?;
             Box::new(

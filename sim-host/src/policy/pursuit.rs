@@ -16,7 +16,7 @@
 //! It knows the obstacle map (as the learned policy does) but not the wind.
 
 use super::Policy;
-use crate::percept::Percept;
+use crate::world::percept::Percept;
 use firmware_core::action::{Action, UavState};
 use firmware_core::config::ValidConfig;
 use firmware_core::geometry::{line_of_sight_clear, ObstacleMap, TargetPosition, Vec2};

@@ -2,7 +2,7 @@
 //! evaluated here is the code that flies.
 
 use super::Policy;
-use crate::percept::Percept;
+use crate::world::percept::Percept;
 use firmware_core::config::ValidConfig;
 use firmware_core::controller::{Controller, Observation};
 use firmware_core::model::ModelError;
@@ -34,7 +34,7 @@ impl QuantizedPolicy {
         config: &ValidConfig,
         training_hours: Option<f64>,
     ) -> Result<Self, ModelError> {
-        let bytes = crate::model_bytes::ModelBytes::new(&bytes).leak();
+        let bytes = crate::policy::model_bytes::ModelBytes::new(&bytes).leak();
         let controller =
             Controller::new(bytes, config, firmware_core::geometry::ObstacleMap::new())?;
         Ok(Self {
@@ -77,7 +77,7 @@ impl Policy for QuantizedPolicy {
     }
 
     fn parameter_count(&self) -> usize {
-        crate::qnet::parameter_count()
+        crate::policy::qnet::parameter_count()
     }
 
     fn training_hours(&self) -> Option<f64> {

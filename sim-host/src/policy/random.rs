@@ -3,8 +3,8 @@
 //! tracking: whatever such a policy does, nothing may collide.
 
 use super::{random_allowed, Policy};
-use crate::percept::Percept;
 use crate::seeds::{stream, Purpose};
+use crate::world::percept::Percept;
 use firmware_core::config::ValidConfig;
 use firmware_core::safety::Command;
 use rand::SeedableRng;

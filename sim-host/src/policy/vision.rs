@@ -7,8 +7,8 @@
 //! radius are runs with another `vehicle.fov_half_angle_deg`.
 
 use super::{random_allowed, Policy};
-use crate::percept::Percept;
 use crate::seeds::{stream, Purpose};
+use crate::world::percept::Percept;
 use firmware_core::action::Action;
 use firmware_core::config::ValidConfig;
 use firmware_core::geometry::ObstacleMap;
@@ -79,8 +79,8 @@ impl Policy for VisionBaseline {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::env::Env;
-    use crate::settings::SimConfig;
+    use crate::world::env::Env;
+    use crate::world::settings::SimConfig;
 
     #[test]
     fn moves_toward_a_visible_target() {

@@ -10,14 +10,14 @@
 //! from ChaCha8 streams keyed by `(s, k, purpose)`, so any episode can be
 //! replayed alone and the streams do not disturb each other.
 
-use crate::obstacles::{obstacle_map, ObstacleError};
-use crate::percept::Percept;
-use crate::reward::{classify, reward, RewardKind};
-use crate::roads::RoadGrid;
 use crate::seeds::{stream, Purpose};
-use crate::settings::ValidSettings;
-use crate::target::{JunctionEvent, Target};
-use crate::wind::Wind;
+use crate::world::obstacles::{obstacle_map, ObstacleError};
+use crate::world::percept::Percept;
+use crate::world::reward::{classify, reward, RewardKind};
+use crate::world::roads::RoadGrid;
+use crate::world::settings::ValidSettings;
+use crate::world::target::{JunctionEvent, Target};
+use crate::world::wind::Wind;
 use firmware_core::action::UavState;
 use firmware_core::geometry::{
     collides_with_any, ObstacleMap, Sighting, TargetPosition, UavPosition, Vec2,
@@ -275,7 +275,7 @@ impl Env {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::settings::SimConfig;
+    use crate::world::settings::SimConfig;
     use firmware_core::action::Action;
 
     fn run(seed: u64, episode: u64) -> Vec<(f32, f32, f32, f32, f32)> {

@@ -5,7 +5,7 @@
 //! Its position is kept as the junction it left, its heading and the
 //! distance travelled, so it stays exactly on a road centre line.
 
-use crate::roads::{Heading, Junction, RoadGrid};
+use crate::world::roads::{Heading, Junction, RoadGrid};
 use firmware_core::geometry::{TargetPosition, Vec2};
 use rand::Rng;
 

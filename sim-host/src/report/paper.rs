@@ -8,15 +8,15 @@
 //! Models come from `reports/training/` (the training commands in the
 //! README); `episodes` per cell sets the scale.
 
-use crate::evaluate::{evaluate, run_episode};
-use crate::figures::{render_3d, render_lines, Panel, Series};
-use crate::metrics::episode_metrics;
+use crate::eval::evaluate::{evaluate, run_episode};
+use crate::eval::metrics::episode_metrics;
+use crate::eval::table::{markdown, Row};
+use crate::learn::train::{exploration_probability, read_curve};
 use crate::output::write_text;
 use crate::policy::by_name;
-use crate::render::render_episode;
-use crate::settings::{SimConfig, ValidSettings};
-use crate::table::{markdown, Row};
-use crate::train::{exploration_probability, read_curve};
+use crate::report::figures::{render_3d, render_lines, Panel, Series};
+use crate::report::render::render_episode;
+use crate::world::settings::{SimConfig, ValidSettings};
 use anyhow::{Context, Result};
 use std::path::Path;
 
@@ -61,7 +61,7 @@ fn training_budgets(root: &Path) -> String {
             let path = root.join(format!("reports/training/{name}/checkpoint.json"));
             let episodes = std::fs::read_to_string(&path)
                 .ok()
-                .and_then(|t| serde_json::from_str::<crate::train::Checkpoint>(&t).ok())
+                .and_then(|t| serde_json::from_str::<crate::learn::train::Checkpoint>(&t).ok())
                 .map(|c| c.episodes_done);
             if let Some(e) = episodes {
                 runs.push((name, e));

@@ -37,8 +37,8 @@
 //! Time is the vehicle's: `time_boot_ms` runs `speedup` times faster than the
 //! wall clock.
 
-use crate::env::Env;
-use crate::target::JunctionPass;
+use crate::world::env::Env;
+use crate::world::target::JunctionPass;
 use firmware_core::geometry::Vec2;
 use mavlink::dialects::common::{
     GpsFixType, MavAutopilot, MavCmd, MavModeFlag, MavResult, MavState, MavType, COMMAND_ACK_DATA,

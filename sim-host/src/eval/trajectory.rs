@@ -2,10 +2,10 @@
 //! what the camera saw. The metrics are computed from it and it is written
 //! as CSV.
 
-use crate::env::{judge, Env, StepOutcome};
-use crate::reward::RewardKind;
-use crate::settings::ValidSettings;
-use crate::target::JunctionPass;
+use crate::world::env::{judge, Env, StepOutcome};
+use crate::world::reward::RewardKind;
+use crate::world::settings::ValidSettings;
+use crate::world::target::JunctionPass;
 use firmware_core::geometry::Obstacle;
 use firmware_core::geometry::{ObstacleMap, TargetPosition, UavPosition, Vec2};
 use firmware_core::safety::Command;

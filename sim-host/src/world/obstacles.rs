@@ -5,8 +5,8 @@
 //! target's start or path), and do not overlap each other. Radius and height
 //! are uniform in the configured ranges (paper, Table 1: 2.5–10 m, 1–50 m).
 
-use crate::roads::RoadGrid;
-use crate::settings::ValidSettings;
+use crate::world::roads::RoadGrid;
+use crate::world::settings::ValidSettings;
 use firmware_core::geometry::{MapFull, Obstacle, ObstacleMap, WorldError};
 use rand::Rng;
 
@@ -89,7 +89,7 @@ pub fn obstacle_map(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::settings::SimConfig;
+    use crate::world::settings::SimConfig;
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
 

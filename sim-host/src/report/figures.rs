@@ -2,7 +2,7 @@
 //! swept value (one panel per metric, one line per model), and a 3-D view
 //! of an episode (`plotters`, PNG, written whole or not at all).
 
-use crate::trajectory::Trajectory;
+use crate::eval::trajectory::Trajectory;
 use anyhow::{anyhow, Context, Result};
 use plotters::prelude::*;
 use std::path::Path;

@@ -4,7 +4,7 @@
 //! Episodes of several seeds are pooled; each episode has its own obstacle
 //! map, target path and wind, so they are independent draws.
 
-use crate::metrics::EpisodeMetrics;
+use crate::eval::metrics::EpisodeMetrics;
 use serde::Serialize;
 use statrs::distribution::{ContinuousCDF, StudentsT};
 

@@ -1,7 +1,7 @@
 //! Wind drift (paper, "Urban Simulator": "a drift in the position of the UAV
 //! from the expected position", of arbitrary and unknown direction).
 
-use crate::settings::{WindMode, WindSettings};
+use crate::world::settings::{WindMode, WindSettings};
 use firmware_core::geometry::Vec2;
 use rand::Rng;
 

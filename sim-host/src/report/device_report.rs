@@ -87,7 +87,7 @@ pub struct LatencyReport {
 /// Multiply-accumulates of each stage of the shipped network: input grid,
 /// conv 0–2, scalars, fc1, fc2.
 fn stage_macs() -> [(&'static str, u64); 7] {
-    use crate::qnet::{CONV_CHANNELS, CONV_STRIDES, HIDDEN, OUTPUTS};
+    use crate::policy::qnet::{CONV_CHANNELS, CONV_STRIDES, HIDDEN, OUTPUTS};
     use firmware_core::observe::{GRID_CHANNELS, GRID_SIZE, SCALARS};
     let mut conv = [0u64; 3];
     let (mut inputs, mut side) = (GRID_CHANNELS, GRID_SIZE);
@@ -248,7 +248,7 @@ pub fn latency_report(kv: &BTreeMap<String, String>, host_step_us: f64) -> Resul
     let forwards = num("forwards")?;
     let per_step = (num("step_ticks")? / steps - empty) * per_tick;
     let per_forward = (num("forward_ticks")? / forwards - empty) * per_tick;
-    let macs = crate::qnet::macs_per_forward() as u64;
+    let macs = crate::policy::qnet::macs_per_forward() as u64;
     let mut stages = Vec::new();
     for (stage, stage_macs) in stage_macs() {
         let instructions = num(&format!("stage_ticks_{stage}"))? / forwards * per_tick;
@@ -350,7 +350,7 @@ pub fn host_step_us(model: &[u8]) -> Result<f64> {
         let o = Obstacle::new(x, y, r, h).map_err(|e| anyhow!("obstacle: {e:?}"))?;
         map.push(o).map_err(|e| anyhow!("obstacle map: {e:?}"))?;
     }
-    let model = crate::model_bytes::ModelBytes::new(model);
+    let model = crate::policy::model_bytes::ModelBytes::new(model);
     let mut controller = Controller::new(model.as_bytes(), &config, map)
         .map_err(|e| anyhow!("the shipped model: {e}"))?;
     let mut uav = [0.0f32, 50.0, 10.0];

@@ -4,10 +4,10 @@
 //! signatures), and the 30 %-loss flight over many relay seeds, each with
 //! its outcome next to the clean simulator run.
 
-use crate::fly::{fly, BridgeOptions, FlightReport, Vehicle};
-use crate::relay::{Cut, Direction, Impairment};
-use crate::settings::ValidSettings;
-use crate::sitl::SitlOptions;
+use crate::sitl::fly::{fly, BridgeOptions, FlightReport, Vehicle};
+use crate::sitl::relay::{Cut, Direction, Impairment};
+use crate::sitl::vehicle::SitlOptions;
+use crate::world::settings::ValidSettings;
 use anyhow::Result;
 use mavlink::dialects::common::{
     MavAutopilot, MavModeFlag, MavState, MavType, HEARTBEAT_DATA, LOCAL_POSITION_NED_DATA,

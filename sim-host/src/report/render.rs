@@ -3,8 +3,8 @@
 //! and the altitude and distance over time with the steps the target was
 //! visible.
 
-use crate::roads::RoadGrid;
-use crate::trajectory::Trajectory;
+use crate::eval::trajectory::Trajectory;
+use crate::world::roads::RoadGrid;
 use anyhow::{anyhow, Context, Result};
 use firmware_core::geometry::FieldOfView;
 use plotters::prelude::*;
@@ -52,7 +52,7 @@ pub struct Scene<'a> {
 /// Draws `trajectory` flown in `settings`' world, titled `title`, to `path`.
 pub fn render_episode(
     trajectory: &Trajectory,
-    settings: &crate::settings::ValidSettings,
+    settings: &crate::world::settings::ValidSettings,
     title: String,
     path: &Path,
 ) -> Result<()> {
@@ -265,7 +265,11 @@ fn draw(
 
 /// Draws the training curve (REW, TIME % and exploration per episode) to
 /// the PNG `path`.
-pub fn render_curve(curve: &[crate::train::CurvePoint], title: &str, path: &Path) -> Result<()> {
+pub fn render_curve(
+    curve: &[crate::learn::train::CurvePoint],
+    title: &str,
+    path: &Path,
+) -> Result<()> {
     let partial = path.with_extension("partial.png");
     draw_curve(curve, title, &partial).map_err(|e| {
         let _ = std::fs::remove_file(&partial);
@@ -288,7 +292,7 @@ fn smoothed(values: &[f64]) -> Vec<f64> {
 }
 
 fn draw_curve(
-    curve: &[crate::train::CurvePoint],
+    curve: &[crate::learn::train::CurvePoint],
     title: &str,
     path: &Path,
 ) -> std::result::Result<(), Box<dyn std::error::Error>> {

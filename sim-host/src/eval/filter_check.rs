@@ -4,9 +4,9 @@
 //! out of every obstacle; the table counts the steps that did collide and
 //! how often the filter had no action to offer.
 
-use crate::env::Env;
 use crate::policy::{Policy, RandomPolicy};
-use crate::settings::{SimConfig, ValidSettings};
+use crate::world::env::Env;
+use crate::world::settings::{SimConfig, ValidSettings};
 use anyhow::{Context, Result};
 use firmware_core::safety::Command;
 use serde::Serialize;

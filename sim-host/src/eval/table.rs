@@ -1,8 +1,8 @@
 //! Markdown tables in the paper's layout (Tables 1–4 of its experiments):
 //! generalized, success-based, error-based and computation-based metrics.
 
-use crate::aggregate::Summary;
-use crate::evaluate::Computation;
+use crate::eval::aggregate::Summary;
+use crate::eval::evaluate::Computation;
 use std::fmt::Write as _;
 
 /// One evaluated setting: a model at `n` obstacles and wind `w`.

@@ -16,14 +16,14 @@
 //!    `firmware_core::model`): filters channel-last, fc1's columns in the
 //!    convolution's HWC order, weight bytes interleaved for SXTB16.
 //! 5. Adaptive rounding of fc1 and fc2 on the calibration states
-//!    ([`crate::rounding`]): the device's decisions, not the weights'
+//!    ([`crate::learn::rounding`]): the device's decisions, not the weights'
 //!    values, are what has to match.
 //! 6. Pick the self-test states (greedy coverage of the units they make
 //!    non-zero) and seal them with the digests firmware-core's own kernels
 //!    compute (the code that runs on the target), then the CRC.
 
-use crate::qnet::{BN_EPS, CONV_CHANNELS, CONV_STRIDES, HIDDEN, OUTPUTS};
-use crate::rounding::{self, Activations, Fc1, Fc2, Targets};
+use crate::learn::rounding::{self, Activations, Fc1, Fc2, Targets};
+use crate::policy::qnet::{BN_EPS, CONV_CHANNELS, CONV_STRIDES, HIDDEN, OUTPUTS};
 use anyhow::{anyhow, bail, Context, Result};
 use candle_core::{Device, Tensor};
 use firmware_core::model::{
@@ -392,7 +392,7 @@ fn quantize_layers(
     }
     // fc1: the conv part (columns CHW → HWC), then the scalar part with each
     // scalar's scale folded into its weights.
-    let side = crate::qnet::conv_output_side();
+    let side = crate::policy::qnet::conv_output_side();
     let pixels = side * side;
     let flat = inputs * pixels;
     let s_hidden = out_q[3].0;
@@ -485,7 +485,7 @@ fn pick_self_tests(net: &FoldedNet, calibration: &[NetworkInput], n: usize) -> V
 }
 
 /// The integer activations the device computes for each state, as
-/// [`rounding`](crate::rounding) needs them: fc1's two inputs.
+/// [`rounding`](crate::learn::rounding) needs them: fc1's two inputs.
 fn activations(model_bytes: &[u8], states: &[(NetworkInput, ActionMask)]) -> Result<Activations> {
     use firmware_core::qnet::kernels::lanes;
     use firmware_core::qnet::{Probe, Stage};
@@ -508,7 +508,7 @@ fn activations(model_bytes: &[u8], states: &[(NetworkInput, ActionMask)]) -> Res
             self.last = Some(stage);
         }
     }
-    let aligned = crate::model_bytes::ModelBytes::new(model_bytes);
+    let aligned = crate::policy::model_bytes::ModelBytes::new(model_bytes);
     let model =
         Model::parse(aligned.as_bytes()).map_err(|e| anyhow!("model does not parse: {e}"))?;
     let net = QNet::new(model);
@@ -536,7 +536,7 @@ fn activations(model_bytes: &[u8], states: &[(NetworkInput, ActionMask)]) -> Res
 /// observations and safety masks), with [`MIN_SELF_TESTS`] self-test
 /// vectors drawn from them. Also returns the agreement with the f32
 /// network on the calibration states before and after the adaptive
-/// rounding of fc1 and fc2 ([`crate::rounding`]).
+/// rounding of fc1 and fc2 ([`crate::learn::rounding`]).
 pub fn quantize(
     net: &FoldedNet,
     calibration: &[(NetworkInput, ActionMask)],
@@ -594,7 +594,7 @@ pub fn quantize(
     // The digests are what firmware-core's kernels compute (the code that
     // runs on the target).
     let (layer_digests, digests): (_, Vec<u32>) = {
-        let aligned = crate::model_bytes::ModelBytes::new(&bytes);
+        let aligned = crate::policy::model_bytes::ModelBytes::new(&bytes);
         let model = Model::parse(aligned.as_bytes())
             .map_err(|e| anyhow!("exported model does not parse: {e}"))?;
         let net = QNet::new(model);

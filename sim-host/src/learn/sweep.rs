@@ -17,7 +17,7 @@
 //! A cell is finished when its `eval/summary.json` exists (train writes it
 //! last).
 
-use crate::aggregate::Estimate;
+use crate::eval::aggregate::Estimate;
 use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};

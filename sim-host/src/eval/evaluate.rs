@@ -4,13 +4,13 @@
 //! state after `begin_episode`), so runs are reproducible and can be split
 //! across processes by seed.
 
-use crate::aggregate::Summary;
-use crate::env::Env;
-use crate::metrics::{episode_metrics, EpisodeMetrics};
-use crate::obstacles::ObstacleError;
+use crate::eval::aggregate::Summary;
+use crate::eval::metrics::{episode_metrics, EpisodeMetrics};
+use crate::eval::trajectory::Trajectory;
 use crate::policy::Policy;
-use crate::settings::ValidSettings;
-use crate::trajectory::Trajectory;
+use crate::world::env::Env;
+use crate::world::obstacles::ObstacleError;
+use crate::world::settings::ValidSettings;
 use serde::Serialize;
 use std::time::Instant;
 

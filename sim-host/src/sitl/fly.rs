@@ -3,14 +3,14 @@
 //! controller on the other, and the paper's metrics of the flight next to
 //! those of the same seed run directly in the simulator.
 
-use crate::env::Env;
-use crate::evaluate::run_episode;
-use crate::metrics::{episode_metrics, EpisodeMetrics};
+use crate::eval::evaluate::run_episode;
+use crate::eval::metrics::{episode_metrics, EpisodeMetrics};
+use crate::eval::trajectory::{ObservedStep, Trajectory};
 use crate::policy::quantized::{exploration_seed, QuantizedPolicy, STEP_MS};
-use crate::relay::{Impairment, Relay, RelayStats};
-use crate::settings::ValidSettings;
-use crate::sitl::{Sitl, SitlOptions, SitlReport};
-use crate::trajectory::{ObservedStep, Trajectory};
+use crate::sitl::relay::{Impairment, Relay, RelayStats};
+use crate::sitl::vehicle::{Sitl, SitlOptions, SitlReport};
+use crate::world::env::Env;
+use crate::world::settings::ValidSettings;
 use anyhow::{anyhow, Context, Result};
 use firmware_core::controller::Controller;
 use firmware_core::safety::Command;

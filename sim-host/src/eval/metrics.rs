@@ -27,8 +27,8 @@
 //!   limits. These are the harmonic, geometric, arithmetic and quadratic means
 //!   of the errors, so AHE ≤ AGE ≤ AEE ≤ RMSE always.
 
-use crate::settings::EvaluationSettings;
-use crate::trajectory::{StepRecord, Trajectory};
+use crate::eval::trajectory::{StepRecord, Trajectory};
+use crate::world::settings::EvaluationSettings;
 use serde::Serialize;
 
 /// Every per-episode metric.
@@ -206,7 +206,7 @@ pub fn episode_metrics(trajectory: &Trajectory, evaluation: &EvaluationSettings)
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::reward::RewardKind;
+    use crate::world::reward::RewardKind;
     use proptest::prelude::*;
 
     fn step(t: u32, uav: (f32, f32, f32), target: (f32, f32), visible: bool) -> StepRecord {

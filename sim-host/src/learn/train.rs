@@ -21,17 +21,17 @@
 //! collision's −1000 does not swamp the gradient (DQN, Mnih et al. 2015,
 //! clips the error the same way).
 
-use crate::ablation::Ablation;
-use crate::adam::{Adam, AdamParams};
-use crate::env::Env;
-use crate::metrics::episode_metrics;
+use crate::eval::metrics::episode_metrics;
+use crate::learn::adam::{Adam, AdamParams};
+use crate::learn::replay::{Batch, ReplayBuffer};
 use crate::output::{write_atomic, write_text};
+use crate::policy::ablation::Ablation;
 use crate::policy::learned::LearnedPolicy;
+use crate::policy::qnet::{copy_vars, QNet};
 use crate::policy::Policy;
-use crate::qnet::{copy_vars, QNet};
-use crate::replay::{Batch, ReplayBuffer};
 use crate::seeds::{self, Purpose};
-use crate::settings::ValidSettings;
+use crate::world::env::Env;
+use crate::world::settings::ValidSettings;
 use anyhow::{bail, Context, Result};
 use candle_core::{DType, Device, Tensor, D};
 use candle_nn::VarMap;
@@ -42,25 +42,7 @@ use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-/// Which bootstrap target.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
-#[serde(rename_all = "snake_case")]
-pub enum Algorithm {
-    /// TF-DQN: the target network picks and evaluates `max_a'`.
-    Dqn,
-    /// TF-DDQN: the online network picks `argmax_a'`, the target network evaluates it.
-    Ddqn,
-}
-
-impl Algorithm {
-    /// The paper's name.
-    pub fn paper_name(self) -> &'static str {
-        match self {
-            Algorithm::Dqn => "TF-DQN",
-            Algorithm::Ddqn => "TF-DDQN",
-        }
-    }
-}
+pub use crate::policy::learned::Algorithm;
 
 /// Training hyperparameters (the world's are in the TOML settings).
 #[derive(Clone, Debug, Serialize, Deserialize, clap::Args)]
@@ -135,7 +117,7 @@ impl TrainArgs {
             ),
             (self.batch_size == 0, "--batch-size must be at least 1"),
             (
-                self.buffer_size == 0 || self.buffer_size > crate::replay::MAX_CAPACITY,
+                self.buffer_size == 0 || self.buffer_size > crate::learn::replay::MAX_CAPACITY,
                 "--buffer-size must lie in 1..=1000000",
             ),
             (self.train_every == 0, "--train-every must be at least 1"),
@@ -305,7 +287,7 @@ impl Learner {
             Some(path) => online_vars
                 .load(path)
                 .with_context(|| format!("cannot load weights from {}", path.display()))?,
-            None => crate::qnet::initialize(
+            None => crate::policy::qnet::initialize(
                 &online_vars,
                 &mut seeds::stream(args.seed, Purpose::Weights),
             )?,
@@ -352,14 +334,14 @@ impl Learner {
         let d = &self.device;
         let obs = Tensor::from_slice(&self.batch.observations, (b, OBSERVATION_LEN), d)?;
         let next = Tensor::from_slice(&self.batch.next_observations, (b, OBSERVATION_LEN), d)?;
-        let mask = Tensor::from_slice(&self.batch.next_mask, (b, crate::qnet::OUTPUTS), d)?;
+        let mask = Tensor::from_slice(&self.batch.next_mask, (b, crate::policy::qnet::OUTPUTS), d)?;
         let rewards = Tensor::from_slice(&self.batch.rewards, b, d)?;
         let terminal = Tensor::from_slice(&self.batch.terminal, b, d)?;
         let actions = Tensor::from_slice(&self.batch.actions, (b, 1), d)?;
         let q_online_next = match args.algo {
             Algorithm::Ddqn => self.online.forward_t(&next, false)?,
             // DQN's target does not use the online network at s'.
-            Algorithm::Dqn => Tensor::zeros((b, crate::qnet::OUTPUTS), DType::F32, d)?,
+            Algorithm::Dqn => Tensor::zeros((b, crate::policy::qnet::OUTPUTS), DType::F32, d)?,
         };
         let q_target_next = self.target.forward_t(&next, false)?;
         let y = bootstrap(
@@ -401,36 +383,6 @@ fn save_vars(vars: &VarMap, path: &Path) -> Result<()> {
 
 fn rename(from: &Path, to: &Path) -> Result<()> {
     std::fs::rename(from, to).with_context(|| format!("cannot write {}", to.display()))
-}
-
-/// Loads a trained network for evaluation.
-pub fn load_policy(path: &Path, settings: &ValidSettings) -> Result<LearnedPolicy> {
-    let mut vars = VarMap::new();
-    let net = QNet::new(&vars, &Device::Cpu)?;
-    vars.load(path)
-        .with_context(|| format!("cannot load weights from {}", path.display()))?;
-    let dir = path.parent().unwrap_or(Path::new("."));
-    let checkpoint: Option<Checkpoint> = std::fs::read_to_string(dir.join("checkpoint.json"))
-        .ok()
-        .and_then(|t| serde_json::from_str(&t).ok());
-    let name = checkpoint.as_ref().map_or("learned".to_string(), |c| {
-        let algo = c.args.algo.paper_name();
-        match c.args.ablate {
-            Ablation::None => algo.to_string(),
-            a => format!("{algo} ({})", a.label()),
-        }
-    });
-    let ablation = checkpoint
-        .as_ref()
-        .map_or(Ablation::None, |c| c.args.ablate);
-    let mut policy = LearnedPolicy::new(
-        &name,
-        net,
-        settings.core(),
-        checkpoint.map(|c| c.cpu_seconds.unwrap_or(c.training_seconds) / 3600.0),
-    );
-    policy.ablation = ablation;
-    Ok(policy)
 }
 
 /// Everything a run carries from one episode to the next.
@@ -508,7 +460,7 @@ pub fn resume(
             files.checkpoint.display()
         )
     })?;
-    let settings = crate::settings::SimConfig::load(&files.config)?;
+    let settings = crate::world::settings::SimConfig::load(&files.config)?;
     checkpoint.args.episodes = episodes;
     let args = &checkpoint.args;
     let mut replay_rng = seeds::stream(args.seed, Purpose::Replay);
@@ -554,7 +506,7 @@ fn run(
         let mut situation = policy.observe(&env.percept());
         let (mut loss_sum, mut losses) = (0.0f64, 0u64);
         let grads_before = checkpoint.gradient_steps;
-        let mut trajectory = crate::trajectory::Trajectory::start(&env, k);
+        let mut trajectory = crate::eval::trajectory::Trajectory::start(&env, k);
         let steps_before = checkpoint.env_steps;
         while !env.is_done() {
             let command = policy.choose(&situation);
@@ -728,7 +680,7 @@ mod tests {
             [4.0, 2.0, 8.0, 0.0, 0.0, 0.0],
             [1.0, 1.0, 1.0, 1.0, 1.0, 3.0],
         ]);
-        let m = crate::replay::MASKED_Q;
+        let m = crate::learn::replay::MASKED_Q;
         let mask = t(&[[0.0, 0.0, m, 0.0, 0.0, 0.0], [0.0; 6]]);
         let rewards = Tensor::new(&[1.0f32, 0.5], &Device::Cpu).unwrap();
         let terminal = Tensor::new(&[0.0f32, 1.0], &Device::Cpu).unwrap();

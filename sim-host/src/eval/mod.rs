@@ -1,0 +1,15 @@
+//! The paper's evaluation scheme.
+//!
+//! - [`trajectory`]: what an episode records;
+//! - [`metrics`]: the paper's metrics of one episode;
+//! - [`aggregate`]: means and confidence intervals;
+//! - [`evaluate`]: policies over episodes and seeds;
+//! - [`table`]: markdown tables in the paper's layout;
+//! - [`filter_check`]: the safety filter under the random policy, at scale.
+
+pub mod aggregate;
+pub mod evaluate;
+pub mod filter_check;
+pub mod metrics;
+pub mod table;
+pub mod trajectory;

@@ -1,0 +1,15 @@
+//! What the README shows: pictures, the paper's evaluation, the device, the README's tables.
+//!
+//! - [`render`]: trajectories and curves as PNGs;
+//! - [`figures`]: the paper's figures;
+//! - [`paper`]: the paper's whole evaluation;
+//! - [`device_report`]: the Cortex-M4 image under QEMU;
+//! - [`readme`]: pasting reports into the README;
+//! - [`readme_tables`]: the README's comparison tables from the evaluations.
+
+pub mod device_report;
+pub mod figures;
+pub mod paper;
+pub mod readme;
+pub mod readme_tables;
+pub mod render;

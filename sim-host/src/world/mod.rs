@@ -1,0 +1,19 @@
+//! One episode of the simulated city.
+//!
+//! - [`settings`]: the TOML configuration, validated;
+//! - [`roads`]: the road grid;
+//! - [`target`]: the target driving on it;
+//! - [`obstacles`]: obstacle maps in the blocks;
+//! - [`wind`]: the drift;
+//! - [`reward`]: Algorithm 1;
+//! - [`percept`]: what the UAV knows;
+//! - [`env`]: one episode, step by step.
+
+pub mod env;
+pub mod obstacles;
+pub mod percept;
+pub mod reward;
+pub mod roads;
+pub mod settings;
+pub mod target;
+pub mod wind;

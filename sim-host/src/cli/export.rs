@@ -1,0 +1,159 @@
+//! `export`: the int8 model file, its metadata and summary.
+
+use super::*;
+use anyhow::{bail, Context, Result};
+use sim_host::eval::evaluate::evaluate;
+use sim_host::output::{write_atomic, write_text};
+use sim_host::policy::LearnedPolicy;
+use sim_host::policy::QuantizedPolicy;
+use sim_host::world::settings::SimConfig;
+use std::path::Path;
+
+/// Observations the f32 policy meets in `episodes` episodes of `seed`.
+pub(crate) fn export(
+    run: &Path,
+    out: &Path,
+    calibration: u64,
+    agreement: u64,
+    eval_episodes: u64,
+) -> Result<()> {
+    use sha2::Digest;
+    let settings = SimConfig::load(&run.join("config.toml"))?;
+    let weights = run.join("model.safetensors");
+    let checkpoint: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(run.join("checkpoint.json"))
+            .with_context(|| format!("{} is not a training run", run.display()))?,
+    )?;
+    let folded = sim_host::learn::export::FoldedNet::load(&weights)?;
+    let mut f32_policy = LearnedPolicy::load(&weights, &settings)?;
+    if f32_policy.ablation != sim_host::policy::ablation::Ablation::None {
+        bail!(
+            "{} was trained with --ablate {}: the device computes the full observation, so it cannot be exported",
+            run.display(),
+            f32_policy.ablation.label()
+        );
+    }
+    use sim_host::learn::export::{agreement as measure_agreement, record_states};
+    println!("recording {calibration} calibration episodes");
+    let calibration_states = record_states(&settings, &mut f32_policy, 5000, calibration)?;
+    let (bytes, (rounding_before, rounding_after)) =
+        sim_host::learn::export::quantize(&folded, &calibration_states)?;
+    println!("adaptive rounding of fc1 and fc2: agreement on the calibration states {rounding_before:.2}% → {rounding_after:.2}%");
+    let aligned = sim_host::policy::model_bytes::ModelBytes::new(&bytes);
+    let model = firmware_core::model::Model::parse(aligned.as_bytes())
+        .map_err(|e| anyhow::anyhow!("exported model does not parse: {e}"))?;
+    let qnet = firmware_core::qnet::QNet::new(model);
+
+    println!("comparing int8 and f32 on {agreement} episodes of recorded states");
+    let states = record_states(&settings, &mut f32_policy, 6000, agreement)?;
+    let measured = measure_agreement(&f32_policy, &folded, &bytes, &states)?;
+    let (agreement_pct, folded_pct) = (measured.int8_pct, measured.folded_pct);
+    println!("argmax agreement int8/f32: {agreement_pct:.2}% of {} states (folded f32: {folded_pct:.2}%)", states.len());
+
+    let mut int8_policy =
+        QuantizedPolicy::new("TF-DDQN int8", bytes.clone(), settings.core(), None)
+            .map_err(|e| anyhow::anyhow!("exported model fails its self-test: {e}"))?;
+    let bar = progress(2 * eval_episodes);
+    let f32_eval = evaluate(&settings, &mut f32_policy, &[7000], eval_episodes, |_| {
+        bar.inc(1)
+    })?;
+    let int8_eval = evaluate(&settings, &mut int8_policy, &[7000], eval_episodes, |_| {
+        bar.inc(1)
+    })?;
+    bar.finish_and_clear();
+
+    let git = std::process::Command::new("git")
+        .args(["rev-parse", "HEAD"])
+        .output()
+        .ok()
+        .filter(|o| o.status.success())
+        .map_or("unknown".into(), |o| {
+            String::from_utf8_lossy(&o.stdout).trim().to_string()
+        });
+    let sha256 = format!("{:x}", sha2::Sha256::digest(&bytes));
+    let metadata = serde_json::json!({
+        "file": out.file_name().map(|f| f.to_string_lossy().to_string()),
+        "format_version": firmware_core::model::FORMAT_VERSION,
+        "bytes": bytes.len(),
+        "sha256": sha256,
+        "git_revision": git,
+        "run": run.display().to_string(),
+        "training": checkpoint,
+        "config": settings.raw(),
+        "network": {
+            "parameters": sim_host::policy::qnet::parameter_count(),
+            "macs_per_forward": sim_host::policy::qnet::macs_per_forward(),
+            "weight_bytes": qnet.model().weight_bytes(),
+            "arena_bytes": firmware_core::qnet::ARENA_BYTES,
+            "controller_bytes": std::mem::size_of::<firmware_core::controller::Controller<'static>>(),
+        },
+        "agreement": {
+            "adaptive_rounding_calibration_pct": [rounding_before, rounding_after],
+            "states": states.len(),
+            "int8_vs_f32_argmax_pct": agreement_pct,
+            "folded_f32_vs_f32_argmax_pct": folded_pct,
+        },
+        "evaluation": {
+            "seed": 7000,
+            "episodes": eval_episodes,
+            "f32": f32_eval.summary,
+            "int8": int8_eval.summary,
+            "delta_time_pct": int8_eval.summary.time_pct.mean - f32_eval.summary.time_pct.mean,
+            "delta_dis": int8_eval.summary.dis.mean - f32_eval.summary.dis.mean,
+        },
+    });
+    let (f, q) = (&f32_eval.summary, &int8_eval.summary);
+    let summary = format!(
+        "`sim-host export --run {run} --out {out}` ({calibration} calibration episodes), \
+         metadata in [{json}]({json}).\n\n\
+         | what | value | goal |\n|---|---|---|\n\
+         | file | {bytes} bytes, format {format}, sha256 `{sha_head}…{sha_tail}` | |\n\
+         | parameters / MACs per forward | {params} / {macs} | |\n\
+         | int8 weight bytes / activation arena | {weights} / {arena} | |\n\
+         | int8 vs f32 argmax agreement | {agreement_pct:.2}% of {states} recorded states (seed 6000) | ≥ 99.5%: {met} |\n\
+         | adaptive rounding of fc1 and fc2 (on the calibration states) | {rounding_before:.2}% → {rounding_after:.2}% | |\n\
+         | TIME %, f32 → int8 ({eval_episodes} episodes, seed 7000) | {ft:.1} ± {ftc:.1} → {qt:.1} ± {qtc:.1} | int8 within f32's CI: {time_met} |\n\
+         | DIS m, f32 → int8 | {fd:.1} ± {fdc:.1} → {qd:.1} ± {qdc:.1} | |\n",
+        run = run.display(),
+        out = out.display(),
+        json = out.with_extension("json").display(),
+        bytes = bytes.len(),
+        format = firmware_core::model::FORMAT_VERSION,
+        sha_head = &sha256[..8],
+        sha_tail = &sha256[sha256.len() - 7..],
+        params = sim_host::policy::qnet::parameter_count(),
+        macs = sim_host::policy::qnet::macs_per_forward(),
+        weights = qnet.model().weight_bytes(),
+        arena = firmware_core::qnet::ARENA_BYTES,
+        states = states.len(),
+        met = if agreement_pct >= 99.5 { "met" } else { "not met" },
+        ft = f.time_pct.mean,
+        ftc = f.time_pct.ci95,
+        qt = q.time_pct.mean,
+        qtc = q.time_pct.ci95,
+        time_met = if (q.time_pct.mean - f.time_pct.mean).abs() <= f.time_pct.ci95 { "met" } else { "not met" },
+        fd = f.dis.mean,
+        fdc = f.dis.ci95,
+        qd = q.dis.mean,
+        qdc = q.dis.ci95,
+    );
+    write_atomic(out, |w| Ok(w.write_all(&bytes)?))?;
+    write_text(
+        &out.with_extension("json"),
+        &serde_json::to_string_pretty(&metadata)?,
+    )?;
+    write_text(&out.with_extension("md"), &summary)?;
+    println!(
+        "f32: TIME {:.1}% DIS {:.1}; int8: TIME {:.1}% DIS {:.1}",
+        f32_eval.summary.time_pct.mean,
+        f32_eval.summary.dis.mean,
+        int8_eval.summary.time_pct.mean,
+        int8_eval.summary.dis.mean
+    );
+    println!(
+        "wrote {} ({} bytes, sha256 {sha256})",
+        out.display(),
+        bytes.len()
+    );
+    Ok(())
+}

@@ -1,0 +1,376 @@
+//! The command line: its arguments, and the helpers every subcommand shares.
+
+pub(crate) mod eval;
+pub(crate) mod export;
+pub(crate) mod fly;
+pub(crate) mod reports;
+pub(crate) mod sweep;
+pub(crate) mod train;
+
+use anyhow::{Context, Result};
+use clap::{CommandFactory, Parser, Subcommand};
+use indicatif::{ProgressBar, ProgressStyle};
+use sim_host::learn::train::TrainArgs;
+use sim_host::world::settings::{SimConfig, ValidSettings};
+use std::path::{Path, PathBuf};
+
+use self::fly::FlyArgs;
+
+/// The command line.
+#[derive(Parser)]
+#[command(
+    version,
+    about = "Urban target-tracking simulator and the TF-DDQN evaluation scheme"
+)]
+pub(crate) struct Cli {
+    #[command(subcommand)]
+    pub(crate) command: Command,
+}
+
+/// Options shared by the commands that fly episodes.
+#[derive(clap::Args)]
+pub(crate) struct WorldArgs {
+    /// TOML configuration (defaults: the paper's Table 1; see `sim-host config`).
+    #[arg(long)]
+    pub(crate) config: Option<PathBuf>,
+    /// Override `world.obstacle_count` (eval: a list runs each).
+    #[arg(long, value_delimiter = ',')]
+    pub(crate) obstacles: Vec<u8>,
+    /// Override `wind.strength` (eval: a list runs each).
+    #[arg(long, value_delimiter = ',')]
+    pub(crate) wind: Vec<f32>,
+    /// Override `vehicle.fov_half_angle_deg` (eval: a list runs each, as the
+    /// paper's vision-baseline variants by FOV).
+    #[arg(long, value_delimiter = ',')]
+    pub(crate) fov_deg: Vec<f32>,
+}
+
+#[derive(Subcommand)]
+pub(crate) enum Command {
+    /// Evaluate policies with the paper's full metric set.
+    Eval {
+        #[command(flatten)]
+        world: WorldArgs,
+        /// Policies: random, vision, pursuit, a trained model's
+        /// `.safetensors` file or an int8 `.tfdq` model.
+        #[arg(long, value_delimiter = ',', default_value = "vision,pursuit")]
+        policy: Vec<String>,
+        /// Episodes per seed (1 to 1000000).
+        #[arg(long, default_value_t = 100)]
+        episodes: u64,
+        /// Seeds; episodes of all seeds are pooled.
+        #[arg(long, value_delimiter = ',', default_value = "7")]
+        seed: Vec<u64>,
+        /// Output directory.
+        #[arg(long, default_value = "results")]
+        out: PathBuf,
+        /// Do not write per-episode trajectory CSVs.
+        #[arg(long)]
+        no_trajectories: bool,
+    },
+    /// Fly one episode and draw it.
+    Render {
+        #[command(flatten)]
+        world: WorldArgs,
+        /// Policy: random, vision, pursuit, a trained model's `.safetensors`
+        /// file or an int8 `.tfdq` model.
+        #[arg(long, default_value = "pursuit")]
+        policy: String,
+        /// Seed.
+        #[arg(long, default_value_t = 7)]
+        seed: u64,
+        /// Episode index.
+        #[arg(long, default_value_t = 0)]
+        episode: u64,
+        /// PNG to write.
+        #[arg(long, default_value = "trajectory.png")]
+        out: PathBuf,
+    },
+    /// Train TF-DQN or TF-DDQN, then evaluate it with the full metric set.
+    Train {
+        #[command(flatten)]
+        world: WorldArgs,
+        #[command(flatten)]
+        args: TrainArgs,
+        /// Run directory: model.safetensors, checkpoint.json, curve.csv/png, eval/.
+        #[arg(long)]
+        out: PathBuf,
+        /// Continue the run in --out from its last checkpoint.
+        #[arg(long)]
+        resume: bool,
+        /// Start from these weights (lifelong learning, curriculum).
+        #[arg(long)]
+        init_from: Option<PathBuf>,
+    },
+    /// Quantize a trained run to the int8 `.tfdq` file firmware-core runs,
+    /// with its metadata (agreement with f32, metrics of both).
+    Export {
+        /// Training run directory (model.safetensors, config.toml, checkpoint.json).
+        #[arg(long)]
+        run: PathBuf,
+        /// The `.tfdq` to write; the metadata goes beside it as `.json`.
+        #[arg(long)]
+        out: PathBuf,
+        /// Episodes recorded to calibrate activation ranges and fc2's
+        /// adaptive rounding (500 states each).
+        #[arg(long, default_value_t = 80)]
+        calibration_episodes: u64,
+        /// Episodes of recorded states for the int8/f32 argmax agreement
+        /// (500 states each).
+        #[arg(long, default_value_t = 20)]
+        agreement_episodes: u64,
+        /// Episodes evaluating each of the f32 and int8 policies.
+        #[arg(long, default_value_t = 100)]
+        eval_episodes: u64,
+    },
+    /// Fly one episode over MAVLink: the SITL vehicle and mavlink-bridge with
+    /// the int8 model over loopback UDP (or `--connect` to a real
+    /// autopilot); print the paper's metrics next to the same seed run in the
+    /// simulator and draw the flight.
+    Fly {
+        #[command(flatten)]
+        world: WorldArgs,
+        #[command(flatten)]
+        link: FlyArgs,
+        /// The int8 model.
+        #[arg(long, default_value = "models/tfddqn.tfdq")]
+        model: PathBuf,
+        /// Seed of the world (obstacles, target path, wind).
+        #[arg(long, default_value_t = 7)]
+        seed: u64,
+        /// Episode index.
+        #[arg(long, default_value_t = 0)]
+        episode: u64,
+        /// Output directory: flight.png, flight.csv, flight.json, flight.tlog
+        /// (the committed report is `--out reports/flight`).
+        #[arg(long, default_value = "runs/flight")]
+        out: PathBuf,
+    },
+    /// Fly the SITL through each link fault (loss, jitter, duplicates,
+    /// garbage, cuts, spoofing, a stolen port, forged signatures) and the
+    /// 30 %-loss flight over many relay seeds; write the table
+    /// (`sim-host readme` puts it into the README).
+    LinkFaults {
+        /// Steps per flight.
+        #[arg(long, default_value_t = 100)]
+        steps: u32,
+        /// Relay seeds of the 30 %-loss sweep.
+        #[arg(long, default_value_t = 20)]
+        seeds: u64,
+        /// SITL vehicle time per wall time (at 10× a 100 ms stall of the
+        /// bridge's thread on a loaded machine is PX4's 1 s offboard-loss
+        /// timeout).
+        #[arg(long, default_value_t = 5.0)]
+        speedup: f64,
+        /// The int8 model.
+        #[arg(long, default_value = "models/tfddqn.tfdq")]
+        model: PathBuf,
+        /// Output directory: link-faults.md, link-faults.json.
+        #[arg(long, default_value = "reports/link-faults")]
+        out: PathBuf,
+    },
+    /// Put the committed reports' tables (reports/flight/flight.md,
+    /// reports/link-faults/link-faults.md) into README.md's report
+    /// sections; `cargo test` checks that they match. Run from the
+    /// repository's root.
+    Readme,
+    /// Build the Cortex-M4 decision-loop image, run it under QEMU with
+    /// `-icount shift=0`, and write the flash/RAM and latency reports
+    /// (markdown and JSON). Run from the repository's root.
+    DeviceReport {
+        /// Output directory: size.md, size.json, latency.md, latency.json, device.md (the README section).
+        #[arg(long, default_value = "reports")]
+        out: PathBuf,
+    },
+    /// Reproduce the paper's evaluation at this machine's scale: its tables
+    /// (n = 3, 5, 7 at wind 2; curriculum), metrics against wind, 2-D and
+    /// 3-D trajectories in settings I and II, the exploration probability.
+    /// Uses the trained models in reports/training/; run from the
+    /// repository's root.
+    Paper {
+        /// TOML configuration (defaults: the paper's Table 1).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Unseen episodes per table cell and per point of the wind sweep.
+        #[arg(long, default_value_t = 100)]
+        episodes: u64,
+        /// Seed of the evaluation worlds.
+        #[arg(long, default_value_t = 1001)]
+        seed: u64,
+        /// Output directory: paper.md and the PNGs.
+        #[arg(long, default_value = "reports/paper")]
+        out: PathBuf,
+    },
+    /// The safety filter at scale: the random policy in crowded, windy
+    /// worlds, counting collision steps and steps with no action allowed.
+    FilterCheck {
+        /// TOML configuration (defaults: the paper's Table 1).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Obstacle counts, one table row each per wind.
+        #[arg(long, value_delimiter = ',', default_value = "7,16")]
+        obstacles: Vec<u8>,
+        /// Wind strengths.
+        #[arg(long, value_delimiter = ',', default_value = "2,3,4")]
+        wind: Vec<f32>,
+        /// Episodes per cell (1 to 10^7).
+        #[arg(long, default_value_t = 10_000)]
+        episodes: u64,
+        /// Seed of the worlds and of the policy.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Worker threads.
+        #[arg(long, default_value_t = 2)]
+        threads: usize,
+        /// Output directory: filter-check.md and .json.
+        #[arg(long, default_value = "reports/filter-check")]
+        out: PathBuf,
+    },
+    /// Sweeps of training cells that any batch engine can run (plan, run
+    /// here or one cell at a time, report).
+    Sweep {
+        #[command(subcommand)]
+        action: SweepAction,
+    },
+    /// Print the default configuration as TOML.
+    Config,
+}
+
+#[derive(Subcommand)]
+pub(crate) enum SweepAction {
+    /// Write the paper's sweep manifest: TF-DQN and TF-DDQN at n = 3, 5, 7,
+    /// the curriculum, and scratch runs at the curriculum's budget, per seed.
+    Plan {
+        /// Directory of the sweep: manifest.json, then one folder per cell.
+        #[arg(long, default_value = "sweeps/paper")]
+        out: PathBuf,
+        /// Training seeds.
+        #[arg(long, value_delimiter = ',', default_value = "1,2,3")]
+        seeds: Vec<u64>,
+        /// Training episodes of every from-scratch cell.
+        #[arg(long, default_value_t = 250)]
+        episodes: u64,
+        /// Further episodes of a curriculum cell.
+        #[arg(long, default_value_t = 150)]
+        curriculum_episodes: u64,
+        /// Evaluation episodes after training (seed + 1000).
+        #[arg(long, default_value_t = 100)]
+        eval_episodes: u64,
+        /// TOML configuration every cell trains in (default: the paper's
+        /// Table 1).
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
+    /// Run the unfinished cells (skipping finished ones, continuing stopped
+    /// ones exactly), or one cell.
+    Run {
+        /// The manifest.
+        #[arg(long, default_value = "sweeps/paper/manifest.json")]
+        manifest: PathBuf,
+        /// Cells at a time.
+        #[arg(long, default_value_t = 1)]
+        jobs: usize,
+        /// Run only this cell (e.g. `--cell $SLURM_ARRAY_TASK_ID`).
+        #[arg(long)]
+        cell: Option<usize>,
+    },
+    /// Aggregate the finished cells: across-seed means and CIs per group.
+    Report {
+        /// The manifest.
+        #[arg(long, default_value = "sweeps/paper/manifest.json")]
+        manifest: PathBuf,
+    },
+}
+
+/// One setting of the sweep: the settings and the values that made them.
+pub(crate) struct Setting {
+    pub(crate) settings: ValidSettings,
+    pub(crate) obstacles: u8,
+    pub(crate) wind: f32,
+    pub(crate) fov_deg: f32,
+}
+
+/// The configuration in `path`, or the defaults (the paper's Table 1).
+pub(crate) fn config_or_default(path: Option<&Path>) -> Result<SimConfig> {
+    match path {
+        Some(path) => {
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("cannot read {}", path.display()))?;
+            Ok(SimConfig::from_toml(&text, &path.display().to_string())?)
+        }
+        None => Ok(SimConfig::default()),
+    }
+}
+
+impl WorldArgs {
+    /// Every combination of the overrides, validated before anything runs.
+    fn settings(&self) -> Result<Vec<Setting>> {
+        let base = config_or_default(self.config.as_deref())?;
+        base.clone().validate()?;
+        let or_base = |list: &[f32], value: f32| {
+            if list.is_empty() {
+                vec![value]
+            } else {
+                list.to_vec()
+            }
+        };
+        let counts: Vec<u8> = if self.obstacles.is_empty() {
+            vec![base.world.obstacle_count]
+        } else {
+            self.obstacles.clone()
+        };
+        let mut out = Vec::new();
+        for &n in &counts {
+            for &w in &or_base(&self.wind, base.wind.strength) {
+                for &fov in &or_base(&self.fov_deg, base.vehicle.fov_half_angle_deg) {
+                    let mut c = base.clone();
+                    c.world.obstacle_count = n;
+                    c.wind.strength = w;
+                    c.vehicle.fov_half_angle_deg = fov;
+                    let settings = c.validate()?;
+                    // A setting that validates must also build a world.
+                    sim_host::world::env::Env::new(&settings, 0, 0)
+                        .with_context(|| format!("{n} obstacles, wind {w}, FOV {fov}°"))?;
+                    out.push(Setting {
+                        settings,
+                        obstacles: n,
+                        wind: w,
+                        fov_deg: fov,
+                    });
+                }
+            }
+        }
+        Ok(out)
+    }
+}
+
+pub(crate) fn progress(total: u64) -> ProgressBar {
+    let bar = ProgressBar::new(total);
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} episodes (eta {eta}) {msg}",
+        )
+        .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    bar
+}
+
+/// The flags of subcommand `name` given on the command line, but `except`,
+/// as `--long`.
+pub(crate) fn flags_given(matches: &clap::ArgMatches, name: &str, except: &[&str]) -> Vec<String> {
+    let command = Cli::command();
+    let (Some(sub), Some(given)) = (
+        command.find_subcommand(name),
+        matches.subcommand_matches(name),
+    ) else {
+        return Vec::new();
+    };
+    sub.get_arguments()
+        .filter(|arg| !except.contains(&arg.get_id().as_str()))
+        .filter(|arg| {
+            given.value_source(arg.get_id().as_str())
+                == Some(clap::parser::ValueSource::CommandLine)
+        })
+        .filter_map(|arg| arg.get_long().map(|long| format!("--{long}")))
+        .collect()
+}

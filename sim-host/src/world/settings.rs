@@ -345,14 +345,22 @@ impl SimConfig {
             0.0,
             firmware_core::geometry::MAX_OBSTACLES as f64,
         )?;
+        // Each field by name, with its own range (firmware-core's bounds).
+        use firmware_core::geometry::world::{MAX_ABS_COORDINATE_M, MAX_OBSTACLE_SIZE_M};
+        let (reach, size) = (f64::from(MAX_ABS_COORDINATE_M), f64::from(MAX_OBSTACLE_SIZE_M));
         for (i, o) in self.obstacles.iter().enumerate() {
-            firmware_core::geometry::Obstacle::new(o.x, o.y, o.radius, o.height).map_err(|e| {
-                SettingsError::Range {
-                    field: format!("obstacles[{i}]"),
-                    value: f64::NAN,
-                    allowed: format!("finite centre, radius and height in (0, 1000] ({e})"),
+            check(&format!("obstacles[{i}].x"), o.x.into(), -reach, reach)?;
+            check(&format!("obstacles[{i}].y"), o.y.into(), -reach, reach)?;
+            for (name, value) in [("radius", o.radius), ("height", o.height)] {
+                let v = f64::from(value);
+                if !(v > 0.0 && v <= size) {
+                    return Err(SettingsError::Range {
+                        field: format!("obstacles[{i}].{name}"),
+                        value: v,
+                        allowed: format!("(0, {size}]"),
+                    });
                 }
-            })?;
+            }
         }
         Ok(ValidSettings { raw: self, core })
     }
@@ -437,10 +445,20 @@ mod tests {
             radius: -1.0,
             height: 3.0,
         });
-        assert!(c
-            .validate()
-            .unwrap_err()
-            .to_string()
-            .starts_with("obstacles[0]"));
+        assert_eq!(
+            c.validate().unwrap_err().to_string(),
+            "obstacles[0].radius = -1 is out of range: allowed (0, 1000]"
+        );
+        let mut c = SimConfig::default();
+        c.obstacles.push(ObstacleSpec {
+            x: 1.0e6,
+            y: 1.0,
+            radius: 1.0,
+            height: 3.0,
+        });
+        assert_eq!(
+            c.validate().unwrap_err().to_string(),
+            "obstacles[0].x = 1000000 is out of range: allowed [-100000, 100000]"
+        );
     }
 }

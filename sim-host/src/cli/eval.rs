@@ -2,7 +2,7 @@
 
 use super::*;
 use anyhow::{bail, Result};
-use sim_host::eval::evaluate::{evaluate, run_episode, Evaluation};
+use sim_host::eval::evaluate::{evaluate, run_episode, Evaluation, Records};
 use sim_host::eval::table::{markdown, Row};
 use sim_host::output::{write_atomic, write_text};
 use sim_host::policy::by_name;
@@ -36,7 +36,7 @@ pub(crate) fn label(policy: &str, s: &Setting, several_fov: bool) -> String {
     }
 }
 
-pub(crate) fn write_run(dir: &Path, evaluation: &Evaluation, trajectories: bool) -> Result<()> {
+pub(crate) fn write_run(dir: &Path, evaluation: &Evaluation) -> Result<()> {
     write_atomic(&dir.join("episodes.csv"), |w| {
         let mut csv = csv::Writer::from_writer(w);
         for e in &evaluation.episodes {
@@ -45,13 +45,14 @@ pub(crate) fn write_run(dir: &Path, evaluation: &Evaluation, trajectories: bool)
         csv.flush()?;
         Ok(())
     })?;
-    if trajectories {
-        for e in &evaluation.episodes {
-            let path = dir
-                .join("trajectories")
-                .join(format!("seed{}_ep{}.csv", e.seed, e.episode));
-            write_atomic(&path, |w| Ok(e.trajectory.write_csv(w)?))?;
-        }
+    for e in &evaluation.episodes {
+        let Some(trajectory) = &e.trajectory else {
+            continue;
+        };
+        let path = dir
+            .join("trajectories")
+            .join(format!("seed{}_ep{}.csv", e.seed, e.episode));
+        write_atomic(&path, |w| Ok(trajectory.write_csv(w)?))?;
     }
     Ok(())
 }
@@ -89,6 +90,11 @@ pub(crate) fn eval(
             folders.push(name);
         }
     }
+    let records = if trajectories {
+        Records::Keep
+    } else {
+        Records::Drop
+    };
     let total = (settings.len() * policies.len()) as u64 * episodes * seeds.len() as u64;
     let bar = progress(total);
     let mut rows = Vec::new();
@@ -98,10 +104,15 @@ pub(crate) fn eval(
             let mut policy = by_name(p, &s.settings)?;
             let name = label(p, s, several_fov);
             bar.set_message(name.clone());
-            let evaluation = evaluate(&s.settings, policy.as_mut(), seeds, episodes, |_| {
-                bar.inc(1)
-            })?;
-            write_run(&out.join(&name), &evaluation, trajectories)?;
+            let evaluation = evaluate(
+                &s.settings,
+                policy.as_mut(),
+                seeds,
+                episodes,
+                records,
+                |_| bar.inc(1),
+            )?;
+            write_run(&out.join(&name), &evaluation)?;
             let model = if several_fov {
                 format!("{p} (FOV {}°)", s.fov_deg)
             } else {

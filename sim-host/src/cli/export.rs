@@ -2,7 +2,7 @@
 
 use super::*;
 use anyhow::{bail, Context, Result};
-use sim_host::eval::evaluate::evaluate;
+use sim_host::eval::evaluate::{evaluate, Records};
 use sim_host::output::{write_atomic, write_text};
 use sim_host::policy::LearnedPolicy;
 use sim_host::policy::QuantizedPolicy;
@@ -54,12 +54,22 @@ pub(crate) fn export(
         QuantizedPolicy::new("TF-DDQN int8", bytes.clone(), settings.core(), None)
             .map_err(|e| anyhow::anyhow!("exported model fails its self-test: {e}"))?;
     let bar = progress(2 * eval_episodes);
-    let f32_eval = evaluate(&settings, &mut f32_policy, &[7000], eval_episodes, |_| {
-        bar.inc(1)
-    })?;
-    let int8_eval = evaluate(&settings, &mut int8_policy, &[7000], eval_episodes, |_| {
-        bar.inc(1)
-    })?;
+    let f32_eval = evaluate(
+        &settings,
+        &mut f32_policy,
+        &[7000],
+        eval_episodes,
+        Records::Drop,
+        |_| bar.inc(1),
+    )?;
+    let int8_eval = evaluate(
+        &settings,
+        &mut int8_policy,
+        &[7000],
+        eval_episodes,
+        Records::Drop,
+        |_| bar.inc(1),
+    )?;
     bar.finish_and_clear();
 
     let git = std::process::Command::new("git")

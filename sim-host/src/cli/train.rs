@@ -3,7 +3,7 @@
 use super::eval::write_run;
 use super::*;
 use anyhow::{bail, Result};
-use sim_host::eval::evaluate::evaluate;
+use sim_host::eval::evaluate::{evaluate, Records};
 use sim_host::eval::table::{markdown, Row};
 use sim_host::learn::train::{train, TrainArgs};
 use sim_host::output::write_text;
@@ -77,12 +77,17 @@ pub(crate) fn train_run(
     let mut policy = LearnedPolicy::load(&out.join("model.safetensors"), &settings)?;
     let eval_seed = args.seed + 1000;
     let bar = progress(eval_episodes);
-    let evaluation = evaluate(&settings, &mut policy, &[eval_seed], eval_episodes, |_| {
-        bar.inc(1)
-    })?;
+    let evaluation = evaluate(
+        &settings,
+        &mut policy,
+        &[eval_seed],
+        eval_episodes,
+        Records::Drop,
+        |_| bar.inc(1),
+    )?;
     bar.finish_and_clear();
     let eval_dir = out.join("eval");
-    write_run(&eval_dir, &evaluation, false)?;
+    write_run(&eval_dir, &evaluation)?;
     let rows = [Row {
         obstacles,
         wind,

@@ -57,8 +57,19 @@ pub struct EpisodeResult {
     pub episode: u64,
     /// Its metrics.
     pub metrics: EpisodeMetrics,
-    /// Its record.
-    pub trajectory: Trajectory,
+    /// Its record, when the evaluation keeps records ([`Records`]).
+    pub trajectory: Option<Trajectory>,
+}
+
+/// Whether an evaluation keeps every episode's step-by-step record. Without
+/// them its memory grows by one [`EpisodeMetrics`] per episode, however long
+/// the episodes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Records {
+    /// Keep them (to write trajectory files).
+    Keep,
+    /// Drop each once its metrics are computed.
+    Drop,
 }
 
 /// A policy evaluated over seeds and episodes.
@@ -74,13 +85,15 @@ pub struct Evaluation {
     pub computation: Computation,
 }
 
-/// Evaluates `policy` on `episodes` episodes for each seed; `on_episode` is
-/// called after each (for progress).
+/// Evaluates `policy` on `episodes` episodes for each seed, keeping or
+/// dropping the step records; `on_episode` is called after each (for
+/// progress).
 pub fn evaluate(
     settings: &ValidSettings,
     policy: &mut dyn Policy,
     seeds: &[u64],
     episodes: u64,
+    records: Records,
     mut on_episode: impl FnMut(&EpisodeResult),
 ) -> Result<Evaluation, ObstacleError> {
     let mut results = Vec::with_capacity(seeds.len() * episodes as usize);
@@ -92,7 +105,7 @@ pub fn evaluate(
                 seed,
                 episode,
                 metrics,
-                trajectory,
+                trajectory: (records == Records::Keep).then_some(trajectory),
             };
             on_episode(&result);
             results.push(result);
@@ -113,4 +126,35 @@ pub fn evaluate(
             computation_time: training_hours.map(|h| h * t_ev),
         },
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::policy::RandomPolicy;
+    use crate::world::settings::SimConfig;
+
+    #[test]
+    fn records_are_kept_only_when_asked_and_metrics_do_not_depend_on_it() {
+        let mut config = SimConfig::default();
+        config.episode.max_steps = 30;
+        let settings = config.validate().unwrap();
+        let run = |records| {
+            let mut policy = RandomPolicy::new(settings.core());
+            evaluate(&settings, &mut policy, &[3, 4], 2, records, |_| {}).unwrap()
+        };
+        let (kept, dropped) = (run(Records::Keep), run(Records::Drop));
+        assert!(kept
+            .episodes
+            .iter()
+            .all(|e| e.trajectory.as_ref().is_some_and(|t| t.steps.len() == 31)));
+        assert!(dropped.episodes.iter().all(|e| e.trajectory.is_none()));
+        let times = |e: &Evaluation| {
+            e.episodes
+                .iter()
+                .map(|r| r.metrics.time_pct)
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(times(&kept), times(&dropped));
+    }
 }

@@ -8,7 +8,7 @@
 //! Models come from `reports/training/` (the training commands in the
 //! README); `episodes` per cell sets the scale.
 
-use crate::eval::evaluate::{evaluate, run_episode};
+use crate::eval::evaluate::{evaluate, run_episode, Records};
 use crate::eval::metrics::episode_metrics;
 use crate::eval::table::{markdown, Row};
 use crate::learn::train::{exploration_probability, read_curve};
@@ -87,7 +87,14 @@ fn row(
     episodes: u64,
 ) -> Result<Row> {
     let mut p = by_name(policy, settings)?;
-    let e = evaluate(settings, p.as_mut(), &[seed], episodes, |_| {})?;
+    let e = evaluate(
+        settings,
+        p.as_mut(),
+        &[seed],
+        episodes,
+        Records::Drop,
+        |_| {},
+    )?;
     let raw = settings.raw();
     Ok(Row {
         obstacles: raw.world.obstacle_count,

@@ -347,7 +347,10 @@ impl SimConfig {
         )?;
         // Each field by name, with its own range (firmware-core's bounds).
         use firmware_core::geometry::world::{MAX_ABS_COORDINATE_M, MAX_OBSTACLE_SIZE_M};
-        let (reach, size) = (f64::from(MAX_ABS_COORDINATE_M), f64::from(MAX_OBSTACLE_SIZE_M));
+        let (reach, size) = (
+            f64::from(MAX_ABS_COORDINATE_M),
+            f64::from(MAX_OBSTACLE_SIZE_M),
+        );
         for (i, o) in self.obstacles.iter().enumerate() {
             check(&format!("obstacles[{i}].x"), o.x.into(), -reach, reach)?;
             check(&format!("obstacles[{i}].y"), o.y.into(), -reach, reach)?;

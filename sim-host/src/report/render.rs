@@ -7,6 +7,7 @@ use crate::eval::trajectory::Trajectory;
 use crate::world::roads::RoadGrid;
 use anyhow::{anyhow, Context, Result};
 use firmware_core::geometry::FieldOfView;
+use plotters::coord::Shift;
 use plotters::prelude::*;
 use std::path::Path;
 
@@ -92,9 +93,23 @@ fn draw(
     let (map_area, right) = root.split_horizontally(800);
     let (altitude_area, distance_area) = right.split_vertically(400);
 
+    draw_map(&map_area, trajectory, scene)?;
+    draw_altitude(&altitude_area, trajectory, scene)?;
+    draw_distance(&distance_area, trajectory, scene)?;
+    root.present()?;
+    Ok(())
+}
+
+/// The map: roads, obstacles (labelled with their heights), the target's
+/// and the UAV's tracks, camera footprints.
+fn draw_map(
+    area: &DrawingArea<BitMapBackend<'_>, Shift>,
+    trajectory: &Trajectory,
+    scene: &Scene<'_>,
+) -> std::result::Result<(), Box<dyn std::error::Error>> {
     let lo = -0.15 * f64::from(scene.side_m);
     let hi = 1.15 * f64::from(scene.side_m);
-    let mut map = ChartBuilder::on(&map_area)
+    let mut map = ChartBuilder::on(area)
         .margin(15)
         .x_label_area_size(35)
         .y_label_area_size(45)
@@ -181,9 +196,19 @@ fn draw(
         .border_style(BLACK)
         .draw()?;
 
+    Ok(())
+}
+
+/// Altitude against step, with the steps the target was visible and the
+/// collision steps marked.
+fn draw_altitude(
+    area: &DrawingArea<BitMapBackend<'_>, Shift>,
+    trajectory: &Trajectory,
+    scene: &Scene<'_>,
+) -> std::result::Result<(), Box<dyn std::error::Error>> {
     let steps = trajectory.steps.len().max(2) as f64;
     let top = f64::from(scene.ceiling_m) * 1.15;
-    let mut altitude = ChartBuilder::on(&altitude_area)
+    let mut altitude = ChartBuilder::on(area)
         .margin(15)
         .caption(
             "altitude (green: target visible, black: collision)",
@@ -213,12 +238,22 @@ fn draw(
         UAV.stroke_width(2),
     ))?;
 
+    Ok(())
+}
+
+/// Horizontal distance UAV–target and the footprint radius against step.
+fn draw_distance(
+    area: &DrawingArea<BitMapBackend<'_>, Shift>,
+    trajectory: &Trajectory,
+    scene: &Scene<'_>,
+) -> std::result::Result<(), Box<dyn std::error::Error>> {
+    let steps = trajectory.steps.len().max(2) as f64;
     let far = trajectory
         .steps
         .iter()
         .map(|s| f64::from(s.horizontal_distance()))
         .fold(10.0, f64::max);
-    let mut distance = ChartBuilder::on(&distance_area)
+    let mut distance = ChartBuilder::on(area)
         .margin(15)
         .caption(
             "horizontal distance UAV-target and footprint radius",
@@ -259,7 +294,6 @@ fn draw(
         .background_style(WHITE.mix(0.85))
         .border_style(BLACK)
         .draw()?;
-    root.present()?;
     Ok(())
 }
 

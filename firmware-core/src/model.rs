@@ -339,11 +339,20 @@ fn check_records(records: &[u32], record: usize, requant_at: usize) -> Result<()
     Ok(())
 }
 
-impl<'a> Model<'a> {
-    /// Checks magic, version, header, CRC, every shape against the encoder
-    /// and the capacities, and every quantization parameter.
-    #[inline(never)]
-    pub fn parse(bytes: &'a [u8]) -> Result<Self, ModelError> {
+/// What the header says the file holds, checked against the network this
+/// firmware runs and the arena: the convolution shapes, fc1's width, the
+/// flattened convolution output and the number of self-test vectors.
+struct Layout {
+    shapes: [ConvShape; CONV_LAYERS],
+    hidden: usize,
+    flat: usize,
+    self_tests: usize,
+}
+
+impl Layout {
+    /// The header's layout: magic, version, shapes within capacity, every
+    /// activation within its arena buffer.
+    fn of(bytes: &[u8]) -> Result<Self, ModelError> {
         if bytes.len() > MAX_MODEL_BYTES {
             return Err(ModelError::TrailingBytes);
         }
@@ -425,6 +434,46 @@ impl<'a> Model<'a> {
         if !fits {
             return Err(ModelError::ShapeOverCapacity);
         }
+        Ok(Self {
+            shapes,
+            hidden,
+            flat,
+            self_tests,
+        })
+    }
+}
+
+/// Every requantization record in range, and fc2's output scales.
+fn check_quantization(
+    convs: &[ConvLayer<'_>],
+    fc1_grid: &DenseLayer<'_>,
+    fc1_scalars: &DenseLayer<'_>,
+    fc2: &DenseLayer<'_>,
+) -> Result<(), ModelError> {
+    for layer in convs {
+        check_records(layer.records, CHANNEL_RECORD, 1)?;
+    }
+    check_records(fc1_grid.records, CHANNEL_RECORD, 1)?;
+    check_records(fc1_scalars.records, REQUANT_RECORD, 0)?;
+    for r in fc2.records.as_chunks::<2>().0 {
+        if !SCALE_RANGE.contains(&f32::from_bits(u32::from_le(r[1]))) {
+            return Err(ModelError::BadQuantization);
+        }
+    }
+    Ok(())
+}
+
+impl<'a> Model<'a> {
+    /// Checks magic, version, header, CRC, every shape against the encoder
+    /// and the capacities, and every quantization parameter.
+    #[inline(never)]
+    pub fn parse(bytes: &'a [u8]) -> Result<Self, ModelError> {
+        let Layout {
+            shapes,
+            hidden,
+            flat,
+            self_tests,
+        } = Layout::of(bytes)?;
 
         // Sections, then the exact length and the CRC.
         let mut cursor = Cursor {
@@ -467,17 +516,7 @@ impl<'a> Model<'a> {
             return Err(ModelError::CrcMismatch);
         }
 
-        // Quantization.
-        for layer in &convs {
-            check_records(layer.records, CHANNEL_RECORD, 1)?;
-        }
-        check_records(fc1_grid.records, CHANNEL_RECORD, 1)?;
-        check_records(fc1_scalars.records, REQUANT_RECORD, 0)?;
-        for r in fc2.records.as_chunks::<2>().0 {
-            if !SCALE_RANGE.contains(&f32::from_bits(u32::from_le(r[1]))) {
-                return Err(ModelError::BadQuantization);
-            }
-        }
+        check_quantization(&convs, &fc1_grid, &fc1_scalars, &fc2)?;
         let quant_at = |at: usize| InputQuant::parse(f32_at(bytes, at)?, i32_at(bytes, at + 4)?);
         let grid_quant = quant_at(field::GRID_QUANT.start)?;
         let mut scalar_quant = [grid_quant; SCALARS];

@@ -116,7 +116,18 @@ pub fn run(root: &Path, base: &SimConfig, episodes: u64, seed: u64, out: &Path) 
          ({}, where the paper trains longer).\n\n",
         training_budgets(root)
     );
+    md += &metric_tables(root, base, episodes, seed)?;
+    md += &curriculum(root, base, episodes, seed)?;
+    md += &against_wind(root, base, episodes, seed, out)?;
+    md += &trajectories(root, base, seed, out)?;
+    md += &exploration(root, base, out)?;
+    write_text(&out.join("paper.md"), &md)?;
+    Ok(md)
+}
 
+/// The generalized, success, error and computation tables at wind 2 for n = 3, 5, 7.
+fn metric_tables(root: &Path, base: &SimConfig, episodes: u64, seed: u64) -> Result<String> {
+    let mut md = String::new();
     eprintln!("tables: n = 3, 5, 7 at wind 2");
     let mut rows = Vec::new();
     for n in COUNTS {
@@ -129,7 +140,12 @@ pub fn run(root: &Path, base: &SimConfig, episodes: u64, seed: u64, out: &Path) 
         &rows,
         "## Metrics at wind 2 (the paper's Tables: generalized, success, error, computation)",
     );
+    Ok(md)
+}
 
+/// The curriculum table (the paper's lifelong learning).
+fn curriculum(root: &Path, base: &SimConfig, episodes: u64, seed: u64) -> Result<String> {
+    let mut md = String::new();
     eprintln!("curriculum");
     let mut curriculum = Vec::new();
     for (label, dir, n) in [
@@ -150,7 +166,18 @@ pub fn run(root: &Path, base: &SimConfig, episodes: u64, seed: u64, out: &Path) 
             "## Curriculum (the paper's lifelong-learning table)",
         );
     }
+    Ok(md)
+}
 
+/// DIS, TIME and REW against wind strength at n = 3, as `wind.png`.
+fn against_wind(
+    root: &Path,
+    base: &SimConfig,
+    episodes: u64,
+    seed: u64,
+    out: &Path,
+) -> Result<String> {
+    let mut md = String::new();
     eprintln!("wind sweep: n = 3, wind {WINDS:?}");
     let mut dis: Vec<Series> = Vec::new();
     let mut time: Vec<Series> = Vec::new();
@@ -180,7 +207,12 @@ pub fn run(root: &Path, base: &SimConfig, episodes: u64, seed: u64, out: &Path) 
         &panels,
     )?;
     md += "\n## Against wind strength (n = 3)\n\n![DIS, TIME and REW against wind](wind.png)\n";
+    Ok(md)
+}
 
+/// Settings I and II of the paper flown by the int8 model, in 2-D and 3-D.
+fn trajectories(root: &Path, base: &SimConfig, seed: u64, out: &Path) -> Result<String> {
+    let mut md = String::new();
     eprintln!("trajectories: settings I and II");
     md += "\n## Trajectories (TF-DDQN int8, n = 5, wind 2, episode 0)\n\n";
     let int8 = root.join("models/tfddqn.tfdq").display().to_string();
@@ -223,7 +255,12 @@ pub fn run(root: &Path, base: &SimConfig, episodes: u64, seed: u64, out: &Path) 
         )?;
         md += &format!("Setting {label}:\n\n![2-D]({file}_2d.png)\n![3-D]({file}_3d.png)\n\n");
     }
+    Ok(md)
+}
 
+/// The exploration schedule beside the one recorded in training.
+fn exploration(root: &Path, base: &SimConfig, out: &Path) -> Result<String> {
+    let mut md = String::new();
     eprintln!("exploration probability");
     let e = base.exploration;
     let curve = read_curve(&root.join("reports/training/ddqn_n3/curve.csv"))?;
@@ -256,6 +293,5 @@ pub fn run(root: &Path, base: &SimConfig, episodes: u64, seed: u64, out: &Path) 
         )],
     )?;
     md += "\n## Exploration probability over episodes\n\n![exploration](exploration.png)\n";
-    write_text(&out.join("paper.md"), &md)?;
     Ok(md)
 }

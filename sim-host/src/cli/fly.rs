@@ -10,7 +10,7 @@ use mavlink_bridge::signing::SigningKey;
 use mavlink_bridge::telemetry::TargetSource;
 use sim_host::output::{write_atomic, write_text};
 use sim_host::report::render::render_episode;
-use sim_host::sitl::fly::{fly, BridgeOptions, Vehicle};
+use sim_host::sitl::fly::{fly, BridgeOptions, FlightReport, Vehicle};
 use sim_host::sitl::vehicle::SitlOptions;
 use sim_host::world::settings::SimConfig;
 use std::path::{Path, PathBuf};
@@ -326,6 +326,40 @@ pub(crate) fn fly_one(
             return Err(e);
         }
     };
+    print_flight(&report);
+    write_text(
+        &staging.path("flight.md"),
+        &flight_markdown(&report, seed, episode, s, speedup, link.connect.as_deref()),
+    )?;
+    write_atomic(&staging.path("flight.csv"), |w| {
+        Ok(report.trajectory.write_csv(w)?)
+    })?;
+    let json = flight_json(&report, seed, episode, link);
+    write_text(
+        &staging.path("flight.json"),
+        &serde_json::to_string_pretty(&json)?,
+    )?;
+    let m = &report.metrics;
+    let title = format!(
+        "MAVLink flight, int8 TF-DDQN: n = {}, wind {}, seed {seed} (TIME {:.0}%, DIS {:.1} m, collisions {})",
+        s.obstacles, s.wind, m.time_pct, m.dis, m.collisions
+    );
+    if let Err(e) = render_episode(
+        &report.trajectory,
+        &s.settings,
+        title,
+        &staging.path("flight.png"),
+    ) {
+        staging.abandon(None);
+        return Err(e);
+    }
+    staging.commit()?;
+    println!("wrote {}", out.display());
+    Ok(())
+}
+
+/// The flight's end, link counters and metrics on the terminal.
+fn print_flight(report: &FlightReport) {
     let log = &report.log;
     let m = &report.metrics;
     println!("end: {}", log.end);
@@ -365,19 +399,22 @@ pub(crate) fn fly_one(
     if let Some(d) = &report.direct {
         row("simulator, same seed", d);
     }
-    write_text(
-        &staging.path("flight.md"),
-        &flight_markdown(&report, seed, episode, s, speedup, link.connect.as_deref()),
-    )?;
-    write_atomic(&staging.path("flight.csv"), |w| {
-        Ok(report.trajectory.write_csv(w)?)
-    })?;
-    let json = serde_json::json!({
+}
+
+/// The flight's record for `flight.json`.
+fn flight_json(
+    report: &FlightReport,
+    seed: u64,
+    episode: u64,
+    link: &FlyArgs,
+) -> serde_json::Value {
+    let (log, m, l) = (&report.log, &report.metrics, &report.log.link);
+    serde_json::json!({
         "seed": seed,
         "episode": episode,
         "connect": link.connect,
         "flavour": format!("{:?}", link.flavour),
-        "speedup": speedup,
+        "speedup": link.speedup,
         "end": format!("{:?}", log.end),
         "hand_over": log.hand_over.as_ref().map(|h| match h {
             Ok(mode) => (*mode).to_string(),
@@ -400,27 +437,7 @@ pub(crate) fn fly_one(
         "tlog_frames": report.tlog_frames,
         "flight": m,
         "direct": report.direct,
-    });
-    write_text(
-        &staging.path("flight.json"),
-        &serde_json::to_string_pretty(&json)?,
-    )?;
-    let title = format!(
-        "MAVLink flight, int8 TF-DDQN: n = {}, wind {}, seed {seed} (TIME {:.0}%, DIS {:.1} m, collisions {})",
-        s.obstacles, s.wind, m.time_pct, m.dis, m.collisions
-    );
-    if let Err(e) = render_episode(
-        &report.trajectory,
-        &s.settings,
-        title,
-        &staging.path("flight.png"),
-    ) {
-        staging.abandon(None);
-        return Err(e);
-    }
-    staging.commit()?;
-    println!("wrote {}", out.display());
-    Ok(())
+    })
 }
 
 pub(crate) fn link_faults(

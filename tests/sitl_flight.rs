@@ -52,20 +52,14 @@ fn a_flight_over_udp_follows_the_target_like_the_simulator() {
         "{}",
         report.log.setpoint_rate_hz()
     );
-    // No frame lost either way; the bridge's first view of the UAV is the
-    // SITL's truth (later steps match too unless a decision came late).
+    // No frame lost either way, and the bridge's first view of the UAV is
+    // the SITL's truth. (Later positions match step for step only while
+    // every decision lands before its boundary, which a loaded machine does
+    // not promise; the metrics above bound what a late step may change.)
     let sitl = report.sitl.unwrap();
     assert_eq!(sitl.wire[0].wire.dropped(), 0);
     assert_eq!(report.log.link.wire.dropped(), 0);
     assert_eq!(report.log.steps[0].uav, sitl.truth[0].uav);
-    let same = report
-        .log
-        .steps
-        .iter()
-        .zip(&sitl.truth)
-        .take_while(|(l, t)| l.uav == t.uav)
-        .count();
-    eprintln!("bridge and SITL agree on the UAV's position for the first {same} steps");
     // A normal end: handed over to AUTO.LOITER before the stream stopped,
     // so the vehicle raised no failsafe and is still flying.
     assert_eq!(report.log.hand_over, Some(Ok("hold")));

@@ -8,7 +8,7 @@
 
 mod cli;
 
-use anyhow::{bail, Result};
+use anyhow::Result;
 use clap::{CommandFactory, FromArgMatches};
 use cli::eval::*;
 use cli::export::*;
@@ -18,7 +18,6 @@ use cli::sweep::*;
 use cli::train::*;
 use cli::*;
 use sim_host::world::settings::SimConfig;
-use std::path::Path;
 
 /// Threads of candle's CPU kernels when `RAYON_NUM_THREADS` is not set: on
 /// this network's small tensors one thread is faster than two (a TF-DDQN
@@ -107,16 +106,7 @@ fn run() -> Result<()> {
             model,
             out,
         } => link_faults(steps, seeds, speedup, &model, &out),
-        Command::Readme => {
-            let tables = sim_host::report::readme_tables::write_all(Path::new("."))?;
-            println!(
-                "{}: {tables} tables from the evaluations",
-                sim_host::report::readme_tables::TABLE_DIR
-            );
-            let n = sim_host::report::readme::sync(Path::new("README.md"), Path::new("."))?;
-            println!("README.md: {n} sections from reports/");
-            Ok(())
-        }
+        Command::Readme => readme(),
         Command::FilterCheck {
             config,
             obstacles,
@@ -139,22 +129,7 @@ fn run() -> Result<()> {
             episodes,
             seed,
             out,
-        } => {
-            let base = config_or_default(config.as_deref())?;
-            if episodes == 0 {
-                bail!("--episodes must be at least 1");
-            }
-            let md = sim_host::report::paper::run(
-                &std::env::current_dir()?,
-                &base,
-                episodes,
-                seed,
-                &out,
-            )?;
-            println!("{md}");
-            println!("wrote {}", out.display());
-            Ok(())
-        }
+        } => paper(config.as_deref(), episodes, seed, &out),
         Command::Sweep { action } => sweep(action),
         Command::Config => {
             print!("{}", toml::to_string(&SimConfig::default())?);

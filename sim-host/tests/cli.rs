@@ -357,3 +357,43 @@ fn eval_refuses_bad_counts_and_unbuildable_cells_before_writing() {
     assert!(!results.exists(), "nothing written for the cell that fits");
     std::fs::remove_dir_all(&out).unwrap();
 }
+
+/// Bad configurations fail with one short line naming the field, exit 1,
+/// and write nothing.
+#[test]
+fn bad_configs_fail_in_one_short_line_and_write_nothing() {
+    let out = scratch("configs");
+    std::fs::create_dir_all(&out).unwrap();
+    let huge_key = format!("[world]\n{} = 1\n", "k".repeat(10 << 20));
+    let cases: [(&str, &str); 3] = [
+        ("[vehicle]\nstep_m = 1e-45\n", "allowed [0.01, 100]"),
+        (
+            "[[obstacles]]\nx = 1.0\ny = 1.0\nradius = -1.0\nheight = 3.0\n",
+            "obstacles[0].radius = -1 is out of range: allowed (0, 1000]",
+        ),
+        (&huge_key, "more characters"),
+    ];
+    for (i, (toml, expected)) in cases.iter().enumerate() {
+        let config = out.join(format!("c{i}.toml"));
+        std::fs::write(&config, toml).unwrap();
+        let results = out.join(format!("r{i}"));
+        let r = sim_host()
+            .args(["eval", "--episodes", "1", "--config"])
+            .arg(&config)
+            .arg("--out")
+            .arg(&results)
+            .output()
+            .unwrap();
+        assert_eq!(r.status.code(), Some(1), "case {i}");
+        let stderr = String::from_utf8_lossy(&r.stderr);
+        assert!(
+            stderr.contains(expected),
+            "case {i}: {}",
+            &stderr[..stderr.len().min(300)]
+        );
+        assert_eq!(stderr.lines().count(), 1, "case {i}: one line");
+        assert!(stderr.len() < 2000, "case {i}: {} bytes", stderr.len());
+        assert!(!results.exists(), "case {i}");
+    }
+    std::fs::remove_dir_all(&out).unwrap();
+}

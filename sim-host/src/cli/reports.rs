@@ -87,3 +87,28 @@ pub(crate) fn device_report(out: &Path) -> Result<()> {
     println!("wrote {}", out.display());
     Ok(())
 }
+
+/// `readme`: the comparison tables from the evaluations, then every report
+/// section of README.md.
+pub(crate) fn readme() -> Result<()> {
+    let tables = sim_host::report::readme_tables::write_all(Path::new("."))?;
+    println!(
+        "{}: {tables} tables from the evaluations",
+        sim_host::report::readme_tables::TABLE_DIR
+    );
+    let n = sim_host::report::readme::sync(Path::new("README.md"), Path::new("."))?;
+    println!("README.md: {n} sections from reports/");
+    Ok(())
+}
+
+/// `paper`: the paper's whole evaluation into `out`.
+pub(crate) fn paper(config: Option<&Path>, episodes: u64, seed: u64, out: &Path) -> Result<()> {
+    let base = config_or_default(config)?;
+    if episodes == 0 {
+        bail!("--episodes must be at least 1");
+    }
+    let md = sim_host::report::paper::run(&std::env::current_dir()?, &base, episodes, seed, out)?;
+    println!("{md}");
+    println!("wrote {}", out.display());
+    Ok(())
+}

@@ -81,26 +81,32 @@ mod tests {
     use super::*;
     use crate::world::env::Env;
     use crate::world::settings::SimConfig;
+    use firmware_core::geometry::TargetPosition;
 
     #[test]
     fn moves_toward_a_visible_target() {
         let settings = SimConfig::default().validate().unwrap();
-        let mut env = Env::new(&settings, 3, 0).unwrap();
+        let env = Env::new(&settings, 3, 0).unwrap();
         let mut policy = VisionBaseline::new(settings.core());
         policy.begin_episode(3, 0);
-        // Step until the target moved off the point below, then check the
-        // chosen horizontal action reduces the offset.
-        for _ in 0..50 {
-            let p = env.percept();
-            let command = policy.act(&p);
-            if let (Some(t), Command::Move(a)) = (p.target_report, command) {
-                let offset = t.horizontal() - p.uav.position().horizontal();
-                if offset.norm() > 5.0 && a.direction().norm() > 0.0 {
-                    let after = offset - a.direction() * 5.0;
-                    assert!(after.norm() < offset.norm());
-                }
-            }
-            env.step(command);
+        // The target reported 20 m away in each of eight directions: the
+        // policy's horizontal move shrinks the offset every time.
+        let p = env.percept();
+        let here = p.uav.position().horizontal();
+        for k in 0..8 {
+            let angle = k as f32 * std::f32::consts::FRAC_PI_4;
+            let offset = firmware_core::geometry::Vec2::new(angle.cos(), angle.sin()) * 20.0;
+            let target = here + offset;
+            let seen = Percept {
+                target_report: Some(TargetPosition::new(target.x, target.y).unwrap()),
+                ..p
+            };
+            let Command::Move(a) = policy.act(&seen) else {
+                panic!("holds with the target 20 m away at {k}·45°");
+            };
+            assert!(a.direction().norm() > 0.0, "{a:?} at {k}·45°");
+            let after = offset - a.direction() * 5.0;
+            assert!(after.norm() < offset.norm(), "{a:?} at {k}·45°");
         }
     }
 }

@@ -227,8 +227,16 @@ fn check(field: &str, value: f64, min: f64, max: f64) -> Result<(), SettingsErro
 /// Longest parser message passed on, characters.
 pub const MAX_ERROR_CHARS: usize = 600;
 
-/// `message` cut to [`MAX_ERROR_CHARS`] characters, marked where cut.
+/// `message` on one line (the parser's caret lines dropped, its source
+/// excerpt kept: it names the key), cut to [`MAX_ERROR_CHARS`] characters, marked where cut.
 fn shortened(message: &str) -> String {
+    let message = message
+        .lines()
+        .map(str::trim)
+        .filter(|l| !l.chars().all(|c| matches!(c, '|' | '^' | ' ')))
+        .collect::<Vec<_>>()
+        .join(": ");
+    let message = message.as_str();
     match message.char_indices().nth(MAX_ERROR_CHARS) {
         Some((at, _)) => format!(
             "{}… ({} more characters)",
@@ -290,8 +298,13 @@ impl SimConfig {
             0.0,
             10.0,
         )?;
+        // The core's own fields first (with the configured drift bound), so
+        // a bad step is named as such before it is compared with the wind.
+        let mut configured = self.core();
+        configured.vehicle.drift_bound_m = self.vehicle.drift_bound_m;
+        configured.validate().map_err(SettingsError::Core)?;
         let step = self.vehicle.step_m;
-        if step.is_finite() && self.wind.drift_m() > step / 2.0 {
+        if self.wind.drift_m() > step / 2.0 {
             return Err(SettingsError::WindTooStrong {
                 drift_m: self.wind.drift_m(),
                 step_m: step,

@@ -2,13 +2,17 @@
 //!
 //! - [`replay`]: the replay buffer;
 //! - [`adam`]: the optimiser, with a saveable state;
-//! - [`train`]: training, checkpoints, exact resume;
+//! - [`checkpoint`]: what a run directory holds between sessions;
+//! - [`learner`]: the networks, the bootstrap target, the loss, a step;
+//! - [`train`]: the training loop, from scratch or resumed exactly;
 //! - [`rounding`]: adaptive rounding of the int8 weights;
 //! - [`export`]: the int8 model file and its metadata;
 //! - [`sweep`]: manifests of training cells for any batch engine.
 
 pub mod adam;
+pub mod checkpoint;
 pub mod export;
+pub mod learner;
 pub mod replay;
 pub mod rounding;
 pub mod sweep;

@@ -22,26 +22,26 @@
 //! clips the error the same way).
 
 use crate::eval::metrics::episode_metrics;
-use crate::learn::adam::{Adam, AdamParams};
-use crate::learn::replay::{Batch, ReplayBuffer};
-use crate::output::{write_atomic, write_text};
+use crate::learn::replay::ReplayBuffer;
+use crate::output::write_text;
 use crate::policy::ablation::Ablation;
 use crate::policy::learned::LearnedPolicy;
-use crate::policy::qnet::{copy_vars, QNet};
 use crate::policy::Policy;
 use crate::seeds::{self, Purpose};
 use crate::world::env::Env;
 use crate::world::settings::ValidSettings;
 use anyhow::{bail, Context, Result};
-use candle_core::{DType, Device, Tensor, D};
-use candle_nn::VarMap;
-use firmware_core::observe::OBSERVATION_LEN;
 use firmware_core::safety::Command;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::Instant;
 
+use crate::learn::checkpoint::{append_curve, RunFiles};
+pub use crate::learn::checkpoint::{
+    process_cpu_seconds, read_curve, Checkpoint, CurvePoint, EpisodeReport,
+};
+pub use crate::learn::learner::{bootstrap, huber, Learner};
 pub use crate::policy::learned::Algorithm;
 
 /// Training hyperparameters (the world's are in the TOML settings).
@@ -141,248 +141,6 @@ impl TrainArgs {
 /// Exploration probability of episode `k` (Appendix A).
 pub fn exploration_probability(k: u64, alpha: f64, p_sat: f64) -> f64 {
     (1.0 - p_sat) * (-alpha * k as f64).exp() + p_sat
-}
-
-/// Huber loss with threshold 1, averaged.
-pub fn huber(error: &Tensor) -> candle_core::Result<Tensor> {
-    let abs = error.abs()?;
-    let quadratic = abs.clamp(0.0f32, 1.0f32)?;
-    let linear = (&abs - &quadratic)?;
-    ((quadratic.sqr()? * 0.5)? + linear)?.mean_all()
-}
-
-/// Bootstrap targets `y` `(B,)` from the next states' Q-values `(B, 6)` of
-/// the online and the target network; `next_mask` holds 0 for allowed
-/// actions and `MASKED_Q` for masked ones.
-pub fn bootstrap(
-    algo: Algorithm,
-    q_online_next: &Tensor,
-    q_target_next: &Tensor,
-    next_mask: &Tensor,
-    rewards: &Tensor,
-    terminal: &Tensor,
-    gamma: f64,
-) -> candle_core::Result<Tensor> {
-    let q_target = (q_target_next + next_mask)?;
-    let next_value = match algo {
-        Algorithm::Dqn => q_target.max(D::Minus1)?,
-        Algorithm::Ddqn => {
-            let best = (q_online_next + next_mask)?.argmax_keepdim(D::Minus1)?;
-            q_target.gather(&best, D::Minus1)?.squeeze(D::Minus1)?
-        }
-    };
-    let not_done = terminal.affine(-1.0, 1.0)?;
-    Ok((rewards + (next_value * not_done)?.affine(gamma, 0.0)?)?.detach())
-}
-
-/// What the run directory records between sessions: with the files beside
-/// it (`model.safetensors`, `target.safetensors`, `optimizer.safetensors`,
-/// `replay.zst`, `config.toml`) everything a resumed run needs to continue
-/// exactly where an uninterrupted one would be.
-#[derive(Clone, Debug, Serialize, Deserialize)]
-pub struct Checkpoint {
-    /// The hyperparameters; `episodes` is the run's total.
-    pub args: TrainArgs,
-    /// Episodes trained so far (the exploration schedule's `k`).
-    pub episodes_done: u64,
-    /// Environment steps so far.
-    pub env_steps: u64,
-    /// Gradient steps so far (Adam's `t`).
-    pub gradient_steps: u64,
-    /// Wall-clock training time so far, seconds.
-    pub training_seconds: f64,
-    /// Process CPU time of the training so far, seconds (all threads; it
-    /// does not grow while the process waits for a core, so runs compare
-    /// under varying load). `None` where the platform does not report it.
-    #[serde(default)]
-    pub cpu_seconds: Option<f64>,
-    /// Weights the run started from, if fine-tuned.
-    pub init_from: Option<PathBuf>,
-    /// Position of the replay-sampling stream, in 32-bit words (a decimal
-    /// string: JSON numbers lose precision beyond 2^53).
-    #[serde(default)]
-    pub replay_word_pos: String,
-}
-
-/// One line of the training curve: only what the run computes, no
-/// wall-clock figure, so a repeated run writes the same bytes.
-#[derive(Clone, Copy, Debug, Serialize, Deserialize)]
-pub struct CurvePoint {
-    /// Episode index.
-    pub episode: u64,
-    /// Exploration probability.
-    pub epsilon: f64,
-    /// Mean per-step reward (REW).
-    pub rew: f64,
-    /// Steps with the target visible, %.
-    pub time_pct: f64,
-    /// Collisions.
-    pub collisions: u32,
-    /// Mean loss of the episode's gradient steps.
-    pub loss: f64,
-}
-
-/// Progress of one episode: its curve point and how fast it ran.
-#[derive(Clone, Copy, Debug)]
-pub struct EpisodeReport {
-    /// What goes into `curve.csv`.
-    pub point: CurvePoint,
-    /// Environment steps per second in this episode.
-    pub env_steps_per_s: f64,
-    /// Gradient steps per second in this episode.
-    pub gradient_steps_per_s: f64,
-}
-
-/// Files of a run directory.
-struct RunFiles {
-    model: PathBuf,
-    target: PathBuf,
-    optimizer: PathBuf,
-    replay: PathBuf,
-    checkpoint: PathBuf,
-    config: PathBuf,
-    curve: PathBuf,
-}
-
-impl RunFiles {
-    fn in_dir(out: &Path) -> Self {
-        Self {
-            model: out.join("model.safetensors"),
-            target: out.join("target.safetensors"),
-            optimizer: out.join("optimizer.safetensors"),
-            replay: out.join("replay.zst"),
-            checkpoint: out.join("checkpoint.json"),
-            config: out.join("config.toml"),
-            curve: out.join("curve.csv"),
-        }
-    }
-}
-
-/// Whether a variable is learned (batch norm's running statistics are not).
-fn trainable(name: &str) -> bool {
-    !name.contains("running")
-}
-
-/// The networks and optimiser of a run.
-pub struct Learner {
-    /// Online variables.
-    pub online_vars: VarMap,
-    /// Online network θ.
-    pub online: QNet,
-    target_vars: VarMap,
-    target: QNet,
-    optimizer: Adam,
-    device: Device,
-    batch: Batch,
-}
-
-impl Learner {
-    /// Fresh networks: θ drawn from the run's weight stream, or the weights
-    /// of `init`; θ⁻ = θ; zero Adam moments.
-    pub fn new(args: &TrainArgs, init: Option<&Path>) -> Result<Self> {
-        let device = Device::Cpu;
-        let mut online_vars = VarMap::new();
-        let online = QNet::new(&online_vars, &device)?;
-        match init {
-            Some(path) => online_vars
-                .load(path)
-                .with_context(|| format!("cannot load weights from {}", path.display()))?,
-            None => crate::policy::qnet::initialize(
-                &online_vars,
-                &mut seeds::stream(args.seed, Purpose::Weights),
-            )?,
-        }
-        let target_vars = VarMap::new();
-        let target = QNet::new(&target_vars, &device)?;
-        copy_vars(&online_vars, &target_vars)?;
-        let optimizer = Adam::new(
-            &online_vars,
-            trainable,
-            AdamParams::with_lr(args.learning_rate),
-        )?;
-        Ok(Self {
-            online_vars,
-            online,
-            target_vars,
-            target,
-            optimizer,
-            device,
-            batch: Batch::default(),
-        })
-    }
-
-    /// The learner a checkpoint saved after `gradient_steps` steps.
-    fn restore(args: &TrainArgs, files: &RunFiles, gradient_steps: u64) -> Result<Self> {
-        let mut learner = Self::new(args, Some(&files.model))?;
-        learner
-            .target_vars
-            .load(&files.target)
-            .with_context(|| format!("cannot load {}", files.target.display()))?;
-        learner.optimizer.load(&files.optimizer, gradient_steps)?;
-        Ok(learner)
-    }
-
-    /// One Adam step on a batch from `buffer`; returns the loss.
-    pub fn gradient_step(
-        &mut self,
-        args: &TrainArgs,
-        buffer: &ReplayBuffer,
-        rng: &mut ChaCha8Rng,
-    ) -> Result<f32> {
-        buffer.sample(args.batch_size, rng, &mut self.batch);
-        let b = self.batch.actions.len();
-        let d = &self.device;
-        let obs = Tensor::from_slice(&self.batch.observations, (b, OBSERVATION_LEN), d)?;
-        let next = Tensor::from_slice(&self.batch.next_observations, (b, OBSERVATION_LEN), d)?;
-        let mask = Tensor::from_slice(&self.batch.next_mask, (b, crate::policy::qnet::OUTPUTS), d)?;
-        let rewards = Tensor::from_slice(&self.batch.rewards, b, d)?;
-        let terminal = Tensor::from_slice(&self.batch.terminal, b, d)?;
-        let actions = Tensor::from_slice(&self.batch.actions, (b, 1), d)?;
-        let q_online_next = match args.algo {
-            Algorithm::Ddqn => self.online.forward_t(&next, false)?,
-            // DQN's target does not use the online network at s'.
-            Algorithm::Dqn => Tensor::zeros((b, crate::policy::qnet::OUTPUTS), DType::F32, d)?,
-        };
-        let q_target_next = self.target.forward_t(&next, false)?;
-        let y = bootstrap(
-            args.algo,
-            &q_online_next,
-            &q_target_next,
-            &mask,
-            &rewards,
-            &terminal,
-            args.gamma,
-        )?;
-        let q = self.online.forward_t(&obs, true)?;
-        let q_taken = q.gather(&actions, D::Minus1)?.squeeze(D::Minus1)?;
-        let loss = huber(&(q_taken - y)?)?;
-        self.optimizer.backward_step(&loss)?;
-        Ok(loss.to_dtype(DType::F32)?.to_scalar::<f32>()?)
-    }
-
-    /// θ⁻ ← θ.
-    pub fn sync_target(&self) -> Result<()> {
-        Ok(copy_vars(&self.online_vars, &self.target_vars)?)
-    }
-
-    /// Saves θ, θ⁻ and the optimiser's moments, each atomically.
-    fn save(&self, files: &RunFiles) -> Result<()> {
-        save_vars(&self.online_vars, &files.model)?;
-        save_vars(&self.target_vars, &files.target)?;
-        let partial = files.optimizer.with_extension("partial.safetensors");
-        self.optimizer.save(&partial)?;
-        rename(&partial, &files.optimizer)
-    }
-}
-
-fn save_vars(vars: &VarMap, path: &Path) -> Result<()> {
-    let partial = path.with_extension("partial.safetensors");
-    vars.save(&partial)?;
-    rename(&partial, path)
-}
-
-fn rename(from: &Path, to: &Path) -> Result<()> {
-    std::fs::rename(from, to).with_context(|| format!("cannot write {}", to.display()))
 }
 
 /// Everything a run carries from one episode to the next.
@@ -589,71 +347,9 @@ fn run(
     Ok((state.checkpoint, curve))
 }
 
-/// CPU time this process has used, user and system, seconds: fields 14 and
-/// 15 of `/proc/self/stat`, in the kernel's `USER_HZ` ticks (100 per second
-/// on every Linux architecture). `None` off Linux.
-pub fn process_cpu_seconds() -> Option<f64> {
-    const USER_HZ: f64 = 100.0;
-    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
-    // The command name (field 2) is in parentheses and may hold spaces.
-    let after_name = stat.get(stat.rfind(')')? + 1..)?;
-    let mut fields = after_name.split_whitespace().skip(11);
-    let user: u64 = fields.next()?.parse().ok()?;
-    let system: u64 = fields.next()?.parse().ok()?;
-    Some((user + system) as f64 / USER_HZ)
-}
-
-/// The training curve recorded in `path` (empty when there is none yet).
-/// NaN losses (episodes before learning starts) are written as `NaN`.
-pub fn read_curve(path: &Path) -> Result<Vec<CurvePoint>> {
-    if !path.exists() {
-        return Ok(Vec::new());
-    }
-    let mut reader =
-        csv::Reader::from_path(path).with_context(|| format!("cannot read {}", path.display()))?;
-    reader
-        .deserialize()
-        .collect::<Result<_, _>>()
-        .with_context(|| format!("malformed training curve {}", path.display()))
-}
-
-/// Extends the training curve CSV with `rows`, dropping any line from
-/// their first episode on (left by a run stopped between two saves).
-fn append_curve(path: &Path, rows: &[CurvePoint]) -> Result<()> {
-    let first = rows.first().map_or(u64::MAX, |p| p.episode);
-    let mut all: Vec<CurvePoint> = read_curve(path)?
-        .into_iter()
-        .filter(|p| p.episode < first)
-        .collect();
-    all.extend_from_slice(rows);
-    write_atomic(path, |w| {
-        let mut writer = csv::Writer::from_writer(w);
-        for p in &all {
-            writer.serialize(p)?;
-        }
-        writer.flush()?;
-        Ok(())
-    })
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn cpu_time_grows_with_work() {
-        let Some(before) = process_cpu_seconds() else {
-            return; // not Linux
-        };
-        let started = Instant::now();
-        let mut x = 0u64;
-        while started.elapsed().as_secs_f64() < 0.1 {
-            x = x.wrapping_mul(6364136223846793005).wrapping_add(1);
-        }
-        std::hint::black_box(x);
-        let after = process_cpu_seconds().unwrap();
-        assert!(after - before >= 0.05, "{before} → {after}");
-    }
 
     #[test]
     fn exploration_schedule_values() {
@@ -662,44 +358,5 @@ mod tests {
         assert!((p1 - (0.9 * (-2.5f64).exp() + 0.1)).abs() < 1e-12);
         assert!((exploration_probability(1000, 2.5, 0.1) - 0.1).abs() < 1e-12);
         assert!(exploration_probability(3, 0.1, 0.2) > exploration_probability(4, 0.1, 0.2));
-    }
-
-    fn t(rows: &[[f32; 6]; 2]) -> Tensor {
-        Tensor::new(rows, &Device::Cpu).unwrap()
-    }
-
-    #[test]
-    fn dqn_and_ddqn_targets_by_hand() {
-        // Two transitions. The online network prefers action 1 in the first
-        // next state, the target network action 0; action 2 is masked.
-        let online = t(&[
-            [1.0, 5.0, 9.0, 0.0, 0.0, 0.0],
-            [0.0, 0.0, 0.0, 0.0, 0.0, 2.0],
-        ]);
-        let target = t(&[
-            [4.0, 2.0, 8.0, 0.0, 0.0, 0.0],
-            [1.0, 1.0, 1.0, 1.0, 1.0, 3.0],
-        ]);
-        let m = crate::learn::replay::MASKED_Q;
-        let mask = t(&[[0.0, 0.0, m, 0.0, 0.0, 0.0], [0.0; 6]]);
-        let rewards = Tensor::new(&[1.0f32, 0.5], &Device::Cpu).unwrap();
-        let terminal = Tensor::new(&[0.0f32, 1.0], &Device::Cpu).unwrap();
-        let y = |algo| {
-            bootstrap(algo, &online, &target, &mask, &rewards, &terminal, 0.5)
-                .unwrap()
-                .to_vec1::<f32>()
-                .unwrap()
-        };
-        // DQN: max over allowed target values = 4 → 1 + 0.5·4; the second is terminal.
-        assert_eq!(y(Algorithm::Dqn), vec![3.0, 0.5]);
-        // DDQN: online argmax over allowed = action 1 → target value 2 → 1 + 0.5·2.
-        assert_eq!(y(Algorithm::Ddqn), vec![2.0, 0.5]);
-    }
-
-    #[test]
-    fn huber_is_quadratic_then_linear() {
-        let e = Tensor::new(&[0.5f32, -2.0, 3.0], &Device::Cpu).unwrap();
-        let l = huber(&e).unwrap().to_scalar::<f32>().unwrap();
-        assert!((l - (0.125 + 1.5 + 2.5) / 3.0).abs() < 1e-6);
     }
 }

@@ -23,12 +23,8 @@
 //!    compute (the code that runs on the target), then the CRC.
 
 use crate::learn::rounding::{self, Activations, Fc1, Fc2, Targets};
-use crate::policy::qnet::{BN_EPS, CONV_CHANNELS, CONV_STRIDES, HIDDEN, OUTPUTS};
-use crate::policy::{LearnedPolicy, Policy};
-use crate::world::env::Env;
-use crate::world::settings::ValidSettings;
-use anyhow::{anyhow, bail, Context, Result};
-use candle_core::{Device, Tensor};
+use crate::policy::qnet::{CONV_CHANNELS, CONV_STRIDES, HIDDEN, OUTPUTS};
+use anyhow::{anyhow, bail, Result};
 use firmware_core::model::{
     crc32, field, Model, FORMAT_VERSION, HEADER_LEN, MAGIC, MIN_SELF_TESTS, SELF_TEST_LEN,
 };
@@ -38,142 +34,9 @@ use firmware_core::observe::{
 use firmware_core::qnet::kernels::{requant_of, Requant, INTERLEAVE};
 use firmware_core::qnet::{Arena, QNet, LAYER_TESTS};
 use firmware_core::safety::ActionMask;
-use std::collections::HashMap;
-use std::path::Path;
 
-/// One layer in f32 with batch norm folded: weights `[out][in·k]`, biases.
-#[derive(Clone, Debug)]
-pub struct FoldedLayer {
-    /// Weights, row per output.
-    pub weights: Vec<Vec<f32>>,
-    /// Biases.
-    pub bias: Vec<f32>,
-}
-
-/// The folded f32 network: three convolutions then two fully connected.
-#[derive(Clone, Debug)]
-pub struct FoldedNet {
-    /// Layers in order.
-    pub layers: Vec<FoldedLayer>,
-}
-
-fn tensor(map: &HashMap<String, Tensor>, name: &str) -> Result<Vec<f32>> {
-    map.get(name)
-        .ok_or_else(|| anyhow!("checkpoint has no tensor {name}"))?
-        .flatten_all()?
-        .to_vec1::<f32>()
-        .with_context(|| format!("tensor {name}"))
-}
-
-impl FoldedNet {
-    /// Reads a checkpoint and folds its batch norms.
-    pub fn load(path: &Path) -> Result<Self> {
-        let map = candle_core::safetensors::load(path, &Device::Cpu)
-            .with_context(|| format!("cannot read {}", path.display()))?;
-        let mut layers = Vec::new();
-        let mut inputs = GRID_CHANNELS;
-        for (i, &out) in CONV_CHANNELS.iter().enumerate() {
-            let w = tensor(&map, &format!("conv{i}.weight"))?;
-            let b = tensor(&map, &format!("conv{i}.bias"))?;
-            let g = tensor(&map, &format!("bn{i}.weight"))?;
-            let beta = tensor(&map, &format!("bn{i}.bias"))?;
-            let mean = tensor(&map, &format!("bn{i}.running_mean"))?;
-            let var = tensor(&map, &format!("bn{i}.running_var"))?;
-            let k = inputs * 9;
-            if w.len() != out * k || [&b, &g, &beta, &mean, &var].iter().any(|t| t.len() != out) {
-                bail!("layer conv{i} has the wrong shape for this network");
-            }
-            let mut weights = Vec::new();
-            let mut bias = Vec::new();
-            for o in 0..out {
-                let factor = g[o] / (var[o] + BN_EPS as f32).sqrt();
-                weights.push(w[o * k..(o + 1) * k].iter().map(|v| v * factor).collect());
-                bias.push((b[o] - mean[o]) * factor + beta[o]);
-            }
-            layers.push(FoldedLayer { weights, bias });
-            inputs = out;
-        }
-        for (name, outs) in [("fc1", HIDDEN), ("fc2", OUTPUTS)] {
-            let w = tensor(&map, &format!("{name}.weight"))?;
-            let bias = tensor(&map, &format!("{name}.bias"))?;
-            if bias.len() != outs || w.len() % outs != 0 {
-                bail!("layer {name} has the wrong shape for this network");
-            }
-            let k = w.len() / outs;
-            layers.push(FoldedLayer {
-                weights: (0..outs).map(|o| w[o * k..(o + 1) * k].to_vec()).collect(),
-                bias,
-            });
-        }
-        Ok(Self { layers })
-    }
-
-    /// Every tensor of a forward pass: input grid, the three convolution
-    /// outputs (after ReLU), fc1's output (after ReLU), and the Q-values.
-    pub fn forward(&self, input: &NetworkInput) -> Vec<Vec<f32>> {
-        let mut tensors = vec![input[..GRID_LEN].to_vec()];
-        let mut x = input[..GRID_LEN].to_vec();
-        let mut channels = GRID_CHANNELS;
-        let mut side = GRID_SIZE;
-        for (layer, &stride) in self.layers.iter().zip(&CONV_STRIDES) {
-            let out_side = (side + 2 - 3) / stride + 1;
-            let mut y = vec![0.0f32; layer.bias.len() * out_side * out_side];
-            for (o, (w, b)) in layer.weights.iter().zip(&layer.bias).enumerate() {
-                for oy in 0..out_side {
-                    for ox in 0..out_side {
-                        let mut acc = *b;
-                        for c in 0..channels {
-                            for ky in 0..3 {
-                                for kx in 0..3 {
-                                    let iy = (oy * stride + ky) as isize - 1;
-                                    let ix = (ox * stride + kx) as isize - 1;
-                                    if iy < 0
-                                        || ix < 0
-                                        || iy >= side as isize
-                                        || ix >= side as isize
-                                    {
-                                        continue;
-                                    }
-                                    let v = x[(c * side + iy as usize) * side + ix as usize];
-                                    acc += v * w[c * 9 + ky * 3 + kx];
-                                }
-                            }
-                        }
-                        y[(o * out_side + oy) * out_side + ox] = acc.max(0.0);
-                    }
-                }
-            }
-            tensors.push(y.clone());
-            x = y;
-            channels = layer.bias.len();
-            side = out_side;
-        }
-        x.extend_from_slice(&input[GRID_LEN..]);
-        for (i, layer) in self.layers[3..].iter().enumerate() {
-            let y: Vec<f32> = layer
-                .weights
-                .iter()
-                .zip(&layer.bias)
-                .map(|(w, b)| {
-                    let v = b + w.iter().zip(&x).map(|(a, b)| a * b).sum::<f32>();
-                    if i == 0 {
-                        v.max(0.0)
-                    } else {
-                        v
-                    }
-                })
-                .collect();
-            tensors.push(y.clone());
-            x = y;
-        }
-        tensors
-    }
-
-    /// Q-values.
-    pub fn q_values(&self, input: &NetworkInput) -> Vec<f32> {
-        self.forward(input).pop().unwrap_or_default()
-    }
-}
+pub use crate::learn::agreement::{agreement, record_states, Agreement};
+pub use crate::learn::fold::{FoldedLayer, FoldedNet};
 
 /// Quantile of each activation's calibration values taken as its maximum.
 pub const CALIBRATION_QUANTILE: f64 = 0.9999;
@@ -619,70 +482,4 @@ pub fn quantize(
     }
     seal(&mut bytes);
     Ok((bytes, agreement))
-}
-/// The states (observation, safety mask) the f32 `policy` meets flying
-/// `episodes` episodes of `settings` from `seed`: what calibration and the
-/// agreement measurement run on.
-pub fn record_states(
-    settings: &ValidSettings,
-    policy: &mut LearnedPolicy,
-    seed: u64,
-    episodes: u64,
-) -> Result<Vec<(NetworkInput, ActionMask)>> {
-    let mut states = Vec::new();
-    for episode in 0..episodes {
-        let mut env = Env::new(settings, seed, episode)?;
-        policy.begin_episode(seed, episode);
-        while !env.is_done() {
-            let situation = policy.observe(&env.percept());
-            states.push((situation.input, situation.mask));
-            env.step(policy.choose(&situation));
-        }
-    }
-    Ok(states)
-}
-
-/// How often a network's decision is the f32 network's.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Agreement {
-    /// States compared.
-    pub states: usize,
-    /// Same allowed argmax as f32, the int8 network on firmware-core's
-    /// kernels, %.
-    pub int8_pct: f64,
-    /// The same for the folded f32 network (batch norm folded, no
-    /// quantization): what folding alone costs.
-    pub folded_pct: f64,
-}
-
-/// The argmax agreement over the allowed actions of `int8` (the exported
-/// file) and `folded` with the f32 `policy`'s network on `states`.
-pub fn agreement(
-    policy: &LearnedPolicy,
-    folded: &FoldedNet,
-    int8: &[u8],
-    states: &[(NetworkInput, ActionMask)],
-) -> Result<Agreement> {
-    let aligned = crate::policy::model_bytes::ModelBytes::new(int8);
-    let model = Model::parse(aligned.as_bytes())
-        .map_err(|e| anyhow!("the exported model does not parse: {e}"))?;
-    let qnet = QNet::new(model);
-    let mut arena = Arena::new();
-    let device = Device::Cpu;
-    let (mut same, mut folded_same) = (0usize, 0usize);
-    for (obs, mask) in states {
-        let q32 = policy.net().q_values(obs, &device)?;
-        let q8 = qnet.forward(obs, &mut arena);
-        let qf = folded.q_values(obs);
-        let pick = |q: &dyn Fn(usize) -> f32| mask.best_by(|a| q(a.index()));
-        let reference = pick(&|i| q32[i]);
-        same += usize::from(pick(&|i| q8[i]) == reference);
-        folded_same += usize::from(pick(&|i| qf.get(i).copied().unwrap_or(f32::NAN)) == reference);
-    }
-    let pct = |n: usize| 100.0 * n as f64 / states.len().max(1) as f64;
-    Ok(Agreement {
-        states: states.len(),
-        int8_pct: pct(same),
-        folded_pct: pct(folded_same),
-    })
 }

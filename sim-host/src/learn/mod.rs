@@ -6,12 +6,16 @@
 //! - [`learner`]: the networks, the bootstrap target, the loss, a step;
 //! - [`train`]: the training loop, from scratch or resumed exactly;
 //! - [`rounding`]: adaptive rounding of the int8 weights;
-//! - [`export`]: the int8 model file and its metadata;
+//! - [`fold`]: batch norm folded, the f32 reference network;
+//! - [`export`]: the int8 model file;
+//! - [`agreement`]: what the export measures against f32;
 //! - [`sweep`]: manifests of training cells for any batch engine.
 
 pub mod adam;
+pub mod agreement;
 pub mod checkpoint;
 pub mod export;
+pub mod fold;
 pub mod learner;
 pub mod replay;
 pub mod rounding;

@@ -1,0 +1,144 @@
+//! Step 1 of the export: batch norm folded into each convolution,
+//! `w' = w·γ/√(σ²+ε)`, `b' = (b − μ)·γ/√(σ²+ε) + β`, and the folded network
+//! run in plain f32 (the reference the quantization calibrates against).
+
+use crate::policy::qnet::{BN_EPS, CONV_CHANNELS, CONV_STRIDES, HIDDEN, OUTPUTS};
+use anyhow::{anyhow, bail, Context, Result};
+use candle_core::{Device, Tensor};
+use firmware_core::observe::{NetworkInput, GRID_CHANNELS, GRID_LEN, GRID_SIZE};
+use std::collections::HashMap;
+use std::path::Path;
+
+/// One layer in f32 with batch norm folded: weights `[out][in·k]`, biases.
+#[derive(Clone, Debug)]
+pub struct FoldedLayer {
+    /// Weights, row per output.
+    pub weights: Vec<Vec<f32>>,
+    /// Biases.
+    pub bias: Vec<f32>,
+}
+
+/// The folded f32 network: three convolutions then two fully connected.
+#[derive(Clone, Debug)]
+pub struct FoldedNet {
+    /// Layers in order.
+    pub layers: Vec<FoldedLayer>,
+}
+
+fn tensor(map: &HashMap<String, Tensor>, name: &str) -> Result<Vec<f32>> {
+    map.get(name)
+        .ok_or_else(|| anyhow!("checkpoint has no tensor {name}"))?
+        .flatten_all()?
+        .to_vec1::<f32>()
+        .with_context(|| format!("tensor {name}"))
+}
+
+impl FoldedNet {
+    /// Reads a checkpoint and folds its batch norms.
+    pub fn load(path: &Path) -> Result<Self> {
+        let map = candle_core::safetensors::load(path, &Device::Cpu)
+            .with_context(|| format!("cannot read {}", path.display()))?;
+        let mut layers = Vec::new();
+        let mut inputs = GRID_CHANNELS;
+        for (i, &out) in CONV_CHANNELS.iter().enumerate() {
+            let w = tensor(&map, &format!("conv{i}.weight"))?;
+            let b = tensor(&map, &format!("conv{i}.bias"))?;
+            let g = tensor(&map, &format!("bn{i}.weight"))?;
+            let beta = tensor(&map, &format!("bn{i}.bias"))?;
+            let mean = tensor(&map, &format!("bn{i}.running_mean"))?;
+            let var = tensor(&map, &format!("bn{i}.running_var"))?;
+            let k = inputs * 9;
+            if w.len() != out * k || [&b, &g, &beta, &mean, &var].iter().any(|t| t.len() != out) {
+                bail!("layer conv{i} has the wrong shape for this network");
+            }
+            let mut weights = Vec::new();
+            let mut bias = Vec::new();
+            for o in 0..out {
+                let factor = g[o] / (var[o] + BN_EPS as f32).sqrt();
+                weights.push(w[o * k..(o + 1) * k].iter().map(|v| v * factor).collect());
+                bias.push((b[o] - mean[o]) * factor + beta[o]);
+            }
+            layers.push(FoldedLayer { weights, bias });
+            inputs = out;
+        }
+        for (name, outs) in [("fc1", HIDDEN), ("fc2", OUTPUTS)] {
+            let w = tensor(&map, &format!("{name}.weight"))?;
+            let bias = tensor(&map, &format!("{name}.bias"))?;
+            if bias.len() != outs || w.len() % outs != 0 {
+                bail!("layer {name} has the wrong shape for this network");
+            }
+            let k = w.len() / outs;
+            layers.push(FoldedLayer {
+                weights: (0..outs).map(|o| w[o * k..(o + 1) * k].to_vec()).collect(),
+                bias,
+            });
+        }
+        Ok(Self { layers })
+    }
+
+    /// Every tensor of a forward pass: input grid, the three convolution
+    /// outputs (after ReLU), fc1's output (after ReLU), and the Q-values.
+    pub fn forward(&self, input: &NetworkInput) -> Vec<Vec<f32>> {
+        let mut tensors = vec![input[..GRID_LEN].to_vec()];
+        let mut x = input[..GRID_LEN].to_vec();
+        let mut channels = GRID_CHANNELS;
+        let mut side = GRID_SIZE;
+        for (layer, &stride) in self.layers.iter().zip(&CONV_STRIDES) {
+            let out_side = (side + 2 - 3) / stride + 1;
+            let mut y = vec![0.0f32; layer.bias.len() * out_side * out_side];
+            for (o, (w, b)) in layer.weights.iter().zip(&layer.bias).enumerate() {
+                for oy in 0..out_side {
+                    for ox in 0..out_side {
+                        let mut acc = *b;
+                        for c in 0..channels {
+                            for ky in 0..3 {
+                                for kx in 0..3 {
+                                    let iy = (oy * stride + ky) as isize - 1;
+                                    let ix = (ox * stride + kx) as isize - 1;
+                                    if iy < 0
+                                        || ix < 0
+                                        || iy >= side as isize
+                                        || ix >= side as isize
+                                    {
+                                        continue;
+                                    }
+                                    let v = x[(c * side + iy as usize) * side + ix as usize];
+                                    acc += v * w[c * 9 + ky * 3 + kx];
+                                }
+                            }
+                        }
+                        y[(o * out_side + oy) * out_side + ox] = acc.max(0.0);
+                    }
+                }
+            }
+            tensors.push(y.clone());
+            x = y;
+            channels = layer.bias.len();
+            side = out_side;
+        }
+        x.extend_from_slice(&input[GRID_LEN..]);
+        for (i, layer) in self.layers[3..].iter().enumerate() {
+            let y: Vec<f32> = layer
+                .weights
+                .iter()
+                .zip(&layer.bias)
+                .map(|(w, b)| {
+                    let v = b + w.iter().zip(&x).map(|(a, b)| a * b).sum::<f32>();
+                    if i == 0 {
+                        v.max(0.0)
+                    } else {
+                        v
+                    }
+                })
+                .collect();
+            tensors.push(y.clone());
+            x = y;
+        }
+        tensors
+    }
+
+    /// Q-values.
+    pub fn q_values(&self, input: &NetworkInput) -> Vec<f32> {
+        self.forward(input).pop().unwrap_or_default()
+    }
+}

@@ -4,10 +4,12 @@
 //! - [`figures`]: the paper's figures;
 //! - [`paper`]: the paper's whole evaluation;
 //! - [`device_report`]: the Cortex-M4 image under QEMU;
+//! - [`device_tables`]: its markdown, beside CMSIS-NN;
 //! - [`readme`]: pasting reports into the README;
 //! - [`readme_tables`]: the README's comparison tables from the evaluations.
 
 pub mod device_report;
+pub mod device_tables;
 pub mod figures;
 pub mod paper;
 pub mod readme;

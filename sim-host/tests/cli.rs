@@ -1,7 +1,7 @@
 //! The command line end to end: a tiny evaluation and render write their
 //! files; a bad configuration fails with the field named and writes nothing.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::Command;
 
 fn sim_host() -> Command {
@@ -395,5 +395,33 @@ fn bad_configs_fail_in_one_short_line_and_write_nothing() {
         assert!(stderr.len() < 2000, "case {i}: {} bytes", stderr.len());
         assert!(!results.exists(), "case {i}");
     }
+    std::fs::remove_dir_all(&out).unwrap();
+}
+
+/// Output folders are named by a short policy name, and the help says what
+/// each command takes and where `fly` writes by default.
+#[test]
+fn folders_by_short_policy_name_and_help_that_says_what_it_takes() {
+    let out = scratch("names");
+    let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/tfddqn.tfdq");
+    let r = sim_host()
+        .args(["eval", "--episodes", "1", "--policy"])
+        .arg(format!("random,{}", model.display()))
+        .arg("--no-trajectories")
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    assert!(out.join("random_n3_w2/episodes.csv").exists());
+    assert!(out.join("tfddqn_n3_w2/episodes.csv").exists());
+    let help = |command: &str| {
+        let r = sim_host().args([command, "--help"]).output().unwrap();
+        String::from_utf8_lossy(&r.stdout).to_string()
+    };
+    let eval = help("eval");
+    assert!(eval.contains(".tfdq") && eval.contains("random"), "{eval}");
+    assert!(help("train").contains("(eval: a list runs each)"));
+    assert!(help("fly").contains("[default: runs/flight]"));
     std::fs::remove_dir_all(&out).unwrap();
 }

@@ -121,8 +121,27 @@ pub fn run(root: &Path, base: &SimConfig, episodes: u64, seed: u64, out: &Path) 
     md += &against_wind(root, base, episodes, seed, out)?;
     md += &trajectories(root, base, seed, out)?;
     md += &exploration(root, base, out)?;
+    md += &across_seeds(root)?;
     write_text(&out.join("paper.md"), &md)?;
     Ok(md)
+}
+
+/// Where the paper's sweep over training seeds lives (`sim-host sweep`).
+pub const SWEEP_MANIFEST: &str = "sweeps/paper/manifest.json";
+
+/// The across-seed table of the finished cells of the paper's sweep, when
+/// there is a sweep (the tables above are one training run per cell).
+fn across_seeds(root: &Path) -> Result<String> {
+    let manifest = root.join(SWEEP_MANIFEST);
+    if !manifest.exists() {
+        return Ok(String::new());
+    }
+    let plan = crate::learn::sweep::load(&manifest)?;
+    let groups = crate::learn::sweep::report(&manifest)?;
+    Ok(format!(
+        "\n## Across training seeds (`{SWEEP_MANIFEST}`)\n\n{}",
+        crate::learn::sweep::markdown(&plan, &groups)
+    ))
 }
 
 /// The generalized, success, error and computation tables at wind 2 for n = 3, 5, 7.

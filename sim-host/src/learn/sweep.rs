@@ -316,6 +316,16 @@ pub fn report(manifest_path: &Path) -> Result<Vec<GroupResult>> {
     Ok(results)
 }
 
+/// `mean ± ci` across seeds, or the mean alone while one seed is done (no
+/// interval from a single run).
+fn across(e: &Estimate, digits: usize) -> String {
+    if e.n < 2 {
+        format!("{:.digits$} (one seed)", e.mean)
+    } else {
+        e.display(digits)
+    }
+}
+
 /// The markdown table of a report.
 pub fn markdown(manifest: &Manifest, groups: &[GroupResult]) -> String {
     let done: usize = groups.iter().map(|g| g.seeds.len()).sum();
@@ -334,12 +344,12 @@ pub fn markdown(manifest: &Manifest, groups: &[GroupResult]) -> String {
             "| {} | {} | {} | {} | {} | {} | {} | {} |\n",
             g.group,
             seeds.join(", "),
-            g.time_pct_across_seeds.display(1),
-            g.dis_across_seeds.display(1),
-            g.rew_across_seeds.display(1),
+            across(&g.time_pct_across_seeds, 1),
+            across(&g.dis_across_seeds, 1),
+            across(&g.rew_across_seeds, 1),
             g.time_pct_over_episodes.display(1),
-            g.train_cpu_hours.display(2),
-            g.train_wall_hours.display(2),
+            across(&g.train_cpu_hours, 2),
+            across(&g.train_wall_hours, 2),
         ));
     }
     md

@@ -159,7 +159,8 @@ impl SafetyFilter {
     /// Whether `action` is safe from `state` among the obstacles of `map`
     /// (conditions 1–4 of the module note).
     pub fn is_safe(&self, state: &UavState, action: Action, map: &ObstacleMap) -> bool {
-        self.lands_clear(state, action, map, 0.0) && self.escape_exists(state, action, map)
+        let end = self.motion.apply(state, action);
+        self.lands_clear(state, action, &end, map, 0.0) && self.escape_exists(&end, map)
     }
 
     /// The safe actions from `state`.
@@ -170,9 +171,17 @@ impl SafetyFilter {
             .fold(ActionMask::NONE, ActionMask::with)
     }
 
-    /// `command`, unless it is `Hold`: then the fallback.
-    pub fn or_fallback(&self, command: Command, state: &UavState, map: &ObstacleMap) -> Command {
-        match command {
+    /// The command `pick` chooses among the safe actions from `state`, or
+    /// the [`fallback`](Self::fallback) when it holds: every simulated
+    /// policy decides through here, so none can hold where holding is not
+    /// safe.
+    pub fn decide(
+        &self,
+        state: &UavState,
+        map: &ObstacleMap,
+        pick: impl FnOnce(ActionMask) -> Command,
+    ) -> Command {
+        match pick(self.mask(state, map)) {
             Command::Hold => self.fallback(state, map),
             other => other,
         }
@@ -189,11 +198,11 @@ impl SafetyFilter {
         }
         let mut best = (Command::Hold, here);
         for action in Action::ALL {
-            if !self.realizable(state, action, map, 0.0) {
+            let end = self.motion.apply(state, action);
+            if !self.realizable(state, action, &end, map, 0.0) {
                 continue;
             }
-            let end = self.motion.apply(state, action).position();
-            let clearance = self.clearance(&end, map);
+            let clearance = self.clearance(&end.position(), map);
             if clearance > best.1 {
                 best = (Command::Move(action), clearance);
             }
@@ -201,37 +210,49 @@ impl SafetyFilter {
         best.0
     }
 
-    /// Conditions 1 and 2 from a start known to within `slack` metres
-    /// sideways: the end's disc of radius `slack` inside the fence, the
-    /// path clear of every obstacle grown sideways by `slack`.
-    fn realizable(&self, state: &UavState, action: Action, map: &ObstacleMap, slack: f32) -> bool {
+    /// Conditions 1 and 2 for `action` from `state` to `end`, the start
+    /// known to within `slack` metres sideways: the end's disc of radius
+    /// `slack` inside the fence, the path clear of every obstacle grown
+    /// sideways by `slack`.
+    fn realizable(
+        &self,
+        state: &UavState,
+        action: Action,
+        end: &UavState,
+        map: &ObstacleMap,
+        slack: f32,
+    ) -> bool {
         if self.motion.leaves_band(state, action) {
             return false;
         }
-        let (from, to) = (
-            state.position(),
-            self.motion.apply(state, action).position(),
-        );
+        let (from, to) = (state.position(), end.position());
         self.geofence.contains_disc(to.horizontal(), slack)
             && !map.as_slice().iter().any(|o| {
                 segment_hits_cylinder(from.point(), to.point(), o, o.radius() + slack, o.height())
             })
     }
 
-    /// Conditions 1–3 from a start known to within `slack` metres sideways.
-    fn lands_clear(&self, state: &UavState, action: Action, map: &ObstacleMap, slack: f32) -> bool {
-        let end = self.motion.apply(state, action).position();
-        self.realizable(state, action, map, slack)
-            && self.clearance(&end, map) > self.margin_m + self.drift_m + slack
+    /// Conditions 1–3, the cheap clearance of the end before the swept
+    /// path (the mask asks this 42 times per decision).
+    fn lands_clear(
+        &self,
+        state: &UavState,
+        action: Action,
+        end: &UavState,
+        map: &ObstacleMap,
+        slack: f32,
+    ) -> bool {
+        self.clearance(&end.position(), map) > self.margin_m + self.drift_m + slack
+            && self.realizable(state, action, end, map, slack)
     }
 
-    /// Condition 4: from every point within the drift of `action`'s end,
-    /// some action satisfies 1–3.
-    fn escape_exists(&self, state: &UavState, action: Action, map: &ObstacleMap) -> bool {
-        let end = self.motion.apply(state, action);
-        Action::ALL
-            .into_iter()
-            .any(|next| self.lands_clear(&end, next, map, self.drift_m))
+    /// Condition 4: from every point within the drift of `end`, some action
+    /// satisfies 1–3.
+    fn escape_exists(&self, end: &UavState, map: &ObstacleMap) -> bool {
+        Action::ALL.into_iter().any(|next| {
+            let after = self.motion.apply(end, next);
+            self.lands_clear(end, next, &after, map, self.drift_m)
+        })
     }
 
     /// Sideways distance from `position` to the nearest obstacle that
@@ -356,7 +377,8 @@ mod tests {
         }
         let f = drifting(0.5, 1.0);
         let mouth = state(&f, 50.0, 48.0, 5);
-        assert!(f.lands_clear(&mouth, Action::North, &map, 0.0));
+        let north = f.motion().apply(&mouth, Action::North);
+        assert!(f.lands_clear(&mouth, Action::North, &north, &map, 0.0));
         assert!(!f.is_safe(&mouth, Action::North, &map));
         assert!(f.mask(&mouth, &map).allows(Action::South));
     }
@@ -467,7 +489,11 @@ mod tests {
                 };
                 let here = f.clearance(&drifted.position(), &map);
                 prop_assert!(here > margin, "{action:?}: {here} m clear after drift");
-                prop_assert!(Action::ALL.iter().any(|b| f.lands_clear(&drifted, *b, &map, 0.0)));
+                let escape = Action::ALL.iter().any(|b| {
+                    let after = f.motion().apply(&drifted, *b);
+                    f.lands_clear(&drifted, *b, &after, &map, 0.0)
+                });
+                prop_assert!(escape);
                 match f.fallback(&drifted, &map) {
                     Command::Hold => prop_assert!(here > margin + drift),
                     Command::Move(b) => {

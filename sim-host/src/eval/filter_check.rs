@@ -62,16 +62,14 @@ pub fn episode(settings: &ValidSettings, seed: u64, index: u64) -> Result<CellCo
         .with_context(|| format!("world of episode {index}, seed {seed}"))?;
     let mut policy = RandomPolicy::new(settings.core());
     policy.begin_episode(seed, index);
-    let safety = settings.core().safety();
     let mut counts = CellCounts {
         episodes: 1,
         ..CellCounts::default()
     };
     while !env.is_done() {
         let percept = env.percept();
-        let nothing_allowed = safety.mask(&percept.uav, percept.obstacles).is_empty();
-        let command = policy.act(&percept);
-        if nothing_allowed {
+        let (command, mask) = policy.choose(&percept);
+        if mask.is_empty() {
             counts.no_action_steps += 1;
             match command {
                 Command::Hold => counts.hold_steps += 1,

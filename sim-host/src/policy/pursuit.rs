@@ -105,14 +105,14 @@ impl Policy for PursuitBaseline {
         let wanted = (u32::from(self.tracking_level()) + lost_for / STEPS_PER_CLIMB_LEVEL)
             .min(u32::from(levels.top())) as u8;
         let goal = self.predicted(percept, 1);
-        let mask = self.config.safety().mask(&percept.uav, percept.obstacles);
         let motion = self.config.motion();
-        let pick = mask.best_by(|action: Action| {
-            let next = motion.apply(&percept.uav, action);
-            -self.cost(&next, goal, wanted, percept.obstacles)
-        });
         self.config
             .safety()
-            .or_fallback(pick, &percept.uav, percept.obstacles)
+            .decide(&percept.uav, percept.obstacles, |mask| {
+                mask.best_by(|action: Action| {
+                    let next = motion.apply(&percept.uav, action);
+                    -self.cost(&next, goal, wanted, percept.obstacles)
+                })
+            })
     }
 }

@@ -6,7 +6,7 @@ use super::{random_allowed, Policy};
 use crate::seeds::{stream, Purpose};
 use crate::world::percept::Percept;
 use firmware_core::config::ValidConfig;
-use firmware_core::safety::Command;
+use firmware_core::safety::{ActionMask, Command};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
@@ -27,6 +27,23 @@ impl RandomPolicy {
     }
 }
 
+impl RandomPolicy {
+    /// The command and the mask it was chosen under (the filter check
+    /// counts the steps where that mask was empty).
+    pub fn choose(&mut self, percept: &Percept<'_>) -> (Command, ActionMask) {
+        let mut offered = ActionMask::NONE;
+        let rng = &mut self.rng;
+        let command = self
+            .config
+            .safety()
+            .decide(&percept.uav, percept.obstacles, |mask| {
+                offered = mask;
+                random_allowed(mask, rng)
+            });
+        (command, offered)
+    }
+}
+
 impl Policy for RandomPolicy {
     fn name(&self) -> String {
         "random".into()
@@ -37,9 +54,6 @@ impl Policy for RandomPolicy {
     }
 
     fn act(&mut self, percept: &Percept<'_>) -> Command {
-        let safety = self.config.safety();
-        let mask = safety.mask(&percept.uav, percept.obstacles);
-        let pick = random_allowed(mask, &mut self.rng);
-        safety.or_fallback(pick, &percept.uav, percept.obstacles)
+        self.choose(percept).0
     }
 }

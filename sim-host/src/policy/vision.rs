@@ -58,21 +58,20 @@ impl Policy for VisionBaseline {
 
     fn act(&mut self, percept: &Percept<'_>) -> Command {
         let known = self.seen_obstacles(percept);
-        let safety = self.config.safety();
-        let mask = safety.mask(&percept.uav, &known);
-        let Some(target) = percept.target_report else {
-            let pick = random_allowed(mask, &mut self.rng);
-            return safety.or_fallback(pick, &percept.uav, &known);
-        };
-        let offset = target.horizontal() - percept.uav.position().horizontal();
         let step = self.config.motion().step_m();
-        // Toward the target in the horizontal plane; altitude changes only
-        // when no horizontal move is allowed.
-        let pick = mask.best_by(|action| match action {
-            Action::Up | Action::Down => -offset.norm() - 2.0 * step,
-            _ => -(offset - action.direction() * step).norm(),
-        });
-        safety.or_fallback(pick, &percept.uav, &known)
+        let rng = &mut self.rng;
+        self.config.safety().decide(&percept.uav, &known, |mask| {
+            let Some(target) = percept.target_report else {
+                return random_allowed(mask, rng);
+            };
+            let offset = target.horizontal() - percept.uav.position().horizontal();
+            // Toward the target in the horizontal plane; altitude changes
+            // only when no horizontal move is allowed.
+            mask.best_by(|action| match action {
+                Action::Up | Action::Down => -offset.norm() - 2.0 * step,
+                _ => -(offset - action.direction() * step).norm(),
+            })
+        })
     }
 }
 

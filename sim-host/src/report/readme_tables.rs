@@ -254,16 +254,15 @@ pub fn learned(root: &Path) -> Result<String> {
 
 /// `field` of `run` in the learned-policy evaluations at n = 3, 5 and 7,
 /// joined by " / ".
-fn across_n(root: &Path, run: &str, field: &str) -> Result<String> {
+fn across_n(learned: &[Vec<Value>; 3], run: &str, field: &str) -> Result<String> {
     let mut parts = Vec::new();
-    for n in [3, 5, 7] {
-        let rows = rows(root, &format!("reports/learned_n{n}"))?;
+    for (n, rows) in [3, 5, 7].into_iter().zip(learned) {
         let name = if run == "vision" {
             "vision".to_string()
         } else {
             format!("{run}_n{n}")
         };
-        let r = row_of(&rows, &name)?;
+        let r = row_of(rows, &name)?;
         let e = &r["summary"][field]["mean"];
         parts.push(format!("{:.1}", e.as_f64().context("no mean")?));
     }
@@ -280,24 +279,30 @@ fn mean(row: &Value, field: &str) -> Result<String> {
 /// evaluations). The paper's TIME and REW are totals over its episodes and
 /// its REW scale differs, so only orderings compare across the columns.
 pub fn paper_comparison(root: &Path) -> Result<String> {
-    let n3 = rows(root, "reports/learned_n3")?;
+    // The three learned-policy evaluations, each read once.
+    let learned = [
+        rows(root, "reports/learned_n3")?,
+        rows(root, "reports/learned_n5")?,
+        rows(root, "reports/learned_n7")?,
+    ];
+    let n3 = &learned[0];
     let (ddqn, dqn, vision) = (
-        row_of(&n3, "ddqn_n3")?,
-        row_of(&n3, "/dqn_n3")?,
-        row_of(&n3, "vision")?,
+        row_of(n3, "ddqn_n3")?,
+        row_of(n3, "/dqn_n3")?,
+        row_of(n3, "vision")?,
     );
-    let int8 = row_of(&n3, ".tfdq")?;
+    let int8 = row_of(n3, ".tfdq")?;
     let mut md = String::from("| | paper | here |\n|---|---|---|\n");
     md.push_str(&format!(
         "| generalized, n = 3 / 5 / 7 | TF-DDQN DIS 30.5 / 32.4 / 35.8 (distance not stated), \
          best of TF-DDQN, TF-DQN and vision on DIS, TIME and REW at every n | \
          TF-DDQN DIS (3-D) {} m, TIME {} %; TF-DQN {} m, {} %; vision {} m, {} % |\n",
-        across_n(root, "ddqn", "dis")?,
-        across_n(root, "ddqn", "time_pct")?,
-        across_n(root, "/dqn", "dis")?,
-        across_n(root, "/dqn", "time_pct")?,
-        across_n(root, "vision", "dis")?,
-        across_n(root, "vision", "time_pct")?,
+        across_n(&learned, "ddqn", "dis")?,
+        across_n(&learned, "ddqn", "time_pct")?,
+        across_n(&learned, "/dqn", "dis")?,
+        across_n(&learned, "/dqn", "time_pct")?,
+        across_n(&learned, "vision", "dis")?,
+        across_n(&learned, "vision", "time_pct")?,
     ));
     md.push_str(&format!(
         "| tracking success (n = 3), TF-DDQN / TF-DQN / vision | 93.3 / 86.7 / 40.0 % | \

@@ -266,6 +266,39 @@ fn main() {
     writeln!(src, "];").unwrap();
     std::fs::write(out_dir.join("vectors.rs"), src).expect("write vectors.rs");
     std::fs::write(out_dir.join("trace.rs"), controller_trace()).expect("write trace.rs");
+    mission_file(&out_dir);
+}
+
+/// The companion image's mission: the file `TFDQ_MISSION` names (what
+/// `sim-host fly --pil` writes for its episode), else the trace's world.
+fn mission_file(out_dir: &std::path::Path) {
+    println!("cargo:rerun-if-env-changed=TFDQ_MISSION");
+    let path = match std::env::var_os("TFDQ_MISSION") {
+        Some(p) => {
+            let p = PathBuf::from(p);
+            println!("cargo:rerun-if-changed={}", p.display());
+            p
+        }
+        None => {
+            let config = trace::config().expect("default config is valid");
+            let altitude = config.levels().height(config.levels().count() / 2);
+            let mission = firmware_core::mission::Mission::new(
+                *config.config(),
+                &trace::obstacles(),
+                0,
+                config.config().episode.max_steps,
+                altitude,
+            );
+            let mut buf = [0u8; firmware_core::mission::MAX_MISSION_BYTES];
+            let bytes = mission
+                .encode(&mut buf)
+                .expect("the trace's mission encodes");
+            let p = out_dir.join("trace.mission");
+            std::fs::write(&p, bytes).expect("write trace.mission");
+            p
+        }
+    };
+    println!("cargo:rustc-env=TFDQ_MISSION_FILE={}", path.display());
 }
 
 /// The shipped model, relative to this crate.

@@ -15,7 +15,8 @@
 //!   velocity, `t_nv`);
 //! - [`observe`]: the Q-network's input, an egocentric grid and scalars;
 //! - [`config`]: the one validated configuration, with the paper's Table 1
-//!   defaults.
+//!   defaults;
+//! - `mission` (feature `mission`): one episode for a companion, as bytes.
 //!
 //! ## Guarantees
 //!
@@ -44,6 +45,8 @@ pub mod action;
 pub mod config;
 pub mod controller;
 pub mod geometry;
+#[cfg(feature = "mission")]
+pub mod mission;
 pub mod model;
 pub mod observe;
 pub mod qnet;

@@ -34,9 +34,13 @@
 
 pub mod address;
 pub mod autopilot;
+pub mod companion;
+pub mod decision_record;
 pub mod frame;
 pub mod geodesy;
+pub mod schedule;
 pub mod setpoint;
+pub mod target;
 pub mod wire;
 
 #[cfg(feature = "std")]

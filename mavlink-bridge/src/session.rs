@@ -29,7 +29,7 @@ use crate::autopilot::{
 };
 use crate::clock::SharedClock;
 use crate::endpoint::Endpoint;
-use crate::setpoint::position_target;
+use crate::setpoint::{position_target, SendSchedule};
 use crate::telemetry::{TargetSource, Telemetry, VehicleStatus};
 use crate::MavMessage;
 use mavlink::dialects::common::{
@@ -210,8 +210,7 @@ pub struct Session {
     progress: Option<Progress>,
     next_heartbeat: Instant,
     stream: Option<[f32; 3]>,
-    next_setpoint_ms: u64,
-    last_stamp_ms: u32,
+    schedule: SendSchedule,
     setpoints_sent: u64,
     armed_by_us: bool,
 }
@@ -240,8 +239,7 @@ impl Session {
             clock,
             progress,
             stream: None,
-            next_setpoint_ms: 0,
-            last_stamp_ms: 0,
+            schedule: SendSchedule::default(),
             setpoints_sent: 0,
             armed_by_us: false,
         };
@@ -329,7 +327,7 @@ impl Session {
         let changed = setpoint != self.stream;
         self.stream = setpoint;
         if changed {
-            self.next_setpoint_ms = 0;
+            self.schedule.now();
             self.send_due_setpoint()?;
         }
         Ok(())
@@ -344,21 +342,12 @@ impl Session {
         let Some(enu) = self.stream else {
             return Ok(());
         };
-        let now = self.vehicle_now_ms();
-        if now < self.next_setpoint_ms {
+        let Some(stamp) = self
+            .schedule
+            .due(self.vehicle_now_ms(), self.config.setpoint_period_ms)
+        else {
             return Ok(());
-        }
-        // On schedule, not drifting by the lateness of each send; after a
-        // stall, start again from now rather than burst.
-        let period = self.config.setpoint_period_ms.max(1);
-        self.next_setpoint_ms = if self.next_setpoint_ms + period > now {
-            self.next_setpoint_ms + period
-        } else {
-            now + period
         };
-        // Timestamps never step back, even when the clock estimate does.
-        let stamp = (now as u32).max(self.last_stamp_ms);
-        self.last_stamp_ms = stamp;
         let message = position_target(self.target(), stamp, enu);
         let t = self.target();
         if self.endpoint.send_to(t.system, t.component, &message)? {
@@ -395,7 +384,10 @@ impl Session {
         let heartbeat = self.next_heartbeat.saturating_duration_since(now);
         let setpoint = match self.stream {
             Some(_) => {
-                let ms = self.next_setpoint_ms.saturating_sub(self.vehicle_now_ms());
+                let ms = self
+                    .schedule
+                    .next_ms()
+                    .saturating_sub(self.vehicle_now_ms());
                 Duration::from_secs_f64(ms as f64 / 1000.0 / self.telemetry.clock.rate())
             }
             None => MAX_SLICE,

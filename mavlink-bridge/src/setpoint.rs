@@ -79,3 +79,41 @@ mod tests {
         assert_eq!(requested_enu(&m), Some([10.0, 20.0, 15.0]));
     }
 }
+
+/// When the next setpoint of a stream is due, in vehicle ms: on schedule
+/// rather than drifting by each send's lateness, from now rather than a
+/// burst after a stall, and stamps that never step back.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct SendSchedule {
+    next_ms: u64,
+    last_stamp_ms: u32,
+}
+
+impl SendSchedule {
+    /// Makes the next look due at once (the setpoint changed).
+    pub fn now(&mut self) {
+        self.next_ms = 0;
+    }
+
+    /// When the next send is due.
+    pub fn next_ms(&self) -> u64 {
+        self.next_ms
+    }
+
+    /// At vehicle time `now_ms`, with sends every `period_ms`: the stamp to
+    /// send with, if a send is due.
+    pub fn due(&mut self, now_ms: u64, period_ms: u64) -> Option<u32> {
+        if now_ms < self.next_ms {
+            return None;
+        }
+        let period = period_ms.max(1);
+        self.next_ms = if self.next_ms + period > now_ms {
+            self.next_ms + period
+        } else {
+            now_ms + period
+        };
+        let stamp = (now_ms as u32).max(self.last_stamp_ms);
+        self.last_stamp_ms = stamp;
+        Some(stamp)
+    }
+}

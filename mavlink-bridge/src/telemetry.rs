@@ -11,7 +11,9 @@
 
 use crate::autopilot::Flavour;
 use crate::frame::enu_from_ned;
-use crate::geodesy::{GeoPoint, LocalTangentPlane};
+use crate::geodesy::LocalTangentPlane;
+pub use crate::target::TargetSource;
+use crate::target::{read_report, update_origin, TargetReport};
 use crate::wire::Frame;
 use crate::MavMessage;
 use mavlink::dialects::common::{GpsFixType, MavCmd, MavModeFlag, MavResult};
@@ -157,18 +159,6 @@ pub struct Ack {
     pub result: MavResult,
 }
 
-/// Where the target's position comes from.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum TargetSource {
-    /// `GLOBAL_POSITION_INT` or `FOLLOW_TARGET` from the target's system,
-    /// placed in the vehicle's local frame by its `GPS_GLOBAL_ORIGIN` (or
-    /// `HOME_POSITION`): what a phone, a GCS follow-me or a rover sends.
-    Global,
-    /// `LOCAL_POSITION_NED` from the target's system, in the vehicle's own
-    /// local frame (simulators that share one origin).
-    LocalNed,
-}
-
 /// Counts of what telemetry refused.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct TelemetryStats {
@@ -304,14 +294,8 @@ impl Telemetry {
                 }
             }
             MavMessage::GPS_RAW_INT(g) => self.gps_fix = Some(g.fix_type),
-            MavMessage::GPS_GLOBAL_ORIGIN(o) => {
-                let origin = GeoPoint::from_mavlink(o.latitude, o.longitude, o.altitude);
-                self.origin = LocalTangentPlane::through(origin, [0.0; 3]);
-            }
-            MavMessage::HOME_POSITION(h) if self.origin.is_none() => {
-                // The home's local position says where the origin is.
-                let home = GeoPoint::from_mavlink(h.latitude, h.longitude, h.altitude);
-                self.origin = LocalTangentPlane::through(home, enu_from_ned([h.x, h.y, h.z]));
+            MavMessage::GPS_GLOBAL_ORIGIN(_) | MavMessage::HOME_POSITION(_) => {
+                update_origin(&mut self.origin, message)
             }
             _ => {}
         }
@@ -323,43 +307,11 @@ impl Telemetry {
         let Some(time_ms) = self.clock.now_ms(now) else {
             return;
         };
-        let enu = match (self.target_source, message) {
-            (TargetSource::LocalNed, MavMessage::LOCAL_POSITION_NED(p)) => {
-                enu_from_ned([p.x, p.y, p.z])
-            }
-            (TargetSource::Global, MavMessage::GLOBAL_POSITION_INT(g)) => {
-                match self.place(GeoPoint::from_mavlink(g.lat, g.lon, g.alt)) {
-                    Some(enu) => enu,
-                    None => return,
-                }
-            }
-            (TargetSource::Global, MavMessage::FOLLOW_TARGET(f)) => {
-                // FOLLOW_TARGET's altitude is metres AMSL (a float).
-                let p = GeoPoint {
-                    lat_deg: f64::from(f.lat) * 1e-7,
-                    lon_deg: f64::from(f.lon) * 1e-7,
-                    alt_m: f64::from(f.alt),
-                };
-                match self.place(p) {
-                    Some(enu) => enu,
-                    None => return,
-                }
-            }
-            _ => return,
-        };
-        if enu.iter().all(|v| v.is_finite()) {
-            self.target = Some(Fix { time_ms, enu });
+        match read_report(self.target_source, message, self.origin.as_ref()) {
+            TargetReport::At(enu) => self.target = Some(Fix { time_ms, enu }),
+            TargetReport::WithoutOrigin => self.stats.target_without_origin += 1,
+            TargetReport::Ignored => {}
         }
-    }
-
-    /// A geodetic report in the vehicle's local frame (counted and dropped
-    /// before the origin is known).
-    fn place(&mut self, p: GeoPoint) -> Option<[f32; 3]> {
-        let enu = self.origin.and_then(|o| o.enu_of(p));
-        if enu.is_none() {
-            self.stats.target_without_origin += 1;
-        }
-        enu
     }
 
     /// Takes the first ack for `command`.

@@ -164,13 +164,8 @@ fn is_harness(name: &str) -> bool {
     name.contains("decision_loop::target") || name.contains("decision_loop::main")
 }
 
-/// Reads the image's sections and symbols.
-pub fn size_report(
-    elf: &[u8],
-    kv: &BTreeMap<String, String>,
-    model_bytes: u64,
-) -> Result<SizeReport> {
-    let file = object::File::parse(elf).context("not an ELF file")?;
+/// The sizes of an image's flash and RAM sections, by name.
+pub fn section_sizes(file: &object::File) -> BTreeMap<String, u64> {
     let mut sections = BTreeMap::new();
     for s in file.sections() {
         let name = s.name().unwrap_or("").to_string();
@@ -187,6 +182,29 @@ pub fn size_report(
             sections.insert(name, s.size());
         }
     }
+    sections
+}
+
+/// Flash (vector table, code, constants, initialised data) and static RAM
+/// (data, bss, uninit) of an image, bytes.
+pub fn footprint(elf: &[u8]) -> Result<(u64, u64)> {
+    let file = object::File::parse(elf).context("not an ELF file")?;
+    let sections = section_sizes(&file);
+    let get = |k: &str| sections.get(k).copied().unwrap_or(0);
+    Ok((
+        get(".vector_table") + get(".text") + get(".rodata") + get(".data"),
+        get(".data") + get(".bss") + get(".uninit"),
+    ))
+}
+
+/// Reads the image's sections and symbols.
+pub fn size_report(
+    elf: &[u8],
+    kv: &BTreeMap<String, String>,
+    model_bytes: u64,
+) -> Result<SizeReport> {
+    let file = object::File::parse(elf).context("not an ELF file")?;
+    let sections = section_sizes(&file);
     let text_index = file.section_by_name(".text").map(|s| s.index());
     let (mut controller, mut harness, mut runtime, mut trace) = (0, 0, 0, 0);
     let mut groups = BTreeMap::new();
@@ -281,26 +299,37 @@ pub fn parse_output(text: &str) -> BTreeMap<String, String> {
         .collect()
 }
 
-/// Builds the image, runs it under QEMU with `-icount shift=0`, and returns
-/// the ELF bytes and the image's output.
-pub fn build_and_run(root: &Path) -> Result<(Vec<u8>, String)> {
-    let status = Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()))
-        .current_dir(root)
+/// Builds `bin` of the Cortex-M4 crate (release), with `env` set.
+pub fn build_image(root: &Path, bin: &str, env: &[(&str, &Path)]) -> Result<()> {
+    let mut cargo = Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()));
+    cargo.current_dir(root);
+    for (k, v) in env {
+        cargo.env(k, v);
+    }
+    let status = cargo
         .args([
             "build",
+            "-q",
             "-p",
             "firmware-m4",
             "--release",
             "--target",
             "thumbv7em-none-eabihf",
             "--bin",
-            "decision-loop",
+            bin,
         ])
         .status()
         .context("cannot run cargo")?;
     if !status.success() {
-        bail!("building the Cortex-M4 image failed");
+        bail!("building the Cortex-M4 image `{bin}` failed");
     }
+    Ok(())
+}
+
+/// Builds the image, runs it under QEMU with `-icount shift=0`, and returns
+/// the ELF bytes and the image's output.
+pub fn build_and_run(root: &Path) -> Result<(Vec<u8>, String)> {
+    build_image(root, "decision-loop", &[])?;
     let elf_path = root.join(ELF);
     let elf =
         std::fs::read(&elf_path).with_context(|| format!("cannot read {}", elf_path.display()))?;

@@ -13,10 +13,11 @@ use crate::world::env::Env;
 use crate::world::settings::ValidSettings;
 use anyhow::{anyhow, Context, Result};
 use firmware_core::controller::Controller;
+use firmware_core::geometry::ObstacleMap;
 use firmware_core::safety::Command;
 use mavlink_bridge::autopilot::EndAction;
 use mavlink_bridge::endpoint::Endpoint;
-use mavlink_bridge::flight::{fly as fly_steps, FlightConfig, FlightLog};
+use mavlink_bridge::flight::{fly as fly_steps, FlightConfig, FlightLog, StepLog};
 use mavlink_bridge::link::Link;
 use mavlink_bridge::session::{Progress, Session, SessionConfig};
 use mavlink_bridge::signing::{Signer, SigningKey};
@@ -28,7 +29,7 @@ use std::thread;
 use std::time::Duration;
 
 /// Vehicle ms the SITL vehicle runs on after the flight ends.
-const AFTERMATH_MS: u64 = 2000;
+pub const AFTERMATH_MS: u64 = 2000;
 
 /// How the bridge flies: identity, target input, supervision limits,
 /// signing and logging.
@@ -257,33 +258,14 @@ pub fn fly(
         None => None,
     };
 
-    let junctions = sitl_report.as_ref().map(|r| &r.truth);
-    let mut last_target = [f32::NAN; 2];
-    let samples: Vec<ObservedStep> = log
-        .steps
-        .iter()
-        .enumerate()
-        .map(|(i, s)| {
-            if let Some(t) = s.target {
-                last_target = t;
-            }
-            let action = i
-                .checked_sub(1)
-                .and_then(|j| log.steps.get(j))
-                .and_then(|p| p.command)
-                .map_or(-1, |c| match c {
-                    Command::Move(a) => a.index() as i8,
-                    Command::Hold => -1,
-                });
-            ObservedStep {
-                uav: s.uav,
-                target: last_target,
-                action,
-                junction: junctions.and_then(|t| t.get(i)).map_or("", |t| t.junction),
-            }
-        })
-        .collect();
-    let mut trajectory = Trajectory::from_samples(settings, &obstacles, seed, episode, &samples);
+    let (mut trajectory, _) = judge(
+        settings,
+        &obstacles,
+        seed,
+        episode,
+        &log.steps,
+        sitl_report.as_ref(),
+    );
     trajectory.wall_seconds = log.wall.as_secs_f64();
     let metrics = episode_metrics(&trajectory, &raw.evaluation);
 
@@ -304,4 +286,45 @@ pub fn fly(
         tlog_frames,
         relay: relay_stats,
     })
+}
+
+/// A flight's step log judged as the simulator judges an episode: the
+/// trajectory (junctions from the SITL's truth when there is one) and its
+/// metrics.
+pub fn judge(
+    settings: &ValidSettings,
+    obstacles: &ObstacleMap,
+    seed: u64,
+    episode: u64,
+    steps: &[StepLog],
+    sitl: Option<&SitlReport>,
+) -> (Trajectory, EpisodeMetrics) {
+    let junctions = sitl.map(|r| &r.truth);
+    let mut last_target = [f32::NAN; 2];
+    let samples: Vec<ObservedStep> = steps
+        .iter()
+        .enumerate()
+        .map(|(i, s)| {
+            if let Some(t) = s.target {
+                last_target = t;
+            }
+            let action = i
+                .checked_sub(1)
+                .and_then(|j| steps.get(j))
+                .and_then(|p| p.command)
+                .map_or(-1, |c| match c {
+                    Command::Move(a) => a.index() as i8,
+                    Command::Hold => -1,
+                });
+            ObservedStep {
+                uav: s.uav,
+                target: last_target,
+                action,
+                junction: junctions.and_then(|t| t.get(i)).map_or("", |t| t.junction),
+            }
+        })
+        .collect();
+    let trajectory = Trajectory::from_samples(settings, obstacles, seed, episode, &samples);
+    let metrics = episode_metrics(&trajectory, &settings.raw().evaluation);
+    (trajectory, metrics)
 }

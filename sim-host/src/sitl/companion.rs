@@ -1,0 +1,318 @@
+//! mavlink-bridge's no_std [`Companion`] — the session a companion MCU
+//! runs — flown on the host against the SITL vehicle, and the check that a
+//! companion's reported decisions are the host controller's, bit for bit.
+//!
+//! The same state machine runs in the Cortex-M4 image (`companion` bin);
+//! here its clock is the wall clock times the SITL's speed-up, so a flight
+//! takes seconds. [`replay`] feeds a companion's reported observations to a
+//! host controller built from the same mission and compares every word.
+
+use crate::eval::evaluate::run_episode;
+use crate::eval::metrics::{episode_metrics, EpisodeMetrics};
+use crate::eval::trajectory::Trajectory;
+use crate::policy::quantized::{exploration_seed, QuantizedPolicy, STEP_MS};
+use crate::sitl::fly::{judge, AFTERMATH_MS};
+use crate::sitl::vehicle::{Sitl, SitlOptions, SitlReport};
+use crate::world::env::Env;
+use crate::world::settings::ValidSettings;
+use anyhow::{anyhow, Result};
+use firmware_core::action::Action;
+use firmware_core::controller::Controller;
+use firmware_core::mission::{CheckedMission, Mission, MAX_MISSION_BYTES};
+use firmware_core::safety::Command;
+use mavlink_bridge::companion::{Companion, CompanionConfig, CompanionEnd};
+use mavlink_bridge::decision_record::{
+    BoundaryKind, DecisionRecord, RecordAssembler, RECORD_WORDS,
+};
+use mavlink_bridge::endpoint::Endpoint;
+use mavlink_bridge::flight::{Hold, StepLog};
+use mavlink_bridge::link::Link;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::thread;
+use std::time::{Duration, Instant};
+
+/// The mission of episode `episode` of `seed`: what the companion needs
+/// besides the model.
+pub fn mission(settings: &ValidSettings, seed: u64, episode: u64) -> Result<Mission> {
+    let env = Env::new(settings, seed, episode)?;
+    let core = settings.core();
+    let raw = settings.raw();
+    Ok(Mission::new(
+        *core.config(),
+        env.obstacles(),
+        exploration_seed(seed, episode),
+        raw.episode.max_steps,
+        core.levels().height(raw.run.start_level),
+    ))
+}
+
+/// The mission's bytes.
+pub fn mission_bytes(mission: &Mission) -> Result<Vec<u8>> {
+    let mut buf = [0u8; MAX_MISSION_BYTES];
+    let bytes = mission
+        .encode(&mut buf)
+        .map_err(|e| anyhow!("the mission does not encode: {e:?}"))?;
+    Ok(bytes.to_vec())
+}
+
+/// The controller a mission describes, reset for its episode.
+pub fn controller_for<'m>(model: &'m [u8], mission: &CheckedMission) -> Result<Controller<'m>> {
+    let mut c = Controller::new(model, &mission.config, mission.obstacles.clone())
+        .map_err(|e| anyhow!("invalid model: {e:?}"))?;
+    c.reset(mission.exploration_seed);
+    Ok(c)
+}
+
+/// A companion's flight.
+#[derive(Debug)]
+pub struct CompanionRun {
+    /// One record per step boundary.
+    pub records: Vec<DecisionRecord>,
+    /// How it ended.
+    pub end: CompanionEnd,
+    /// Setpoints it sent.
+    pub setpoints: u32,
+}
+
+/// Flies `mission` with the companion state machine on `endpoint`; its
+/// clock runs `speedup` times the wall clock (the SITL's rate). Gives up
+/// after `limit` of wall time.
+pub fn run(
+    mut endpoint: Endpoint,
+    model: &[u8],
+    mission: &CheckedMission,
+    speedup: f64,
+    limit: Duration,
+) -> Result<CompanionRun> {
+    let mut controller = controller_for(model, mission)?;
+    let wall0 = Instant::now();
+    let now = || (wall0.elapsed().as_secs_f64() * 1000.0 * speedup) as u64;
+    let mut companion = Companion::new(
+        CompanionConfig::default(),
+        mission.steps,
+        mission.start_altitude_m,
+        now(),
+    );
+    let mut records = Vec::new();
+    let mut assembler = RecordAssembler::default();
+    let mut send_error = None;
+    while companion.end().is_none() {
+        if wall0.elapsed() > limit {
+            return Err(anyhow!("the companion did not finish within {limit:?}"));
+        }
+        if let Some(frame) = endpoint.recv(Duration::from_millis(1))? {
+            companion.on_frame(&frame, now());
+        }
+        let mut pilot = |t, o: &_| (controller.step(t, o), 0);
+        companion.poll(now(), &mut pilot, &mut |m| {
+            records.extend(assembler.push(m));
+            if let Err(e) = endpoint.send(m) {
+                send_error.get_or_insert(e);
+            }
+        });
+        if let Some(e) = send_error.take() {
+            return Err(e.into());
+        }
+    }
+    Ok(CompanionRun {
+        records,
+        end: companion.end().unwrap_or(CompanionEnd::HeartbeatLost),
+        setpoints: companion.setpoints_sent(),
+    })
+}
+
+/// What [`replay`] found.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Replay {
+    /// Decisions compared.
+    pub compared: usize,
+    /// Decisions whose every word matched.
+    pub identical: usize,
+    /// The first that did not: step, the companion's words, the host's.
+    pub first_difference: Option<(u32, [u32; RECORD_WORDS], [u32; RECORD_WORDS])>,
+}
+
+/// Feeds each decided record's observation to a host controller built
+/// from `mission` and compares the answers word for word (the cost word
+/// aside: the host does not measure it).
+pub fn replay(
+    model: &[u8],
+    mission: &CheckedMission,
+    records: &[DecisionRecord],
+) -> Result<Replay> {
+    let mut controller = controller_for(model, mission)?;
+    let mut out = Replay {
+        compared: 0,
+        identical: 0,
+        first_difference: None,
+    };
+    for r in records.iter().filter(|r| r.kind == BoundaryKind::Decided) {
+        let d = controller.step(u64::from(r.time_ms), &r.observation);
+        let host =
+            DecisionRecord::decided(r.step, u64::from(r.time_ms), &r.observation, &d, r.cost);
+        out.compared += 1;
+        if host.words() == r.words() {
+            out.identical += 1;
+        } else if out.first_difference.is_none() {
+            out.first_difference = Some((r.step, r.words(), host.words()));
+        }
+    }
+    Ok(out)
+}
+
+/// The records as the host bridge's step log (to judge the flight the
+/// same way).
+pub fn step_logs(records: &[DecisionRecord]) -> Vec<StepLog> {
+    records
+        .iter()
+        .map(|r| StepLog {
+            step: r.step,
+            time_ms: u64::from(r.time_ms),
+            uav: r.observation.uav,
+            target: r.observation.target,
+            command: r.command.map(|c| match Action::from_index(usize::from(c)) {
+                Some(a) => Command::Move(a),
+                None => Command::Hold,
+            }),
+            hold: match r.kind {
+                BoundaryKind::StaleTelemetry => Some(Hold::StaleTelemetry),
+                BoundaryKind::TargetLost => Some(Hold::TargetLost),
+                _ => None,
+            },
+            q: r.q,
+            target_visible: r.flags & 1 != 0,
+        })
+        .collect()
+}
+
+/// Where the companion runs.
+#[derive(Clone, Debug)]
+pub enum Side {
+    /// The state machine on the host, over loopback UDP.
+    Host,
+    /// The Cortex-M4 image under QEMU, over its USART (see [`crate::sitl::pil`]).
+    Pil(crate::sitl::pil::PilOptions),
+}
+
+/// A companion's flight of one episode, judged.
+#[derive(Debug)]
+pub struct CompanionReport {
+    /// What the companion did.
+    pub run: CompanionRun,
+    /// Its decisions against the host controller's.
+    pub replay: Replay,
+    /// The flight as the simulator judges it.
+    pub metrics: EpisodeMetrics,
+    /// The trajectory.
+    pub trajectory: Trajectory,
+    /// The same episode flown directly in the simulator.
+    pub direct: EpisodeMetrics,
+    /// The SITL vehicle's record.
+    pub sitl: SitlReport,
+    /// What the device measured (PIL only).
+    pub device: Option<crate::sitl::pil::DeviceFigures>,
+}
+
+/// Flies episode `episode` of `seed` with a companion on `side` against the
+/// SITL vehicle.
+pub fn fly_companion(
+    settings: &ValidSettings,
+    model: &'static [u8],
+    seed: u64,
+    episode: u64,
+    options: SitlOptions,
+    side: &Side,
+) -> Result<CompanionReport> {
+    let plan = mission(settings, seed, episode)?;
+    let checked = plan
+        .check()
+        .map_err(|e| anyhow!("the episode's mission does not check: {e:?}"))?;
+    let env = Env::new(settings, seed, episode)?;
+    let obstacles = env.obstacles().clone();
+    let sitl_options = SitlOptions {
+        period_ms: STEP_MS,
+        ..options
+    };
+    // Wall time: the take-off, the steps and a margin, at the SITL's rate.
+    let vehicle_s = 60.0 + f64::from(checked.steps) * STEP_MS as f64 / 1000.0;
+    let limit = Duration::from_secs_f64(vehicle_s / sitl_options.speedup + 60.0);
+    let (companion_link, sitl_link, pil) = match side {
+        Side::Host => {
+            let link = Link::open("udpin:127.0.0.1:0")?;
+            let port = udp_port(&link)?;
+            (
+                Some(link),
+                Link::open(&format!("udpout:127.0.0.1:{port}"))?,
+                None,
+            )
+        }
+        Side::Pil(o) => {
+            let pil = crate::sitl::pil::Pil::start(o, &mission_bytes(&plan)?)?;
+            let link = Link::open(&format!("udpout:{}", pil.udp_address()))?;
+            (None, link, Some(pil))
+        }
+    };
+    let stop = Arc::new(AtomicBool::new(false));
+    let sitl = Sitl::new(
+        env,
+        vec![Endpoint::new(sitl_link, sitl_options.vehicle_system, 1)],
+        sitl_options,
+    );
+    let flag = Arc::clone(&stop);
+    let handle = thread::Builder::new()
+        .name("sitl-vehicle".into())
+        .spawn(move || sitl.run(&flag))?;
+    let (flown, device) = match (companion_link, pil) {
+        (Some(link), _) => {
+            let endpoint = Endpoint::new(link, 1, 191);
+            (
+                run(endpoint, model, &checked, sitl_options.speedup, limit),
+                None,
+            )
+        }
+        (None, Some(pil)) => match pil.wait(limit) {
+            Ok((run, device)) => (Ok(run), Some(device)),
+            Err(e) => (Err(e), None),
+        },
+        (None, None) => (Err(anyhow!("no companion")), None),
+    };
+    thread::sleep(Duration::from_secs_f64(
+        AFTERMATH_MS as f64 / 1000.0 / sitl_options.speedup,
+    ));
+    stop.store(true, Ordering::Relaxed);
+    let sitl = handle
+        .join()
+        .map_err(|_| anyhow!("the SITL vehicle's thread panicked"))??;
+    let run = flown?;
+    let replay = replay(model, &checked, &run.records)?;
+    let (trajectory, metrics) = judge(
+        settings,
+        &obstacles,
+        seed,
+        episode,
+        &step_logs(&run.records),
+        Some(&sitl),
+    );
+    let mut policy = QuantizedPolicy::new("TF-DDQN int8", model.to_vec(), settings.core(), None)
+        .map_err(|e| anyhow!("invalid model: {e:?}"))?;
+    let direct = episode_metrics(
+        &run_episode(settings, &mut policy, seed, episode)?,
+        &settings.raw().evaluation,
+    );
+    Ok(CompanionReport {
+        run,
+        replay,
+        metrics,
+        trajectory,
+        direct,
+        sitl,
+        device,
+    })
+}
+
+fn udp_port(link: &Link) -> Result<u16> {
+    link.local_udp_address()
+        .map(|a| a.port())
+        .ok_or_else(|| anyhow!("the companion's UDP socket has no address"))
+}

@@ -1,0 +1,386 @@
+//! Processor in the loop: the Cortex-M4 companion image under QEMU flies
+//! the SITL vehicle over its USART.
+//!
+//! QEMU's `netduinoplus2` puts USART1 on the first `-serial` chardev; here
+//! that is a TCP connection to a listener of ours (`-serial
+//! tcp:127.0.0.1:PORT`: QEMU connects at start-up, before the core runs, so
+//! no byte is lost). A tap relays the byte stream to the SITL vehicle's UDP
+//! link, one datagram per MAVLink frame, and keeps the companion's decision
+//! records. QEMU's USART model holds one received byte and takes the next
+//! only when the core has read it, so the link never overruns; its
+//! transmission is synchronous.
+//!
+//! The image is built for the episode: the mission goes in through
+//! `TFDQ_MISSION` (see the image's `build.rs`).
+
+use crate::report::device_report::{build_image, footprint, parse_output};
+use crate::sitl::companion::CompanionRun;
+use anyhow::{anyhow, bail, Context, Result};
+use mavlink_bridge::companion::CompanionEnd;
+use mavlink_bridge::decision_record::{DecisionRecord, RecordAssembler};
+use mavlink_bridge::wire::Deframer;
+use mavlink_bridge::MavMessage;
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::io::{ErrorKind, Read, Write};
+use std::net::{SocketAddr, TcpListener, TcpStream, UdpSocket};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::thread::{self, JoinHandle};
+use std::time::{Duration, Instant};
+
+/// The companion image, relative to the workspace root.
+pub const IMAGE: &str = "target/thumbv7em-none-eabihf/release/companion";
+/// How long QEMU may take to connect to the serial listener.
+const CONNECT_WAIT: Duration = Duration::from_secs(20);
+/// How often the tap's threads look at their stop flag.
+const TAP_SLICE: Duration = Duration::from_millis(20);
+
+/// How to run the image.
+#[derive(Clone, Debug)]
+pub struct PilOptions {
+    /// The workspace root (where `cargo build` runs).
+    pub root: PathBuf,
+    /// Build the image for the mission (else run the one at [`IMAGE`]).
+    pub build: bool,
+}
+
+/// What the device measured and the image's footprint.
+#[derive(Clone, Debug, Default, Serialize, PartialEq)]
+pub struct DeviceFigures {
+    /// Decisions the controller took on the device.
+    pub decisions: u64,
+    /// Mean instructions of one decision (`Controller::step`).
+    pub instructions_per_decision: f64,
+    /// The most instructions one decision took.
+    pub max_instructions_per_decision: u64,
+    /// Instructions of everything else the core did (frames, session,
+    /// setpoints), per setpoint sent.
+    pub instructions_per_setpoint_cycle: f64,
+    /// Instructions per SysTick tick (calibrated on the device).
+    pub instructions_per_tick: f64,
+    /// Frames the image decoded and dropped.
+    pub frames: u64,
+    /// Frames dropped (CRC, unparsable, malformed).
+    pub frames_dropped: u64,
+    /// Received bytes the image had no room for.
+    pub rx_dropped: u64,
+    /// Flash of the image, bytes.
+    pub flash_bytes: u64,
+    /// Static RAM of the image (data, bss), bytes.
+    pub static_ram_bytes: u64,
+    /// The companion's clock at the end, ms.
+    pub elapsed_ms: u64,
+}
+
+/// The image running under QEMU, with its tap.
+pub struct Pil {
+    qemu: Child,
+    udp: SocketAddr,
+    stop: Arc<AtomicBool>,
+    tap: Vec<JoinHandle<Result<()>>>,
+    tapped: Arc<Mutex<Tapped>>,
+    elf: Vec<u8>,
+}
+
+/// What the tap saw from the device.
+#[derive(Default)]
+struct Tapped {
+    assembler: RecordAssembler,
+    records: Vec<DecisionRecord>,
+    setpoints: u64,
+}
+
+impl Pil {
+    /// Builds the image for `mission` (bytes), starts QEMU and the tap.
+    pub fn start(options: &PilOptions, mission: &[u8]) -> Result<Self> {
+        if options.build {
+            build_for_mission(&options.root, mission)?;
+        }
+        let elf_path = options.root.join(IMAGE);
+        let elf = std::fs::read(&elf_path)
+            .with_context(|| format!("cannot read the companion image {}", elf_path.display()))?;
+        let listener =
+            TcpListener::bind("127.0.0.1:0").context("cannot listen for QEMU's serial port")?;
+        let port = listener.local_addr()?.port();
+        let qemu = Command::new("qemu-system-arm")
+            .args([
+                "-cpu",
+                "cortex-m4",
+                "-machine",
+                "netduinoplus2",
+                "-display",
+                "none",
+                "-monitor",
+                "none",
+                "-icount",
+                "shift=0",
+                "-semihosting-config",
+                "enable=on,target=native",
+                "-serial",
+            ])
+            .arg(format!("tcp:127.0.0.1:{port}"))
+            .arg("-kernel")
+            .arg(&elf_path)
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .context("cannot run qemu-system-arm (bash .ci/setup installs it)")?;
+        let mut pil = Self {
+            qemu,
+            udp: "127.0.0.1:0".parse()?,
+            stop: Arc::new(AtomicBool::new(false)),
+            tap: Vec::new(),
+            tapped: Arc::new(Mutex::new(Tapped::default())),
+            elf,
+        };
+        let serial = accept_within(&listener, CONNECT_WAIT, &mut pil.qemu)?;
+        let udp = UdpSocket::bind("127.0.0.1:0")?;
+        pil.udp = udp.local_addr()?;
+        pil.start_tap(serial, udp)?;
+        Ok(pil)
+    }
+
+    /// Where the SITL vehicle sends its datagrams.
+    pub fn udp_address(&self) -> SocketAddr {
+        self.udp
+    }
+
+    fn start_tap(&mut self, serial: TcpStream, udp: UdpSocket) -> Result<()> {
+        serial.set_nodelay(true)?;
+        serial.set_read_timeout(Some(TAP_SLICE))?;
+        udp.set_read_timeout(Some(TAP_SLICE))?;
+        let vehicle = Arc::new(Mutex::new(None::<SocketAddr>));
+        // Device → vehicle: one datagram per frame; the records are kept.
+        let (mut from_device, to_vehicle) = (serial.try_clone()?, udp.try_clone()?);
+        let (stop, tapped, peer) = (
+            Arc::clone(&self.stop),
+            Arc::clone(&self.tapped),
+            Arc::clone(&vehicle),
+        );
+        self.tap.push(
+            thread::Builder::new()
+                .name("pil-uplink".into())
+                .spawn(move || {
+                    let mut deframer = Deframer::new();
+                    let mut buf = [0u8; 4096];
+                    while !stop.load(Ordering::Relaxed) {
+                        let n = match from_device.read(&mut buf) {
+                            Ok(0) => return Ok(()),
+                            Ok(n) => n,
+                            Err(e) if closed(&e) => return Ok(()),
+                            Err(e)
+                                if matches!(
+                                    e.kind(),
+                                    ErrorKind::WouldBlock | ErrorKind::TimedOut
+                                ) =>
+                            {
+                                continue
+                            }
+                            Err(e) => return Err(e.into()),
+                        };
+                        for &b in buf.iter().take(n) {
+                            let mut result = deframer.push(b);
+                            while let Some(r) = result {
+                                if let Ok(frame) = r {
+                                    let mut t =
+                                        tapped.lock().map_err(|_| anyhow!("tap lock poisoned"))?;
+                                    if matches!(
+                                        frame.message,
+                                        MavMessage::SET_POSITION_TARGET_LOCAL_NED(_)
+                                    ) {
+                                        t.setpoints += 1;
+                                    }
+                                    if let Some(record) = t.assembler.push(&frame.message) {
+                                        t.records.push(record);
+                                    }
+                                    drop(t);
+                                    let to =
+                                        *peer.lock().map_err(|_| anyhow!("tap lock poisoned"))?;
+                                    if let Some(to) = to {
+                                        to_vehicle.send_to(deframer.last_frame(), to)?;
+                                    }
+                                }
+                                result = deframer.next();
+                            }
+                        }
+                    }
+                    Ok(())
+                })?,
+        );
+        // Vehicle → device: the bytes as they come.
+        let (mut to_device, from_vehicle) = (serial, udp);
+        let stop = Arc::clone(&self.stop);
+        self.tap.push(
+            thread::Builder::new()
+                .name("pil-downlink".into())
+                .spawn(move || {
+                    let mut buf = [0u8; 4096];
+                    while !stop.load(Ordering::Relaxed) {
+                        match from_vehicle.recv_from(&mut buf) {
+                            Ok((n, from)) => {
+                                *vehicle.lock().map_err(|_| anyhow!("tap lock poisoned"))? =
+                                    Some(from);
+                                let bytes = buf.get(..n).unwrap_or_default();
+                                match to_device.write_all(bytes) {
+                                    Ok(()) => {}
+                                    // QEMU exited: the flight is over.
+                                    Err(e) if closed(&e) => return Ok(()),
+                                    Err(e) => return Err(e.into()),
+                                }
+                            }
+                            Err(e)
+                                if matches!(
+                                    e.kind(),
+                                    ErrorKind::WouldBlock | ErrorKind::TimedOut
+                                ) => {}
+                            Err(e) => return Err(e.into()),
+                        }
+                    }
+                    Ok(())
+                })?,
+        );
+        Ok(())
+    }
+
+    /// Waits (at most `limit`) for the image to finish its flight and exit;
+    /// returns the flight and what the device measured.
+    pub fn wait(mut self, limit: Duration) -> Result<(CompanionRun, DeviceFigures)> {
+        let deadline = Instant::now() + limit;
+        let status = loop {
+            if let Some(status) = self.qemu.try_wait()? {
+                break Some(status);
+            }
+            if Instant::now() >= deadline {
+                let _ = self.qemu.kill();
+                let _ = self.qemu.wait();
+                break None;
+            }
+            thread::sleep(Duration::from_millis(50));
+        };
+        self.stop.store(true, Ordering::Relaxed);
+        for t in self.tap.drain(..) {
+            t.join().map_err(|_| anyhow!("a tap thread panicked"))??;
+        }
+        let mut stdout = String::new();
+        if let Some(mut o) = self.qemu.stdout.take() {
+            o.read_to_string(&mut stdout)?;
+        }
+        let mut stderr = String::new();
+        if let Some(mut e) = self.qemu.stderr.take() {
+            e.read_to_string(&mut stderr)?;
+        }
+        if status.is_none() {
+            bail!("the companion image did not finish within {limit:?}:\n{stdout}{stderr}");
+        }
+        let kv = parse_output(&stdout);
+        let end = kv
+            .get("end")
+            .cloned()
+            .ok_or_else(|| anyhow!("the image printed no end:\n{stdout}{stderr}"))?;
+        let figures = figures(&kv, &self.elf)?;
+        let tapped = std::mem::take(
+            &mut *self
+                .tapped
+                .lock()
+                .map_err(|_| anyhow!("tap lock poisoned"))?,
+        );
+        let completed = end.starts_with("Completed");
+        Ok((
+            CompanionRun {
+                records: tapped.records,
+                end: if completed {
+                    CompanionEnd::Completed {
+                        handed_over: end.contains("true"),
+                    }
+                } else {
+                    return Err(anyhow!("the companion image ended: {end}\n{stdout}"));
+                },
+                setpoints: u32::try_from(tapped.setpoints).unwrap_or(u32::MAX),
+            },
+            figures,
+        ))
+    }
+}
+
+impl Drop for Pil {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        let _ = self.qemu.kill();
+        let _ = self.qemu.wait();
+    }
+}
+
+/// Whether an error says QEMU closed the serial connection (it exits at
+/// the end of the flight).
+fn closed(e: &std::io::Error) -> bool {
+    matches!(
+        e.kind(),
+        ErrorKind::BrokenPipe | ErrorKind::ConnectionReset | ErrorKind::ConnectionAborted
+    )
+}
+
+/// Builds the companion image with `mission` linked in.
+fn build_for_mission(root: &Path, mission: &[u8]) -> Result<()> {
+    let dir = root.join("target/pil");
+    std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let path = dir.join("mission.bin");
+    std::fs::write(&path, mission).with_context(|| format!("cannot write {}", path.display()))?;
+    build_image(root, "companion", &[("TFDQ_MISSION", &path)])?;
+    Ok(())
+}
+
+/// Accepts QEMU's serial connection, unless QEMU exits first or `wait` passes.
+fn accept_within(listener: &TcpListener, wait: Duration, qemu: &mut Child) -> Result<TcpStream> {
+    listener.set_nonblocking(true)?;
+    let deadline = Instant::now() + wait;
+    loop {
+        match listener.accept() {
+            Ok((stream, _)) => {
+                stream.set_nonblocking(false)?;
+                return Ok(stream);
+            }
+            Err(e) if e.kind() == ErrorKind::WouldBlock => {}
+            Err(e) => return Err(e.into()),
+        }
+        if let Some(status) = qemu.try_wait()? {
+            bail!("QEMU exited ({status}) before connecting its serial port");
+        }
+        if Instant::now() >= deadline {
+            bail!("QEMU did not connect its serial port within {wait:?}");
+        }
+        thread::sleep(Duration::from_millis(10));
+    }
+}
+
+/// The device's figures from its output and its ELF.
+fn figures(kv: &BTreeMap<String, String>, elf: &[u8]) -> Result<DeviceFigures> {
+    let num = |k: &str| -> Result<u64> {
+        kv.get(k)
+            .ok_or_else(|| anyhow!("the image did not print {k}"))?
+            .parse()
+            .with_context(|| format!("{k} is not a number"))
+    };
+    let (flash_bytes, static_ram_bytes) = footprint(elf)?;
+    let decisions = num("decisions")?;
+    let setpoints = num("setpoints")?;
+    let decision = num("decision_instructions")?;
+    let busy = num("busy_instructions")?;
+    Ok(DeviceFigures {
+        decisions,
+        instructions_per_decision: decision as f64 / decisions.max(1) as f64,
+        max_instructions_per_decision: num("max_decision_instructions")?,
+        instructions_per_setpoint_cycle: busy.saturating_sub(decision) as f64
+            / setpoints.max(1) as f64,
+        instructions_per_tick: num("milli_instructions_per_tick")? as f64 / 1000.0,
+        frames: num("frames")?,
+        frames_dropped: num("frames_dropped")?,
+        rx_dropped: num("rx_dropped")?,
+        flash_bytes,
+        static_ram_bytes,
+        elapsed_ms: num("elapsed_ms")?,
+    })
+}

@@ -49,6 +49,7 @@ fn the_companion_state_machine_flies_the_sitl_vehicle_from_the_host() {
         0,
         test_options(),
         &Side::Host,
+        &mut |_| {},
     )
     .unwrap_or_else(|e| panic!("{e:#}"));
     check(&report);
@@ -65,9 +66,18 @@ fn the_cortex_m4_image_flies_the_sitl_vehicle_over_its_usart() {
     let pil = Side::Pil(PilOptions {
         root: root(),
         build: true,
+        tlog: None,
     });
-    let report = fly_companion(&settings(STEPS), shipped_model(), 7, 0, options, &pil)
-        .unwrap_or_else(|e| panic!("{e:#}"));
+    let report = fly_companion(
+        &settings(STEPS),
+        shipped_model(),
+        7,
+        0,
+        options,
+        &pil,
+        &mut |_| {},
+    )
+    .unwrap_or_else(|e| panic!("{e:#}"));
     check(&report);
     let device = report.device.unwrap();
     assert_eq!(device.decisions, u64::from(STEPS));

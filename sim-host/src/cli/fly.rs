@@ -90,6 +90,11 @@ pub(crate) struct FlyArgs {
     /// Longest wait for the vehicle's position, origin and arming, seconds.
     #[arg(long, default_value_t = 180.0)]
     pub(crate) position_wait_s: f64,
+    /// Processor in the loop: the Cortex-M4 companion image under QEMU
+    /// flies the SITL vehicle over its USART, in real time (1×), next to a
+    /// host bridge flight of the same seed; writes pil.json and pil.md too.
+    #[arg(long, conflicts_with_all = ["connect", "signing_key", "speedup"])]
+    pub(crate) pil: bool,
 }
 
 /// `name` in `range`, or an error naming the flag.
@@ -224,7 +229,7 @@ pub(crate) struct Staging {
 
 impl Staging {
     /// Creates `out` and the staging directory, proving `out` writable.
-    fn new(out: &Path) -> Result<Self> {
+    pub(crate) fn new(out: &Path) -> Result<Self> {
         std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
         let dir = out.join(format!(".flight-{}.partial", std::process::id()));
         std::fs::create_dir_all(&dir)
@@ -235,12 +240,12 @@ impl Staging {
         })
     }
 
-    fn path(&self, name: &str) -> PathBuf {
+    pub(crate) fn path(&self, name: &str) -> PathBuf {
         self.dir.join(name)
     }
 
     /// Moves every staged file into `out`.
-    fn commit(self) -> Result<()> {
+    pub(crate) fn commit(self) -> Result<()> {
         for entry in std::fs::read_dir(&self.dir)? {
             let entry = entry?;
             let to = self.out.join(entry.file_name());
@@ -252,7 +257,7 @@ impl Staging {
     }
 
     /// Keeps only `keep` (the telemetry log of a failed flight) and drops the rest.
-    fn abandon(self, keep: Option<&str>) -> Option<PathBuf> {
+    pub(crate) fn abandon(self, keep: Option<&str>) -> Option<PathBuf> {
         let kept = keep.and_then(|name| {
             let (from, to) = (self.dir.join(name), self.out.join(name));
             std::fs::rename(&from, &to).ok().map(|()| to)
@@ -274,6 +279,9 @@ pub(crate) fn fly_one(
     let [s] = settings.as_slice() else {
         bail!("fly flies one setting: give one value each to --obstacles, --wind and --fov-deg");
     };
+    if link.pil {
+        return super::pil::fly_pil(s, link, model, seed, episode, out);
+    }
     let speedup = link.speedup;
     if !(speedup.is_finite() && (0.1..=1000.0).contains(&speedup)) {
         bail!("--speedup {speedup}: expected a number in 0.1..=1000");

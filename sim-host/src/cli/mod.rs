@@ -3,6 +3,7 @@
 pub(crate) mod eval;
 pub(crate) mod export;
 pub(crate) mod fly;
+pub(crate) mod pil;
 pub(crate) mod reports;
 pub(crate) mod sweep;
 pub(crate) mod train;

@@ -22,11 +22,13 @@ use firmware_core::mission::{CheckedMission, Mission, MAX_MISSION_BYTES};
 use firmware_core::safety::Command;
 use mavlink_bridge::companion::{Companion, CompanionConfig, CompanionEnd};
 use mavlink_bridge::decision_record::{
-    BoundaryKind, DecisionRecord, RecordAssembler, RECORD_WORDS,
+    command_code, BoundaryKind, DecisionRecord, RecordAssembler, RECORD_WORDS,
 };
 use mavlink_bridge::endpoint::Endpoint;
 use mavlink_bridge::flight::{Hold, StepLog};
 use mavlink_bridge::link::Link;
+use mavlink_bridge::MavMessage;
+use serde::Serialize;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::thread;
@@ -73,6 +75,14 @@ pub struct CompanionRun {
     pub end: CompanionEnd,
     /// Setpoints it sent.
     pub setpoints: u32,
+    /// Of those, between the first boundary and the last (the decision
+    /// loop's stream, without the take-off's and the hand-over's).
+    pub flight_setpoints: u32,
+}
+
+/// Whether a setpoint sent now belongs to the decision loop's stream.
+pub fn in_flight(records: &[DecisionRecord]) -> bool {
+    records.last().is_some_and(|r| r.kind != BoundaryKind::Last)
 }
 
 /// Flies `mission` with the companion state machine on `endpoint`; its
@@ -96,6 +106,7 @@ pub fn run(
     );
     let mut records = Vec::new();
     let mut assembler = RecordAssembler::default();
+    let mut flight_setpoints = 0;
     let mut send_error = None;
     while companion.end().is_none() {
         if wall0.elapsed() > limit {
@@ -106,6 +117,8 @@ pub fn run(
         }
         let mut pilot = |t, o: &_| (controller.step(t, o), 0);
         companion.poll(now(), &mut pilot, &mut |m| {
+            let setpoint = matches!(m, MavMessage::SET_POSITION_TARGET_LOCAL_NED(_));
+            flight_setpoints += u32::from(setpoint && in_flight(&records));
             records.extend(assembler.push(m));
             if let Err(e) = endpoint.send(m) {
                 send_error.get_or_insert(e);
@@ -119,6 +132,7 @@ pub fn run(
         records,
         end: companion.end().unwrap_or(CompanionEnd::HeartbeatLost),
         setpoints: companion.setpoints_sent(),
+        flight_setpoints,
     })
 }
 
@@ -223,6 +237,7 @@ pub fn fly_companion(
     episode: u64,
     options: SitlOptions,
     side: &Side,
+    progress: &mut dyn FnMut(usize),
 ) -> Result<CompanionReport> {
     let plan = mission(settings, seed, episode)?;
     let checked = plan
@@ -263,6 +278,7 @@ pub fn fly_companion(
     let handle = thread::Builder::new()
         .name("sitl-vehicle".into())
         .spawn(move || sitl.run(&flag))?;
+    let wall0 = Instant::now();
     let (flown, device) = match (companion_link, pil) {
         (Some(link), _) => {
             let endpoint = Endpoint::new(link, 1, 191);
@@ -271,7 +287,7 @@ pub fn fly_companion(
                 None,
             )
         }
-        (None, Some(pil)) => match pil.wait(limit) {
+        (None, Some(pil)) => match pil.wait(limit, progress) {
             Ok((run, device)) => (Ok(run), Some(device)),
             Err(e) => (Err(e), None),
         },
@@ -286,7 +302,8 @@ pub fn fly_companion(
         .map_err(|_| anyhow!("the SITL vehicle's thread panicked"))??;
     let run = flown?;
     let replay = replay(model, &checked, &run.records)?;
-    let (trajectory, metrics) = judge(
+    let wall = wall0.elapsed();
+    let (mut trajectory, metrics) = judge(
         settings,
         &obstacles,
         seed,
@@ -294,6 +311,7 @@ pub fn fly_companion(
         &step_logs(&run.records),
         Some(&sitl),
     );
+    trajectory.wall_seconds = wall.as_secs_f64();
     let mut policy = QuantizedPolicy::new("TF-DDQN int8", model.to_vec(), settings.core(), None)
         .map_err(|e| anyhow!("invalid model: {e:?}"))?;
     let direct = episode_metrics(
@@ -315,4 +333,58 @@ fn udp_port(link: &Link) -> Result<u16> {
     link.local_udp_address()
         .map(|a| a.port())
         .ok_or_else(|| anyhow!("the companion's UDP socket has no address"))
+}
+
+/// A companion's decisions against a host bridge flight of the same seed.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct FlightComparison {
+    /// Boundaries both flights decided at.
+    pub compared: usize,
+    /// Of those, the same command.
+    pub same_command: usize,
+    /// Of those, the same Q-value bits (and so the same command).
+    pub same_q_bits: usize,
+    /// The first boundary where they differ, and what each saw there (the
+    /// UAV's reported position): timing shows as a different observation.
+    pub first_difference: Option<FirstDifference>,
+}
+
+/// Where two flights first part.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct FirstDifference {
+    /// Step index.
+    pub step: u32,
+    /// The companion's observed UAV position.
+    pub companion_uav: [f32; 3],
+    /// The host bridge's.
+    pub host_uav: [f32; 3],
+    /// Whether the two observations were identical (a difference with
+    /// identical inputs would be a defect; with different inputs, timing).
+    pub same_observation: bool,
+}
+
+/// Compares step by step the decided boundaries of a companion and of a
+/// host flight.
+pub fn compare_with_flight(records: &[DecisionRecord], host: &[StepLog]) -> FlightComparison {
+    let mut out = FlightComparison::default();
+    for (r, h) in records.iter().zip(host) {
+        if r.kind != BoundaryKind::Decided || h.hold.is_some() || h.command.is_none() {
+            continue;
+        }
+        out.compared += 1;
+        let same_q = r.q.map(f32::to_bits) == h.q.map(f32::to_bits);
+        let command = h.command.map(|c| command_code(c) as u8);
+        let same_command = r.command == command;
+        out.same_command += usize::from(same_command);
+        out.same_q_bits += usize::from(same_q && same_command);
+        if !(same_q && same_command) && out.first_difference.is_none() {
+            out.first_difference = Some(FirstDifference {
+                step: r.step,
+                companion_uav: r.observation.uav,
+                host_uav: h.uav,
+                same_observation: r.observation.uav == h.uav && r.observation.target == h.target,
+            });
+        }
+    }
+    out
 }

@@ -14,10 +14,11 @@
 //! `TFDQ_MISSION` (see the image's `build.rs`).
 
 use crate::report::device_report::{build_image, footprint, parse_output};
-use crate::sitl::companion::CompanionRun;
+use crate::sitl::companion::{in_flight, CompanionRun};
 use anyhow::{anyhow, bail, Context, Result};
 use mavlink_bridge::companion::CompanionEnd;
 use mavlink_bridge::decision_record::{DecisionRecord, RecordAssembler};
+use mavlink_bridge::tlog::Tlog;
 use mavlink_bridge::wire::Deframer;
 use mavlink_bridge::MavMessage;
 use serde::Serialize;
@@ -29,7 +30,7 @@ use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::thread::{self, JoinHandle};
-use std::time::{Duration, Instant};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 /// The companion image, relative to the workspace root.
 pub const IMAGE: &str = "target/thumbv7em-none-eabihf/release/companion";
@@ -45,6 +46,8 @@ pub struct PilOptions {
     pub root: PathBuf,
     /// Build the image for the mission (else run the one at [`IMAGE`]).
     pub build: bool,
+    /// Write every frame both ways here.
+    pub tlog: Option<PathBuf>,
 }
 
 /// What the device measured and the image's footprint.
@@ -59,6 +62,8 @@ pub struct DeviceFigures {
     /// Instructions of everything else the core did (frames, session,
     /// setpoints), per setpoint sent.
     pub instructions_per_setpoint_cycle: f64,
+    /// The deepest the stack went (painted), bytes.
+    pub stack_peak_bytes: u64,
     /// Instructions per SysTick tick (calibrated on the device).
     pub instructions_per_tick: f64,
     /// Frames the image decoded and dropped.
@@ -73,6 +78,9 @@ pub struct DeviceFigures {
     pub static_ram_bytes: u64,
     /// The companion's clock at the end, ms.
     pub elapsed_ms: u64,
+    /// Frames written to the telemetry log.
+    #[serde(skip)]
+    pub tlog_frames: Option<u64>,
 }
 
 /// The image running under QEMU, with its tap.
@@ -82,6 +90,7 @@ pub struct Pil {
     stop: Arc<AtomicBool>,
     tap: Vec<JoinHandle<Result<()>>>,
     tapped: Arc<Mutex<Tapped>>,
+    tlog: Arc<Mutex<Option<Tlog>>>,
     elf: Vec<u8>,
 }
 
@@ -91,6 +100,7 @@ struct Tapped {
     assembler: RecordAssembler,
     records: Vec<DecisionRecord>,
     setpoints: u64,
+    flight_setpoints: u64,
 }
 
 impl Pil {
@@ -135,8 +145,14 @@ impl Pil {
             stop: Arc::new(AtomicBool::new(false)),
             tap: Vec::new(),
             tapped: Arc::new(Mutex::new(Tapped::default())),
+            tlog: Arc::new(Mutex::new(None)),
             elf,
         };
+        if let Some(path) = &options.tlog {
+            let log =
+                Tlog::create(path).with_context(|| format!("cannot create {}", path.display()))?;
+            pil.tlog = Arc::new(Mutex::new(Some(log)));
+        }
         let serial = accept_within(&listener, CONNECT_WAIT, &mut pil.qemu)?;
         let udp = UdpSocket::bind("127.0.0.1:0")?;
         pil.udp = udp.local_addr()?;
@@ -156,10 +172,11 @@ impl Pil {
         let vehicle = Arc::new(Mutex::new(None::<SocketAddr>));
         // Device → vehicle: one datagram per frame; the records are kept.
         let (mut from_device, to_vehicle) = (serial.try_clone()?, udp.try_clone()?);
-        let (stop, tapped, peer) = (
+        let (stop, tapped, peer, tlog) = (
             Arc::clone(&self.stop),
             Arc::clone(&self.tapped),
             Arc::clone(&vehicle),
+            Arc::clone(&self.tlog),
         );
         self.tap.push(
             thread::Builder::new()
@@ -193,6 +210,7 @@ impl Pil {
                                         MavMessage::SET_POSITION_TARGET_LOCAL_NED(_)
                                     ) {
                                         t.setpoints += 1;
+                                        t.flight_setpoints += u64::from(in_flight(&t.records));
                                     }
                                     if let Some(record) = t.assembler.push(&frame.message) {
                                         t.records.push(record);
@@ -200,6 +218,7 @@ impl Pil {
                                     drop(t);
                                     let to =
                                         *peer.lock().map_err(|_| anyhow!("tap lock poisoned"))?;
+                                    record(&tlog, deframer.last_frame())?;
                                     if let Some(to) = to {
                                         to_vehicle.send_to(deframer.last_frame(), to)?;
                                     }
@@ -213,7 +232,7 @@ impl Pil {
         );
         // Vehicle → device: the bytes as they come.
         let (mut to_device, from_vehicle) = (serial, udp);
-        let stop = Arc::clone(&self.stop);
+        let (stop, tlog) = (Arc::clone(&self.stop), Arc::clone(&self.tlog));
         self.tap.push(
             thread::Builder::new()
                 .name("pil-downlink".into())
@@ -225,6 +244,7 @@ impl Pil {
                                 *vehicle.lock().map_err(|_| anyhow!("tap lock poisoned"))? =
                                     Some(from);
                                 let bytes = buf.get(..n).unwrap_or_default();
+                                record(&tlog, bytes)?;
                                 match to_device.write_all(bytes) {
                                     Ok(()) => {}
                                     // QEMU exited: the flight is over.
@@ -248,7 +268,13 @@ impl Pil {
 
     /// Waits (at most `limit`) for the image to finish its flight and exit;
     /// returns the flight and what the device measured.
-    pub fn wait(mut self, limit: Duration) -> Result<(CompanionRun, DeviceFigures)> {
+    /// `progress` hears the number of boundaries reported, once a second.
+    pub fn wait(
+        mut self,
+        limit: Duration,
+        progress: &mut dyn FnMut(usize),
+    ) -> Result<(CompanionRun, DeviceFigures)> {
+        let mut next_note = Instant::now();
         let deadline = Instant::now() + limit;
         let status = loop {
             if let Some(status) = self.qemu.try_wait()? {
@@ -258,6 +284,11 @@ impl Pil {
                 let _ = self.qemu.kill();
                 let _ = self.qemu.wait();
                 break None;
+            }
+            if Instant::now() >= next_note {
+                next_note += Duration::from_secs(1);
+                let reported = self.tapped.lock().map_or(0, |t| t.records.len());
+                progress(reported);
             }
             thread::sleep(Duration::from_millis(50));
         };
@@ -281,7 +312,16 @@ impl Pil {
             .get("end")
             .cloned()
             .ok_or_else(|| anyhow!("the image printed no end:\n{stdout}{stderr}"))?;
-        let figures = figures(&kv, &self.elf)?;
+        let mut figures = figures(&kv, &self.elf)?;
+        let finished = self
+            .tlog
+            .lock()
+            .map_err(|_| anyhow!("tap lock poisoned"))?
+            .as_mut()
+            .map(Tlog::finish)
+            .transpose()
+            .map_err(|e| anyhow!("telemetry log: {e}"))?;
+        figures.tlog_frames = finished;
         let tapped = std::mem::take(
             &mut *self
                 .tapped
@@ -300,6 +340,7 @@ impl Pil {
                     return Err(anyhow!("the companion image ended: {end}\n{stdout}"));
                 },
                 setpoints: u32::try_from(tapped.setpoints).unwrap_or(u32::MAX),
+                flight_setpoints: u32::try_from(tapped.flight_setpoints).unwrap_or(u32::MAX),
             },
             figures,
         ))
@@ -312,6 +353,18 @@ impl Drop for Pil {
         let _ = self.qemu.kill();
         let _ = self.qemu.wait();
     }
+}
+
+/// Writes `frame` to the telemetry log, if there is one.
+fn record(tlog: &Mutex<Option<Tlog>>, frame: &[u8]) -> Result<()> {
+    let mut log = tlog.lock().map_err(|_| anyhow!("tap lock poisoned"))?;
+    if let Some(log) = log.as_mut() {
+        let unix_us = SystemTime::now()
+            .duration_since(UNIX_EPOCH)
+            .map_or(0, |d| d.as_micros() as u64);
+        log.record(unix_us, frame);
+    }
+    Ok(())
 }
 
 /// Whether an error says QEMU closed the serial connection (it exits at
@@ -381,6 +434,8 @@ fn figures(kv: &BTreeMap<String, String>, elf: &[u8]) -> Result<DeviceFigures> {
         rx_dropped: num("rx_dropped")?,
         flash_bytes,
         static_ram_bytes,
+        stack_peak_bytes: num("stack_peak_bytes")?,
         elapsed_ms: num("elapsed_ms")?,
+        tlog_frames: None,
     })
 }

@@ -29,6 +29,10 @@
 #![cfg_attr(target_os = "none", no_std, no_main)]
 
 #[cfg(target_os = "none")]
+#[path = "../stack.rs"]
+mod stack;
+
+#[cfg(target_os = "none")]
 mod target {
     use core::arch::asm;
     use core::mem::MaybeUninit;
@@ -210,6 +214,7 @@ mod target {
     }
 
     fn run() -> bool {
+        let painted = super::stack::paint();
         let Some(mut p) = Peripherals::take() else {
             return false;
         };
@@ -324,6 +329,7 @@ mod target {
                 }
             });
         };
+        let stack_peak = painted.peak_bytes();
         let wire = deframer.stats();
         hprintln!("end: {:?}", end);
         hprintln!("decisions: {}", decisions);
@@ -342,6 +348,7 @@ mod target {
         hprintln!("frames: {}", wire.frames);
         hprintln!("frames_dropped: {}", wire.dropped());
         hprintln!("rx_dropped: {}", RX_DROPPED.load(Ordering::Relaxed));
+        hprintln!("stack_peak_bytes: {}", stack_peak);
         matches!(end, CompanionEnd::Completed { .. })
     }
 

@@ -16,6 +16,10 @@
 #[allow(dead_code)]
 mod trace;
 
+#[cfg(target_os = "none")]
+#[path = "../stack.rs"]
+mod stack;
+
 #[allow(dead_code)] // the decisions are the parity check's, not the loop's
 mod recorded {
     include!(concat!(env!("OUT_DIR"), "/trace.rs"));
@@ -46,7 +50,7 @@ fn decision_loop<A: core::borrow::BorrowMut<firmware_core::qnet::Arena>>(
 
 #[cfg(target_os = "none")]
 mod target {
-    use super::{decision_loop, recorded, trace, MODEL};
+    use super::{decision_loop, recorded, stack, trace, MODEL};
     use core::arch::asm;
     use core::mem::MaybeUninit;
     use cortex_m::peripheral::{syst::SystClkSource, Peripherals, SYST};
@@ -77,20 +81,11 @@ mod target {
     const SYST_MASK: u32 = 0x00FF_FFFF;
     /// Iterations of the calibration loop (two instructions each).
     const CALIBRATION_ITERATIONS: u32 = 1_000_000;
-    /// The pattern the free stack is painted with.
-    const PAINT: u32 = 0xC0FF_EE55;
 
     /// The controller and its arena live in statics, as in a firmware.
     static mut ARENA: Arena = Arena::new();
     static mut CONTROLLER: MaybeUninit<Controller<'static, &'static mut Arena>> =
         MaybeUninit::uninit();
-
-    extern "C" {
-        /// End of the statics (cortex-m-rt): the stack may grow down to here.
-        static mut __sheap: u32;
-        /// Initial stack pointer (cortex-m-rt): the top of RAM.
-        static _stack_start: u32;
-    }
 
     /// Ticks `f` takes (it must take fewer than 2^24).
     fn ticks(f: impl FnOnce()) -> u32 {
@@ -98,30 +93,6 @@ mod target {
         f();
         let end = SYST::get_current();
         start.wrapping_sub(end) & SYST_MASK
-    }
-
-    /// Paints the free stack below the current frame.
-    fn paint() -> (usize, usize) {
-        let bottom = core::ptr::addr_of_mut!(__sheap) as usize;
-        let sp = cortex_m::register::msp::read() as usize;
-        let top = sp - 256;
-        let mut p = bottom;
-        while p < top {
-            // SAFETY: [bottom, top) is RAM below the live stack and above the statics.
-            unsafe { core::ptr::write_volatile(p as *mut u32, PAINT) };
-            p += 4;
-        }
-        (bottom, top)
-    }
-
-    /// The lowest painted word overwritten since `paint`.
-    fn lowest_used((bottom, top): (usize, usize)) -> usize {
-        let mut p = bottom;
-        // SAFETY: the same RAM `paint` wrote.
-        while p < top && unsafe { core::ptr::read_volatile(p as *const u32) } == PAINT {
-            p += 4;
-        }
-        p
     }
 
     #[entry]
@@ -137,8 +108,7 @@ mod target {
     }
 
     fn run() -> bool {
-        let stack_top = core::ptr::addr_of!(_stack_start) as usize;
-        let painted = paint();
+        let painted = stack::paint();
         let Some(mut p) = Peripherals::take() else {
             return false;
         };
@@ -199,7 +169,7 @@ mod target {
         report!("steps: {}", steps * PASSES);
         report!("step_ticks: {}", step_ticks);
         checksum ^= time_forwards(controller);
-        report!("stack_peak_bytes: {}", stack_top - lowest_used(painted));
+        report!("stack_peak_bytes: {}", painted.peak_bytes());
         report!("checksum: {:#010x}", checksum);
         report!(
             "controller_bytes: {}",

@@ -644,7 +644,7 @@ impl Companion {
                             ask_home: false,
                         }
                     } else {
-                        self.after(phase, flavour, now)
+                        self.advance(phase, flavour, now, out)
                     }
                 }
                 None if now >= deadline => fail(CompanionError::NoPosition),
@@ -659,7 +659,7 @@ impl Companion {
                     if flavour == Flavour::Px4 {
                         self.stream_setpoint(Some(self.start), now, out);
                     }
-                    return self.after(phase, flavour, now);
+                    return self.advance(phase, flavour, now, out);
                 }
                 if now >= deadline {
                     return fail(CompanionError::NoOrigin);
@@ -682,8 +682,7 @@ impl Companion {
             Phase::Prestream { until_vehicle_ms } => {
                 self.stream_setpoint(Some(self.start), now, out);
                 if self.vehicle_now_ms(now) >= until_vehicle_ms {
-                    self.start_command(autopilot::arm(target, true), true, now, out);
-                    self.after(phase, flavour, now)
+                    self.advance(phase, flavour, now, out)
                 } else {
                     phase
                 }
@@ -694,15 +693,13 @@ impl Companion {
                     Some(Err(e)) => fail(e),
                     Some(Ok(())) => {
                         self.armed_by_us |= phase == Phase::Arming;
-                        self.after(phase, flavour, now)
+                        self.advance(phase, flavour, now, out)
                     }
                 }
             }
             Phase::ConfirmArmed { deadline } => {
                 if vehicle.armed {
-                    let next = self.after(phase, flavour, now);
-                    self.begin(next, flavour, now, out);
-                    next
+                    self.advance(phase, flavour, now, out)
                 } else if now >= deadline {
                     fail(CompanionError::ArmNotConfirmed)
                 } else {
@@ -711,9 +708,7 @@ impl Companion {
             }
             Phase::ConfirmGuided { deadline } => {
                 if flavour.is_guided(vehicle.custom_mode) {
-                    let next = self.after(phase, flavour, now);
-                    self.begin(next, flavour, now, out);
-                    next
+                    self.advance(phase, flavour, now, out)
                 } else if now >= deadline {
                     fail(CompanionError::ModeNotConfirmed)
                 } else {
@@ -771,6 +766,19 @@ impl Companion {
             }
             Phase::Finished(_) => phase,
         }
+    }
+
+    /// The phase after `done`, its command sent.
+    fn advance(
+        &mut self,
+        done: Phase,
+        flavour: Flavour,
+        now: u64,
+        out: &mut impl FnMut(&MavMessage),
+    ) -> Phase {
+        let next = self.after(done, flavour, now);
+        self.begin(next, flavour, now, out);
+        next
     }
 
     /// Sends the command a phase starts with.

@@ -10,7 +10,7 @@
 //! CRC_EXTRA.
 
 use crate::MavMessage;
-use mavlink::{calculate_crc, MAVLinkV2MessageRaw, MavHeader, MavlinkVersion, Message};
+use mavlink::{calculate_crc, MavHeader, MavlinkVersion, Message};
 
 /// Largest frame: MAVLink 2 header (10) + payload (255) + CRC (2) + signature (13).
 pub const MAX_FRAME_LEN: usize = 280;
@@ -22,17 +22,52 @@ const CRC_LEN: usize = 2;
 const SIGNATURE_LEN: usize = 13;
 const IFLAG_SIGNED: u8 = 0x01;
 
+/// Largest MAVLink payload.
+const MAX_PAYLOAD_LEN: usize = 255;
+
 /// Writes `message` from `header` as a MAVLink 2 frame into `out`; returns
-/// the frame's length.
+/// the frame's length (0 for a system id above 255, which needs the 32-bit
+/// id extension this bridge never sends).
+///
+/// Framed here rather than by the `mavlink` crate's `MAVLinkV2MessageRaw`,
+/// whose slicing by the serialised length leaves panic paths in a no_std
+/// image; the bytes are the same (tested).
 pub fn encode(header: MavHeader, message: &MavMessage, out: &mut [u8; MAX_FRAME_LEN]) -> usize {
-    let mut raw = MAVLinkV2MessageRaw::new();
-    raw.serialize_message(header, message);
-    let bytes = raw.raw_bytes();
-    let n = bytes.len().min(MAX_FRAME_LEN);
-    if let (Some(dst), Some(src)) = (out.get_mut(..n), bytes.get(..n)) {
-        dst.copy_from_slice(src);
+    let Ok(system) = u8::try_from(header.system_id) else {
+        return 0;
+    };
+    let mut payload = [0u8; MAX_PAYLOAD_LEN];
+    let len = message
+        .ser(MavlinkVersion::V2, &mut payload)
+        .min(MAX_PAYLOAD_LEN);
+    let id = message.message_id().to_le_bytes();
+    let head = [
+        STX_V2,
+        len as u8,
+        0,
+        0,
+        header.sequence,
+        system,
+        header.component_id,
+        id[0],
+        id[1],
+        id[2],
+    ];
+    let crc_at = HEADER_V2 + len;
+    let (Some(h), Some(p)) = (out.get_mut(..HEADER_V2), payload.get(..len)) else {
+        return 0;
+    };
+    h.copy_from_slice(&head);
+    if let Some(dst) = out.get_mut(HEADER_V2..crc_at) {
+        dst.copy_from_slice(p);
     }
-    n
+    let crc = out.get(1..crc_at).map_or(0, |covered| {
+        calculate_crc(covered, MavMessage::extra_crc(message.message_id()))
+    });
+    if let Some(dst) = out.get_mut(crc_at..crc_at + CRC_LEN) {
+        dst.copy_from_slice(&crc.to_le_bytes());
+    }
+    crc_at + CRC_LEN
 }
 
 /// A decoded frame.
@@ -220,9 +255,10 @@ impl Deframer {
     }
 
     fn discard(&mut self, n: usize) {
-        let n = n.min(self.len);
-        self.buf.copy_within(n..self.len, 0);
-        self.len -= n;
+        let len = self.len.min(self.buf.len());
+        let n = n.min(len);
+        self.buf.copy_within(n..len, 0);
+        self.len = len - n;
     }
 
     fn count(&mut self, result: Result<Frame, WireError>) -> Result<Frame, WireError> {
@@ -312,6 +348,51 @@ mod tests {
     use super::*;
     use mavlink::dialects::common::{MavAutopilot, MavModeFlag, MavState, MavType, HEARTBEAT_DATA};
     use proptest::prelude::*;
+
+    /// The `mavlink` crate's own MAVLink 2 framing, for comparison.
+    fn crate_frame(header: MavHeader, message: &MavMessage) -> Vec<u8> {
+        let mut raw = mavlink::MAVLinkV2MessageRaw::new();
+        raw.serialize_message(header, message);
+        raw.raw_bytes().to_vec()
+    }
+
+    proptest! {
+        /// Our framing is the crate's, byte for byte, trailing-zero
+        /// truncation of MAVLink 2 included.
+        #[test]
+        fn encode_frames_as_the_mavlink_crate_does(
+            x in any::<f32>(), z in prop_oneof![Just(0.0f32), any::<f32>()],
+            seq in any::<u8>(), sys in 1u8..=255, comp in any::<u8>(), bytes in any::<[i8; 32]>(),
+        ) {
+            let header = MavHeader { system_id: u32::from(sys), component_id: comp, sequence: seq };
+            let messages = [
+                heartbeat(),
+                crate::setpoint::position_target(
+                    crate::autopilot::Target { system: 1, component: 1 }, 1234, [x, 0.0, z],
+                ),
+                crate::autopilot::arm(crate::autopilot::Target { system: sys, component: 1 }, true),
+                MavMessage::MEMORY_VECT(mavlink::dialects::common::MEMORY_VECT_DATA {
+                    address: 7, ver: 1, mavtype: 0, value: bytes,
+                }),
+            ];
+            for m in &messages {
+                let mut out = [0u8; MAX_FRAME_LEN];
+                let n = encode(header, m, &mut out);
+                let theirs = crate_frame(header, m);
+                prop_assert_eq!(&out[..n], theirs.as_slice());
+            }
+        }
+    }
+
+    #[test]
+    fn a_32_bit_system_id_is_not_framed() {
+        let header = MavHeader {
+            system_id: 256,
+            component_id: 1,
+            sequence: 0,
+        };
+        assert_eq!(encode(header, &heartbeat(), &mut [0; MAX_FRAME_LEN]), 0);
+    }
 
     fn heartbeat() -> MavMessage {
         MavMessage::HEARTBEAT(HEARTBEAT_DATA {

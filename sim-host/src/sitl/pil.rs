@@ -334,7 +334,7 @@ impl Pil {
                 records: tapped.records,
                 end: if completed {
                     CompanionEnd::Completed {
-                        handed_over: end.contains("true"),
+                        handed_over: end == "Completed(handed_over)",
                     }
                 } else {
                     return Err(anyhow!("the companion image ended: {end}\n{stdout}"));

@@ -39,13 +39,13 @@ mod target {
     use core::sync::atomic::{AtomicU32, Ordering};
     use cortex_m::peripheral::{syst::SystClkSource, Peripherals, SYST};
     use cortex_m_rt::{entry, exception};
-    use cortex_m_semihosting::{debug, hprintln};
+    use cortex_m_semihosting::{debug, hio};
     use firmware_core::controller::Controller;
     use firmware_core::mission::Mission;
     use firmware_core::qnet::Arena;
     use heapless::spsc::{Consumer, Producer, Queue};
     use mavlink::MavHeader;
-    use mavlink_bridge::companion::{Companion, CompanionConfig, CompanionEnd};
+    use mavlink_bridge::companion::{Companion, CompanionConfig, CompanionEnd, CompanionError};
     use mavlink_bridge::wire::{encode, Deframer, MAX_FRAME_LEN};
     use mavlink_bridge::MavMessage;
 
@@ -249,7 +249,8 @@ mod target {
         let mission = match Mission::decode(MISSION) {
             Ok(m) => m,
             Err(e) => {
-                hprintln!("error: the mission does not decode: {:?}", e);
+                let _ = e;
+                text("error", "the mission does not decode");
                 return false;
             }
         };
@@ -265,7 +266,8 @@ mod target {
         ) {
             Ok(c) => slot.write(c),
             Err(e) => {
-                hprintln!("error: the model does not load: {:?}", e);
+                let _ = e;
+                text("error", "the model does not load");
                 return false;
             }
         };
@@ -331,33 +333,94 @@ mod target {
         };
         let stack_peak = painted.peak_bytes();
         let wire = deframer.stats();
-        hprintln!("end: {:?}", end);
-        hprintln!("decisions: {}", decisions);
-        hprintln!("setpoints: {}", companion.setpoints_sent());
-        hprintln!(
-            "milli_instructions_per_tick: {}",
-            milli_instructions_per_tick
+        text("end", end_name(&end));
+        number("decisions", decisions);
+        number("setpoints", u64::from(companion.setpoints_sent()));
+        number("milli_instructions_per_tick", milli_instructions_per_tick);
+        number("decision_instructions", to_instructions(decision_ticks));
+        number(
+            "max_decision_instructions",
+            to_instructions(max_decision_ticks),
         );
-        hprintln!("decision_instructions: {}", to_instructions(decision_ticks));
-        hprintln!(
-            "max_decision_instructions: {}",
-            to_instructions(max_decision_ticks)
-        );
-        hprintln!("busy_instructions: {}", to_instructions(busy_ticks));
-        hprintln!("elapsed_ms: {}", now_ms());
-        hprintln!("frames: {}", wire.frames);
-        hprintln!("frames_dropped: {}", wire.dropped());
-        hprintln!("rx_dropped: {}", RX_DROPPED.load(Ordering::Relaxed));
-        hprintln!("stack_peak_bytes: {}", stack_peak);
+        number("busy_instructions", to_instructions(busy_ticks));
+        number("elapsed_ms", now_ms());
+        number("frames", wire.frames);
+        number("frames_dropped", wire.dropped());
+        number("rx_dropped", u64::from(RX_DROPPED.load(Ordering::Relaxed)));
+        number("stack_peak_bytes", stack_peak as u64);
         matches!(end, CompanionEnd::Completed { .. })
     }
 
+    /// One `key: value` line on the semihosting console — without
+    /// `core::fmt`, whose panic paths would fail the no-panic proof.
+    fn text(key: &str, value: &str) {
+        if let Ok(mut out) = hio::hstdout() {
+            for part in [key.as_bytes(), b": ", value.as_bytes(), b"\n"] {
+                let _ = out.write_all(part);
+            }
+        }
+    }
+
+    /// `key: n` in decimal.
+    fn number(key: &str, mut n: u64) {
+        let mut digits = [0u8; 20];
+        let mut start = digits.len();
+        for slot in digits.iter_mut().rev() {
+            *slot = b'0' + (n % 10) as u8;
+            start -= 1;
+            n /= 10;
+            if n == 0 {
+                break;
+            }
+        }
+        let value = digits.get(start..).unwrap_or_default();
+        text(key, core::str::from_utf8(value).unwrap_or("?"));
+    }
+
+    /// The end as the host reads it.
+    fn end_name(end: &CompanionEnd) -> &'static str {
+        match end {
+            CompanionEnd::Completed { handed_over: true } => "Completed(handed_over)",
+            CompanionEnd::Completed { handed_over: false } => "Completed(not_handed_over)",
+            CompanionEnd::Yielded { .. } => "Yielded",
+            CompanionEnd::Disarmed => "Disarmed",
+            CompanionEnd::HeartbeatLost => "HeartbeatLost",
+            CompanionEnd::VehicleRebooted => "VehicleRebooted",
+            CompanionEnd::Failed(e) => match e {
+                CompanionError::NoHeartbeat => "Failed(NoHeartbeat)",
+                CompanionError::HeartbeatLost => "Failed(HeartbeatLost)",
+                CompanionError::NoAck(_) => "Failed(NoAck)",
+                CompanionError::Refused(..) => "Failed(Refused)",
+                CompanionError::NoPosition => "Failed(NoPosition)",
+                CompanionError::NoOrigin => "Failed(NoOrigin)",
+                CompanionError::ArmNotConfirmed => "Failed(ArmNotConfirmed)",
+                CompanionError::ModeNotConfirmed => "Failed(ModeNotConfirmed)",
+                CompanionError::DisarmedDuringTakeoff => "Failed(DisarmedDuringTakeoff)",
+                CompanionError::ModeChangedDuringTakeoff(_) => "Failed(ModeChangedDuringTakeoff)",
+                CompanionError::TakeoffTimeout => "Failed(TakeoffTimeout)",
+            },
+        }
+    }
+
+    #[cfg(not(feature = "panic-proof"))]
     #[panic_handler]
-    fn panic(info: &core::panic::PanicInfo) -> ! {
-        hprintln!("panic on target: {}", info);
+    fn panic(_: &core::panic::PanicInfo) -> ! {
+        text("error", "panic on target");
         debug::exit(debug::EXIT_FAILURE);
         #[allow(clippy::empty_loop)]
         loop {}
+    }
+
+    /// The proof build (as the decision-loop image's): a panic handler that
+    /// cannot link, so the image builds only if no panic path survives.
+    #[cfg(feature = "panic-proof")]
+    #[panic_handler]
+    fn panic(_: &core::panic::PanicInfo) -> ! {
+        extern "C" {
+            fn a_panic_path_survived_in_the_companion_image() -> !;
+        }
+        // SAFETY: never called in an image that links (that is the proof).
+        unsafe { a_panic_path_survived_in_the_companion_image() }
     }
 }
 

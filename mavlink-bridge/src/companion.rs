@@ -452,17 +452,20 @@ impl Companion {
                 mavlink_version: 3,
             }));
         }
-        self.send_due_setpoint(now, out);
+        // The phase first: a decision's new setpoint goes out at once and
+        // restarts the schedule, rather than after a last copy of the old one.
         self.phase = self.next_phase(now, pilot, out);
+        if self.end().is_some() {
+            // Ended (yield, loss, hand-over done): not one setpoint more.
+            self.stream = None;
+        }
+        self.send_due_setpoint(now, out);
         if let (Phase::Finished(CompanionEnd::Failed(_)), true) = (self.phase, self.armed_by_us) {
             // Gave up: a vehicle still on the ground is disarmed (best effort, once).
             self.armed_by_us = false;
             if self.fix.is_none_or(|f| f.enu[2] < ON_GROUND_M) {
                 out(&autopilot::arm(self.config.vehicle, false));
             }
-        }
-        if self.end().is_some() {
-            self.stream = None;
         }
     }
 

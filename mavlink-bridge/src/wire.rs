@@ -25,6 +25,78 @@ const IFLAG_SIGNED: u8 = 0x01;
 /// Largest MAVLink payload.
 const MAX_PAYLOAD_LEN: usize = 255;
 
+/// The messages a companion reads and sends: with the `companion-subset`
+/// feature only these are decoded and encoded, so the image links their
+/// code alone (the common dialect's parser and serialisers are ~170 KB of
+/// flash).
+#[cfg(feature = "companion-subset")]
+macro_rules! companion_messages {
+    ($m:ident) => {
+        $m!(
+            HEARTBEAT => HEARTBEAT_DATA,
+            LOCAL_POSITION_NED => LOCAL_POSITION_NED_DATA,
+            COMMAND_ACK => COMMAND_ACK_DATA,
+            COMMAND_LONG => COMMAND_LONG_DATA,
+            GPS_GLOBAL_ORIGIN => GPS_GLOBAL_ORIGIN_DATA,
+            HOME_POSITION => HOME_POSITION_DATA,
+            GLOBAL_POSITION_INT => GLOBAL_POSITION_INT_DATA,
+            FOLLOW_TARGET => FOLLOW_TARGET_DATA,
+            SET_POSITION_TARGET_LOCAL_NED => SET_POSITION_TARGET_LOCAL_NED_DATA,
+            MEMORY_VECT => MEMORY_VECT_DATA
+        )
+    };
+}
+
+/// A payload as a message (`None`: not one this build reads).
+#[cfg(not(feature = "companion-subset"))]
+fn read(
+    version: MavlinkVersion,
+    id: u32,
+    payload: &[u8],
+) -> Result<Option<MavMessage>, mavlink::error::ParserError> {
+    MavMessage::parse(version, id, payload).map(Some)
+}
+
+#[cfg(feature = "companion-subset")]
+fn read(
+    version: MavlinkVersion,
+    id: u32,
+    payload: &[u8],
+) -> Result<Option<MavMessage>, mavlink::error::ParserError> {
+    use mavlink::dialects::common::*;
+    use mavlink::MessageData;
+    macro_rules! by_id {
+        ($($variant:ident => $data:ident),*) => {
+            $(if id == <$data as MessageData>::ID {
+                return $data::deser(version, payload).map(|d| Some(MavMessage::$variant(d)));
+            })*
+        };
+    }
+    companion_messages!(by_id);
+    Ok(None)
+}
+
+/// A message's MAVLink 2 payload in `out`; its length (`None`: not one
+/// this build sends).
+#[cfg(not(feature = "companion-subset"))]
+fn write(message: &MavMessage, out: &mut [u8; MAX_PAYLOAD_LEN]) -> Option<usize> {
+    Some(message.ser(MavlinkVersion::V2, out))
+}
+
+#[cfg(feature = "companion-subset")]
+fn write(message: &MavMessage, out: &mut [u8; MAX_PAYLOAD_LEN]) -> Option<usize> {
+    use mavlink::MessageData;
+    macro_rules! by_variant {
+        ($($variant:ident => $data:ident),*) => {
+            match message {
+                $(MavMessage::$variant(d) => Some(d.ser(MavlinkVersion::V2, out)),)*
+                _ => None,
+            }
+        };
+    }
+    companion_messages!(by_variant)
+}
+
 /// Writes `message` from `header` as a MAVLink 2 frame into `out`; returns
 /// the frame's length (0 for a system id above 255, which needs the 32-bit
 /// id extension this bridge never sends).
@@ -37,9 +109,10 @@ pub fn encode(header: MavHeader, message: &MavMessage, out: &mut [u8; MAX_FRAME_
         return 0;
     };
     let mut payload = [0u8; MAX_PAYLOAD_LEN];
-    let len = message
-        .ser(MavlinkVersion::V2, &mut payload)
-        .min(MAX_PAYLOAD_LEN);
+    let Some(len) = write(message, &mut payload) else {
+        return 0;
+    };
+    let len = len.min(MAX_PAYLOAD_LEN);
     let id = message.message_id().to_le_bytes();
     let head = [
         STX_V2,
@@ -97,6 +170,12 @@ pub enum WireError {
     /// Incompatibility flags this deframer does not know, or a frame cut short
     /// at the end of a datagram.
     Malformed,
+    /// A good frame of a message this build does not read (the
+    /// `companion-subset` feature reads only the companion's messages).
+    NotRead {
+        /// Message id from the header.
+        message_id: u32,
+    },
 }
 
 /// What the deframer has seen.
@@ -112,6 +191,9 @@ pub struct WireStats {
     pub malformed: u64,
     /// Bytes skipped while hunting for a start byte.
     pub skipped_bytes: u64,
+    /// Good frames of messages this build does not read (not dropped:
+    /// nothing was wrong with them).
+    pub not_read: u64,
 }
 
 impl WireStats {
@@ -169,6 +251,7 @@ impl Deframer {
                 unparsable: 0,
                 malformed: 0,
                 skipped_bytes: 0,
+                not_read: 0,
             },
         }
     }
@@ -267,6 +350,7 @@ impl Deframer {
             Err(WireError::BadCrc { .. }) => self.stats.bad_crc += 1,
             Err(WireError::Unparsable { .. }) => self.stats.unparsable += 1,
             Err(WireError::Malformed) => self.stats.malformed += 1,
+            Err(WireError::NotRead { .. }) => self.stats.not_read += 1,
         }
         result
     }
@@ -330,8 +414,9 @@ impl Deframer {
             .buf
             .get(header_len..crc_at)
             .ok_or(WireError::Malformed)?;
-        let message = MavMessage::parse(version, message_id, payload)
-            .map_err(|_| WireError::Unparsable { message_id })?;
+        let message = read(version, message_id, payload)
+            .map_err(|_| WireError::Unparsable { message_id })?
+            .ok_or(WireError::NotRead { message_id })?;
         Ok(Frame {
             header: MavHeader {
                 system_id: u32::from(system),
@@ -382,6 +467,47 @@ mod tests {
                 prop_assert_eq!(&out[..n], theirs.as_slice());
             }
         }
+    }
+
+    /// With the companion's subset, a good frame of another message is
+    /// counted as not read — not dropped, not decoded.
+    #[cfg(feature = "companion-subset")]
+    #[test]
+    fn the_companion_subset_reads_its_messages_and_counts_the_others() {
+        let header = MavHeader {
+            system_id: 1,
+            component_id: 1,
+            sequence: 0,
+        };
+        let attitude = MavMessage::ATTITUDE(mavlink::dialects::common::ATTITUDE_DATA::default());
+        let mut out = [0u8; MAX_FRAME_LEN];
+        assert_eq!(
+            encode(header, &attitude, &mut out),
+            0,
+            "not one the companion sends"
+        );
+        let mut d = Deframer::new();
+        let mut results = Vec::new();
+        for b in crate_frame(header, &attitude)
+            .into_iter()
+            .chain(crate_frame(header, &heartbeat()))
+        {
+            results.extend(d.push(b));
+            while let Some(r) = d.next() {
+                results.push(r);
+            }
+        }
+        assert_eq!(results.len(), 2);
+        assert!(matches!(
+            results[0],
+            Err(WireError::NotRead { message_id: 30 })
+        ));
+        assert_eq!(
+            results[1].as_ref().map(|f| f.message.clone()),
+            Ok(heartbeat())
+        );
+        let stats = d.stats();
+        assert_eq!((stats.frames, stats.not_read, stats.dropped()), (1, 1, 0));
     }
 
     #[test]

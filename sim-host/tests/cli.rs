@@ -425,3 +425,48 @@ fn folders_by_short_policy_name_and_help_that_says_what_it_takes() {
     assert!(help("fly").contains("[default: runs/flight]"));
     std::fs::remove_dir_all(&out).unwrap();
 }
+
+#[test]
+fn fly_pil_refuses_what_the_image_cannot_fly() {
+    // The image links the shipped model and flies the SITL vehicle in real time.
+    let conflict = sim_host()
+        .args(["fly", "--pil", "--connect", "udpin:0.0.0.0:14540"])
+        .output()
+        .unwrap();
+    assert_eq!(conflict.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&conflict.stderr);
+    assert!(stderr.contains("--connect"), "{stderr}");
+    let speedup = sim_host()
+        .args(["fly", "--pil", "--speedup", "5"])
+        .output()
+        .unwrap();
+    assert_eq!(speedup.status.code(), Some(2));
+
+    let out = scratch("pil-model");
+    let other = out.join("other.tfdq");
+    std::fs::create_dir_all(&out).unwrap();
+    let mut bytes = std::fs::read(root().join("models/tfddqn.tfdq")).unwrap();
+    bytes[100] ^= 1;
+    std::fs::write(&other, bytes).unwrap();
+    let run = sim_host()
+        .current_dir(root())
+        .args(["fly", "--pil", "--model"])
+        .arg(&other)
+        .arg("--out")
+        .arg(out.join("flight"))
+        .output()
+        .unwrap();
+    assert_eq!(run.status.code(), Some(1));
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert!(
+        stderr.contains("flies the model linked into the image"),
+        "{stderr}"
+    );
+    assert!(!out.join("flight").exists(), "nothing written");
+    std::fs::remove_dir_all(&out).unwrap();
+}
+
+/// The repository's root.
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}

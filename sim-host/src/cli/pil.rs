@@ -19,8 +19,9 @@ use std::path::Path;
 
 /// The model the companion image links (its `include_bytes!`).
 const LINKED_MODEL: &str = "models/tfddqn.tfdq";
-/// The host flight's speed-up (the default `fly`'s).
-const HOST_SPEEDUP: f64 = 20.0;
+/// The host flight's speed-up: a quarter of the default `fly`'s, so that a
+/// loaded machine still decides every step on time.
+const HOST_SPEEDUP: f64 = 5.0;
 
 /// What `pil.json` holds.
 #[derive(Serialize)]
@@ -236,11 +237,11 @@ pub(crate) fn pil_markdown(r: &PilRecord) -> String {
     md.push_str(&format!(
         "\n| figure | value |\n|---|---|\n\
          | decisions replayed on the host, identical (all words) | {} of {} |\n\
-         | decisions equal to the host flight's (command / Q bits) | {} / {} of {} |\n\
+         | decisions equal to the host flight's (command / Q bits) | {} / {} of {} ({} boundaries the host held, not compared) |\n\
          | setpoints sent, rate (vehicle time) | {} at {:.1} Hz |\n\
          | instructions per decision on the M4 (mean / max) | {:.0} / {} |\n\
          | instructions per setpoint cycle besides decisions | {:.0} |\n\
-         | frames decoded / dropped by the image, bytes overrun | {} / {} / {} |\n\
+         | frames decoded / not read (outside its subset) / dropped by the image, bytes overrun | {} / {} / {} / {} |\n\
          | companion image flash / RAM (static + peak stack) | {} B / {} B ({} + {}) |\n\
          | end | {} |\n",
         r.replay.identical,
@@ -248,12 +249,14 @@ pub(crate) fn pil_markdown(r: &PilRecord) -> String {
         v.same_command,
         v.same_q_bits,
         v.compared,
+        v.host_held,
         r.setpoints,
         r.setpoint_rate_hz,
         d.instructions_per_decision,
         d.max_instructions_per_decision,
         d.instructions_per_setpoint_cycle,
         d.frames,
+        d.frames_not_read,
         d.frames_dropped,
         d.rx_dropped,
         d.flash_bytes,

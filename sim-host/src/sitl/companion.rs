@@ -344,6 +344,9 @@ pub struct FlightComparison {
     pub same_command: usize,
     /// Of those, the same Q-value bits (and so the same command).
     pub same_q_bits: usize,
+    /// Boundaries where the host bridge held for stale telemetry or a lost
+    /// target (not compared).
+    pub host_held: usize,
     /// The first boundary where they differ, and what each saw there (the
     /// UAV's reported position): timing shows as a different observation.
     pub first_difference: Option<FirstDifference>,
@@ -368,7 +371,9 @@ pub struct FirstDifference {
 pub fn compare_with_flight(records: &[DecisionRecord], host: &[StepLog]) -> FlightComparison {
     let mut out = FlightComparison::default();
     for (r, h) in records.iter().zip(host) {
-        if r.kind != BoundaryKind::Decided || h.hold.is_some() || h.command.is_none() {
+        let host_held = matches!(h.hold, Some(Hold::StaleTelemetry | Hold::TargetLost));
+        out.host_held += usize::from(host_held);
+        if r.kind != BoundaryKind::Decided || host_held || h.command.is_none() {
             continue;
         }
         out.compared += 1;

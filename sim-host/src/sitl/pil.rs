@@ -70,6 +70,8 @@ pub struct DeviceFigures {
     pub frames: u64,
     /// Frames dropped (CRC, unparsable, malformed).
     pub frames_dropped: u64,
+    /// Good frames of messages the image does not read (its subset).
+    pub frames_not_read: u64,
     /// Received bytes the image had no room for.
     pub rx_dropped: u64,
     /// Flash of the image, bytes.
@@ -431,6 +433,7 @@ fn figures(kv: &BTreeMap<String, String>, elf: &[u8]) -> Result<DeviceFigures> {
         instructions_per_tick: num("milli_instructions_per_tick")? as f64 / 1000.0,
         frames: num("frames")?,
         frames_dropped: num("frames_dropped")?,
+        frames_not_read: num("frames_not_read")?,
         rx_dropped: num("rx_dropped")?,
         flash_bytes,
         static_ram_bytes,

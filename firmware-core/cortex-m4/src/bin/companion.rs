@@ -346,6 +346,7 @@ mod target {
         number("elapsed_ms", now_ms());
         number("frames", wire.frames);
         number("frames_dropped", wire.dropped());
+        number("frames_not_read", wire.not_read);
         number("rx_dropped", u64::from(RX_DROPPED.load(Ordering::Relaxed)));
         number("stack_peak_bytes", stack_peak as u64);
         matches!(end, CompanionEnd::Completed { .. })

@@ -297,9 +297,15 @@ impl Deframer {
             }
             Front::Complete(total) => {
                 let result = self.decode();
-                // A good frame leaves whole; a bad one gives up its start
-                // marker only, and the scan resumes from the byte after it.
-                if result.is_ok() {
+                // A frame whose CRC holds leaves whole (read, unparsable or
+                // not read: its length was right); a bad one gives up its
+                // start marker only, and the scan resumes from the byte
+                // after it.
+                let whole = matches!(
+                    result,
+                    Ok(_) | Err(WireError::Unparsable { .. } | WireError::NotRead { .. })
+                );
+                if whole {
                     self.last.copy_from_slice(&self.buf);
                     self.last_len = total;
                     self.discard(total);
@@ -508,6 +514,41 @@ mod tests {
         );
         let stats = d.stats();
         assert_eq!((stats.frames, stats.not_read, stats.dropped()), (1, 1, 0));
+    }
+
+    /// A good frame that is not read leaves whole: start markers in its
+    /// payload are not scanned as frames (they were: 30 drops in a 500 s
+    /// PIL flight, from GPS_RAW_INT).
+    #[cfg(feature = "companion-subset")]
+    #[test]
+    fn a_frame_not_read_is_not_rescanned() {
+        let header = MavHeader {
+            system_id: 1,
+            component_id: 1,
+            sequence: 0,
+        };
+        let marked = MavMessage::ATTITUDE(mavlink::dialects::common::ATTITUDE_DATA {
+            roll: f32::from_le_bytes([0xFD, 0x09, 0x00, 0xFD]),
+            pitch: f32::from_le_bytes([0xFE, 0x05, 0xFD, 0x01]),
+            ..Default::default()
+        });
+        let mut d = Deframer::new();
+        let mut results = Vec::new();
+        let bytes = crate_frame(header, &marked)
+            .into_iter()
+            .chain(crate_frame(header, &heartbeat()))
+            .chain(crate_frame(header, &heartbeat()));
+        for b in bytes {
+            results.extend(d.push(b));
+            while let Some(r) = d.next() {
+                results.push(r);
+            }
+        }
+        assert_eq!(results.len(), 3, "{results:?}");
+        assert!(results[1..]
+            .iter()
+            .all(|r| r.as_ref().map(|f| f.message.clone()) == Ok(heartbeat())));
+        assert_eq!((d.stats().not_read, d.stats().dropped()), (1, 0));
     }
 
     #[test]

@@ -83,6 +83,8 @@ pub struct DeviceFigures {
     /// Frames written to the telemetry log.
     #[serde(skip)]
     pub tlog_frames: Option<u64>,
+    /// Everything the image printed at the end, by key.
+    pub printed: BTreeMap<String, String>,
 }
 
 /// The image running under QEMU, with its tap.
@@ -440,5 +442,6 @@ fn figures(kv: &BTreeMap<String, String>, elf: &[u8]) -> Result<DeviceFigures> {
         stack_peak_bytes: num("stack_peak_bytes")?,
         elapsed_ms: num("elapsed_ms")?,
         tlog_frames: None,
+        printed: kv.clone(),
     })
 }

@@ -46,7 +46,7 @@ mod target {
     use heapless::spsc::{Consumer, Producer, Queue};
     use mavlink::MavHeader;
     use mavlink_bridge::companion::{Companion, CompanionConfig, CompanionEnd, CompanionError};
-    use mavlink_bridge::wire::{encode, Deframer, MAX_FRAME_LEN};
+    use mavlink_bridge::wire::{encode, Deframer, WireError, MAX_FRAME_LEN};
     use mavlink_bridge::MavMessage;
 
     /// SYSCLK of `netduinoplus2` (and of an STM32F405 with its PLL set up).
@@ -281,6 +281,7 @@ mod target {
             now_ms(),
         );
         let mut deframer = Deframer::new();
+        let mut last_unparsable = 0u32;
         let mut sequence = 0u8;
         let mut frame = [0u8; MAX_FRAME_LEN];
         let config = CompanionConfig::default();
@@ -304,8 +305,10 @@ mod target {
             while let Some(b) = rx.dequeue() {
                 let mut result = deframer.push(b);
                 while let Some(r) = result {
-                    if let Ok(f) = r {
-                        companion.on_frame(&f, now_ms());
+                    match r {
+                        Ok(f) => companion.on_frame(&f, now_ms()),
+                        Err(WireError::Unparsable { message_id }) => last_unparsable = message_id,
+                        Err(_) => {}
                     }
                     result = deframer.next();
                 }
@@ -347,6 +350,10 @@ mod target {
         number("frames", wire.frames);
         number("frames_dropped", wire.dropped());
         number("frames_not_read", wire.not_read);
+        number("frames_bad_crc", wire.bad_crc);
+        number("frames_unparsable", wire.unparsable);
+        number("frames_malformed", wire.malformed);
+        number("last_unparsable_id", u64::from(last_unparsable));
         number("rx_dropped", u64::from(RX_DROPPED.load(Ordering::Relaxed)));
         number("stack_peak_bytes", stack_peak as u64);
         matches!(end, CompanionEnd::Completed { .. })

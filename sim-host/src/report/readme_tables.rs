@@ -332,12 +332,58 @@ pub fn paper_comparison(root: &Path) -> Result<String> {
             mean(row_of(&rows, &format!("ddqn_n{to}"))?, "time_pct")?
         ));
     }
+    if let Some(row) = across_seeds(root)? {
+        md.push_str(&row);
+    }
     md.push_str(&format!(
         "| curriculum 3→5 / 5→7 / 3→7, TF-DDQN TIME fine-tuned vs from scratch | \
          180.8 vs 188.8 / 140.0 vs 143.2 / 126.8 vs 143.2 (steps) | {} (%) |\n",
         curriculum.join(" / ")
     ));
     Ok(md)
+}
+
+/// The sweep's TF-DDQN against TF-DQN across training seeds, when the
+/// sweep has a report (`sim-host sweep report`).
+fn across_seeds(root: &Path) -> Result<Option<String>> {
+    let path = root
+        .join(crate::report::paper::SWEEP_MANIFEST)
+        .with_file_name("report.json");
+    if !path.exists() {
+        return Ok(None);
+    }
+    let text = std::fs::read_to_string(&path)
+        .with_context(|| format!("cannot read {}", path.display()))?;
+    let groups: Vec<Value> =
+        serde_json::from_str(&text).with_context(|| format!("malformed {}", path.display()))?;
+    let time = |group: &str| -> Result<String> {
+        let g = groups
+            .iter()
+            .find(|g| g["group"] == group)
+            .with_context(|| format!("{}: no group {group}", path.display()))?;
+        let e = &g["time_pct_across_seeds"];
+        let mean = e["mean"]
+            .as_f64()
+            .with_context(|| format!("{group}: no mean"))?;
+        let seeds = e["n"].as_u64().unwrap_or(0);
+        Ok(match e["ci95"].as_f64() {
+            Some(ci) if seeds > 1 => format!("{mean:.1} ± {ci:.1}"),
+            _ => format!("{mean:.1} (one seed)"),
+        })
+    };
+    let mut cells = Vec::new();
+    for n in [3, 5, 7] {
+        cells.push(format!(
+            "{} vs {}",
+            time(&format!("ddqn_n{n}"))?,
+            time(&format!("dqn_n{n}"))?
+        ));
+    }
+    Ok(Some(format!(
+        "| TF-DDQN vs TF-DQN TIME across training seeds, n = 3 / 5 / 7 | TF-DDQN ahead at every n | \
+         {} (%; mean ± 95 % CI over the sweep's seeds, `sweeps/paper/report.md`) |\n",
+        cells.join(" / ")
+    )))
 }
 
 #[cfg(test)]

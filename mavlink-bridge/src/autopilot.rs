@@ -7,7 +7,9 @@
 //! `MAV_CMD_DO_SET_MODE` with `MAV_MODE_FLAG_CUSTOM_MODE_ENABLED` in param1.
 
 use crate::MavMessage;
-use mavlink::dialects::common::{MavAutopilot, MavCmd, COMMAND_LONG_DATA};
+use mavlink::dialects::common::{
+    MavAutopilot, MavCmd, MavModeFlag, MavState, MavType, COMMAND_LONG_DATA, HEARTBEAT_DATA,
+};
 
 /// PX4's OFFBOARD main mode.
 pub const PX4_MAIN_MODE_OFFBOARD: u32 = 6;
@@ -242,6 +244,30 @@ pub fn message_interval(target: Target, message_id: u32, interval_us: u32) -> Ma
             0.0,
         ],
     )
+}
+
+/// A companion computer's heartbeat (`MAV_TYPE_ONBOARD_CONTROLLER`, no
+/// autopilot of its own).
+pub fn companion_heartbeat() -> MavMessage {
+    MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+        custom_mode: 0,
+        mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
+        autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+        base_mode: MavModeFlag::empty(),
+        system_status: MavState::MAV_STATE_ACTIVE,
+        mavlink_version: 3,
+    })
+}
+
+/// What an autopilot's heartbeat says: its flavour, custom mode and
+/// whether it is armed (`None`: not an autopilot this bridge flies — a GCS
+/// or a companion sharing the id).
+pub fn heartbeat_state(h: &HEARTBEAT_DATA) -> Option<(Flavour, u32, bool)> {
+    let flavour = Flavour::of(h.autopilot)?;
+    let armed = h
+        .base_mode
+        .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
+    Some((flavour, h.custom_mode, armed))
 }
 
 #[cfg(test)]

@@ -32,9 +32,7 @@ use crate::endpoint::Endpoint;
 use crate::setpoint::{position_target, SendSchedule};
 use crate::telemetry::{TargetSource, Telemetry, VehicleStatus};
 use crate::MavMessage;
-use mavlink::dialects::common::{
-    MavAutopilot, MavCmd, MavModeFlag, MavResult, MavState, MavType, HEARTBEAT_DATA,
-};
+use mavlink::dialects::common::{MavCmd, MavResult};
 use std::fmt;
 use std::io;
 use std::time::{Duration, Instant};
@@ -365,14 +363,7 @@ impl Session {
         let rate = self.telemetry.clock.rate().max(1.0);
         self.next_heartbeat = now + Duration::from_secs_f64(1.0 / rate);
         let vehicle = (self.config.vehicle_system, self.config.vehicle_component);
-        let heartbeat = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-            custom_mode: 0,
-            mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
-            autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
-            base_mode: MavModeFlag::empty(),
-            system_status: MavState::MAV_STATE_ACTIVE,
-            mavlink_version: 3,
-        });
+        let heartbeat = autopilot::companion_heartbeat();
         self.endpoint
             .send_where(&heartbeat, |r| (r.system, r.component) == vehicle || r.gcs)?;
         Ok(())

@@ -16,7 +16,7 @@ pub use crate::target::TargetSource;
 use crate::target::{read_report, update_origin, TargetReport};
 use crate::wire::Frame;
 use crate::MavMessage;
-use mavlink::dialects::common::{GpsFixType, MavCmd, MavModeFlag, MavResult};
+use mavlink::dialects::common::{GpsFixType, MavCmd, MavResult};
 use std::collections::VecDeque;
 use std::time::Instant;
 
@@ -252,17 +252,16 @@ impl Telemetry {
         match message {
             MavMessage::HEARTBEAT(h) => {
                 // A GCS or a companion sharing the id is not the autopilot.
-                let Some(flavour) = Flavour::of(h.autopilot) else {
+                let Some((flavour, custom_mode, armed)) = crate::autopilot::heartbeat_state(h)
+                else {
                     return;
                 };
                 self.vehicle = Some(VehicleStatus {
                     system,
                     component,
                     flavour,
-                    custom_mode: h.custom_mode,
-                    armed: h
-                        .base_mode
-                        .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED),
+                    custom_mode,
+                    armed,
                 });
             }
             MavMessage::LOCAL_POSITION_NED(p) => {

@@ -236,6 +236,10 @@ pub struct GroupResult {
     pub dis_across_seeds: Estimate,
     /// REW across seeds.
     pub rew_across_seeds: Estimate,
+    /// Tracking success % across seeds (the paper's success-based table).
+    pub tracking_success_pct_across_seeds: Estimate,
+    /// Checkpoint RMSE (horizontal, m) across seeds (its error-based table).
+    pub rmse_across_seeds: Estimate,
     /// TIME % over every evaluation episode of every seed.
     pub time_pct_over_episodes: Estimate,
     /// Process CPU hours of training, across seeds (wall hours where a
@@ -270,6 +274,7 @@ pub fn report(manifest_path: &Path) -> Result<Vec<GroupResult>> {
     for group in groups {
         let (mut seeds, mut time, mut dis, mut rew, mut episodes, mut cpu, mut wall) =
             (vec![], vec![], vec![], vec![], vec![], vec![], vec![]);
+        let (mut success, mut rmse) = (vec![], vec![]);
         for c in manifest.cells.iter().filter(|c| c.group == group) {
             if !is_done(manifest_path, c) {
                 continue;
@@ -285,6 +290,8 @@ pub fn report(manifest_path: &Path) -> Result<Vec<GroupResult>> {
             time.push(summary_mean(&summary, "time_pct")?);
             dis.push(summary_mean(&summary, "dis")?);
             rew.push(summary_mean(&summary, "rew")?);
+            success.push(summary_mean(&summary, "tracking_success_pct")?);
+            rmse.push(summary_mean(&summary, "rmse")?);
             let training = &summary["training"];
             let wall_s = training["training_seconds"].as_f64().unwrap_or(f64::NAN);
             wall.push(wall_s / 3600.0);
@@ -308,6 +315,8 @@ pub fn report(manifest_path: &Path) -> Result<Vec<GroupResult>> {
             time_pct_across_seeds: Estimate::of(&time),
             dis_across_seeds: Estimate::of(&dis),
             rew_across_seeds: Estimate::of(&rew),
+            tracking_success_pct_across_seeds: Estimate::of(&success),
+            rmse_across_seeds: Estimate::of(&rmse),
             time_pct_over_episodes: Estimate::of(&episodes),
             train_cpu_hours: Estimate::of(&cpu),
             train_wall_hours: Estimate::of(&wall),
@@ -333,20 +342,23 @@ pub fn markdown(manifest: &Manifest, groups: &[GroupResult]) -> String {
         "Sweep: {} ({done} of {} cells finished; `sim-host sweep report`). Mean ± 95 % CI \
          across training seeds (Student's t on the seeds' evaluation means), and TIME over \
          all evaluation episodes pooled.\n\n\
-         | group | seeds | TIME % (across seeds) | DIS (3-D, m) | REW | TIME % (over episodes) | \
-         training CPU h | wall h |\n|---|---|---|---|---|---|---|---|\n",
+         | group | seeds | TIME % (across seeds) | DIS (3-D, m) | REW | tracking success % | \
+         RMSE (horizontal, m) | TIME % (over episodes) | training CPU h | wall h |\n\
+         |---|---|---|---|---|---|---|---|---|---|\n",
         manifest.description,
         manifest.cells.len()
     );
     for g in groups {
         let seeds: Vec<String> = g.seeds.iter().map(u64::to_string).collect();
         md.push_str(&format!(
-            "| {} | {} | {} | {} | {} | {} | {} | {} |\n",
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
             g.group,
             seeds.join(", "),
             across(&g.time_pct_across_seeds, 1),
             across(&g.dis_across_seeds, 1),
             across(&g.rew_across_seeds, 1),
+            across(&g.tracking_success_pct_across_seeds, 1),
+            across(&g.rmse_across_seeds, 2),
             g.time_pct_over_episodes.display(1),
             across(&g.train_cpu_hours, 2),
             across(&g.train_wall_hours, 2),

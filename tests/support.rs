@@ -43,7 +43,9 @@ pub fn settings(steps: u32) -> ValidSettings {
 /// Vehicle time per wall time in the tests: slower than the main command's
 /// 20x, so that tests running side by side on two loaded cores still stream
 /// setpoints within PX4's 1 s offboard-loss limit.
-pub const TEST_SPEEDUP: f64 = 10.0;
+/// (10× tripped the SITL's 1 s offboard-loss failsafe once in a cold
+/// clean-clone run — 100 ms of wall time; 5× gives it 200 ms.)
+pub const TEST_SPEEDUP: f64 = 5.0;
 
 /// The SITL options of the tests.
 pub fn test_options() -> SitlOptions {

@@ -32,6 +32,10 @@
 #[path = "../stack.rs"]
 mod stack;
 
+#[cfg(all(target_os = "none", feature = "panic-proof"))]
+#[path = "../panic_proof.rs"]
+mod panic_proof;
+
 #[cfg(target_os = "none")]
 mod target {
     use core::arch::asm;
@@ -417,18 +421,6 @@ mod target {
         debug::exit(debug::EXIT_FAILURE);
         #[allow(clippy::empty_loop)]
         loop {}
-    }
-
-    /// The proof build (as the decision-loop image's): a panic handler that
-    /// cannot link, so the image builds only if no panic path survives.
-    #[cfg(feature = "panic-proof")]
-    #[panic_handler]
-    fn panic(_: &core::panic::PanicInfo) -> ! {
-        extern "C" {
-            fn a_panic_path_survived_in_the_companion_image() -> !;
-        }
-        // SAFETY: never called in an image that links (that is the proof).
-        unsafe { a_panic_path_survived_in_the_companion_image() }
     }
 }
 

@@ -20,6 +20,10 @@ mod trace;
 #[path = "../stack.rs"]
 mod stack;
 
+#[cfg(all(target_os = "none", feature = "panic-proof"))]
+#[path = "../panic_proof.rs"]
+mod panic_proof;
+
 #[allow(dead_code)] // the decisions are the parity check's, not the loop's
 mod recorded {
     include!(concat!(env!("OUT_DIR"), "/trace.rs"));
@@ -255,19 +259,6 @@ mod target {
         debug::exit(debug::EXIT_FAILURE);
         #[allow(clippy::empty_loop)]
         loop {}
-    }
-
-    /// The proof build: a panic handler that cannot link. If any path to a
-    /// panic survives optimisation anywhere in the image, the linker must
-    /// resolve this symbol, and cannot.
-    #[cfg(feature = "panic-proof")]
-    #[panic_handler]
-    fn panic(_: &core::panic::PanicInfo) -> ! {
-        extern "C" {
-            fn a_panic_path_survived_in_the_decision_loop_image() -> !;
-        }
-        // SAFETY: never called in an image that links (that is the proof).
-        unsafe { a_panic_path_survived_in_the_decision_loop_image() }
     }
 }
 

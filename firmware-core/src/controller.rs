@@ -219,6 +219,12 @@ impl<'a, A: BorrowMut<Arena>> Controller<'a, A> {
         (&self.net, self.arena.borrow_mut())
     }
 
+    /// Replaces the configuration (a new mission's camera, altitude band,
+    /// wind bound); the model and its self-tests stay.
+    pub fn set_config(&mut self, config: &ValidConfig) {
+        self.config = *config;
+    }
+
     /// Replaces the obstacle map.
     pub fn set_obstacles(&mut self, obstacles: ObstacleMap) {
         self.obstacles = obstacles;

@@ -29,6 +29,8 @@ pub enum Purpose {
     Target { episode: u64 },
     /// The wind's direction and gusts.
     Wind { episode: u64 },
+    /// The drawn values of a randomized world (`[randomize]`).
+    Settings { episode: u64 },
     /// The vision baseline's random choices.
     Vision { episode: u64 },
     /// The learned policy's exploration and search-space moves.
@@ -51,6 +53,7 @@ impl Purpose {
             Purpose::Obstacles { episode } => episode.wrapping_mul(4),
             Purpose::Target { episode } => episode.wrapping_mul(4).wrapping_add(1),
             Purpose::Wind { episode } => episode.wrapping_mul(4).wrapping_add(2),
+            Purpose::Settings { episode } => episode.wrapping_mul(4).wrapping_add(3),
             Purpose::Vision { episode } => (1 << 40) + episode,
             Purpose::Learned { episode } => (2 << 40) + episode,
             Purpose::Replay => 3 << 40,
@@ -83,6 +86,7 @@ mod tests {
                     Purpose::Obstacles { episode },
                     Purpose::Target { episode },
                     Purpose::Wind { episode },
+                    Purpose::Settings { episode },
                     Purpose::Vision { episode },
                     Purpose::Learned { episode },
                     Purpose::Random { episode },
@@ -97,7 +101,7 @@ mod tests {
         assert_eq!(ids.len(), count);
         // Every world id lies below the first policy id.
         assert!(
-            Purpose::Wind { episode: last }.stream_id()
+            Purpose::Settings { episode: last }.stream_id()
                 < Purpose::Vision { episode: 0 }.stream_id()
         );
     }

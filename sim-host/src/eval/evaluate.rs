@@ -8,8 +8,7 @@ use crate::eval::aggregate::Summary;
 use crate::eval::metrics::{episode_metrics, EpisodeMetrics};
 use crate::eval::trajectory::Trajectory;
 use crate::policy::Policy;
-use crate::world::env::Env;
-use crate::world::obstacles::ObstacleError;
+use crate::world::env::{Env, EpisodeError};
 use crate::world::settings::ValidSettings;
 use serde::Serialize;
 use std::time::Instant;
@@ -20,10 +19,10 @@ pub fn run_episode(
     policy: &mut dyn Policy,
     seed: u64,
     episode: u64,
-) -> Result<Trajectory, ObstacleError> {
+) -> Result<Trajectory, EpisodeError> {
     let started = Instant::now();
     let mut env = Env::new(settings, seed, episode)?;
-    policy.begin_episode(seed, episode);
+    policy.begin_episode(seed, episode, env.settings());
     let mut trajectory = Trajectory::start(&env, episode);
     while !env.is_done() {
         let command = policy.act(&env.percept());
@@ -95,7 +94,7 @@ pub fn evaluate(
     episodes: u64,
     records: Records,
     mut on_episode: impl FnMut(&EpisodeResult),
-) -> Result<Evaluation, ObstacleError> {
+) -> Result<Evaluation, EpisodeError> {
     let mut results = Vec::with_capacity(seeds.len() * episodes as usize);
     for &seed in seeds {
         for episode in 0..episodes {

@@ -61,7 +61,7 @@ pub fn episode(settings: &ValidSettings, seed: u64, index: u64) -> Result<CellCo
     let mut env = Env::new(settings, seed, index)
         .with_context(|| format!("world of episode {index}, seed {seed}"))?;
     let mut policy = RandomPolicy::new(settings.core());
-    policy.begin_episode(seed, index);
+    policy.begin_episode(seed, index, env.settings());
     let mut counts = CellCounts {
         episodes: 1,
         ..CellCounts::default()

@@ -25,7 +25,7 @@ pub fn record_states(
     let mut states = Vec::new();
     for episode in 0..episodes {
         let mut env = Env::new(settings, seed, episode)?;
-        policy.begin_episode(seed, episode);
+        policy.begin_episode(seed, episode, env.settings());
         while !env.is_done() {
             let situation = policy.observe(&env.percept());
             states.push((situation.input, situation.mask));

@@ -259,8 +259,8 @@ fn run(
             f64::from(exploration.p_sat),
         );
         policy.epsilon = epsilon;
-        policy.begin_episode(args.seed, k);
         let mut env = Env::new(settings, args.seed, k)?;
+        policy.begin_episode(args.seed, k, env.settings());
         let mut situation = policy.observe(&env.percept());
         let (mut loss_sum, mut losses) = (0.0f64, 0u64);
         let grads_before = checkpoint.gradient_steps;

@@ -191,7 +191,8 @@ impl Policy for LearnedPolicy {
         self.name.clone()
     }
 
-    fn begin_episode(&mut self, seed: u64, episode: u64) {
+    fn begin_episode(&mut self, seed: u64, episode: u64, world: &ValidSettings) {
+        self.config = *world.core();
         self.rng = stream(seed, Purpose::Learned { episode });
     }
 

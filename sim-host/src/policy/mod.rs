@@ -33,9 +33,13 @@ pub trait Policy {
     /// A short name for tables and files.
     fn name(&self) -> String;
 
-    /// Called before each episode; randomised policies reseed here so every
-    /// episode is reproducible on its own.
-    fn begin_episode(&mut self, seed: u64, episode: u64);
+    /// Called before each episode with its world ([`Env::settings`]:
+    /// camera, altitude band, target speed may change from one episode to
+    /// the next); randomised policies reseed here so every episode is
+    /// reproducible on its own.
+    ///
+    /// [`Env::settings`]: crate::world::env::Env::settings
+    fn begin_episode(&mut self, seed: u64, episode: u64, world: &ValidSettings);
 
     /// The command for this step.
     fn act(&mut self, percept: &Percept<'_>) -> Command;

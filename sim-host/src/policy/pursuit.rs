@@ -17,6 +17,7 @@
 
 use super::Policy;
 use crate::world::percept::Percept;
+use crate::world::settings::ValidSettings;
 use firmware_core::action::{Action, UavState};
 use firmware_core::config::ValidConfig;
 use firmware_core::geometry::{line_of_sight_clear, ObstacleMap, TargetPosition, Vec2};
@@ -97,7 +98,11 @@ impl Policy for PursuitBaseline {
         "pursuit".into()
     }
 
-    fn begin_episode(&mut self, _seed: u64, _episode: u64) {}
+    fn begin_episode(&mut self, _seed: u64, _episode: u64, world: &ValidSettings) {
+        self.config = *world.core();
+        self.side_m = world.raw().world.side_m;
+        self.target_speed_m = world.raw().roads.target_speed_m;
+    }
 
     fn act(&mut self, percept: &Percept<'_>) -> Command {
         let lost_for = percept.age().unwrap_or(u32::MAX);

@@ -3,6 +3,7 @@
 
 use super::Policy;
 use crate::world::percept::Percept;
+use crate::world::settings::ValidSettings;
 use firmware_core::config::ValidConfig;
 use firmware_core::controller::{Controller, Observation};
 use firmware_core::model::ModelError;
@@ -55,7 +56,8 @@ impl Policy for QuantizedPolicy {
         self.name.clone()
     }
 
-    fn begin_episode(&mut self, seed: u64, episode: u64) {
+    fn begin_episode(&mut self, seed: u64, episode: u64, world: &ValidSettings) {
+        self.controller.set_config(world.core());
         self.controller.reset(exploration_seed(seed, episode));
     }
 

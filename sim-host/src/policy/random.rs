@@ -5,6 +5,7 @@
 use super::{random_allowed, Policy};
 use crate::seeds::{stream, Purpose};
 use crate::world::percept::Percept;
+use crate::world::settings::ValidSettings;
 use firmware_core::config::ValidConfig;
 use firmware_core::safety::{ActionMask, Command};
 use rand::SeedableRng;
@@ -49,7 +50,8 @@ impl Policy for RandomPolicy {
         "random".into()
     }
 
-    fn begin_episode(&mut self, seed: u64, episode: u64) {
+    fn begin_episode(&mut self, seed: u64, episode: u64, world: &ValidSettings) {
+        self.config = *world.core();
         self.rng = stream(seed, Purpose::Random { episode });
     }
 

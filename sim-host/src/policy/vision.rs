@@ -9,6 +9,7 @@
 use super::{random_allowed, Policy};
 use crate::seeds::{stream, Purpose};
 use crate::world::percept::Percept;
+use crate::world::settings::ValidSettings;
 use firmware_core::action::Action;
 use firmware_core::config::ValidConfig;
 use firmware_core::geometry::ObstacleMap;
@@ -52,7 +53,8 @@ impl Policy for VisionBaseline {
         "vision".into()
     }
 
-    fn begin_episode(&mut self, seed: u64, episode: u64) {
+    fn begin_episode(&mut self, seed: u64, episode: u64, world: &ValidSettings) {
+        self.config = *world.core();
         self.rng = stream(seed, Purpose::Vision { episode });
     }
 
@@ -87,7 +89,7 @@ mod tests {
         let settings = SimConfig::default().validate().unwrap();
         let env = Env::new(&settings, 3, 0).unwrap();
         let mut policy = VisionBaseline::new(settings.core());
-        policy.begin_episode(3, 0);
+        policy.begin_episode(3, 0, env.settings());
         // The target reported 20 m away in each of eight directions: the
         // policy's horizontal move shrinks the offset every time.
         let p = env.percept();

@@ -38,6 +38,8 @@ use std::time::{Duration, Instant};
 /// besides the model.
 pub fn mission(settings: &ValidSettings, seed: u64, episode: u64) -> Result<Mission> {
     let env = Env::new(settings, seed, episode)?;
+    // The episode's own world (drawn, when `settings` randomize).
+    let settings = env.settings();
     let core = settings.core();
     let raw = settings.raw();
     Ok(Mission::new(
@@ -244,6 +246,7 @@ pub fn fly_companion(
         .check()
         .map_err(|e| anyhow!("the episode's mission does not check: {e:?}"))?;
     let env = Env::new(settings, seed, episode)?;
+    let settings = &env.settings().clone();
     let obstacles = env.obstacles().clone();
     let sitl_options = SitlOptions {
         period_ms: STEP_MS,

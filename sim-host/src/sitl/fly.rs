@@ -154,6 +154,8 @@ pub fn fly(
     bridge: &BridgeOptions,
 ) -> Result<FlightReport> {
     let env = Env::new(settings, seed, episode)?;
+    // The episode's own world (drawn, when `settings` randomize).
+    let settings = &env.settings().clone();
     let obstacles = env.obstacles().clone();
     let raw = settings.raw();
     let core = settings.core();

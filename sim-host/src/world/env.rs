@@ -7,15 +7,17 @@
 //! Algorithm 1 gives the reward. `step` allocates nothing.
 //!
 //! Randomness: episode `k` of seed `s` draws its obstacles, target and wind
-//! from ChaCha8 streams keyed by `(s, k, purpose)`, so any episode can be
-//! replayed alone and the streams do not disturb each other.
+//! (and, with `[randomize]`, its world's values) from ChaCha8 streams keyed
+//! by `(s, k, purpose)`, so any episode can be replayed alone and the
+//! streams do not disturb each other.
 
 use crate::seeds::{stream, Purpose};
 use crate::world::obstacles::{obstacle_map, ObstacleError};
 use crate::world::percept::Percept;
+use crate::world::randomize::{WorldDraws, MAX_WORLD_DRAWS};
 use crate::world::reward::{classify, reward, RewardKind};
 use crate::world::roads::RoadGrid;
-use crate::world::settings::ValidSettings;
+use crate::world::settings::{SettingsError, ValidSettings};
 use crate::world::target::{JunctionEvent, Target};
 use crate::world::wind::Wind;
 use firmware_core::action::UavState;
@@ -87,6 +89,23 @@ pub fn judge(
     }
 }
 
+/// Why an episode's world could not be built.
+#[derive(Debug, thiserror::Error)]
+pub enum EpisodeError {
+    /// The obstacles do not fit the road grid.
+    #[error(transparent)]
+    Obstacles(#[from] ObstacleError),
+    /// A drawn world does not validate (ranges are checked at their ends,
+    /// so this names a bug, not a bad file).
+    #[error("episode {episode}'s randomized world: {source}")]
+    Drawn {
+        /// The episode.
+        episode: u64,
+        /// Why.
+        source: SettingsError,
+    },
+}
+
 /// The world of one episode.
 #[derive(Clone, Debug)]
 pub struct Env {
@@ -107,25 +126,38 @@ pub struct Env {
 }
 
 impl Env {
-    /// Episode `episode` of `seed`.
-    pub fn new(settings: &ValidSettings, seed: u64, episode: u64) -> Result<Self, ObstacleError> {
-        let raw = settings.raw();
-        let grid = RoadGrid::new(raw.world.side_m, raw.roads.spacing_m);
-        let map_episode = if raw.run.new_obstacles_each_episode {
+    /// Episode `episode` of `seed`, in the world `settings` draws for it
+    /// ([`Env::settings`]: `settings` itself unless it randomizes).
+    pub fn new(settings: &ValidSettings, seed: u64, episode: u64) -> Result<Self, EpisodeError> {
+        let map_episode = if settings.raw().run.new_obstacles_each_episode {
             episode
         } else {
             0
         };
-        let obstacles = obstacle_map(
-            settings,
-            &grid,
-            &mut stream(
-                seed,
-                Purpose::Obstacles {
-                    episode: map_episode,
-                },
-            ),
-        )?;
+        let mut obstacle_rng = stream(
+            seed,
+            Purpose::Obstacles {
+                episode: map_episode,
+            },
+        );
+        let mut draws = WorldDraws::new(settings, seed, episode);
+        let mut attempts = 0;
+        let (settings, grid, obstacles) = loop {
+            let drawn = draws
+                .next_world()
+                .map_err(|source| EpisodeError::Drawn { episode, source })?;
+            let raw = drawn.raw();
+            let grid = RoadGrid::new(raw.world.side_m, raw.roads.spacing_m);
+            attempts += 1;
+            match obstacle_map(&drawn, &grid, &mut obstacle_rng) {
+                Ok(map) => break (drawn, grid, map),
+                Err(ObstacleError::NoRoom { .. })
+                    if draws.randomized() && attempts < MAX_WORLD_DRAWS => {}
+                Err(e) => return Err(e.into()),
+            }
+        };
+        let settings = &settings;
+        let raw = settings.raw();
         let mut target_rng = stream(seed, Purpose::Target { episode });
         let target = Target::random_start(&grid, &mut target_rng);
         let mut wind_rng = stream(seed, Purpose::Wind { episode });
@@ -261,7 +293,8 @@ impl Env {
         &self.grid
     }
 
-    /// The settings.
+    /// This episode's settings (drawn from the ranges when the run's
+    /// settings randomize).
     pub fn settings(&self) -> &ValidSettings {
         &self.settings
     }

@@ -1,6 +1,7 @@
 //! One episode of the simulated city.
 //!
 //! - [`settings`]: the TOML configuration, validated;
+//! - [`randomize`]: worlds drawn per episode from ranges;
 //! - [`roads`]: the road grid;
 //! - [`target`]: the target driving on it;
 //! - [`obstacles`]: obstacle maps in the blocks;
@@ -12,6 +13,7 @@
 pub mod env;
 pub mod obstacles;
 pub mod percept;
+pub mod randomize;
 pub mod reward;
 pub mod roads;
 pub mod settings;

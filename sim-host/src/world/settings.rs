@@ -6,6 +6,7 @@
 //! is range-checked before anything runs, with an error naming the field and
 //! its allowed range.
 
+use crate::world::randomize::Randomization;
 use firmware_core::config::{
     Config, ConfigError, EpisodeConfig, ExplorationConfig, RewardConfig, ValidConfig,
     VehicleConfig, WorldConfig,
@@ -160,6 +161,10 @@ pub struct SimConfig {
     pub run: EpisodeSettings,
     /// Evaluation checkpoints.
     pub evaluation: EvaluationSettings,
+    /// Ranges drawn per episode (training over randomized worlds); absent
+    /// in a one-world file.
+    #[serde(skip_serializing_if = "Randomization::is_none")]
+    pub randomize: Randomization,
     /// Fixed obstacles; when given they replace the generated ones and
     /// `world.obstacle_count` is ignored.
     pub obstacles: Vec<ObstacleSpec>,
@@ -378,6 +383,7 @@ impl SimConfig {
                 }
             }
         }
+        self.randomize.check(&self)?;
         Ok(ValidSettings { raw: self, core })
     }
 }

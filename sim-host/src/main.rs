@@ -130,6 +130,13 @@ fn run() -> Result<()> {
             seed,
             out,
         } => paper(config.as_deref(), episodes, seed, &out),
+        Command::Probe {
+            config,
+            policy,
+            episodes,
+            seed,
+            out,
+        } => cli::probe::probe(config.as_deref(), &policy, episodes, seed, &out),
         Command::Sweep { action } => sweep(action),
         Command::Config => {
             print!("{}", toml::to_string(&SimConfig::default())?);

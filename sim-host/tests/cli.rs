@@ -358,6 +358,62 @@ fn eval_refuses_bad_counts_and_unbuildable_cells_before_writing() {
     std::fs::remove_dir_all(&out).unwrap();
 }
 
+#[test]
+fn probe_writes_its_table_and_refuses_bad_policies_before_writing() {
+    let out = scratch("probe");
+    let config = out.join("short.toml");
+    std::fs::create_dir_all(&out).unwrap();
+    std::fs::write(&config, "[episode]\nmax_steps = 20\n").unwrap();
+    let results = out.join("results");
+    for (policy, says) in [
+        ("a=pursuit,a=vision", "the label \"a\" is given twice"),
+        ("missing.tfdq", "cannot read missing.tfdq"),
+    ] {
+        let r = sim_host()
+            .args(["probe", "--episodes", "1", "--policy", policy, "--config"])
+            .arg(&config)
+            .arg("--out")
+            .arg(&results)
+            .output()
+            .unwrap();
+        assert_eq!(r.status.code(), Some(1), "{policy}");
+        let stderr = String::from_utf8_lossy(&r.stderr);
+        assert!(stderr.contains(says), "{stderr}");
+        assert!(!results.exists());
+    }
+    let r = sim_host()
+        .args([
+            "probe",
+            "--episodes",
+            "1",
+            "--policy",
+            "pursuit,vision",
+            "--config",
+        ])
+        .arg(&config)
+        .arg("--out")
+        .arg(&results)
+        .output()
+        .unwrap();
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let table = std::fs::read_to_string(results.join("probe.md")).unwrap();
+    assert!(table.contains("| setting | pursuit | vision |"), "{table}");
+    assert!(
+        table.contains("| FOV 15° |") && table.contains("Goals for pursuit"),
+        "{table}"
+    );
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(results.join("probe.json")).unwrap())
+            .unwrap();
+    assert_eq!(
+        json.as_array().unwrap().len(),
+        2 * 14,
+        "two policies × 14 cells"
+    );
+    assert!(results.join("probe.png").exists());
+    std::fs::remove_dir_all(&out).unwrap();
+}
+
 /// Bad configurations fail with one short line naming the field, exit 1,
 /// and write nothing.
 #[test]

@@ -4,6 +4,7 @@ pub(crate) mod eval;
 pub(crate) mod export;
 pub(crate) mod fly;
 pub(crate) mod pil;
+pub(crate) mod probe;
 pub(crate) mod reports;
 pub(crate) mod sweep;
 pub(crate) mod train;
@@ -225,6 +226,33 @@ pub(crate) enum Command {
         threads: usize,
         /// Output directory: filter-check.md and .json.
         #[arg(long, default_value = "reports/filter-check")]
+        out: PathBuf,
+    },
+    /// Policies over the probe grid: the trained world and one change at a
+    /// time (obstacles, wind, camera, target speed, roads); writes
+    /// probe.md (the README's table), probe.json, probe.png.
+    Probe {
+        /// TOML configuration the cells change (defaults: the paper's
+        /// Table 1; its `[randomize]` ranges are dropped).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Policies as `label=spec` (spec: random, vision, pursuit, a
+        /// `.safetensors` or a `.tfdq` file); the first is judged against
+        /// the goals, a `pursuit` one is the reference.
+        #[arg(
+            long,
+            value_delimiter = ',',
+            default_value = "shipped=models/tfddqn.tfdq,specialist=models/specialist-n3.tfdq,pursuit"
+        )]
+        policy: Vec<String>,
+        /// Episodes per cell and policy (1 to 1000000).
+        #[arg(long, default_value_t = 400)]
+        episodes: u64,
+        /// Seed of the worlds (used by no other evaluation or training).
+        #[arg(long, default_value_t = 90_001)]
+        seed: u64,
+        /// Output directory.
+        #[arg(long, default_value = "reports/generalization")]
         out: PathBuf,
     },
     /// Sweeps of training cells that any batch engine can run (plan, run

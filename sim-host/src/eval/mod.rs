@@ -5,11 +5,14 @@
 //! - [`aggregate`]: means and confidence intervals;
 //! - [`evaluate`]: policies over episodes and seeds;
 //! - [`table`]: markdown tables in the paper's layout;
-//! - [`filter_check`]: the safety filter under the random policy, at scale.
+//! - [`filter_check`]: the safety filter under the random policy, at scale;
+//! - [`probe`]: policies over the probe grid of settings, with the
+//!   generalization goals.
 
 pub mod aggregate;
 pub mod evaluate;
 pub mod filter_check;
 pub mod metrics;
+pub mod probe;
 pub mod table;
 pub mod trajectory;

@@ -92,6 +92,78 @@ pub fn render_lines(path: &Path, title: &str, x_label: &str, panels: &[Panel]) -
     })
 }
 
+/// Grouped bars: one group per category, one bar per series, with a dashed
+/// horizontal goal line at `goal` when given.
+pub fn render_bars(
+    path: &Path,
+    title: &str,
+    y_label: &str,
+    categories: &[String],
+    series: &[(String, Vec<f64>)],
+    goal: Option<f64>,
+) -> Result<()> {
+    atomically(path, |p| {
+        let width = (110 * categories.len().max(1) as u32).max(640);
+        let root = BitMapBackend::new(p, (width, 520)).into_drawing_area();
+        root.fill(&WHITE)?;
+        let root = root.titled(title, ("sans-serif", 22))?;
+        let top = series
+            .iter()
+            .flat_map(|(_, v)| v.iter().copied())
+            .fold(goal.unwrap_or(0.0), f64::max)
+            * 1.25;
+        let n = categories.len() as f64;
+        let mut chart = ChartBuilder::on(&root)
+            .margin(12)
+            .x_label_area_size(60)
+            .y_label_area_size(55)
+            .build_cartesian_2d(0.0..n, 0.0..top.max(1e-6))?;
+        chart
+            .configure_mesh()
+            .disable_x_mesh()
+            .x_labels(categories.len() * 2 + 1)
+            .x_label_formatter(&|x| {
+                let i = x.floor();
+                let centred = (x - i - 0.5).abs() < 1e-6;
+                match categories.get(i as usize) {
+                    Some(name) if centred => name.clone(),
+                    _ => String::new(),
+                }
+            })
+            .y_desc(y_label)
+            .draw()?;
+        let width = 0.8 / series.len().max(1) as f64;
+        for (k, (name, values)) in series.iter().enumerate() {
+            let colour = COLOURS[(k + 1) % COLOURS.len()];
+            chart
+                .draw_series(values.iter().enumerate().map(|(i, &v)| {
+                    let x0 = i as f64 + 0.1 + k as f64 * width;
+                    Rectangle::new([(x0, 0.0), (x0 + width * 0.9, v)], colour.filled())
+                }))?
+                .label(name.as_str())
+                .legend(move |(x, y)| {
+                    Rectangle::new([(x, y - 5), (x + 14, y + 5)], colour.filled())
+                });
+        }
+        if let Some(goal) = goal {
+            chart.draw_series(DashedLineSeries::new(
+                [(0.0, goal), (n, goal)],
+                6,
+                4,
+                BLACK.stroke_width(1),
+            ))?;
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperRight)
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .draw()?;
+        root.present()?;
+        Ok(())
+    })
+}
+
 /// An episode in 3-D: obstacles as cylinders (wire), the target's track on
 /// the ground and the UAV's in the air.
 pub fn render_3d(

@@ -1,0 +1,116 @@
+//! `probe`: policies over the probe grid of settings (issue 14's table).
+
+use super::*;
+use anyhow::{bail, Result};
+use sim_host::eval::probe::{grid, markdown, run, EVERY_CELL_TIME_PCT};
+use sim_host::output::write_text;
+use sim_host::policy::{by_name, Policy};
+use sim_host::report::figures::render_bars;
+use std::path::Path;
+
+/// `label=spec` or a bare spec (its own label).
+fn labelled(arg: &str) -> (String, String) {
+    match arg.split_once('=') {
+        Some((label, spec)) => (label.to_string(), spec.to_string()),
+        None => (arg.to_string(), arg.to_string()),
+    }
+}
+
+pub(crate) fn probe(
+    config: Option<&Path>,
+    policies: &[String],
+    episodes: u64,
+    seed: u64,
+    out: &Path,
+) -> Result<()> {
+    if !(1..=1_000_000).contains(&episodes) {
+        bail!("--episodes must lie in 1..=1000000");
+    }
+    if policies.is_empty() {
+        bail!("--policy names no policy");
+    }
+    let base = config_or_default(config)?;
+    let cells = grid();
+    // Every cell builds, and every policy loads, before the first episode.
+    let first = cells
+        .first()
+        .map(|c| c.settings(&base))
+        .transpose()?
+        .ok_or_else(|| anyhow::anyhow!("the probe grid is empty"))?;
+    for cell in &cells {
+        sim_host::world::env::Env::new(&cell.settings(&base)?, seed, 0)
+            .with_context(|| format!("probe cell {:?}", cell.label))?;
+    }
+    let mut loaded: Vec<(String, Box<dyn Policy>)> = Vec::new();
+    for arg in policies {
+        let (label, spec) = labelled(arg);
+        if loaded.iter().any(|(l, _)| *l == label) {
+            bail!("--policy: the label {label:?} is given twice");
+        }
+        let policy = by_name(&spec, &first).with_context(|| format!("--policy {arg}"))?;
+        loaded.push((label, policy));
+    }
+    let labels: Vec<String> = loaded.iter().map(|(l, _)| l.clone()).collect();
+    let pursuit = policies
+        .iter()
+        .map(|a| labelled(a))
+        .find(|(_, spec)| spec == "pursuit")
+        .map(|(label, _)| label);
+    let bar = progress((cells.len() * loaded.len()) as u64);
+    bar.set_message("cells × policies");
+    let results = run(&base, &cells, &mut loaded, seed, episodes, |r| {
+        bar.set_message(format!(
+            "{}: {} TIME {:.1} %",
+            r.cell.label, r.policy, r.time_pct.mean
+        ));
+        bar.inc(1);
+    })?;
+    bar.finish_and_clear();
+    let command = format!(
+        "sim-host probe --policy {} --episodes {episodes} --seed {seed}",
+        policies.join(",")
+    );
+    let md = markdown(
+        &results,
+        &labels,
+        pursuit.as_deref(),
+        &command,
+        episodes,
+        seed,
+    );
+    write_text(&out.join("probe.md"), &md)?;
+    write_text(
+        &out.join("probe.json"),
+        &serde_json::to_string_pretty(&results)?,
+    )?;
+    let categories: Vec<String> = cells
+        .iter()
+        .map(|c| c.label.split(" (").next().unwrap_or(c.label).to_string())
+        .collect();
+    let series: Vec<(String, Vec<f64>)> = labels
+        .iter()
+        .map(|label| {
+            let values = cells
+                .iter()
+                .map(|c| {
+                    results
+                        .iter()
+                        .find(|r| &r.policy == label && r.cell.label == c.label)
+                        .map_or(0.0, |r| r.time_pct.mean)
+                })
+                .collect();
+            (label.clone(), values)
+        })
+        .collect();
+    render_bars(
+        &out.join("probe.png"),
+        &format!("TIME % per setting ({episodes} episodes each; dashed: the {EVERY_CELL_TIME_PCT} % goal)"),
+        "TIME %",
+        &categories,
+        &series,
+        Some(EVERY_CELL_TIME_PCT),
+    )?;
+    println!("{md}");
+    println!("wrote {}", out.display());
+    Ok(())
+}

@@ -8,11 +8,12 @@ use mavlink_bridge::link::Link;
 use mavlink_bridge::session::SessionConfig;
 use mavlink_bridge::signing::SigningKey;
 use mavlink_bridge::telemetry::TargetSource;
+use sim_host::eval::trajectory::Trajectory;
 use sim_host::output::{write_atomic, write_text};
 use sim_host::report::render::render_episode;
 use sim_host::sitl::fly::{fly, BridgeOptions, FlightReport, Vehicle};
 use sim_host::sitl::vehicle::SitlOptions;
-use sim_host::world::settings::SimConfig;
+use sim_host::world::settings::{SimConfig, ValidSettings};
 use std::path::{Path, PathBuf};
 
 /// The autopilot flavour of the built-in SITL vehicle.
@@ -256,6 +257,26 @@ impl Staging {
         Ok(())
     }
 
+    /// Writes the flight's trajectory (`flight.csv`) and its drawing
+    /// (`flight.png`, titled `title`) beside the staged files, then moves
+    /// them all into `out`; when the drawing fails, nothing is moved.
+    pub(crate) fn finish_flight(
+        self,
+        trajectory: &Trajectory,
+        settings: &ValidSettings,
+        title: String,
+    ) -> Result<()> {
+        write_atomic(&self.path("flight.csv"), |w| Ok(trajectory.write_csv(w)?))?;
+        if let Err(e) = render_episode(trajectory, settings, title, &self.path("flight.png")) {
+            self.abandon(None);
+            return Err(e);
+        }
+        let out = self.out.clone();
+        self.commit()?;
+        println!("wrote {}", out.display());
+        Ok(())
+    }
+
     /// Keeps only `keep` (the telemetry log of a failed flight) and drops the rest.
     pub(crate) fn abandon(self, keep: Option<&str>) -> Option<PathBuf> {
         let kept = keep.and_then(|name| {
@@ -339,9 +360,6 @@ pub(crate) fn fly_one(
         &staging.path("flight.md"),
         &flight_markdown(&report, seed, episode, s, speedup, link.connect.as_deref()),
     )?;
-    write_atomic(&staging.path("flight.csv"), |w| {
-        Ok(report.trajectory.write_csv(w)?)
-    })?;
     let json = flight_json(&report, seed, episode, link);
     write_text(
         &staging.path("flight.json"),
@@ -352,18 +370,7 @@ pub(crate) fn fly_one(
         "MAVLink flight, int8 TF-DDQN: n = {}, wind {}, seed {seed} (TIME {:.0}%, DIS {:.1} m, collisions {})",
         s.obstacles, s.wind, m.time_pct, m.dis, m.collisions
     );
-    if let Err(e) = render_episode(
-        &report.trajectory,
-        &s.settings,
-        title,
-        &staging.path("flight.png"),
-    ) {
-        staging.abandon(None);
-        return Err(e);
-    }
-    staging.commit()?;
-    println!("wrote {}", out.display());
-    Ok(())
+    staging.finish_flight(&report.trajectory, &s.settings, title)
 }
 
 /// The flight's end, link counters and metrics on the terminal.

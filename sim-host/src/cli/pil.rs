@@ -7,8 +7,7 @@ use anyhow::{anyhow, Context, Result};
 use mavlink_bridge::autopilot::Flavour;
 use serde::Serialize;
 use sim_host::eval::metrics::EpisodeMetrics;
-use sim_host::output::{write_atomic, write_text};
-use sim_host::report::render::render_episode;
+use sim_host::output::write_text;
 use sim_host::sitl::companion::{
     compare_with_flight, fly_companion, CompanionReport, FlightComparison, Replay, Side,
 };
@@ -154,26 +153,12 @@ pub(crate) fn fly_pil(
         &staging.path("pil.json"),
         &serde_json::to_string_pretty(&record)?,
     )?;
-    write_atomic(&staging.path("flight.csv"), |w| {
-        Ok(report.trajectory.write_csv(w)?)
-    })?;
     let m = &report.metrics;
     let title = format!(
         "PIL flight, the Cortex-M4 image over its USART: n = {}, wind {}, seed {seed} (TIME {:.0}%, DIS {:.1} m)",
         s.obstacles, s.wind, m.time_pct, m.dis
     );
-    if let Err(e) = render_episode(
-        &report.trajectory,
-        &s.settings,
-        title,
-        &staging.path("flight.png"),
-    ) {
-        staging.abandon(None);
-        return Err(e);
-    }
-    staging.commit()?;
-    println!("wrote {}", out.display());
-    Ok(())
+    staging.finish_flight(&report.trajectory, &s.settings, title)
 }
 
 fn pil_record(

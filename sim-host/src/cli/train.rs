@@ -56,12 +56,16 @@ pub(crate) fn train_run(
         settings.raw().wind.strength,
     );
     let name = args.algo.paper_name();
+    // A randomized run's n and wind are only the base its ranges replace.
+    let randomized = !settings.raw().randomize.is_none();
+    let world = if randomized {
+        "randomized worlds".to_string()
+    } else {
+        format!("n = {obstacles}, wind {wind}")
+    };
     sim_host::report::render::render_curve(
         &all,
-        &format!(
-            "{name}: n = {}, wind {}, seed {}",
-            obstacles, wind, args.seed
-        ),
+        &format!("{name}: {world}, seed {}", args.seed),
         &out.join("curve.png"),
     )?;
     let cpu = checkpoint
@@ -98,8 +102,13 @@ pub(crate) fn train_run(
     let table = markdown(
         &rows,
         &format!(
-            "{} evaluation episodes, seed {eval_seed} (unseen in training).",
-            eval_episodes
+            "{eval_episodes} evaluation episodes, seed {eval_seed} (unseen in training){}.",
+            if randomized {
+                ", each in a world drawn from config.toml's [randomize] ranges \
+                 (the n and wind columns are the base values they replace)"
+            } else {
+                ""
+            }
         ),
     );
     write_text(&eval_dir.join("table.md"), &table)?;
@@ -109,6 +118,7 @@ pub(crate) fn train_run(
             "model": name,
             "obstacles": obstacles,
             "wind": wind,
+            "randomize": settings.raw().randomize,
             "seed": eval_seed,
             "episodes": eval_episodes,
             "summary": evaluation.summary,

@@ -82,3 +82,58 @@ fn tf_ddqn_learns_to_keep_a_standing_target_in_view() {
         "trained {trained:.1} %, untrained {untrained:.1} %"
     );
 }
+
+/// With `--validation-episodes`, every checkpoint flies the greedy policy
+/// on unseen worlds, and `best.safetensors` holds the weights of the best
+/// one: loading them gives exactly the recorded score.
+#[test]
+fn validation_keeps_the_weights_of_the_best_checkpoint() {
+    let settings = trivial_world();
+    let dir = std::env::temp_dir().join(format!("tfddqn-validation-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let args = Cli::parse_from([
+        "train",
+        "--episodes",
+        "12",
+        "--learning-starts",
+        "100",
+        "--checkpoint-every",
+        "3",
+        "--validation-episodes",
+        "3",
+        "--seed",
+        "6",
+    ])
+    .args;
+    let (checkpoint, _) = train(&settings, &args, &dir, None, |_| {}).unwrap();
+    let validations =
+        sim_host::learn::checkpoint::read_validations(&dir.join("validation.csv")).unwrap();
+    let episodes: Vec<u64> = validations.iter().map(|v| v.episode).collect();
+    assert_eq!(episodes, [3, 6, 9, 12]);
+    let best = checkpoint.best.unwrap();
+    let top = validations
+        .iter()
+        .map(|v| v.time_pct)
+        .fold(f64::MIN, f64::max);
+    assert_eq!(best.time_pct, top);
+    assert_eq!(
+        validations
+            .iter()
+            .find(|v| v.time_pct == top)
+            .unwrap()
+            .episode,
+        best.episode,
+        "the first checkpoint with the best score"
+    );
+    let mut policy = LearnedPolicy::load(&dir.join("best.safetensors"), &settings).unwrap();
+    let seed = args.seed + sim_host::learn::train::VALIDATION_SEED_OFFSET;
+    let again: f64 = (0..3)
+        .map(|e| {
+            let t = run_episode(&settings, &mut policy, seed, e).unwrap();
+            episode_metrics(&t, &settings.raw().evaluation).time_pct
+        })
+        .sum::<f64>()
+        / 3.0;
+    assert!((again - best.time_pct).abs() < 1e-9, "{again} vs {best:?}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

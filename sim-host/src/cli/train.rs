@@ -78,7 +78,18 @@ pub(crate) fn train_run(
         checkpoint.gradient_steps,
         checkpoint.training_seconds / 60.0
     );
-    let mut policy = LearnedPolicy::load(&out.join("model.safetensors"), &settings)?;
+    // A validated run is evaluated (and exported) with its best weights.
+    let weights = match checkpoint.best {
+        Some(best) => {
+            println!(
+                "best validation: {:.1} % TIME after {} episodes (best.safetensors)",
+                best.time_pct, best.episode
+            );
+            out.join("best.safetensors")
+        }
+        None => out.join("model.safetensors"),
+    };
+    let mut policy = LearnedPolicy::load(&weights, &settings)?;
     let eval_seed = args.seed + 1000;
     let bar = progress(eval_episodes);
     let evaluation = evaluate(

@@ -34,6 +34,19 @@ pub struct Checkpoint {
     /// string: JSON numbers lose precision beyond 2^53).
     #[serde(default)]
     pub replay_word_pos: String,
+    /// The best validation so far (`--validation-episodes`), whose weights
+    /// are `best.safetensors`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub best: Option<Validation>,
+}
+
+/// A validation of the greedy policy at a checkpoint.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Validation {
+    /// Episodes trained when it ran.
+    pub episode: u64,
+    /// Mean TIME % over the validation episodes.
+    pub time_pct: f64,
 }
 
 /// One line of the training curve: only what the run computes, no
@@ -74,6 +87,8 @@ pub(crate) struct RunFiles {
     pub(crate) checkpoint: PathBuf,
     pub(crate) config: PathBuf,
     pub(crate) curve: PathBuf,
+    pub(crate) best: PathBuf,
+    pub(crate) validation: PathBuf,
 }
 
 impl RunFiles {
@@ -86,6 +101,8 @@ impl RunFiles {
             checkpoint: out.join("checkpoint.json"),
             config: out.join("config.toml"),
             curve: out.join("curve.csv"),
+            best: out.join("best.safetensors"),
+            validation: out.join("validation.csv"),
         }
     }
 }
@@ -131,6 +148,37 @@ pub(crate) fn append_curve(path: &Path, rows: &[CurvePoint]) -> Result<()> {
         let mut writer = csv::Writer::from_writer(w);
         for p in &all {
             writer.serialize(p)?;
+        }
+        writer.flush()?;
+        Ok(())
+    })
+}
+
+/// The validations recorded in `path` (empty when there is none yet).
+pub fn read_validations(path: &Path) -> Result<Vec<Validation>> {
+    if !path.exists() {
+        return Ok(Vec::new());
+    }
+    let mut reader =
+        csv::Reader::from_path(path).with_context(|| format!("cannot read {}", path.display()))?;
+    reader
+        .deserialize()
+        .collect::<Result<_, _>>()
+        .with_context(|| format!("malformed validation record {}", path.display()))
+}
+
+/// Adds `row` to `validation.csv`, dropping any line from its episode on
+/// (left by a run stopped between the validation and the checkpoint).
+pub(crate) fn append_validation(path: &Path, row: &Validation) -> Result<()> {
+    let mut all: Vec<Validation> = read_validations(path)?
+        .into_iter()
+        .filter(|v| v.episode < row.episode)
+        .collect();
+    all.push(*row);
+    write_atomic(path, |w| {
+        let mut writer = csv::Writer::from_writer(w);
+        for v in &all {
+            writer.serialize(v)?;
         }
         writer.flush()?;
         Ok(())

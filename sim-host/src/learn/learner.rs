@@ -156,6 +156,11 @@ impl Learner {
     }
 
     /// Saves θ, θ⁻ and the optimiser's moments, each atomically.
+    /// Writes θ alone to `path` (the best weights of a validated run).
+    pub(crate) fn save_online(&self, path: &Path) -> Result<()> {
+        save_vars(&self.online_vars, path)
+    }
+
     pub(crate) fn save(&self, files: &RunFiles) -> Result<()> {
         save_vars(&self.online_vars, &files.model)?;
         save_vars(&self.target_vars, &files.target)?;

@@ -37,7 +37,7 @@ use serde::{Deserialize, Serialize};
 use std::path::Path;
 use std::time::Instant;
 
-use crate::learn::checkpoint::{append_curve, RunFiles};
+use crate::learn::checkpoint::{append_curve, append_validation, RunFiles, Validation};
 pub use crate::learn::checkpoint::{
     process_cpu_seconds, read_curve, Checkpoint, CurvePoint, EpisodeReport,
 };
@@ -91,6 +91,14 @@ pub struct TrainArgs {
     /// Episodes of the final evaluation (seed + 1000, unseen worlds).
     #[arg(long, default_value_t = 100)]
     pub eval_episodes: u64,
+    /// Greedy validation episodes at every checkpoint, in the worlds of
+    /// the seed plus 2000 (unseen in training and in the final evaluation);
+    /// the weights of the best mean TIME so far are kept as
+    /// `best.safetensors` (DQN's greedy policy can get worse as training
+    /// goes on). 0: none.
+    #[arg(long, default_value_t = 0)]
+    #[serde(default)]
+    pub validation_episodes: u64,
     /// Blank part of the observation (ablation study; such a run cannot be
     /// exported).
     #[arg(long, value_enum, default_value = "none")]
@@ -117,6 +125,10 @@ impl TrainArgs {
             ),
             (self.batch_size == 0, "--batch-size must be at least 1"),
             (
+                self.validation_episodes > 100_000,
+                "--validation-episodes must be at most 100000",
+            ),
+            (
                 self.buffer_size == 0 || self.buffer_size > crate::learn::replay::MAX_CAPACITY,
                 "--buffer-size must lie in 1..=1000000",
             ),
@@ -136,6 +148,50 @@ impl TrainArgs {
             None => Ok(()),
         }
     }
+}
+
+/// Seed offset of the validation worlds (the final evaluation's is 1000).
+pub const VALIDATION_SEED_OFFSET: u64 = 2000;
+
+/// Flies the greedy policy of θ on the validation episodes, appends the
+/// result to `validation.csv`, and keeps θ as `best.safetensors` when it
+/// beats the best so far.
+fn validate(
+    settings: &ValidSettings,
+    state: &mut RunState,
+    args: &TrainArgs,
+    files: &RunFiles,
+) -> Result<()> {
+    let mut policy = LearnedPolicy::new(
+        "validation",
+        state.learner.online.clone(),
+        settings.core(),
+        None,
+    );
+    policy.ablation = args.ablate;
+    let seed = args.seed.wrapping_add(VALIDATION_SEED_OFFSET);
+    let evaluation = crate::eval::evaluate::evaluate(
+        settings,
+        &mut policy,
+        &[seed],
+        args.validation_episodes,
+        crate::eval::evaluate::Records::Drop,
+        |_| {},
+    )?;
+    let result = Validation {
+        episode: state.checkpoint.episodes_done,
+        time_pct: evaluation.summary.time_pct.mean,
+    };
+    append_validation(&files.validation, &result)?;
+    if state
+        .checkpoint
+        .best
+        .is_none_or(|b| result.time_pct > b.time_pct)
+    {
+        state.learner.save_online(&files.best)?;
+        state.checkpoint.best = Some(result);
+    }
+    Ok(())
 }
 
 /// Exploration probability of episode `k` (Appendix A).
@@ -183,6 +239,7 @@ pub fn train(
             cpu_seconds: process_cpu_seconds().map(|_| 0.0),
             init_from: init.map(Path::to_path_buf),
             replay_word_pos: String::new(),
+            best: None,
         },
         learner: Learner::new(args, init)?,
         buffer: ReplayBuffer::new(args.buffer_size),
@@ -336,6 +393,10 @@ fn run(
             append_curve(&files.curve, &curve[curve.len() - unsaved..])?;
             unsaved = 0;
             state.learner.save(files)?;
+            if args.validation_episodes > 0 {
+                validate(settings, &mut state, &args, files)?;
+            }
+            let checkpoint = &mut state.checkpoint;
             state.buffer.save(&files.replay)?;
             checkpoint.replay_word_pos = state.replay_rng.get_word_pos().to_string();
             write_text(

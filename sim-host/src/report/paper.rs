@@ -20,6 +20,11 @@ use crate::world::settings::{SimConfig, ValidSettings};
 use anyhow::{Context, Result};
 use std::path::Path;
 
+/// The int8 export of the n = 3 TF-DDQN run the paper's tables describe
+/// (the shipped model, `models/tfddqn.tfdq`, is trained over randomized
+/// worlds instead).
+pub const SPECIALIST_INT8: &str = "models/specialist-n3.tfdq";
+
 /// Wind strengths of the sweep.
 pub const WINDS: [f32; 5] = [0.0, 1.0, 2.0, 3.0, 4.0];
 /// Obstacle counts of the tables.
@@ -44,7 +49,7 @@ fn models(root: &Path, n: u8) -> Vec<(String, String)> {
             m.push((name.to_string(), path.display().to_string()));
         }
     }
-    let int8 = root.join("models/tfddqn.tfdq");
+    let int8 = root.join(SPECIALIST_INT8);
     if n == 3 && int8.exists() {
         m.push(("TF-DDQN int8".to_string(), int8.display().to_string()));
     }
@@ -234,7 +239,7 @@ fn trajectories(root: &Path, base: &SimConfig, seed: u64, out: &Path) -> Result<
     let mut md = String::new();
     eprintln!("trajectories: settings I and II");
     md += "\n## Trajectories (TF-DDQN int8, n = 5, wind 2, episode 0)\n\n";
-    let int8 = root.join("models/tfddqn.tfdq").display().to_string();
+    let int8 = root.join(SPECIALIST_INT8).display().to_string();
     for (label, file, all_tall) in [
         (
             "I: every obstacle taller than the ceiling",

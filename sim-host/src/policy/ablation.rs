@@ -16,6 +16,9 @@ pub enum Ablation {
     NoTargetMark,
     /// The 8 scalars (level, seen, offset, velocity, age, `t_nv`).
     NoScalars,
+    /// Grid channel 3, the camera footprint at the current altitude (the
+    /// only part that shows the camera's half-angle).
+    NoFootprint,
 }
 
 impl Ablation {
@@ -25,6 +28,7 @@ impl Ablation {
             Ablation::None => "none",
             Ablation::NoTargetMark => "no-target-mark",
             Ablation::NoScalars => "no-scalars",
+            Ablation::NoFootprint => "no-footprint",
         }
     }
 
@@ -35,6 +39,7 @@ impl Ablation {
             Ablation::None => return,
             Ablation::NoTargetMark => 2 * plane..3 * plane,
             Ablation::NoScalars => GRID_LEN..OBSERVATION_LEN,
+            Ablation::NoFootprint => 3 * plane..GRID_LEN,
         };
         if let Some(part) = input.get_mut(range) {
             part.fill(0.0);
@@ -53,6 +58,7 @@ mod tests {
             (Ablation::None, 0),
             (Ablation::NoTargetMark, plane),
             (Ablation::NoScalars, OBSERVATION_LEN - GRID_LEN),
+            (Ablation::NoFootprint, plane),
         ] {
             let mut input = [1.0; OBSERVATION_LEN];
             ablation.apply(&mut input);

@@ -170,6 +170,13 @@ fn fly_refuses_bad_input_in_one_line_before_flying() {
             ],
             "a signing key is 32 raw bytes or 64 hex digits, not 11 bytes",
         ),
+        (
+            vec![
+                "--config".into(),
+                concat!(env!("CARGO_MANIFEST_DIR"), "/../configs/randomized.toml").into(),
+            ],
+            "fly flies one world: drop the [randomize] section",
+        ),
     ];
     for (args, expected) in cases {
         let result = sim_host().arg("fly").args(&args).output().unwrap();

@@ -300,6 +300,12 @@ pub(crate) fn fly_one(
     let [s] = settings.as_slice() else {
         bail!("fly flies one setting: give one value each to --obstacles, --wind and --fov-deg");
     };
+    if !s.settings.raw().randomize.is_none() {
+        bail!(
+            "fly flies one world: drop the [randomize] section (it is for training and \
+             evaluation) and set the values to fly"
+        );
+    }
     if link.pil {
         return super::pil::fly_pil(s, link, model, seed, episode, out);
     }

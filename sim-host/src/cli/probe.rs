@@ -34,9 +34,8 @@ pub(crate) fn probe(
     // Every cell builds, and every policy loads, before the first episode.
     let first = cells
         .first()
-        .map(|c| c.settings(&base))
-        .transpose()?
-        .ok_or_else(|| anyhow::anyhow!("the probe grid is empty"))?;
+        .context("the probe grid is empty")?
+        .settings(&base)?;
     for cell in &cells {
         sim_host::world::env::Env::new(&cell.settings(&base)?, seed, 0)
             .with_context(|| format!("probe cell {:?}", cell.label))?;

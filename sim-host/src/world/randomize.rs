@@ -87,13 +87,9 @@ impl Randomization {
                 End::Least => least,
                 End::Most => most,
             });
-            corner.validate().map_err(|e| SettingsError::Range {
-                field: "randomize".to_string(),
-                value: f64::NAN,
-                allowed: format!(
-                    "ranges whose every end validates; at the {} ends: {e}",
-                    end.name()
-                ),
+            corner.validate().map_err(|e| SettingsError::RangeEnd {
+                end: end.name(),
+                source: Box::new(e),
             })?;
         }
         Ok(())
@@ -251,7 +247,8 @@ mod tests {
         config.randomize.wind_strength = Some([0.0, 6.0]);
         let e = config.validate().unwrap_err().to_string();
         assert!(
-            e.contains("most ends") && e.contains("wind.strength"),
+            e.starts_with("[randomize]: the world with every range at its most end is invalid")
+                && e.contains("wind.strength"),
             "{e}"
         );
         let mut config = issue_ranges();

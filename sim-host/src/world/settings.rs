@@ -205,6 +205,14 @@ pub enum SettingsError {
         /// The step, metres.
         step_m: f32,
     },
+    /// The world at one end of the `[randomize]` ranges does not validate.
+    #[error("[randomize]: the world with every range at its {end} end is invalid: {source}")]
+    RangeEnd {
+        /// "least" or "most".
+        end: &'static str,
+        /// Why that world is invalid.
+        source: Box<SettingsError>,
+    },
     /// A simulator field out of its range.
     #[error("{field} = {value} is out of range: allowed {allowed}")]
     Range {

@@ -156,7 +156,6 @@ impl Env {
                 Err(e) => return Err(e.into()),
             }
         };
-        let settings = &settings;
         let raw = settings.raw();
         let mut target_rng = stream(seed, Purpose::Target { episode });
         let target = Target::random_start(&grid, &mut target_rng);
@@ -171,7 +170,7 @@ impl Env {
         )
         .expect("the target's start lies inside the validated square");
         let mut env = Self {
-            settings: settings.clone(),
+            settings,
             grid,
             seed,
             obstacles,

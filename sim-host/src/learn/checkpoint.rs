@@ -4,6 +4,7 @@
 use crate::learn::train::TrainArgs;
 use crate::output::write_atomic;
 use anyhow::{Context, Result};
+use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -121,9 +122,9 @@ pub fn process_cpu_seconds() -> Option<f64> {
     Some((user + system) as f64 / USER_HZ)
 }
 
-/// The training curve recorded in `path` (empty when there is none yet).
-/// NaN losses (episodes before learning starts) are written as `NaN`.
-pub fn read_curve(path: &Path) -> Result<Vec<CurvePoint>> {
+/// The rows of the CSV record in `path` (empty when there is none yet);
+/// `what` names the record in errors.
+fn read_rows<T: DeserializeOwned>(path: &Path, what: &str) -> Result<Vec<T>> {
     if !path.exists() {
         return Ok(Vec::new());
     }
@@ -132,57 +133,60 @@ pub fn read_curve(path: &Path) -> Result<Vec<CurvePoint>> {
     reader
         .deserialize()
         .collect::<Result<_, _>>()
-        .with_context(|| format!("malformed training curve {}", path.display()))
+        .with_context(|| format!("malformed {what} {}", path.display()))
+}
+
+/// Rewrites the CSV record in `path` as its rows before `rows`' first
+/// episode, then `rows`: a run stopped between two saves leaves rows from
+/// that episode on, which `rows` replace.
+fn extend_rows<T: Serialize + DeserializeOwned + Clone>(
+    path: &Path,
+    rows: &[T],
+    episode: impl Fn(&T) -> u64,
+    what: &str,
+) -> Result<()> {
+    let first = rows.first().map_or(u64::MAX, &episode);
+    let mut all: Vec<T> = read_rows(path, what)?
+        .into_iter()
+        .filter(|row| episode(row) < first)
+        .collect();
+    all.extend_from_slice(rows);
+    write_atomic(path, |w| {
+        let mut writer = csv::Writer::from_writer(w);
+        for row in &all {
+            writer.serialize(row)?;
+        }
+        writer.flush()?;
+        Ok(())
+    })
+}
+
+/// The training curve recorded in `path` (empty when there is none yet).
+/// NaN losses (episodes before learning starts) are written as `NaN`.
+pub fn read_curve(path: &Path) -> Result<Vec<CurvePoint>> {
+    read_rows(path, "training curve")
 }
 
 /// Extends the training curve CSV with `rows`, dropping any line from
 /// their first episode on (left by a run stopped between two saves).
 pub(crate) fn append_curve(path: &Path, rows: &[CurvePoint]) -> Result<()> {
-    let first = rows.first().map_or(u64::MAX, |p| p.episode);
-    let mut all: Vec<CurvePoint> = read_curve(path)?
-        .into_iter()
-        .filter(|p| p.episode < first)
-        .collect();
-    all.extend_from_slice(rows);
-    write_atomic(path, |w| {
-        let mut writer = csv::Writer::from_writer(w);
-        for p in &all {
-            writer.serialize(p)?;
-        }
-        writer.flush()?;
-        Ok(())
-    })
+    extend_rows(path, rows, |p| p.episode, "training curve")
 }
 
 /// The validations recorded in `path` (empty when there is none yet).
 pub fn read_validations(path: &Path) -> Result<Vec<Validation>> {
-    if !path.exists() {
-        return Ok(Vec::new());
-    }
-    let mut reader =
-        csv::Reader::from_path(path).with_context(|| format!("cannot read {}", path.display()))?;
-    reader
-        .deserialize()
-        .collect::<Result<_, _>>()
-        .with_context(|| format!("malformed validation record {}", path.display()))
+    read_rows(path, "validation record")
 }
 
 /// Adds `row` to `validation.csv`, dropping any line from its episode on
 /// (left by a run stopped between the validation and the checkpoint).
 pub(crate) fn append_validation(path: &Path, row: &Validation) -> Result<()> {
-    let mut all: Vec<Validation> = read_validations(path)?
-        .into_iter()
-        .filter(|v| v.episode < row.episode)
-        .collect();
-    all.push(*row);
-    write_atomic(path, |w| {
-        let mut writer = csv::Writer::from_writer(w);
-        for v in &all {
-            writer.serialize(v)?;
-        }
-        writer.flush()?;
-        Ok(())
-    })
+    extend_rows(
+        path,
+        std::slice::from_ref(row),
+        |v| v.episode,
+        "validation record",
+    )
 }
 
 #[cfg(test)]

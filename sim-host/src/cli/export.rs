@@ -19,16 +19,13 @@ pub(crate) fn export(
 ) -> Result<()> {
     use sha2::Digest;
     let settings = SimConfig::load(&run.join("config.toml"))?;
-    let checkpoint: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(run.join("checkpoint.json"))
-            .with_context(|| format!("{} is not a training run", run.display()))?,
-    )?;
+    let text = std::fs::read_to_string(run.join("checkpoint.json"))
+        .with_context(|| format!("{} is not a training run", run.display()))?;
+    let checkpoint: serde_json::Value = serde_json::from_str(&text)?;
     // A validated run ships its best weights, as `train` evaluated them.
-    let weights = if checkpoint.get("best").is_some_and(|b| !b.is_null()) {
-        run.join("best.safetensors")
-    } else {
-        run.join("model.safetensors")
-    };
+    let weights = serde_json::from_str::<sim_host::learn::train::Checkpoint>(&text)
+        .with_context(|| format!("malformed {}/checkpoint.json", run.display()))?
+        .shipped_weights(run);
     println!("exporting {}", weights.display());
     let folded = sim_host::learn::export::FoldedNet::load(&weights)?;
     let mut f32_policy = LearnedPolicy::load(&weights, &settings)?;

@@ -79,16 +79,13 @@ pub(crate) fn train_run(
         checkpoint.training_seconds / 60.0
     );
     // A validated run is evaluated (and exported) with its best weights.
-    let weights = match checkpoint.best {
-        Some(best) => {
-            println!(
-                "best validation: {:.1} % TIME after {} episodes (best.safetensors)",
-                best.time_pct, best.episode
-            );
-            out.join("best.safetensors")
-        }
-        None => out.join("model.safetensors"),
-    };
+    if let Some(best) = checkpoint.best {
+        println!(
+            "best validation: {:.1} % TIME after {} episodes (best.safetensors)",
+            best.time_pct, best.episode
+        );
+    }
+    let weights = checkpoint.shipped_weights(out);
     let mut policy = LearnedPolicy::load(&weights, &settings)?;
     let eval_seed = args.seed + 1000;
     let bar = progress(eval_episodes);

@@ -41,6 +41,20 @@ pub struct Checkpoint {
     pub best: Option<Validation>,
 }
 
+impl Checkpoint {
+    /// The weights the run in `dir` ships (to its evaluation and to
+    /// `export`): the best validated θ when the run was validated, else
+    /// the last.
+    pub fn shipped_weights(&self, dir: &Path) -> PathBuf {
+        let files = RunFiles::in_dir(dir);
+        if self.best.is_some() {
+            files.best
+        } else {
+            files.model
+        }
+    }
+}
+
 /// A validation of the greedy policy at a checkpoint.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Validation {

@@ -29,7 +29,7 @@ pub struct ProbeCell {
     pub road_spacing_m: f32,
 }
 
-/// The world the shipped specialist was trained in (the paper's defaults).
+/// The world the n = 3 specialist was trained in (the paper's defaults).
 pub const TRAINED: ProbeCell = ProbeCell {
     label: "as trained (n 3, wind 2, FOV 30°, target 4 m, roads 25 m)",
     obstacles: 3,
@@ -39,11 +39,6 @@ pub const TRAINED: ProbeCell = ProbeCell {
     road_spacing_m: 25.0,
 };
 
-/// `base` under another name (the change follows in the caller).
-const fn cell(label: &'static str, base: ProbeCell) -> ProbeCell {
-    ProbeCell { label, ..base }
-}
-
 /// Every cell, the trained world first.
 pub fn grid() -> Vec<ProbeCell> {
     let t = TRAINED;
@@ -51,57 +46,70 @@ pub fn grid() -> Vec<ProbeCell> {
         t,
         ProbeCell {
             obstacles: 5,
-            ..cell("n 5", t)
+            label: "n 5",
+            ..t
         },
         ProbeCell {
             obstacles: 7,
-            ..cell("n 7", t)
+            label: "n 7",
+            ..t
         },
         ProbeCell {
             obstacles: 12,
-            ..cell("n 12", t)
+            label: "n 12",
+            ..t
         },
         ProbeCell {
             wind: 0.0,
-            ..cell("wind 0", t)
+            label: "wind 0",
+            ..t
         },
         ProbeCell {
             wind: 4.0,
-            ..cell("wind 4", t)
+            label: "wind 4",
+            ..t
         },
         ProbeCell {
             obstacles: 7,
             wind: 0.0,
-            ..cell("n 7, wind 0", t)
+            label: "n 7, wind 0",
+            ..t
         },
         ProbeCell {
             obstacles: 7,
             wind: 4.0,
-            ..cell("n 7, wind 4", t)
+            label: "n 7, wind 4",
+            ..t
         },
         ProbeCell {
             fov_deg: 15.0,
-            ..cell("FOV 15°", t)
+            label: "FOV 15°",
+            ..t
         },
         ProbeCell {
             fov_deg: 45.0,
-            ..cell("FOV 45°", t)
+            label: "FOV 45°",
+            ..t
         },
         ProbeCell {
             fov_deg: 60.0,
-            ..cell("FOV 60°", t)
+            label: "FOV 60°",
+            ..t
         },
         ProbeCell {
             target_speed_m: 2.0,
-            ..cell("target 2 m/step", t)
+            label: "target 2 m/step",
+            ..t
         },
         ProbeCell {
             target_speed_m: 5.0,
-            ..cell("target 5 m/step", t)
+            label: "target 5 m/step",
+            ..t
         },
         ProbeCell {
             road_spacing_m: 50.0,
-            ..cell("roads 50 m", t)
+            label: "roads 50 m",
+            ..t
         },
     ]
 }
@@ -331,13 +339,11 @@ mod tests {
         ];
         let cells = [
             TRAINED,
-            cell(
-                "n 5",
-                ProbeCell {
-                    obstacles: 5,
-                    ..TRAINED
-                },
-            ),
+            ProbeCell {
+                label: "n 5",
+                obstacles: 5,
+                ..TRAINED
+            },
         ];
         let mut short = base.clone();
         short.episode.max_steps = 40;

@@ -6,8 +6,10 @@
 use end_to_end::{settings, shipped_model, test_options};
 use sim_host::sitl::vehicle::SitlOptions;
 
-/// Three flights share two cores with their relays here: half the other
-/// tests' speed keeps a starved thread from looking like a lost link.
+/// A relay thread per flight shares two cores with the SITL and the bridge:
+/// at 5× a stall of up to 200 ms of wall time stays inside PX4's 1 s
+/// offboard-loss limit (the 30 %-loss flights ran at 10× until one yielded
+/// to that failsafe, `custom_mode` 0x3040000, on a warm CI run).
 fn relayed_options() -> SitlOptions {
     SitlOptions {
         speedup: 5.0,
@@ -41,15 +43,7 @@ fn flights_through_30_percent_loss_both_ways_complete() {
             loss: 0.3,
             ..Impairment::default()
         };
-        let vehicle = Vehicle::sitl_through_relay(
-            SitlOptions {
-                speedup: 10.0,
-                ..relayed_options()
-            },
-            impairment,
-            seed,
-        )
-        .unwrap();
+        let vehicle = Vehicle::sitl_through_relay(relayed_options(), impairment, seed).unwrap();
         let report = fly(
             &settings(40),
             shipped_model(),

@@ -188,10 +188,10 @@ impl<'a, A: BorrowMut<Arena>> Controller<'a, A> {
         // The self-tests run in the controller's own arena: no second arena
         // on the stack of a small device.
         let model = *controller.net.model();
-        let digests = controller.net.layer_digests(controller.arena.borrow_mut());
+        let digests = controller.net.layer_digests();
         for (n, (got, expected)) in digests.iter().zip(&model.layer_digests).enumerate() {
             if got != expected {
-                return Err(ModelError::LayerTestFailed(n as u8));
+                return Err(ModelError::LayerDigestMismatch(n as u8));
             }
         }
         let mut input = [0.0f32; OBSERVATION_LEN];

@@ -1,4 +1,4 @@
-//! The `.tfdq` model file, format 2: the int8 Q-network, parsed zero-copy
+//! The `.tfdq` model file, format 3: the int8 Q-network, parsed zero-copy
 //! from flash.
 //!
 //! Once [`Model::parse`] returns `Ok`, every tensor has the length its layer
@@ -10,12 +10,12 @@
 //! [`crate::controller::Controller`] is made, in its arena.
 //!
 //! All fields are little-endian; the header's offsets are in [`field`].
-//! The header ends with the digests of the layer tests
-//! ([`crate::qnet::QNet::layer_digests`]: every layer alone on generated
-//! inputs, so that a weight changed by any amount is caught). After it:
+//! The header ends with the layer digests
+//! ([`crate::qnet::QNet::layer_digests`]: each layer's weight and record
+//! words, so that a weight changed by any amount is caught). After it:
 //!
 //! ```text
-//! self-tests × N     observation (f32 × 584), digest of the forward pass (u32)
+//! self-tests × N     observation (f32 × 584), digest of the forward pass's tensors (u32)
 //! conv 0, 1, 2       weights (i8, [out][ky][kx][in], interleaved), out × (bias, multiplier, exponent: i32)
 //! fc1, conv part     weights (i8, [out][in], HWC order), out × (bias, multiplier, exponent: i32)
 //! fc1, scalar part   weights (i8, [out][scalar]), out × (multiplier, exponent: i32)
@@ -32,8 +32,10 @@
 //!
 //! The kernels read weights and records as 32-bit words, so the file must
 //! start at a 4-byte boundary ([`Aligned`]; flash images and heap buffers
-//! are). Format 1 files are refused ([`ModelError::UnsupportedVersion`]): its
-//! layout and rounding differ; re-export the run with `sim-host export`.
+//! are). Older formats are refused ([`ModelError::UnsupportedVersion`]):
+//! format 1's layout and rounding differ, format 2's digests covered every
+//! accumulator (one copy of the kernels per digest on the device);
+//! re-export the run with `sim-host export`.
 
 use crate::action::ACTION_COUNT;
 use crate::observe::{GRID_CHANNELS, GRID_SIZE, OBSERVATION_LEN, SCALARS};
@@ -64,7 +66,7 @@ pub mod field {
     pub const GRID_QUANT: Field = 28..36;
     /// Each scalar's quantization: `1/scale` (f32), zero point (i32).
     pub const SCALAR_QUANT: Field = 36..100;
-    /// Digests of the layer tests (u32 each, [`crate::qnet::QNet::layer_digests`]).
+    /// Digests of the six layers' words (u32 each, [`crate::qnet::QNet::layer_digests`]).
     pub const LAYER_DIGESTS: Field = 100..124;
     /// End of the header.
     pub const END: usize = 124;
@@ -79,7 +81,7 @@ pub struct Aligned<B: ?Sized>(pub B);
 /// File magic.
 pub const MAGIC: [u8; 4] = *b"TFDQ";
 /// The format version this crate reads.
-pub const FORMAT_VERSION: u16 = 2;
+pub const FORMAT_VERSION: u16 = 3;
 /// Bytes of the header.
 pub const HEADER_LEN: usize = field::END;
 /// Bytes of one self-test vector: the observation and its digest.
@@ -133,9 +135,9 @@ pub enum ModelError {
     SelfTestCount,
     /// Self-test vector `n` did not reproduce its digest.
     SelfTestFailed(u8),
-    /// Layer test `n` (conv 0–2, fc1's conv part, fc1's scalar part, fc2)
-    /// did not reproduce its digest.
-    LayerTestFailed(u8),
+    /// Layer `n`'s words (conv 0–2, fc1's conv part, fc1's scalar part,
+    /// fc2) did not reproduce their digest.
+    LayerDigestMismatch(u8),
     /// The file does not start at a 4-byte boundary (flash images do; see
     /// [`Aligned`]).
     Misaligned,
@@ -147,6 +149,11 @@ impl core::fmt::Display for ModelError {
             Self::Truncated => f.write_str("the model file is truncated"),
             Self::TrailingBytes => f.write_str("the model file has bytes after its end"),
             Self::BadMagic => f.write_str("not a .tfdq model file"),
+            Self::UnsupportedVersion(2) => write!(
+                f,
+                "model format 2 is not read by this build (it reads {FORMAT_VERSION}): \
+                 `sim-host upgrade-model --model FILE --out NEW` rewrites it with the same weights"
+            ),
             Self::UnsupportedVersion(v) => write!(
                 f,
                 "model format {v} is not read by this build (it reads {FORMAT_VERSION}): \
@@ -167,12 +174,12 @@ impl core::fmt::Display for ModelError {
             ),
             Self::SelfTestFailed(n) => write!(
                 f,
-                "self-test vector {n} does not reproduce its digest: the weights are not the exported ones"
+                "self-test vector {n} does not reproduce its digest: this build's kernels or the weights differ from the exporter's"
             ),
             Self::Misaligned => f.write_str("the model bytes do not start at a 4-byte boundary"),
-            Self::LayerTestFailed(n) => write!(
+            Self::LayerDigestMismatch(n) => write!(
                 f,
-                "layer test {n} does not reproduce its digest: the weights are not the exported ones"
+                "layer {n}'s weights do not reproduce their digest: they are not the exported ones"
             ),
         }
     }
@@ -291,7 +298,7 @@ pub struct Model<'a> {
     pub grid_quant: InputQuant,
     /// Quantization of each scalar.
     pub scalar_quant: [InputQuant; SCALARS],
-    /// Expected digests of the layer tests.
+    /// Expected digests of the layers' words.
     pub layer_digests: [u32; LAYER_TESTS],
     self_tests: &'a [u8],
     bytes: &'a [u8],
@@ -589,15 +596,19 @@ mod tests {
         let mut junk = [0u8; HEADER_LEN + 8];
         assert_eq!(Model::parse(&junk).err(), Some(ModelError::BadMagic));
         junk[..4].copy_from_slice(&MAGIC);
-        junk[4] = 1;
-        assert_eq!(
-            Model::parse(&junk).err(),
-            Some(ModelError::UnsupportedVersion(1))
-        );
+        for old in [1, 2] {
+            junk[4] = old;
+            assert_eq!(
+                Model::parse(&junk).err(),
+                Some(ModelError::UnsupportedVersion(u16::from(old)))
+            );
+        }
         extern crate std;
         use std::string::ToString;
         let message = ModelError::UnsupportedVersion(1).to_string();
         assert!(message.contains("sim-host export"), "{message}");
+        let message = ModelError::UnsupportedVersion(2).to_string();
+        assert!(message.contains("sim-host upgrade-model"), "{message}");
     }
 
     #[test]

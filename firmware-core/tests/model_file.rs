@@ -174,15 +174,24 @@ fn resealed_defects_get_their_own_error() {
     let first = weight_offsets()[0];
     assert_eq!(
         with(&|b| b[first] = b[first].wrapping_add(1)),
-        Err(ModelError::LayerTestFailed(0))
+        Err(ModelError::LayerDigestMismatch(0))
     );
-    // A requantization multiplier changed: the recorded states notice.
+    // A requantization multiplier changed: its layer's digest notices.
     let m = Model::parse(MODEL).unwrap();
     let record = m.convs[1].records.as_ptr() as usize - MODEL.as_ptr() as usize;
-    assert!(matches!(
+    assert_eq!(
         with(&|b| b[record + 4 + 3] ^= 0x10),
-        Err(ModelError::SelfTestFailed(_))
-    ));
+        Err(ModelError::LayerDigestMismatch(1))
+    );
+    // A recorded state changed: its digest no longer matches the pass.
+    let state = HEADER_LEN + 5 * SELF_TEST_LEN;
+    assert_eq!(
+        with(&|b| {
+            let cell = f32::from_le_bytes(b[state..state + 4].try_into().unwrap());
+            b[state..state + 4].copy_from_slice(&(cell + 0.5).to_le_bytes());
+        }),
+        Err(ModelError::SelfTestFailed(5))
+    );
     // A self-test's digest changed: that vector fails.
     let digest = HEADER_LEN + 3 * SELF_TEST_LEN - 4;
     assert_eq!(
@@ -206,9 +215,8 @@ proptest! {
         prop_assert!(controller(&bytes).is_err());
     }
 
-    /// Any weight byte changed by any amount, the file resealed: its layer's
-    /// test fails (every weight meets a non-zero generated input, and the
-    /// digest covers the unrounded accumulators).
+    /// Any weight byte changed by any amount, the file resealed: its
+    /// layer's digest fails.
     #[test]
     fn a_resealed_file_with_a_changed_weight_fails_its_self_tests(pick in any::<prop::sample::Index>(), delta in 1u8..=255) {
         let offsets = weight_offsets();
@@ -216,6 +224,6 @@ proptest! {
         let mut bytes = MODEL.to_vec();
         bytes[at] = bytes[at].wrapping_add(delta);
         let verdict = controller(&resealed(bytes));
-        prop_assert!(matches!(verdict, Err(ModelError::LayerTestFailed(_))), "byte {} changed by {}: {:?}", at, delta, verdict);
+        prop_assert!(matches!(verdict, Err(ModelError::LayerDigestMismatch(_))), "byte {} changed by {}: {:?}", at, delta, verdict);
     }
 }

@@ -90,6 +90,7 @@ fn run() -> Result<()> {
             agreement_episodes,
             eval_episodes,
         ),
+        Command::UpgradeModel { model, out } => upgrade_model(&model, &out),
         Command::Fly {
             world,
             link,

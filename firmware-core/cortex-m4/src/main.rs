@@ -6,7 +6,7 @@
 //! semihosting with a non-zero code on any failure, which QEMU passes on:
 //!
 //! ```text
-//! cargo run -p firmware-m4 --release --target thumbv7em-none-eabihf
+//! cargo run -p firmware-m4 --profile firmware --target thumbv7em-none-eabihf
 //! ```
 //!
 //! Built for the host, the same program runs the same comparison natively, a

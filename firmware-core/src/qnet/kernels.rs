@@ -610,9 +610,7 @@ pub const BLOCK_WORDS: usize = 2 * crate::model::MAX_CONV_CHANNELS;
 /// of two pixels are gathered once into `column`, then every channel pair's
 /// filters are dotted with it, so an activation word loaded serves two
 /// filters and a weight word two pixels. An odd last pixel is computed as
-/// its own pair and stored once. `probe` sees every accumulator (the
-/// self-tests digest them; the forward pass gives a no-op, which compiles
-/// away).
+/// its own pair and stored once.
 #[allow(clippy::too_many_arguments)]
 pub fn conv3x3(
     shape: ConvShape,
@@ -623,7 +621,6 @@ pub fn conv3x3(
     column: &mut [u32],
     blocks: &mut [i32],
     output: &mut [u32],
-    probe: &mut impl FnMut(i32),
 ) {
     let out_side = shape.out_side();
     let filter = shape.filter_len();
@@ -695,11 +692,9 @@ pub fn conv3x3(
         let pairs = records.as_chunks::<{ 2 * CHANNEL_RECORD }>().0;
         for (c, (block, records)) in blocks.iter().zip(pairs).enumerate() {
             let [b0, m0, e0, b1, m1, e1] = records.map(u32::from_le);
-            let mut out = |acc: i32, bias: u32, m: u32, e: u32| {
-                let acc = acc.wrapping_add(bias as i32);
-                probe(acc);
+            let out = |acc: i32, bias: u32, m: u32, e: u32| {
                 relu(requantize(
-                    acc,
+                    acc.wrapping_add(bias as i32),
                     Requant {
                         multiplier: m as i32,
                         exponent: e,
@@ -745,14 +740,12 @@ pub fn fully_connected(weights: &[u32], x: &[u32], acc: &mut [i32]) {
 /// A requantized fully connected layer with ReLU into offset words:
 /// `out[c] = relu(requantize(bias[c] + Σ x·w[c], M[c]) + extra[c])`, where
 /// `extra` is a second input's contribution already in the output's units.
-/// `probe` sees every accumulator.
 pub fn fully_connected_requantized(
     weights: &[u32],
     records: &[u32],
     x: &[u32],
     extra: &[i32],
     output: &mut [u32],
-    probe: &mut impl FnMut(i32),
 ) {
     if x.is_empty() {
         return;
@@ -769,8 +762,6 @@ pub fn fully_connected_requantized(
         let (bias1, m1) = records.last_chunk().map_or((0, ZERO), channel);
         let (d0, d1) = dot_1x2(x, rows);
         let (a0, a1) = (bias0.wrapping_add(d0), bias1.wrapping_add(d1));
-        probe(a0);
-        probe(a1);
         *out = pack(
             relu(requantize(a0, m0).wrapping_add(extra[0])),
             relu(requantize(a1, m1).wrapping_add(extra[1])),
@@ -782,15 +773,8 @@ pub fn fully_connected_requantized(
 pub const REQUANT_RECORD: usize = 2;
 
 /// `out[c] = requantize(Σ x·w[c], M[c])`: a second input of a layer brought
-/// into the layer's output units (no bias, no clamp). `probe` sees every
-/// accumulator.
-pub fn fully_connected_partial(
-    weights: &[u32],
-    records: &[u32],
-    x: &[u32],
-    out: &mut [i32],
-    probe: &mut impl FnMut(i32),
-) {
+/// into the layer's output units (no bias, no clamp).
+pub fn fully_connected_partial(weights: &[u32], records: &[u32], x: &[u32], out: &mut [i32]) {
     if x.is_empty() {
         return;
     }
@@ -804,8 +788,6 @@ pub fn fully_connected_partial(
         };
         let (m0, m1) = (requant(m0, e0), requant(m1, e1));
         let (d0, d1) = dot_1x2(x, rows);
-        probe(d0);
-        probe(d1);
         *out = [requantize(d0, m0), requantize(d1, m1)];
     }
 }
@@ -928,7 +910,7 @@ mod tests {
             let mut out = std::vec![0u32; tensor_words(out_side, outputs, padded_output)];
             let (mut column, mut blocks) = (std::vec![0u32; COLUMN_WORDS], std::vec![0i32; BLOCK_WORDS]);
             conv3x3(shape, &interleaved(&w, outputs), &records(&bias, &req),
-                &words_of(&padded), padded_output, &mut column, &mut blocks, &mut out, &mut |_| {});
+                &words_of(&padded), padded_output, &mut column, &mut blocks, &mut out);
             let out_pitch = if padded_output { out_side + 2 } else { out_side };
             let origin = usize::from(padded_output);
             for oy in 0..out_side {
@@ -988,11 +970,9 @@ mod tests {
             }
             let mut partial = std::vec![0i32; outputs];
             let req_records: Vec<u32> = req.iter().flat_map(|r| [r.multiplier as u32, r.exponent]).collect();
-            let mut seen = Vec::new();
-            fully_connected_partial(&interleaved(&w, outputs), &req_records, &words_of(&x), &mut partial, &mut |a| seen.push(a));
-            prop_assert_eq!(seen, (0..outputs).map(dot).collect::<Vec<_>>());
+            fully_connected_partial(&interleaved(&w, outputs), &req_records, &words_of(&x), &mut partial);
             let mut out = std::vec![0u32; outputs / 2];
-            fully_connected_requantized(&interleaved(&w, outputs), &records(&bias, &req), &words_of(&x), &extra, &mut out, &mut |_| {});
+            fully_connected_requantized(&interleaved(&w, outputs), &records(&bias, &req), &words_of(&x), &extra, &mut out);
             for c in 0..outputs {
                 prop_assert_eq!(partial[c], reference_requant(dot(c), req[c]));
                 let (l, h) = lanes(out[c / 2]);

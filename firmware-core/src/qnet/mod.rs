@@ -77,24 +77,8 @@ pub fn digest(hash: u32, words: &[u32]) -> u32 {
 /// The FNV-1a offset basis: the digest of nothing.
 pub const DIGEST_BASIS: u32 = 0x811C_9DC5;
 
-/// Layers self-tested one by one: three convolutions, fc1's two parts, fc2.
+/// Layers with their own digest: three convolutions, fc1's two parts, fc2.
 pub const LAYER_TESTS: usize = 6;
-
-/// Seed of the layer tests' generated inputs (xorshift32).
-const LAYER_TEST_SEED: u32 = 0x9E37_79B9;
-
-/// Fills `words` with lanes in `1..=127` from a xorshift32 stream.
-fn fill_nonzero(words: &mut [u32], state: &mut u32) {
-    for w in words {
-        let mut lane = || {
-            *state ^= *state << 13;
-            *state ^= *state >> 17;
-            *state ^= *state << 5;
-            1 + (*state % 127) as i32
-        };
-        *w = pack(lane(), lane());
-    }
-}
 
 /// The network of a parsed model.
 #[derive(Clone, Copy, Debug)]
@@ -123,14 +107,14 @@ impl<'a> QNet<'a> {
     }
 
     /// Q-values of `input`.
-    #[inline(never)]
     pub fn forward(&self, input: &NetworkInput, arena: &mut Arena) -> [f32; ACTION_COUNT] {
         self.forward_probed(input, arena, &mut Silent)
     }
 
-    /// Q-values of `input` and the digest of every accumulator and every
-    /// tensor the pass wrote: what a self-test vector compares.
-    #[inline(never)]
+    /// Q-values of `input` and the digest of every tensor the pass wrote,
+    /// stage by stage, ending with fc2's int32 accumulators: what a
+    /// self-test vector compares (the kernels on this device against the
+    /// exporter's run of the same code).
     pub fn forward_digest(
         &self,
         input: &NetworkInput,
@@ -141,106 +125,36 @@ impl<'a> QNet<'a> {
         (q, d.0)
     }
 
-    /// Each layer run alone on generated inputs (every lane non-zero, so
-    /// that every weight meets a non-zero input), digesting its
-    /// accumulators: the three convolutions, fc1's two parts, fc2. A weight
-    /// changed by any amount changes an accumulator, so its digest.
-    #[inline(never)]
-    pub fn layer_digests(&self, arena: &mut Arena) -> [u32; LAYER_TESTS] {
+    /// Each layer's weight and record words digested, in file order: the
+    /// three convolutions, fc1's two parts, fc2. A weight changed by any
+    /// amount changes its layer's digest, even where the self-test vectors'
+    /// int8 outputs round it away and the file's CRC was recomputed.
+    pub fn layer_digests(&self) -> [u32; LAYER_TESTS] {
         let m = &self.model;
-        let mut digests = [DIGEST_BASIS; LAYER_TESTS];
-        let mut state = LAYER_TEST_SEED;
-        let Arena {
-            a,
-            b,
-            column,
-            blocks,
-            scalars,
-            partial,
-            hidden,
-            q,
-        } = arena;
-        for (i, (layer, hash)) in m.convs.iter().zip(digests.iter_mut()).enumerate() {
-            let s = layer.shape;
-            let padded = i + 1 < m.convs.len();
-            // The buffers the forward pass uses for this layer.
-            let (input, out): (&mut [u32], &mut [u32]) = if i % 2 == 0 {
-                (&mut a[..], &mut b[..])
-            } else {
-                (&mut b[..], &mut a[..])
-            };
-            let input = input
-                .get_mut(..tensor_words(s.in_side, s.inputs, true))
-                .unwrap_or(&mut []);
-            input.fill(0);
-            let (pitch, pixel_words) = (s.in_side + 2, s.inputs / 2);
-            for y in 1..=s.in_side {
-                let row = input
-                    .get_mut((y * pitch + 1) * pixel_words..)
-                    .unwrap_or(&mut []);
-                fill_nonzero(
-                    row.get_mut(..s.in_side * pixel_words).unwrap_or(&mut []),
-                    &mut state,
-                );
-            }
-            let out = out
-                .get_mut(..tensor_words(s.out_side(), s.outputs, padded))
-                .unwrap_or(&mut []);
-            out.fill(0);
-            let mut probe = |acc: i32| *hash = digest(*hash, &[acc as u32]);
-            conv3x3(
-                s,
-                layer.weights,
-                layer.records,
-                input,
-                padded,
-                column,
-                blocks,
-                out,
-                &mut probe,
-            );
-        }
-        let [.., fc1_grid, fc1_scalars, fc2] = &mut digests;
-        let units = m.fc1_grid.outputs;
-        let x = a.get_mut(..m.fc1_grid.inputs / 2).unwrap_or(&mut []);
-        fill_nonzero(x, &mut state);
-        let extra = partial.get_mut(..units).unwrap_or(&mut []);
-        extra.fill(0);
-        let out = hidden.get_mut(..units / 2).unwrap_or(&mut []);
-        let mut probe = |acc: i32| *fc1_grid = digest(*fc1_grid, &[acc as u32]);
-        fully_connected_requantized(
-            m.fc1_grid.weights,
-            m.fc1_grid.records,
-            x,
-            extra,
-            out,
-            &mut probe,
-        );
-        fill_nonzero(scalars, &mut state);
-        let mut probe = |acc: i32| *fc1_scalars = digest(*fc1_scalars, &[acc as u32]);
-        fully_connected_partial(
-            m.fc1_scalars.weights,
-            m.fc1_scalars.records,
-            scalars,
-            extra,
-            &mut probe,
-        );
-        fill_nonzero(out, &mut state);
-        q.fill(0);
-        fully_connected(m.fc2.weights, out, q);
-        *fc2 = q.iter().fold(*fc2, |h, acc| digest(h, &[*acc as u32]));
-        digests
+        let [c0, c1, c2] = &m.convs;
+        let layers = [
+            (c0.weights, c0.records),
+            (c1.weights, c1.records),
+            (c2.weights, c2.records),
+            (m.fc1_grid.weights, m.fc1_grid.records),
+            (m.fc1_scalars.weights, m.fc1_scalars.records),
+            (m.fc2.weights, m.fc2.records),
+        ];
+        layers.map(|(weights, records)| digest(digest(DIGEST_BASIS, weights), records))
     }
 
-    /// The forward pass, reporting to `probe` as it goes: every
-    /// accumulator, each tensor's words once written, the end of each
-    /// [`Stage`] (the self-tests digest; the Cortex-M4 report times stages).
-    #[inline(always)]
+    /// The forward pass, showing `probe` each [`Stage`]'s tensor once
+    /// written (the self-tests digest them; the Cortex-M4 report times the
+    /// stages). One compiled copy serves every probe: it is called six
+    /// times a pass, so its dynamic dispatch costs nothing measurable,
+    /// while a generic probe gave one copy of the kernels per probe (5 KB
+    /// of flash on the M4).
+    #[inline(never)]
     pub fn forward_probed(
         &self,
         input: &NetworkInput,
         arena: &mut Arena,
-        probe: &mut impl Probe,
+        probe: &mut dyn Probe,
     ) -> [f32; ACTION_COUNT] {
         let m = &self.model;
         let Arena {
@@ -286,8 +200,7 @@ impl<'a> QNet<'a> {
                 }
             }
         }
-        grid.iter().for_each(|w| probe.word(*w));
-        probe.stage(Stage::InputGrid);
+        probe.stage(Stage::InputGrid, grid);
 
         // conv0: a → b, conv1: b → a (both bordered), conv2: a → b.
         let mut flat_words = 0;
@@ -314,10 +227,8 @@ impl<'a> QNet<'a> {
                 column,
                 blocks,
                 dst,
-                &mut |acc| probe.accumulator(acc),
             );
-            dst.iter().for_each(|w| probe.word(*w));
-            probe.stage(Stage::Conv(i as u8));
+            probe.stage(Stage::Conv(i as u8), dst);
             flat_words = out_words;
         }
         let flat = b.get(..flat_words).unwrap_or(&[]);
@@ -331,8 +242,7 @@ impl<'a> QNet<'a> {
         {
             *word = pack(quant[0].offset(pair[0]), quant[1].offset(pair[1]));
         }
-        scalars.iter().for_each(|w| probe.word(*w));
-        probe.stage(Stage::Scalars);
+        probe.stage(Stage::Scalars, scalars);
 
         // fc1: the scalar part in fc1's output units, then the conv part
         // with it added, ReLU.
@@ -343,7 +253,6 @@ impl<'a> QNet<'a> {
             m.fc1_scalars.records,
             scalars,
             partial,
-            &mut |acc| probe.accumulator(acc),
         );
         let hidden = hidden.get_mut(..units / 2).unwrap_or(&mut []);
         fully_connected_requantized(
@@ -352,10 +261,8 @@ impl<'a> QNet<'a> {
             flat,
             partial,
             hidden,
-            &mut |acc| probe.accumulator(acc),
         );
-        hidden.iter().for_each(|w| probe.word(*w));
-        probe.stage(Stage::Fc1);
+        probe.stage(Stage::Fc1, hidden);
 
         // fc2: int32 accumulators, then Q = acc·scale.
         let records = m.fc2.records.as_chunks::<2>().0;
@@ -363,13 +270,11 @@ impl<'a> QNet<'a> {
             *acc = u32::from_le(r[0]) as i32;
         }
         fully_connected(m.fc2.weights, hidden, q);
-        let mut out = [0.0f32; ACTION_COUNT];
-        for ((value, acc), r) in out.iter_mut().zip(q.iter()).zip(records) {
-            probe.accumulator(*acc);
-            let scale = f32::from_bits(u32::from_le(r[1]));
-            *value = *acc as f32 * scale;
+        probe.stage(Stage::Fc2, bytemuck::cast_slice(q));
+        let mut out = q.map(|acc| acc as f32);
+        for (value, r) in out.iter_mut().zip(records) {
+            *value *= f32::from_bits(u32::from_le(r[1]));
         }
-        probe.stage(Stage::Fc2);
         out
     }
 }
@@ -389,31 +294,25 @@ pub enum Stage {
     Fc2,
 }
 
-/// What a forward pass reports as it runs; every method does nothing
-/// unless overridden, so [`QNet::forward`]'s probe compiles away.
+/// What a forward pass reports as it runs.
 pub trait Probe {
-    /// An accumulator, before requantization.
-    fn accumulator(&mut self, _acc: i32) {}
-    /// A word of a tensor just written.
-    fn word(&mut self, _word: u32) {}
-    /// A stage finished.
-    fn stage(&mut self, _stage: Stage) {}
+    /// `stage` finished and wrote `words` (for [`Stage::Fc2`], the six
+    /// int32 accumulators before scaling).
+    fn stage(&mut self, stage: Stage, words: &[u32]);
 }
 
 /// The probe of the plain forward pass.
 struct Silent;
 
-impl Probe for Silent {}
+impl Probe for Silent {
+    fn stage(&mut self, _: Stage, _: &[u32]) {}
+}
 
 /// FNV-1a of everything a pass reports.
 struct Digest(u32);
 
 impl Probe for Digest {
-    fn accumulator(&mut self, acc: i32) {
-        self.0 = digest(self.0, &[acc as u32]);
-    }
-
-    fn word(&mut self, word: u32) {
-        self.0 = digest(self.0, &[word]);
+    fn stage(&mut self, _: Stage, words: &[u32]) {
+        self.0 = digest(self.0, words);
     }
 }

@@ -170,3 +170,48 @@ pub(crate) fn export(
     );
     Ok(())
 }
+
+/// `upgrade-model`: a format 2 file in the current format, its metadata
+/// carried over with the new hash.
+pub(crate) fn upgrade_model(model: &Path, out: &Path) -> Result<()> {
+    use sha2::Digest;
+    if model == out {
+        bail!("--out must differ from --model: the original is kept until the upgrade is checked");
+    }
+    let old = std::fs::read(model).with_context(|| format!("cannot read {}", model.display()))?;
+    let bytes = sim_host::learn::export::upgrade(&old)
+        .with_context(|| format!("cannot upgrade {}", model.display()))?;
+    let aligned = sim_host::policy::model_bytes::ModelBytes::new(&bytes);
+    let config = firmware_core::config::Config::default()
+        .validate()
+        .map_err(|e| anyhow::anyhow!("default configuration: {e:?}"))?;
+    firmware_core::controller::Controller::new(
+        aligned.as_bytes(),
+        &config,
+        firmware_core::geometry::ObstacleMap::new(),
+    )
+    .map_err(|e| anyhow::anyhow!("the upgraded file fails its self-tests: {e}"))?;
+    let sha256 = format!("{:x}", sha2::Sha256::digest(&bytes));
+    let metadata = model.with_extension("json");
+    if metadata.exists() {
+        let text = std::fs::read_to_string(&metadata)?;
+        let mut meta: serde_json::Value = serde_json::from_str(&text)
+            .with_context(|| format!("malformed {}", metadata.display()))?;
+        let old_sha = format!("{:x}", sha2::Sha256::digest(&old));
+        meta["file"] = out.file_name().map(|f| f.to_string_lossy()).into();
+        meta["format_version"] = firmware_core::model::FORMAT_VERSION.into();
+        meta["sha256"] = sha256.clone().into();
+        meta["upgraded_from"] = serde_json::json!({ "format_version": 2, "sha256": old_sha });
+        write_text(
+            &out.with_extension("json"),
+            &serde_json::to_string_pretty(&meta)?,
+        )?;
+    }
+    write_atomic(out, |w| Ok(w.write_all(&bytes)?))?;
+    println!(
+        "wrote {} (format {}, sha256 {sha256})",
+        out.display(),
+        firmware_core::model::FORMAT_VERSION
+    );
+    Ok(())
+}

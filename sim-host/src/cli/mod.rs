@@ -125,6 +125,18 @@ pub(crate) enum Command {
         #[arg(long, default_value_t = 100)]
         eval_episodes: u64,
     },
+    /// Rewrite a format 2 `.tfdq` in the current format: the same weights,
+    /// the self-test digests recomputed (a re-export would record new
+    /// calibration states and could round differently). Its `.json`
+    /// metadata, if beside it, is carried over with the new hash.
+    UpgradeModel {
+        /// The format 2 file.
+        #[arg(long)]
+        model: PathBuf,
+        /// Where to write the upgraded file (never the input).
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Fly one episode over MAVLink: the SITL vehicle and mavlink-bridge with
     /// the int8 model over loopback UDP (or `--connect` to a real
     /// autopilot); print the paper's metrics next to the same seed run in the

@@ -12,7 +12,7 @@
 //!    an exponent. fc1 has two parts, over the last convolution and over
 //!    the scalars, each with its own weight scales; the scalars' scales are
 //!    folded into their weights.
-//! 4. Lay the tensors out as firmware-core reads them (format 2, see
+//! 4. Lay the tensors out as firmware-core reads them (format 3, see
 //!    `firmware_core::model`): filters channel-last, fc1's columns in the
 //!    convolution's HWC order, weight bytes interleaved for SXTB16.
 //! 5. Adaptive rounding of fc1 and fc2 on the calibration states
@@ -24,7 +24,7 @@
 
 use crate::learn::rounding::{self, Activations, Fc1, Fc2, Targets};
 use crate::policy::qnet::{CONV_CHANNELS, CONV_STRIDES, HIDDEN, OUTPUTS};
-use anyhow::{anyhow, bail, Result};
+use anyhow::{anyhow, bail, Context, Result};
 use firmware_core::model::{
     crc32, field, Model, FORMAT_VERSION, HEADER_LEN, MAGIC, MIN_SELF_TESTS, SELF_TEST_LEN,
 };
@@ -358,20 +358,16 @@ fn activations(model_bytes: &[u8], states: &[(NetworkInput, ActionMask)]) -> Res
     /// Collects the words of conv2's output and of the scalars.
     #[derive(Default)]
     struct Capture {
-        last: Option<Stage>,
         conv2: Vec<u32>,
         scalars: Vec<u32>,
     }
     impl Probe for Capture {
-        fn word(&mut self, word: u32) {
-            match self.last {
-                Some(Stage::Conv(1)) => self.conv2.push(word),
-                Some(Stage::Conv(2)) => self.scalars.push(word),
+        fn stage(&mut self, stage: Stage, words: &[u32]) {
+            match stage {
+                Stage::Conv(2) => self.conv2 = words.to_vec(),
+                Stage::Scalars => self.scalars = words.to_vec(),
                 _ => {}
             }
-        }
-        fn stage(&mut self, stage: Stage) {
-            self.last = Some(stage);
         }
     }
     let aligned = crate::policy::model_bytes::ModelBytes::new(model_bytes);
@@ -451,35 +447,105 @@ pub fn quantize(
     }
     bytes.extend(tensors(&fc1, &fc2));
     bytes.extend_from_slice(&[0u8; 4]);
-    let seal = |bytes: &mut Vec<u8>| {
-        let n = bytes.len() - 4;
-        let crc = crc32(&bytes[..n]);
-        bytes[n..].copy_from_slice(&crc.to_le_bytes());
-    };
-    seal(&mut bytes);
-    // The digests are what firmware-core's kernels compute (the code that
-    // runs on the target).
-    let (layer_digests, digests): (_, Vec<u32>) = {
-        let aligned = crate::policy::model_bytes::ModelBytes::new(&bytes);
+    seal(&mut bytes)?;
+    Ok((bytes, agreement))
+}
+
+/// Writes the layer digests, the self-test vectors' digests and the CRC of
+/// a laid-out file: what firmware-core's code computes on it (the code that
+/// runs on the target).
+fn seal(bytes: &mut [u8]) -> Result<()> {
+    let crc_at = bytes.len().checked_sub(4).context("too short to seal")?;
+    let crc = crc32(&bytes[..crc_at]);
+    bytes[crc_at..].copy_from_slice(&crc.to_le_bytes());
+    let (layer_digests, vectors): (_, Vec<u32>) = {
+        let aligned = crate::policy::model_bytes::ModelBytes::new(bytes);
         let model = Model::parse(aligned.as_bytes())
-            .map_err(|e| anyhow!("exported model does not parse: {e}"))?;
+            .map_err(|e| anyhow!("the laid-out model does not parse: {e}"))?;
         let net = QNet::new(model);
         let mut arena = Arena::new();
-        let layers = net.layer_digests(&mut arena);
-        let vectors = self_tests
-            .iter()
-            .map(|s| net.forward_digest(s, &mut arena).1)
-            .collect();
-        (layers, vectors)
+        let mut input = [0.0f32; OBSERVATION_LEN];
+        let mut vectors = Vec::new();
+        for n in 0..model.self_test_count() {
+            if model.self_test(n, &mut input).is_some() {
+                vectors.push(net.forward_digest(&input, &mut arena).1);
+            }
+        }
+        (net.layer_digests(), vectors)
     };
     for (i, d) in layer_digests.iter().enumerate() {
         let at = field::LAYER_DIGESTS.start + 4 * i;
         bytes[at..at + 4].copy_from_slice(&d.to_le_bytes());
     }
-    for (i, d) in digests.iter().enumerate() {
+    for (i, d) in vectors.iter().enumerate() {
         let at = HEADER_LEN + i * SELF_TEST_LEN + 4 * OBSERVATION_LEN;
         bytes[at..at + 4].copy_from_slice(&d.to_le_bytes());
     }
-    seal(&mut bytes);
-    Ok((bytes, agreement))
+    let crc = crc32(&bytes[..crc_at]);
+    bytes[crc_at..].copy_from_slice(&crc.to_le_bytes());
+    Ok(())
+}
+
+/// The format this build writes of a format 2 file: the same weights,
+/// records and recorded states; the digests recomputed as format 3 defines
+/// them (format 2 digested every accumulator). A file whose CRC does not
+/// match is refused, not resealed.
+pub fn upgrade(old: &[u8]) -> Result<Vec<u8>> {
+    let version = old
+        .get(field::VERSION)
+        .map(|v| u16::from_le_bytes([v[0], v[1]]))
+        .filter(|_| old.get(field::MAGIC) == Some(&MAGIC[..]))
+        .context("not a .tfdq model file")?;
+    if version != 2 {
+        bail!("model format {version}: only format 2 files upgrade (format {FORMAT_VERSION} is current; format 1 needs `sim-host export`)");
+    }
+    let crc_at = old.len().checked_sub(4).context("truncated")?;
+    if crc32(&old[..crc_at]).to_le_bytes() != old[crc_at..] {
+        bail!("the file's CRC does not match: it is damaged, re-export it");
+    }
+    let mut bytes = old.to_vec();
+    bytes[field::VERSION].copy_from_slice(&FORMAT_VERSION.to_le_bytes());
+    seal(&mut bytes)?;
+    Ok(bytes)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn shipped() -> Vec<u8> {
+        std::fs::read(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../models/tfddqn.tfdq"
+        ))
+        .expect("the shipped model")
+    }
+
+    /// The shipped file as format 2 wrote it: the same tensors and states,
+    /// other digests, its own CRC.
+    fn as_format_2(mut bytes: Vec<u8>) -> Vec<u8> {
+        bytes[field::VERSION].copy_from_slice(&2u16.to_le_bytes());
+        bytes[field::LAYER_DIGESTS].fill(0xAB);
+        let n = bytes.len() - 4;
+        let crc = crc32(&bytes[..n]);
+        bytes[n..].copy_from_slice(&crc.to_le_bytes());
+        bytes
+    }
+
+    #[test]
+    fn a_format_2_file_upgrades_to_the_current_file_of_the_same_weights() {
+        let current = shipped();
+        assert_eq!(upgrade(&as_format_2(current.clone())).unwrap(), current);
+    }
+
+    #[test]
+    fn upgrade_refuses_current_damaged_and_foreign_files() {
+        let current = shipped();
+        let msg = |r: Result<Vec<u8>>| format!("{:#}", r.unwrap_err());
+        assert!(msg(upgrade(&current)).contains("only format 2"));
+        let mut damaged = as_format_2(current);
+        damaged[HEADER_LEN + 100] ^= 1;
+        assert!(msg(upgrade(&damaged)).contains("CRC"));
+        assert!(msg(upgrade(b"PK\x03\x04")).contains("not a .tfdq"));
+    }
 }

@@ -12,7 +12,7 @@ use std::path::Path;
 use std::process::Command;
 
 /// The image, as cargo builds it.
-pub const ELF: &str = "target/thumbv7em-none-eabihf/release/decision-loop";
+pub const ELF: &str = "target/thumbv7em-none-eabihf/firmware/decision-loop";
 
 /// Flash and RAM of the image.
 #[derive(Clone, Debug, Serialize)]
@@ -160,8 +160,9 @@ fn is_runtime(name: &str) -> bool {
     .any(|k| name.contains(k))
 }
 
+/// The image's own code: its `main`, the timing probe, the trace reader.
 fn is_harness(name: &str) -> bool {
-    name.contains("decision_loop::target") || name.contains("decision_loop::main")
+    name.contains("decision_loop::")
 }
 
 /// The sizes of an image's flash and RAM sections, by name.
@@ -299,7 +300,7 @@ pub fn parse_output(text: &str) -> BTreeMap<String, String> {
         .collect()
 }
 
-/// Builds `bin` of the Cortex-M4 crate (release), with `env` set.
+/// Builds `bin` of the Cortex-M4 crate (profile `firmware`), with `env` set.
 pub fn build_image(root: &Path, bin: &str, env: &[(&str, &Path)]) -> Result<()> {
     let mut cargo = Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()));
     cargo.current_dir(root);
@@ -312,7 +313,8 @@ pub fn build_image(root: &Path, bin: &str, env: &[(&str, &Path)]) -> Result<()> 
             "-q",
             "-p",
             "firmware-m4",
-            "--release",
+            "--profile",
+            "firmware",
             "--target",
             "thumbv7em-none-eabihf",
             "--bin",

@@ -26,7 +26,7 @@ pub fn markdown(size: &SizeReport, latency: &LatencyReport) -> (String, String) 
          The decision-loop image (`firmware-core/cortex-m4`, bin `decision-loop`): \
          firmware-core's controller and its arena in statics, the shipped model and the recorded trace, \
          linked with cortex-m-rt and rust-lld for an STM32F405 (QEMU `netduinoplus2`), \
-         release, LTO. Regenerate: `cargo run --release -p sim-host -- device-report`.\n\n\
+         profile `firmware` (release, LTO, `-Os`). Regenerate: `cargo run --release -p sim-host -- device-report`.\n\n\
          | section | bytes |\n|---|---|\n",
     );
     for (k, v) in &size.sections {

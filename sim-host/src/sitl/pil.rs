@@ -33,7 +33,7 @@ use std::thread::{self, JoinHandle};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 /// The companion image, relative to the workspace root.
-pub const IMAGE: &str = "target/thumbv7em-none-eabihf/release/companion";
+pub const IMAGE: &str = "target/thumbv7em-none-eabihf/firmware/companion";
 /// How long QEMU may take to connect to the serial listener.
 const CONNECT_WAIT: Duration = Duration::from_secs(20);
 /// How often the tap's threads look at their stop flag.

@@ -202,7 +202,7 @@ mod target {
     ];
 
     impl Probe for StageTimer {
-        fn stage(&mut self, stage: Stage) {
+        fn stage(&mut self, stage: Stage, _: &[u32]) {
             let now = SYST::get_current();
             let i = match stage {
                 Stage::InputGrid => 0,

@@ -26,10 +26,10 @@ use crate::model::{Model, ModelError};
 use crate::observe::encode;
 use crate::observe::OBSERVATION_LEN;
 use crate::qnet::{Arena, QNet};
+use crate::rng::ChaCha8;
 use crate::safety::{ActionMask, Command};
 use crate::track::TargetTrack;
 use core::borrow::BorrowMut;
-use rand_chacha::ChaCha8Rng;
 use rand_core::{RngCore, SeedableRng};
 
 /// What the controller is told each step, in ENU metres.
@@ -90,7 +90,7 @@ pub struct Controller<'a, A: BorrowMut<Arena> = Arena> {
     arena: A,
     obstacles: ObstacleMap,
     track: TargetTrack,
-    rng: ChaCha8Rng,
+    rng: ChaCha8,
     step: u32,
     last_ms: Option<u64>,
 }
@@ -118,7 +118,7 @@ fn choose(
     q: &[f32; ACTION_COUNT],
     mask: ActionMask,
     p_explore: f32,
-    rng: &mut ChaCha8Rng,
+    rng: &mut ChaCha8,
     fallback: impl FnOnce() -> Command,
 ) -> Choice {
     let finite = q.iter().all(|v| v.is_finite());
@@ -181,7 +181,7 @@ impl<'a, A: BorrowMut<Arena>> Controller<'a, A> {
             arena,
             obstacles,
             track: TargetTrack::new(),
-            rng: ChaCha8Rng::seed_from_u64(config.config().exploration.seed),
+            rng: ChaCha8::seed_from_u64(config.config().exploration.seed),
             step: 0,
             last_ms: None,
         };
@@ -233,7 +233,7 @@ impl<'a, A: BorrowMut<Arena>> Controller<'a, A> {
     /// Starts a new episode: forgets the target and reseeds exploration.
     pub fn reset(&mut self, seed: u64) {
         self.track = TargetTrack::new();
-        self.rng = ChaCha8Rng::seed_from_u64(seed);
+        self.rng = ChaCha8::seed_from_u64(seed);
         self.step = 0;
         self.last_ms = None;
     }
@@ -334,7 +334,7 @@ mod tests {
 
     #[test]
     fn non_finite_q_values_and_empty_masks_take_the_fallback() {
-        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let mut rng = ChaCha8::seed_from_u64(1);
         let finite = [0.0, 2.0, 1.0, 0.0, 0.0, 0.0];
         let hold = || Command::Hold;
         let escape = || Command::Move(Action::Up);

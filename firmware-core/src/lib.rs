@@ -14,6 +14,7 @@
 //! - [`track`]: what the controller knows of the target (last report,
 //!   velocity, `t_nv`);
 //! - [`observe`]: the Q-network's input, an egocentric grid and scalars;
+//! - [`rng`]: the exploration's ChaCha8 stream, one block at a time;
 //! - [`config`]: the one validated configuration, with the paper's Table 1
 //!   defaults;
 //! - `mission` (feature `mission`): one episode for a companion, as bytes.
@@ -50,5 +51,6 @@ pub mod mission;
 pub mod model;
 pub mod observe;
 pub mod qnet;
+pub mod rng;
 pub mod safety;
 pub mod track;

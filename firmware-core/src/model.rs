@@ -96,6 +96,9 @@ pub const CONV_LAYERS: usize = 3;
 pub const MAX_CONV_CHANNELS: usize = 32;
 /// Most hidden units.
 pub const MAX_HIDDEN: usize = 128;
+/// Every fully connected layer's input count is a multiple of this (the
+/// M4's dot-product loop reads eight inputs a pass, with no odd tail).
+pub const DENSE_INPUT_MULTIPLE: usize = 8;
 /// Largest model file accepted, bytes.
 pub const MAX_MODEL_BYTES: usize = 128 * 1024;
 /// Every scale (and `1/scale`) lies in `[2^−40, 2^40]`: Q-values of any
@@ -103,7 +106,9 @@ pub const MAX_MODEL_BYTES: usize = 128 * 1024;
 pub const SCALE_RANGE: core::ops::RangeInclusive<f32> = 9.094_947e-13..=1_099_511_627_776.0;
 
 const _: () = assert!(
-    SCALARS.is_multiple_of(4) && GRID_CHANNELS.is_multiple_of(4) && ACTION_COUNT.is_multiple_of(2)
+    SCALARS.is_multiple_of(DENSE_INPUT_MULTIPLE)
+        && GRID_CHANNELS.is_multiple_of(4)
+        && ACTION_COUNT.is_multiple_of(2)
 );
 const _: () = assert!(field::LAYER_DIGESTS.end - field::LAYER_DIGESTS.start == 4 * LAYER_TESTS);
 const _: () = assert!(field::SCALAR_QUANT.end - field::SCALAR_QUANT.start == 8 * SCALARS);
@@ -125,8 +130,9 @@ pub enum ModelError {
     CrcMismatch,
     /// The input or output shape differs from firmware-core's encoder.
     InputShapeMismatch,
-    /// A layer is empty, not a multiple of 4 channels, has a bad stride, or
-    /// exceeds a capacity.
+    /// A layer is empty, not a multiple of 4 channels, has a bad stride,
+    /// gives a fully connected layer inputs not a multiple of
+    /// [`DENSE_INPUT_MULTIPLE`], or exceeds a capacity.
     ShapeOverCapacity,
     /// A scale is not finite or out of [`SCALE_RANGE`], a zero point is not
     /// int8, or a requantization is out of range.
@@ -165,7 +171,10 @@ impl core::fmt::Display for ModelError {
                 f.write_str("the model's input or output shape is not this encoder's")
             }
             Self::ShapeOverCapacity => {
-                f.write_str("a layer of the model is empty or exceeds a capacity")
+                f.write_str(
+                    "a layer of the model is empty, exceeds a capacity, or gives a fully \
+                     connected layer inputs not a multiple of 8",
+                )
             }
             Self::BadQuantization => f.write_str("a quantization parameter is out of range"),
             Self::SelfTestCount => write!(
@@ -438,7 +447,9 @@ impl Layout {
             fits &= kernels::tensor_words(side, outputs, padded) <= capacity(i);
         }
         let flat = side * side * inputs;
-        if !fits {
+        // The M4's dot-product loop reads eight inputs a pass.
+        let dense_ok = |n: usize| n.is_multiple_of(DENSE_INPUT_MULTIPLE);
+        if !fits || !dense_ok(flat) || !dense_ok(hidden) {
             return Err(ModelError::ShapeOverCapacity);
         }
         Ok(Self {

@@ -146,6 +146,10 @@ fn resealed_defects_get_their_own_error() {
     assert_eq!(with(&|b| b[8] = 5), Err(ModelError::InputShapeMismatch)); // grid channels
     assert_eq!(with(&|b| b[16] = 200), Err(ModelError::ShapeOverCapacity)); // conv channels
     assert_eq!(with(&|b| b[16] = 6), Err(ModelError::ShapeOverCapacity)); // not a multiple of 4
+                                                                          // Fully connected inputs not a multiple of 8: 60 hidden units, or conv2's
+                                                                          // 4 channels × 3 × 3 = 36 flat inputs.
+    assert_eq!(with(&|b| b[22] = 60), Err(ModelError::ShapeOverCapacity));
+    assert_eq!(with(&|b| b[20] = 4), Err(ModelError::ShapeOverCapacity));
     assert_eq!(with(&|b| b[27] = 7), Err(ModelError::SelfTestCount));
     let nan = f32::NAN.to_le_bytes();
     assert_eq!(

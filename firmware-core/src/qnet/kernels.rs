@@ -30,12 +30,14 @@
 //! column, word pairs interleaved (`[a01 a23 b01 b23]` per four inputs), so
 //! the inner loop reads one stream of activations and one of weights.
 //!
-//! **Two paths, one result.** With the `arm-dsp` feature on ARM the three
-//! primitives below are the SXTB16 and SMLAD instructions; elsewhere they are
-//! the same integer arithmetic in Rust. Integer sums wrap, so the order of
-//! the products cannot change a bit: the QEMU parity check runs the DSP path
-//! against the host's, and the tests here check the portable path against a
-//! plain reference.
+//! **Two paths, one result.** With the `arm-dsp` feature on ARM the inner
+//! loops are naked assembly over SXTB16, SMLAD and SMUAD (`mod dsp`: a 2×2
+//! block of two pixels × two channels per group, conv0's nine taps read in
+//! place, a whole fully connected layer in eight-input passes); elsewhere
+//! (`mod portable`) they are the same sums in Rust. Integer sums wrap, so
+//! the order of the products cannot change a bit: the QEMU parity check
+//! runs the DSP path against the host's, and the tests here check the
+//! portable path against a plain reference.
 //!
 //! No function here can panic: lengths are matched by zipped chunk
 //! iterators, and a tensor shorter than its shape says yields fewer outputs,
@@ -48,6 +50,17 @@ pub struct Requant {
     pub multiplier: i32,
     /// Extra right shift, `0..=MAX_EXPONENT` (taken modulo 32 above that).
     pub exponent: u32,
+}
+
+impl Requant {
+    /// From a record's little-endian multiplier and exponent words.
+    #[inline(always)]
+    fn of_words(multiplier: u32, exponent: u32) -> Self {
+        Self {
+            multiplier: u32::from_le(multiplier) as i32,
+            exponent: u32::from_le(exponent),
+        }
+    }
 }
 
 /// Largest exponent: ratios down to about `2^−64`.
@@ -116,49 +129,71 @@ mod dsp {
     //! SXTB16 and SMLAD (ARMv7E-M: Cortex-M4/M7).
 
     /// The 2×2 block's sixteen multiply-accumulates of one group: activation
-    /// words a01 a23 b01 b23 in r8–r11, the channel pair's weight words in
-    /// r12 and lr, accumulators a·c, a·c+1, b·c, b·c+1 in r4–r7, r3 scratch.
+    /// words a01 a23 b01 b23 in the four named registers (r8–r11 in some
+    /// order), the channel pair's weight words in r12 and lr, accumulators
+    /// a·c, a·c+1, b·c, b·c+1 in r4–r7, r3 scratch. After `first`, each
+    /// accumulator's first product is an SMUAD (no accumulator to clear).
     macro_rules! sixteen_macs {
         () => {
+            sixteen_macs!("r8", "r9", "r10", "r11")
+        };
+        ($a01:literal, $a23:literal, $b01:literal, $b23:literal) => {
             concat!(
                 "sxtb16 r3, r12\n",
-                "smlad r4, r8, r3, r4\n",
-                "smlad r6, r10, r3, r6\n",
+                "smlad r4, ", $a01, ", r3, r4\n",
+                "smlad r6, ", $b01, ", r3, r6\n",
+                sixteen_macs!(@rest $a01, $a23, $b01, $b23),
+            )
+        };
+        (first $a01:literal, $a23:literal, $b01:literal, $b23:literal) => {
+            concat!(
+                "sxtb16 r3, r12\n",
+                "smuad r4, ", $a01, ", r3\n",
+                "smuad r6, ", $b01, ", r3\n",
                 "sxtb16 r12, r12, ror #8\n",
-                "smlad r4, r9, r12, r4\n",
-                "smlad r6, r11, r12, r6\n",
+                "smlad r4, ", $a23, ", r12, r4\n",
+                "smlad r6, ", $b23, ", r12, r6\n",
                 "sxtb16 r3, lr\n",
-                "smlad r5, r8, r3, r5\n",
-                "smlad r7, r10, r3, r7\n",
+                "smuad r5, ", $a01, ", r3\n",
+                "smuad r7, ", $b01, ", r3\n",
                 "sxtb16 lr, lr, ror #8\n",
-                "smlad r5, r9, lr, r5\n",
-                "smlad r7, r11, lr, r7",
+                "smlad r5, ", $a23, ", lr, r5\n",
+                "smlad r7, ", $b23, ", lr, r7\n",
+            )
+        };
+        (@rest $a01:literal, $a23:literal, $b01:literal, $b23:literal) => {
+            concat!(
+                "sxtb16 r12, r12, ror #8\n",
+                "smlad r4, ", $a23, ", r12, r4\n",
+                "smlad r6, ", $b23, ", r12, r6\n",
+                "sxtb16 r3, lr\n",
+                "smlad r5, ", $a01, ", r3, r5\n",
+                "smlad r7, ", $b01, ", r3, r7\n",
+                "sxtb16 lr, lr, ror #8\n",
+                "smlad r5, ", $a23, ", lr, r5\n",
+                "smlad r7, ", $b23, ", lr, r7\n",
             )
         };
     }
 
-    /// Bytes 0 and 2 sign-extended into the two lanes.
-    #[inline(always)]
-    pub fn sxtb16(w: u32) -> u32 {
-        let out: u32;
-        // SAFETY: register-only DSP arithmetic, no memory access.
-        unsafe {
-            core::arch::asm!("sxtb16 {o}, {w}", o = lateout(reg) out, w = in(reg) w,
-                options(pure, nomem, nostack, preserves_flags));
-        }
-        out
-    }
-
-    /// Bytes 1 and 3 sign-extended into the two lanes.
-    #[inline(always)]
-    pub fn sxtb16_ror8(w: u32) -> u32 {
-        let out: u32;
-        // SAFETY: register-only DSP arithmetic, no memory access.
-        unsafe {
-            core::arch::asm!("sxtb16 {o}, {w}, ror #8", o = lateout(reg) out, w = in(reg) w,
-                options(pure, nomem, nostack, preserves_flags));
-        }
-        out
+    /// The three taps of a window row read in place (r0 at the row's first
+    /// pixel, two words a pixel): pixels 0 and 1, then 1 and 2, then 2 and
+    /// 3 — the second tap's pixel a is the first tap's pixel b, still in
+    /// registers, so a tap after the first loads two words.
+    macro_rules! window_row {
+        ($($first:ident)?) => {
+            concat!(
+                "ldm r0, {{r8, r9, r10, r11}}\n",
+                "ldrd r12, lr, [r1], #8\n",
+                sixteen_macs!($($first)? "r8", "r9", "r10", "r11"),
+                "ldrd r8, r9, [r0, #16]\n",
+                "ldrd r12, lr, [r1], #8\n",
+                sixteen_macs!("r10", "r11", "r8", "r9"),
+                "ldrd r10, r11, [r0, #24]\n",
+                "ldrd r12, lr, [r1], #8\n",
+                sixteen_macs!("r8", "r9", "r10", "r11"),
+            )
+        };
     }
 
     /// [`super::conv_blocks`] in assembly: for each of `pairs` channel
@@ -166,11 +201,12 @@ mod dsp {
     /// stored to `out` (four per pair). Inner loop: r0 column, r1 weights,
     /// r2 groups left, r4–r7 accumulators, r8–r11 four activation words,
     /// r12/lr two weight words, r3 scratch; the outer loop's counters live
-    /// on the stack.
+    /// on the stack. The first group starts the accumulators (SMUAD).
     ///
     /// # Safety
-    /// `column` must be valid for `4·groups` words, `weights` for
-    /// `2·groups·pairs` words, `out` for `4·pairs` words.
+    /// `groups` must be at least 1 if `pairs` is not 0; `column` must be
+    /// valid for `4·groups` words, `weights` for `2·groups·pairs` words,
+    /// `out` for `4·pairs` words.
     #[unsafe(naked)]
     unsafe extern "C" fn conv_blocks_loop(
         column: *const u32,
@@ -183,15 +219,16 @@ mod dsp {
             "push {{r4-r11, lr}}",
             // [sp]: column, [sp+4]: groups, [sp+8]: pairs; `out` was at [sp+36], now [sp+48].
             "push {{r0, r2, r3}}",
-            "cbz r3, 4f",
+            "cmp r3, #0",
+            "beq 4f",
             "3:",
             "ldr r0, [sp]",
             "ldr r2, [sp, #4]",
-            "movs r4, #0",
-            "movs r5, #0",
-            "movs r6, #0",
-            "movs r7, #0",
-            "cbz r2, 2f",
+            "ldm r0!, {{r8, r9, r10, r11}}",
+            "ldrd r12, lr, [r1], #8",
+            sixteen_macs!(first "r8", "r9", "r10", "r11"),
+            "subs r2, r2, #1",
+            "beq 2f",
             "1:",
             "ldm r0!, {{r8, r9, r10, r11}}",
             "ldrd r12, lr, [r1], #8",
@@ -212,24 +249,34 @@ mod dsp {
         );
     }
 
-    /// `Σ x·w` for one input vector and a pair of rows, eight inputs per
-    /// pass: r0 inputs, r1 weights, r2 passes left, r4/r5 accumulators,
-    /// r6–r9 four activation words, r10–r12/lr four weight words, r3
-    /// scratch.
+    /// `acc[p] += Σ x·w` for one input vector against each of `pairs` pairs
+    /// of rows, eight inputs per pass: r0 inputs, r1 weights, r2 passes
+    /// left, r4/r5 the pair's accumulators, r6–r9 four activation words,
+    /// r10–r12/lr four weight words, r3 scratch. After a pair's `octets`
+    /// passes the weights skip `skip` bytes (the rows' odd group, left to
+    /// the caller); the outer loop's counters live on the stack.
     ///
     /// # Safety
-    /// `x` must be valid for `4·octets` words, `weights` for `4·octets`
-    /// words, `acc` for 2 accumulators.
+    /// `x` must be valid for `4·octets` words, `weights` for `pairs` pairs
+    /// of `4·octets` words plus `skip` bytes, `acc` for `pairs` pairs.
     #[unsafe(naked)]
-    unsafe extern "C" fn dot_1x2_loop(
+    unsafe extern "C" fn dot_pairs_loop(
         x: *const u32,
         weights: *const u32,
         octets: usize,
-        acc: *mut i32,
+        pairs: usize,
+        acc: *mut [i32; 2],
+        skip: usize,
     ) {
         core::arch::naked_asm!(
             "push {{r4-r11, lr}}",
-            "push {{r3}}",
+            // [sp]: x, [sp+4]: octets, [sp+8]: pairs left; acc, skip at [sp+48], [sp+52].
+            "push {{r0, r2, r3}}",
+            "cbz r3, 9f",
+            "3:",
+            "ldr r0, [sp]",
+            "ldr r2, [sp, #4]",
+            "ldr r3, [sp, #48]",
             "ldrd r4, r5, [r3]",
             "cbz r2, 2f",
             "1:",
@@ -254,82 +301,89 @@ mod dsp {
             "subs r2, r2, #1",
             "bne 1b",
             "2:",
-            "pop {{r3}}",
-            "strd r4, r5, [r3]",
+            "ldr r3, [sp, #48]",
+            "strd r4, r5, [r3], #8",
+            "str r3, [sp, #48]",
+            "ldr r3, [sp, #52]",
+            "add r1, r1, r3",
+            "ldr r3, [sp, #8]",
+            "subs r3, r3, #1",
+            "str r3, [sp, #8]",
+            "bne 3b",
+            "9:",
+            "add sp, sp, #12",
             "pop {{r4-r11, pc}}",
         );
     }
 
-    /// `Σ x·w` over the first `octets` eight-input passes both slices hold.
+    /// `acc[p] += Σ x·w` over the rows of pair `p` (`x.len()` words each)
+    /// for every pair `weights` holds whole, the inputs' first `4·⌊len/4⌋`
+    /// words only.
     #[inline(always)]
-    pub fn dot_1x2_octets(x: &[u32], weights: &[u32], octets: usize) -> (i32, i32) {
-        let octets = octets.min(x.len() / 4).min(weights.len() / 4);
-        let mut acc = [0i32; 2];
-        // SAFETY: both slices hold at least `4·octets` words; `acc` is 2.
-        unsafe { dot_1x2_loop(x.as_ptr(), weights.as_ptr(), octets, acc.as_mut_ptr()) };
-        (acc[0], acc[1])
+    pub fn dot_pairs_octets(x: &[u32], weights: &[u32], acc: &mut [[i32; 2]]) {
+        let octets = x.len() / 4;
+        let pairs = weights
+            .len()
+            .checked_div(x.len())
+            .unwrap_or(0)
+            .min(acc.len());
+        let skip = 4 * (x.len() - 4 * octets);
+        // SAFETY: `x` holds `4·octets` words; `weights` `pairs` pairs of
+        // `x.len() = 4·octets + skip/4` words; `acc` at least `pairs` pairs.
+        unsafe {
+            dot_pairs_loop(
+                x.as_ptr(),
+                weights.as_ptr(),
+                octets,
+                pairs,
+                acc.as_mut_ptr(),
+                skip,
+            )
+        };
     }
 
     /// [`conv_blocks_loop`] reading the two windows in place: for four input
     /// channels (two words a pixel) and stride 1, the pair's interleaved
     /// group of a tap is the four words at the tap's pixel in pixel a's
     /// window (pixel b's tap is the next pixel), so no column is gathered.
-    /// `rows` rows of `taps` taps, `skip` bytes from a row's end to the next
-    /// row's start.
+    /// The nine taps are written out ([`window_row`]), r2 holding `pitch`,
+    /// the bytes from a row's start to the next.
     ///
     /// # Safety
-    /// `window` must be valid for every word read: `rows − 1` row pitches
-    /// (`8·taps + skip` bytes each) plus `8·taps + 8` bytes; `weights` for
-    /// `2·rows·taps·pairs` words, `out` for `4·pairs` words.
+    /// `window` must be valid for two row pitches plus 32 bytes; `weights`
+    /// for `18·pairs` words, `out` for `4·pairs` words.
     #[unsafe(naked)]
     unsafe extern "C" fn conv_blocks_in_place_loop(
         window: *const u32,
         weights: *const u32,
-        taps: usize,
         pairs: usize,
         out: *mut i32,
-        rows: usize,
-        skip: usize,
+        pitch: usize,
     ) {
         core::arch::naked_asm!(
             "push {{r4-r11, lr}}",
-            "sub sp, sp, #4",
-            // [sp]: window, [sp+4]: taps, [sp+8]: pairs, [sp+12]: rows left;
-            // out, rows, skip at [sp+52], [sp+56], [sp+60].
+            // [sp]: window, [sp+4]: pairs left, [sp+8]: out; pitch at [sp+48].
             "push {{r0, r2, r3}}",
-            "cbz r3, 9f",
+            "ldr r2, [sp, #48]",
+            "ldr r3, [sp, #4]",
+            "cmp r3, #0",
+            "beq 9f",
             "3:",
             "ldr r0, [sp]",
-            "movs r4, #0",
-            "movs r5, #0",
-            "movs r6, #0",
-            "movs r7, #0",
-            "ldr r3, [sp, #56]",
-            "str r3, [sp, #12]",
-            "4:",
-            "ldr r2, [sp, #4]",
-            "5:",
-            "ldm r0, {{r8, r9, r10, r11}}",
-            "adds r0, r0, #8",
-            "ldrd r12, lr, [r1], #8",
-            sixteen_macs!(),
-            "subs r2, r2, #1",
-            "bne 5b",
-            "ldr r3, [sp, #60]",
-            "add r0, r0, r3",
-            "ldr r3, [sp, #12]",
-            "subs r3, r3, #1",
-            "str r3, [sp, #12]",
-            "bne 4b",
-            "ldr r3, [sp, #52]",
-            "stm r3!, {{r4, r5, r6, r7}}",
-            "str r3, [sp, #52]",
+            window_row!(first),
+            "add r0, r0, r2",
+            window_row!(),
+            "add r0, r0, r2",
+            window_row!(),
             "ldr r3, [sp, #8]",
-            "subs r3, r3, #1",
+            "stm r3!, {{r4, r5, r6, r7}}",
             "str r3, [sp, #8]",
+            "ldr r3, [sp, #4]",
+            "subs r3, r3, #1",
+            "str r3, [sp, #4]",
             "bne 3b",
             "9:",
-            "add sp, sp, #16",
+            "add sp, sp, #12",
             "pop {{r4-r11, pc}}",
         );
     }
@@ -345,11 +399,10 @@ mod dsp {
         weights: &[u32],
         out: &mut [[i32; 4]],
     ) -> bool {
-        const TAPS: usize = 3;
-        // Two words a pixel; the last tap of the last row reads pixel b's too.
-        let needed = (2 * pitch).saturating_add(2 * TAPS + 2);
-        let pairs = (weights.len() / (2 * TAPS * TAPS)).min(out.len());
-        if window.len() < needed || pitch < 2 * TAPS {
+        // Two words a pixel; the last row reads four pixels (pixel b's last tap).
+        let needed = (2 * pitch).saturating_add(8);
+        let pairs = (weights.len() / 18).min(out.len());
+        if window.len() < needed || pitch < 8 {
             return false;
         }
         // SAFETY: `window` holds the `needed` words the rows read, `weights`
@@ -358,11 +411,9 @@ mod dsp {
             conv_blocks_in_place_loop(
                 window.as_ptr(),
                 weights.as_ptr(),
-                TAPS,
                 pairs,
                 out.as_mut_ptr().cast(),
-                TAPS,
-                4 * (pitch - 2 * TAPS),
+                4 * pitch,
             );
         }
         true
@@ -378,8 +429,9 @@ mod dsp {
             .checked_div(2 * groups)
             .unwrap_or(0)
             .min(out.len());
-        // SAFETY: `weights` holds `pairs` pairs of `2·groups` words, `column`
-        // `groups` groups, `out` at least `pairs` blocks.
+        // SAFETY: `pairs` is 0 unless `groups` ≥ 1; `weights` holds `pairs`
+        // pairs of `2·groups` words, `column` `groups` groups, `out` at
+        // least `pairs` blocks.
         unsafe {
             conv_blocks_loop(
                 column.as_ptr().cast(),
@@ -390,23 +442,13 @@ mod dsp {
             );
         }
     }
-
-    /// `acc + x.lo·y.lo + x.hi·y.hi`, wrapping.
-    #[inline(always)]
-    pub fn smlad(x: u32, y: u32, acc: i32) -> i32 {
-        let out: i32;
-        // SAFETY: register-only DSP arithmetic (sets only the sticky Q flag).
-        unsafe {
-            core::arch::asm!("smlad {o}, {x}, {y}, {a}", o = lateout(reg) out, x = in(reg) x,
-                y = in(reg) y, a = in(reg) acc, options(pure, nomem, nostack));
-        }
-        out
-    }
 }
 
 #[cfg(not(all(feature = "arm-dsp", target_arch = "arm")))]
-mod dsp {
-    //! The same three instructions in portable Rust.
+mod portable {
+    //! The assembly loops' sums in Rust, with SXTB16 and SMLAD written as
+    //! integer arithmetic: the reference the QEMU parity check holds the
+    //! M4's loops to.
     use super::{lanes, pack};
 
     /// Bytes 0 and 2 sign-extended into the two lanes.
@@ -427,103 +469,71 @@ mod dsp {
         let ((a, b), (c, d)) = (lanes(x), lanes(y));
         acc.wrapping_add(a * c).wrapping_add(b * d)
     }
+
+    /// The 2×2 blocks of every channel pair whose filters `weights` holds
+    /// whole, into `out` (four accumulators per pair, from zero).
+    pub fn conv_blocks(column: &[[u32; 4]], weights: &[u32], out: &mut [[i32; 4]]) {
+        let (pairs, _) = weights.as_chunks::<2>();
+        for (filters, out) in pairs.chunks_exact(column.len().max(1)).zip(out) {
+            *out = block_2x2(column, filters);
+        }
+    }
+
+    /// `Σ x·w` for 2 pixels × 2 output channels: `column` holds the two
+    /// pixels' inputs interleaved (`[a01 a23 b01 b23]` per four inputs),
+    /// `weights` the channel pair's (`[c: 4 bytes][c+1: 4 bytes]` per four
+    /// inputs). Returns `[a·w_c, a·w_c+1, b·w_c, b·w_c+1]`.
+    ///
+    /// Sixteen multiply-accumulates per pass: two loads, four SXTB16 and
+    /// eight SMLAD. On the M4 the loop is `dsp::conv_blocks`, written out
+    /// because its fourteen live values need every register (LLVM, keeping
+    /// r7 as frame pointer, spills).
+    fn block_2x2(column: &[[u32; 4]], weights: &[[u32; 2]]) -> [i32; 4] {
+        let [mut a0, mut a1, mut b0, mut b1] = [0; 4];
+        for (x, w) in column.iter().zip(weights) {
+            let [x0, x1, x2, x3] = *x;
+            // One channel's four weights against both pixels.
+            let macs = |w: u32, a: i32, b: i32| {
+                let (lo, hi) = (sxtb16(w), sxtb16_ror8(w));
+                (
+                    smlad(x1, hi, smlad(x0, lo, a)),
+                    smlad(x3, hi, smlad(x2, lo, b)),
+                )
+            };
+            (a0, b0) = macs(u32::from_le(w[0]), a0, b0);
+            (a1, b1) = macs(u32::from_le(w[1]), a1, b1);
+        }
+        [a0, a1, b0, b1]
+    }
+
+    /// `acc[p] += Σ x·w` over the rows of pair `p` (`x.len()` words each)
+    /// for every pair `weights` holds whole, the inputs' first `4·⌊len/4⌋`
+    /// words only, as `dsp::dot_pairs_octets`.
+    pub fn dot_pairs_octets(x: &[u32], weights: &[u32], acc: &mut [[i32; 2]]) {
+        let (x8, _) = x.as_chunks::<4>();
+        for (acc, rows) in acc.iter_mut().zip(weights.chunks_exact(x.len().max(1))) {
+            let (w8, _) = rows.as_chunks::<4>();
+            let [mut a0, mut a1] = *acc;
+            for (x, w) in x8.iter().zip(w8) {
+                for (x, w) in x.as_chunks::<2>().0.iter().zip(w.as_chunks::<2>().0) {
+                    let (w0, w1) = (u32::from_le(w[0]), u32::from_le(w[1]));
+                    a0 = smlad(x[1], sxtb16_ror8(w0), smlad(x[0], sxtb16(w0), a0));
+                    a1 = smlad(x[1], sxtb16_ror8(w1), smlad(x[0], sxtb16(w1), a1));
+                }
+            }
+            *acc = [a0, a1];
+        }
+    }
 }
 
 #[cfg(all(feature = "arm-dsp", target_arch = "arm"))]
-use dsp::conv_blocks;
-use dsp::{smlad, sxtb16, sxtb16_ror8};
-
-/// The 2×2 blocks of every channel pair whose filters `weights` holds
-/// whole, into `out` (four accumulators per pair, from zero).
+use dsp::{conv_blocks, dot_pairs_octets};
 #[cfg(not(all(feature = "arm-dsp", target_arch = "arm")))]
-fn conv_blocks(column: &[[u32; 4]], weights: &[u32], out: &mut [[i32; 4]]) {
-    let (pairs, _) = weights.as_chunks::<2>();
-    for (filters, out) in pairs.chunks_exact(column.len().max(1)).zip(out) {
-        *out = block_2x2(column, filters, [0; 4]);
-    }
-}
-
-/// `Σ x·w` for 2 pixels × 2 output channels: `column` holds the two
-/// pixels' inputs interleaved (`[a01 a23 b01 b23]` per four inputs),
-/// `weights` the channel pair's (`[c: 4 bytes][c+1: 4 bytes]` per four
-/// inputs). Returns `acc + [a·w_c, a·w_c+1, b·w_c, b·w_c+1]`.
-///
-/// Sixteen multiply-accumulates per pass: two loads, four SXTB16 and
-/// eight SMLAD. On the M4 the loop is `dsp::conv_blocks`, written out
-/// because its fourteen live values need every register (LLVM, keeping r7
-/// as frame pointer, spills); elsewhere this loop, the same sums.
-#[cfg(not(all(feature = "arm-dsp", target_arch = "arm")))]
-fn block_2x2(column: &[[u32; 4]], weights: &[[u32; 2]], acc: [i32; 4]) -> [i32; 4] {
-    let [mut a0, mut a1, mut b0, mut b1] = acc;
-    for (x, w) in column.iter().zip(weights) {
-        let [x0, x1, x2, x3] = *x;
-        let (w0, w1) = (u32::from_le(w[0]), u32::from_le(w[1]));
-        let lo = sxtb16(w0);
-        a0 = smlad(x0, lo, a0);
-        b0 = smlad(x2, lo, b0);
-        let hi = sxtb16_ror8(w0);
-        a0 = smlad(x1, hi, a0);
-        b0 = smlad(x3, hi, b0);
-        let lo = sxtb16(w1);
-        a1 = smlad(x0, lo, a1);
-        b1 = smlad(x2, lo, b1);
-        let hi = sxtb16_ror8(w1);
-        a1 = smlad(x1, hi, a1);
-        b1 = smlad(x3, hi, b1);
-    }
-    [a0, a1, b0, b1]
-}
-
-/// `Σ x·w` of one input vector against a pair of rows (`[c: 4 bytes][c+1:
-/// 4 bytes]` per four inputs): on the M4 eight inputs per pass in
-/// assembly ([`dsp::dot_1x2_octets`]), the odd group here.
-#[inline(always)]
-fn dot_1x2(x: &[u32], weights: &[u32]) -> (i32, i32) {
-    #[cfg(all(feature = "arm-dsp", target_arch = "arm"))]
-    {
-        let groups = (x.len() / 2).min(weights.len() / 2);
-        let even = groups - groups % 2;
-        let (a, b) = dsp::dot_1x2_octets(x, weights, even / 2);
-        let (c, d) = dot_1x2_groups(
-            x.get(2 * even..).unwrap_or(&[]),
-            weights.get(2 * even..).unwrap_or(&[]),
-        );
-        (a.wrapping_add(c), b.wrapping_add(d))
-    }
-    #[cfg(not(all(feature = "arm-dsp", target_arch = "arm")))]
-    dot_1x2_groups(x, weights)
-}
-
-/// [`dot_1x2`], four inputs per pass.
-#[inline(always)]
-fn dot_1x2_groups(x: &[u32], weights: &[u32]) -> (i32, i32) {
-    let (x, _) = x.as_chunks::<2>();
-    let (w, _) = weights.as_chunks::<2>();
-    let (mut a0, mut a1) = (0i32, 0i32);
-    for (x, w) in x.iter().zip(w) {
-        let (w0, w1) = (u32::from_le(w[0]), u32::from_le(w[1]));
-        a0 = smlad(x[1], sxtb16_ror8(w0), smlad(x[0], sxtb16(w0), a0));
-        a1 = smlad(x[1], sxtb16_ror8(w1), smlad(x[0], sxtb16(w1), a1));
-    }
-    (a0, a1)
-}
+use portable::{conv_blocks, dot_pairs_octets};
 
 /// Words of a record of a requantized output channel: bias, multiplier,
 /// exponent (little-endian int32 each).
 pub const CHANNEL_RECORD: usize = 3;
-
-/// Bias and requantization of one channel record.
-#[inline(always)]
-fn channel(record: &[u32; CHANNEL_RECORD]) -> (i32, Requant) {
-    let [bias, multiplier, exponent] = record.map(u32::from_le);
-    (
-        bias as i32,
-        Requant {
-            multiplier: multiplier as i32,
-            exponent,
-        },
-    )
-}
 
 /// Highest offset of a ReLU output (zero point −128).
 pub const RELU_MAX: i32 = 255;
@@ -673,6 +683,7 @@ pub fn conv3x3(
         && shape.inputs == 4
         && shape.stride == 1
         && out_side.is_multiple_of(2);
+    let mut spare = [0; crate::model::MAX_CONV_CHANNELS / 2];
     let mut a = (0, 0);
     for p in (0..pixels).step_by(2) {
         let single = p + 1 == pixels;
@@ -688,54 +699,43 @@ pub fn conv3x3(
             }
             conv_blocks(column, weights, blocks);
         }
-        let (oa, ob) = (out_at(a), out_at(b));
+        // Pixel b's words lie after pixel a's. An odd last pixel is its own
+        // pair (b = a, both halves of a block alike): written through b,
+        // pixel a's copy goes to `spare`.
+        let (head, tail) = output.split_at_mut_checked(out_at(b)).unwrap_or_default();
+        let out_b = tail.get_mut(..blocks.len()).unwrap_or_default();
+        let out_a = match head.get_mut(out_at(a)..) {
+            Some(words) if !single => words,
+            _ => &mut spare,
+        };
         let pairs = records.as_chunks::<{ 2 * CHANNEL_RECORD }>().0;
-        for (c, (block, records)) in blocks.iter().zip(pairs).enumerate() {
-            let [b0, m0, e0, b1, m1, e1] = records.map(u32::from_le);
-            let out = |acc: i32, bias: u32, m: u32, e: u32| {
-                relu(requantize(
-                    acc.wrapping_add(bias as i32),
-                    Requant {
-                        multiplier: m as i32,
-                        exponent: e,
-                    },
-                ))
-            };
+        let outputs = out_a.iter_mut().zip(out_b.iter_mut());
+        for ((block, records), (wa, wb)) in blocks.iter().zip(pairs).zip(outputs) {
+            let [b0, m0, e0, b1, m1, e1] = *records;
+            let (r0, r1) = (Requant::of_words(m0, e0), Requant::of_words(m1, e1));
+            let (b0, b1) = (u32::from_le(b0) as i32, u32::from_le(b1) as i32);
+            let out = |acc: i32, bias: i32, r| relu(requantize(acc.wrapping_add(bias), r));
             let [x0, x1, y0, y1] = *block;
-            let word = pack(out(x0, b0, m0, e0), out(x1, b1, m1, e1));
-            if let Some(o) = output.get_mut(oa.wrapping_add(c)) {
-                *o = word;
-            }
-            if !single {
-                let word = pack(out(y0, b0, m0, e0), out(y1, b1, m1, e1));
-                if let Some(o) = output.get_mut(ob.wrapping_add(c)) {
-                    *o = word;
-                }
-            }
+            *wa = pack(out(x0, b0, r0), out(x1, b1, r1));
+            *wb = pack(out(y0, b0, r0), out(y1, b1, r1));
         }
         a = next(b);
     }
 }
 
-const ZERO: Requant = Requant {
-    multiplier: 0,
-    exponent: 0,
-};
-
-/// The int32 accumulators `acc[c] += Σ x·w[c]` of a fully connected layer,
-/// two outputs per pass (`acc` has an even length; each pair of rows is
-/// `x.len()` weight words, interleaved).
+/// The int32 accumulators `acc[c] += Σ x·w[c]` of a fully connected layer
+/// (`acc` has an even length; each pair of rows is `x.len()` weight words,
+/// interleaved).
 pub fn fully_connected(weights: &[u32], x: &[u32], acc: &mut [i32]) {
     if x.is_empty() {
         return;
     }
-    let (acc, _) = acc.as_chunks_mut::<2>();
-    for (acc, rows) in acc.iter_mut().zip(weights.chunks_exact(x.len())) {
-        let (d0, d1) = dot_1x2(x, rows);
-        acc[0] = acc[0].wrapping_add(d0);
-        acc[1] = acc[1].wrapping_add(d1);
-    }
+    dot_pairs_octets(x, weights, acc.as_chunks_mut::<2>().0);
 }
+
+/// Pairs of rows whose accumulators [`fully_connected_requantized`] keeps
+/// on the stack at a time: one dot-product loop per batch.
+const PAIRS_PER_BATCH: usize = 8;
 
 /// A requantized fully connected layer with ReLU into offset words:
 /// `out[c] = relu(requantize(bias[c] + Σ x·w[c], M[c]) + extra[c])`, where
@@ -752,20 +752,29 @@ pub fn fully_connected_requantized(
     }
     let pairs = records.as_chunks::<{ 2 * CHANNEL_RECORD }>().0;
     let (extra, _) = extra.as_chunks::<2>();
-    for (((rows, records), extra), out) in weights
-        .chunks_exact(x.len())
-        .zip(pairs)
-        .zip(extra)
-        .zip(output.iter_mut())
-    {
-        let (bias0, m0) = records.first_chunk().map_or((0, ZERO), channel);
-        let (bias1, m1) = records.last_chunk().map_or((0, ZERO), channel);
-        let (d0, d1) = dot_1x2(x, rows);
-        let (a0, a1) = (bias0.wrapping_add(d0), bias1.wrapping_add(d1));
-        *out = pack(
-            relu(requantize(a0, m0).wrapping_add(extra[0])),
-            relu(requantize(a1, m1).wrapping_add(extra[1])),
+    let batches = weights
+        .chunks(PAIRS_PER_BATCH * x.len())
+        .zip(pairs.chunks(PAIRS_PER_BATCH))
+        .zip(
+            extra
+                .chunks(PAIRS_PER_BATCH)
+                .zip(output.chunks_mut(PAIRS_PER_BATCH)),
         );
+    for ((rows, records), (extra, out)) in batches {
+        // Accumulators from the biases.
+        let mut acc = [[0; 2]; PAIRS_PER_BATCH];
+        for (acc, r) in acc.iter_mut().zip(records) {
+            *acc = [u32::from_le(r[0]) as i32, u32::from_le(r[3]) as i32];
+        }
+        dot_pairs_octets(x, rows, &mut acc);
+        for (((acc, records), extra), out) in acc.iter().zip(records).zip(extra).zip(out) {
+            let [_, m0, e0, _, m1, e1] = *records;
+            let out_of = |acc, r, extra: i32| relu(requantize(acc, r).wrapping_add(extra));
+            *out = pack(
+                out_of(acc[0], Requant::of_words(m0, e0), extra[0]),
+                out_of(acc[1], Requant::of_words(m1, e1), extra[1]),
+            );
+        }
     }
 }
 
@@ -778,23 +787,23 @@ pub fn fully_connected_partial(weights: &[u32], records: &[u32], x: &[u32], out:
     if x.is_empty() {
         return;
     }
-    let pairs = records.as_chunks::<{ 2 * REQUANT_RECORD }>().0;
     let (out, _) = out.as_chunks_mut::<2>();
-    for ((rows, records), out) in weights.chunks_exact(x.len()).zip(pairs).zip(out) {
-        let [m0, e0, m1, e1] = records.map(u32::from_le);
-        let requant = |multiplier: u32, exponent| Requant {
-            multiplier: multiplier as i32,
-            exponent,
-        };
-        let (m0, m1) = (requant(m0, e0), requant(m1, e1));
-        let (d0, d1) = dot_1x2(x, rows);
-        *out = [requantize(d0, m0), requantize(d1, m1)];
+    out.fill([0; 2]);
+    dot_pairs_octets(x, weights, out);
+    let pairs = records.as_chunks::<{ 2 * REQUANT_RECORD }>().0;
+    for (out, records) in out.iter_mut().zip(pairs) {
+        let [m0, e0, m1, e1] = *records;
+        *out = [
+            requantize(out[0], Requant::of_words(m0, e0)),
+            requantize(out[1], Requant::of_words(m1, e1)),
+        ];
     }
 }
 
 #[cfg(test)]
 mod tests {
     extern crate std;
+    use super::portable::{smlad, sxtb16, sxtb16_ror8};
     use super::*;
     use proptest::prelude::*;
     use std::vec::Vec;
@@ -952,7 +961,7 @@ mod tests {
 
         #[test]
         fn fully_connected_matches_a_reference(
-            inputs in (1usize..12).prop_map(|n| 4 * n), outputs in (1usize..5).prop_map(|n| 2 * n),
+            inputs in (1usize..12).prop_map(|n| 8 * n), outputs in (1usize..21).prop_map(|n| 2 * n),
             seed in any::<u64>(),
         ) {
             let mut g = Lcg(seed);

@@ -84,37 +84,11 @@ impl FoldedNet {
         let mut channels = GRID_CHANNELS;
         let mut side = GRID_SIZE;
         for (layer, &stride) in self.layers.iter().zip(&CONV_STRIDES) {
-            let out_side = (side + 2 - 3) / stride + 1;
-            let mut y = vec![0.0f32; layer.bias.len() * out_side * out_side];
-            for (o, (w, b)) in layer.weights.iter().zip(&layer.bias).enumerate() {
-                for oy in 0..out_side {
-                    for ox in 0..out_side {
-                        let mut acc = *b;
-                        for c in 0..channels {
-                            for ky in 0..3 {
-                                for kx in 0..3 {
-                                    let iy = (oy * stride + ky) as isize - 1;
-                                    let ix = (ox * stride + kx) as isize - 1;
-                                    if iy < 0
-                                        || ix < 0
-                                        || iy >= side as isize
-                                        || ix >= side as isize
-                                    {
-                                        continue;
-                                    }
-                                    let v = x[(c * side + iy as usize) * side + ix as usize];
-                                    acc += v * w[c * 9 + ky * 3 + kx];
-                                }
-                            }
-                        }
-                        y[(o * out_side + oy) * out_side + ox] = acc.max(0.0);
-                    }
-                }
-            }
+            let y = conv_relu(&x, channels, side, stride, &layer.weights, &layer.bias);
             tensors.push(y.clone());
             x = y;
             channels = layer.bias.len();
-            side = out_side;
+            side = (side - 1) / stride + 1;
         }
         x.extend_from_slice(&input[GRID_LEN..]);
         for (i, layer) in self.layers[3..].iter().enumerate() {
@@ -141,4 +115,41 @@ impl FoldedNet {
     pub fn q_values(&self, input: &NetworkInput) -> Vec<f32> {
         self.forward(input).pop().unwrap_or_default()
     }
+}
+
+/// A 3×3 convolution with padding 1 and ReLU of the CHW tensor `x`
+/// (`channels` planes of `side`²): weights a row `[c][ky][kx]` per output
+/// channel. The output side is `(side − 1)/stride + 1`.
+pub fn conv_relu(
+    x: &[f32],
+    channels: usize,
+    side: usize,
+    stride: usize,
+    weights: &[Vec<f32>],
+    bias: &[f32],
+) -> Vec<f32> {
+    let out_side = (side - 1) / stride + 1;
+    let mut y = vec![0.0f32; bias.len() * out_side * out_side];
+    for (o, (w, b)) in weights.iter().zip(bias).enumerate() {
+        for oy in 0..out_side {
+            for ox in 0..out_side {
+                let mut acc = *b;
+                for c in 0..channels {
+                    for ky in 0..3 {
+                        for kx in 0..3 {
+                            // In the padded frame: row and column 0 are the border.
+                            let (iy, ix) = (oy * stride + ky, ox * stride + kx);
+                            if iy == 0 || ix == 0 || iy > side || ix > side {
+                                continue;
+                            }
+                            let v = x[(c * side + iy - 1) * side + ix - 1];
+                            acc += v * w[c * 9 + ky * 3 + kx];
+                        }
+                    }
+                }
+                y[(o * out_side + oy) * out_side + ox] = acc.max(0.0);
+            }
+        }
+    }
+    y
 }

@@ -119,6 +119,7 @@ fn group(name: &str) -> &'static str {
         ("firmware_core::observe", "observation encoder"),
         ("firmware_core::safety", "safety filter"),
         ("firmware_core::controller", "controller step"),
+        ("firmware_core::rng", "ChaCha8"),
         ("firmware_core::", "actions, track, configuration"),
         ("libm", "libm"),
         ("rand_chacha", "ChaCha8"),

@@ -362,13 +362,27 @@ pub fn build_and_run(root: &Path) -> Result<(Vec<u8>, String)> {
     Ok((elf, text))
 }
 
-/// Decisions timed on the host.
+/// Decisions timed on the host, per run.
 pub const HOST_STEPS: u32 = 5000;
+/// Runs of [`HOST_STEPS`] decisions; the fastest is reported.
+pub const HOST_RUNS: u32 = 7;
 
-/// Mean host time of a `Controller::step`, µs: the shipped model, the
-/// default configuration, three buildings, a target driving along a road,
-/// [`HOST_STEPS`] decisions with the UAV flying each setpoint.
+/// Host time of a `Controller::step`, µs: the shipped model, the default
+/// configuration, three buildings, a target driving along a road,
+/// [`HOST_STEPS`] decisions with the UAV flying each setpoint. The same
+/// flight is timed [`HOST_RUNS`] times and the fastest run's mean kept:
+/// on a shared machine the slower runs measure the other work too (one
+/// run varied from 27 to 36 µs between reports).
 pub fn host_step_us(model: &[u8]) -> Result<f64> {
+    let mut fastest = f64::INFINITY;
+    for _ in 0..HOST_RUNS {
+        fastest = fastest.min(one_host_run(model)?);
+    }
+    Ok(fastest)
+}
+
+/// One timed run of [`host_step_us`].
+fn one_host_run(model: &[u8]) -> Result<f64> {
     use firmware_core::controller::{Controller, Observation};
     use firmware_core::geometry::{Obstacle, ObstacleMap};
     let config = firmware_core::config::Config::default()

@@ -2,7 +2,7 @@
 //! and the README summary `reports/device.md`, beside CMSIS-NN on the same
 //! layer shapes.
 
-use crate::report::device_report::{LatencyReport, SizeReport, HOST_STEPS};
+use crate::report::device_report::{LatencyReport, SizeReport, HOST_RUNS, HOST_STEPS};
 
 /// CMSIS-NN's instructions per MAC on this network's layer shapes, as
 /// measured in issue 12 (`arm_convolve_s8`, `arm_fully_connected_per_channel_s8`,
@@ -83,7 +83,7 @@ pub fn markdown(size: &SizeReport, latency: &LatencyReport) -> (String, String) 
          | multiply-accumulates per forward | {} |\n\
          | **instructions per multiply-accumulate, whole forward** | **{:.2}** (CMSIS-NN: {CMSIS_NN_FORWARD}) |\n\
          | instructions to load the model (parse, 6 layer tests, {} self-test vectors) | {:.0} |\n\
-         | host time per `Controller::step` (x86_64, this run, {HOST_STEPS} decisions) | {:.1} µs |\n\n\
+         | host time per `Controller::step` (x86_64, this run: the fastest of {HOST_RUNS} runs of {HOST_STEPS} decisions) | {:.1} µs |\n\n\
          | stage | instructions | MACs | instructions per MAC | CMSIS-NN |\n|---|---|---|---|---|\n",
         l.instructions_per_tick,
         l.steps,
@@ -134,7 +134,7 @@ pub fn summary(size: &SizeReport, latency: &LatencyReport) -> String {
          | instructions per Q-network forward / per MAC | {:.0} / {:.2} | ≤ 1.5 per MAC: {} (CMSIS-NN on these shapes: {CMSIS_NN_FORWARD}) |\n\
          | most instructions per MAC in one layer | {} {:.2} | ≤ 2.0: {} |\n\
          | instructions to load the model and run its self-tests | {:.0} | |\n\
-         | host time per `Controller::step` (x86_64, same run) | {:.1} µs | |\n\
+         | host time per `Controller::step` (x86_64, same run, fastest of {HOST_RUNS}) | {:.1} µs | |\n\
          | controller code (flash) | {} B | ≤ 16 KiB: {} |\n\
          | model in flash / whole image | {} B / {} B | |\n\
          | RAM: static (arena {} B, `Controller` {} B) + peak stack | {} B + {} B = {} B | ≤ 16 KiB: {} |\n\n\

@@ -692,15 +692,16 @@ mod tests {
     }
 
     proptest! {
-        /// Any bytes: no panic, and every frame reported is either decoded
-        /// or counted.
+        /// Any bytes: no panic, and every frame reported is counted as
+        /// decoded, dropped or (a good frame of a message this build does
+        /// not read: random bytes pass a CRC now and then) not read.
         #[test]
         fn random_bytes_never_panic(bytes in proptest::collection::vec(any::<u8>(), 0..2000)) {
             let mut d = Deframer::new();
             let mut out = feed(&mut d, &bytes);
             out.extend(finish(&mut d));
             let s = d.stats();
-            prop_assert_eq!(out.len() as u64, s.frames + s.dropped());
+            prop_assert_eq!(out.len() as u64, s.frames + s.dropped() + s.not_read);
         }
     }
 

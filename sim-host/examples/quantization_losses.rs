@@ -18,7 +18,7 @@ use anyhow::{Context, Result};
 use firmware_core::model::Model;
 use firmware_core::observe::{NetworkInput, GRID_CHANNELS, GRID_LEN, GRID_SIZE};
 use firmware_core::qnet::{Arena, QNet};
-use firmware_core::safety::ActionMask;
+use firmware_core::safety::{ActionMask, Command};
 use sim_host::learn::export::{quantize, record_states, FoldedNet, CALIBRATION_QUANTILE};
 use sim_host::learn::fold::conv_relu;
 use sim_host::policy::model_bytes::ModelBytes;
@@ -208,14 +208,24 @@ fn main() -> Result<()> {
         ),
     ];
     let mut arena = Arena::new();
+    // The f32 network's choices, once.
+    let reference: Vec<Command> = held_out
+        .iter()
+        .map(|(input, mask)| {
+            let q = q_values(&net, input, f32_only, &maxima);
+            mask.best_by(|a| q[a.index()])
+        })
+        .collect();
     let agree = |q: &dyn Fn(&NetworkInput) -> Vec<f32>| -> f64 {
         let same = held_out
             .iter()
-            .filter(|(input, mask): &&(NetworkInput, ActionMask)| {
-                let reference = q_values(&net, input, f32_only, &maxima);
-                let q = q(input);
-                mask.best_by(|a| q[a.index()]) == mask.best_by(|a| reference[a.index()])
-            })
+            .zip(&reference)
+            .filter(
+                |((input, mask), choice): &(&(NetworkInput, ActionMask), &Command)| {
+                    let q = q(input);
+                    mask.best_by(|a| q[a.index()]) == **choice
+                },
+            )
             .count();
         100.0 * same as f64 / held_out.len() as f64
     };

@@ -455,9 +455,7 @@ pub fn quantize(
 /// a laid-out file: what firmware-core's code computes on it (the code that
 /// runs on the target).
 fn seal(bytes: &mut [u8]) -> Result<()> {
-    let crc_at = bytes.len().checked_sub(4).context("too short to seal")?;
-    let crc = crc32(&bytes[..crc_at]);
-    bytes[crc_at..].copy_from_slice(&crc.to_le_bytes());
+    write_crc(bytes)?;
     let (layer_digests, vectors): (_, Vec<u32>) = {
         let aligned = crate::policy::model_bytes::ModelBytes::new(bytes);
         let model = Model::parse(aligned.as_bytes())
@@ -481,6 +479,12 @@ fn seal(bytes: &mut [u8]) -> Result<()> {
         let at = HEADER_LEN + i * SELF_TEST_LEN + 4 * OBSERVATION_LEN;
         bytes[at..at + 4].copy_from_slice(&d.to_le_bytes());
     }
+    write_crc(bytes)
+}
+
+/// Writes the CRC-32 of everything before a file's last four bytes into them.
+fn write_crc(bytes: &mut [u8]) -> Result<()> {
+    let crc_at = bytes.len().checked_sub(4).context("too short for a CRC")?;
     let crc = crc32(&bytes[..crc_at]);
     bytes[crc_at..].copy_from_slice(&crc.to_le_bytes());
     Ok(())
@@ -526,9 +530,7 @@ mod tests {
     fn as_format_2(mut bytes: Vec<u8>) -> Vec<u8> {
         bytes[field::VERSION].copy_from_slice(&2u16.to_le_bytes());
         bytes[field::LAYER_DIGESTS].fill(0xAB);
-        let n = bytes.len() - 4;
-        let crc = crc32(&bytes[..n]);
-        bytes[n..].copy_from_slice(&crc.to_le_bytes());
+        write_crc(&mut bytes).unwrap();
         bytes
     }
 

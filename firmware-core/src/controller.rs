@@ -5,7 +5,7 @@
 //!   1. validate: finite, in range, clock not going back      else Hold(reason)
 //!   2. own state: position, nearest altitude level
 //!   3. target report gated by the own visibility check (FOV ∧ line of sight); t_nv
-//!   4. encode the observation (observe::encode)
+//!   4. encode the observation (observe::encode, the target placed as the model says)
 //!   5. int8 Q-network → 6 Q-values
 //!   6. safety mask; search-space exploration (p_SS, ChaCha8) once t_nv > threshold,
 //!      else the allowed action of highest Q (lowest index on ties); if none is
@@ -286,6 +286,7 @@ impl<'a, A: BorrowMut<Arena>> Controller<'a, A> {
             &self.obstacles,
             &self.track,
             self.step,
+            self.net.model().target_estimate,
         );
         let q = self.net.forward(&input, self.arena.borrow_mut());
         let mask = self.config.safety().mask(&state, &self.obstacles);

@@ -1,4 +1,4 @@
-//! The `.tfdq` model file, format 3: the int8 Q-network, parsed zero-copy
+//! The `.tfdq` model file, format 4: the int8 Q-network, parsed zero-copy
 //! from flash.
 //!
 //! Once [`Model::parse`] returns `Ok`, every tensor has the length its layer
@@ -33,12 +33,14 @@
 //! The kernels read weights and records as 32-bit words, so the file must
 //! start at a 4-byte boundary ([`Aligned`]; flash images and heap buffers
 //! are). Older formats are refused ([`ModelError::UnsupportedVersion`]):
-//! format 1's layout and rounding differ, format 2's digests covered every
-//! accumulator (one copy of the kernels per digest on the device);
-//! re-export the run with `sim-host export`.
+//! format 1's layout and rounding differ (re-export the run with
+//! `sim-host export`); format 2's digests covered every accumulator (one
+//! copy of the kernels per digest on the device), and format 3 has no
+//! target estimate field (its networks use the last sighting): both keep
+//! their weights through `sim-host upgrade-model`.
 
 use crate::action::ACTION_COUNT;
-use crate::observe::{GRID_CHANNELS, GRID_SIZE, OBSERVATION_LEN, SCALARS};
+use crate::observe::{TargetEstimate, GRID_CHANNELS, GRID_SIZE, OBSERVATION_LEN, SCALARS};
 use crate::qnet::kernels::{self, ConvShape, CHANNEL_RECORD, MAX_EXPONENT, REQUANT_RECORD};
 use crate::qnet::{LAYER_TESTS, PING_WORDS, PONG_WORDS};
 
@@ -68,8 +70,11 @@ pub mod field {
     pub const SCALAR_QUANT: Field = 36..100;
     /// Digests of the six layers' words (u32 each, [`crate::qnet::QNet::layer_digests`]).
     pub const LAYER_DIGESTS: Field = 100..124;
+    /// The observation's target estimate the network was trained on (u32,
+    /// [`crate::observe::TargetEstimate::code`]).
+    pub const TARGET_ESTIMATE: Field = 124..128;
     /// End of the header.
-    pub const END: usize = 124;
+    pub const END: usize = 128;
 }
 
 /// Bytes at a 4-byte boundary, as [`Model::parse`] needs them:
@@ -81,7 +86,7 @@ pub struct Aligned<B: ?Sized>(pub B);
 /// File magic.
 pub const MAGIC: [u8; 4] = *b"TFDQ";
 /// The format version this crate reads.
-pub const FORMAT_VERSION: u16 = 3;
+pub const FORMAT_VERSION: u16 = 4;
 /// Bytes of the header.
 pub const HEADER_LEN: usize = field::END;
 /// Bytes of one self-test vector: the observation and its digest.
@@ -147,6 +152,8 @@ pub enum ModelError {
     /// The file does not start at a 4-byte boundary (flash images do; see
     /// [`Aligned`]).
     Misaligned,
+    /// The target estimate's code is not one this build encodes.
+    UnknownTargetEstimate(u32),
 }
 
 impl core::fmt::Display for ModelError {
@@ -155,9 +162,9 @@ impl core::fmt::Display for ModelError {
             Self::Truncated => f.write_str("the model file is truncated"),
             Self::TrailingBytes => f.write_str("the model file has bytes after its end"),
             Self::BadMagic => f.write_str("not a .tfdq model file"),
-            Self::UnsupportedVersion(2) => write!(
+            Self::UnsupportedVersion(v @ (2 | 3)) => write!(
                 f,
-                "model format 2 is not read by this build (it reads {FORMAT_VERSION}): \
+                "model format {v} is not read by this build (it reads {FORMAT_VERSION}): \
                  `sim-host upgrade-model --model FILE --out NEW` rewrites it with the same weights"
             ),
             Self::UnsupportedVersion(v) => write!(
@@ -189,6 +196,10 @@ impl core::fmt::Display for ModelError {
             Self::LayerDigestMismatch(n) => write!(
                 f,
                 "layer {n}'s weights do not reproduce their digest: they are not the exported ones"
+            ),
+            Self::UnknownTargetEstimate(code) => write!(
+                f,
+                "the model's target estimate (code {code}) is not one this build encodes"
             ),
         }
     }
@@ -309,6 +320,8 @@ pub struct Model<'a> {
     pub scalar_quant: [InputQuant; SCALARS],
     /// Expected digests of the layers' words.
     pub layer_digests: [u32; LAYER_TESTS],
+    /// Where the observation places the target for this network.
+    pub target_estimate: TargetEstimate,
     self_tests: &'a [u8],
     bytes: &'a [u8],
 }
@@ -541,6 +554,9 @@ impl<'a> Model<'a> {
         for (i, q) in scalar_quant.iter_mut().enumerate() {
             *q = quant_at(field::SCALAR_QUANT.start + 8 * i)?;
         }
+        let code = i32_at(bytes, field::TARGET_ESTIMATE.start)? as u32;
+        let target_estimate =
+            TargetEstimate::from_code(code).ok_or(ModelError::UnknownTargetEstimate(code))?;
         let mut layer_digests = [0u32; LAYER_TESTS];
         for (i, d) in layer_digests.iter_mut().enumerate() {
             *d = i32_at(bytes, field::LAYER_DIGESTS.start + 4 * i)? as u32;
@@ -553,6 +569,7 @@ impl<'a> Model<'a> {
             grid_quant,
             scalar_quant,
             layer_digests,
+            target_estimate,
             self_tests: self_test_bytes,
             bytes,
         })
@@ -607,7 +624,7 @@ mod tests {
         let mut junk = [0u8; HEADER_LEN + 8];
         assert_eq!(Model::parse(&junk).err(), Some(ModelError::BadMagic));
         junk[..4].copy_from_slice(&MAGIC);
-        for old in [1, 2] {
+        for old in [1, 2, 3] {
             junk[4] = old;
             assert_eq!(
                 Model::parse(&junk).err(),
@@ -618,8 +635,10 @@ mod tests {
         use std::string::ToString;
         let message = ModelError::UnsupportedVersion(1).to_string();
         assert!(message.contains("sim-host export"), "{message}");
-        let message = ModelError::UnsupportedVersion(2).to_string();
-        assert!(message.contains("sim-host upgrade-model"), "{message}");
+        for upgradable in [2, 3] {
+            let message = ModelError::UnsupportedVersion(upgradable).to_string();
+            assert!(message.contains("sim-host upgrade-model"), "{message}");
+        }
     }
 
     #[test]

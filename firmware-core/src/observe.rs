@@ -11,20 +11,27 @@
 //! |---|---|
 //! | 0 blocked | 1 where the UAV at its current altitude would collide (with the safety margin) or is outside the geofence |
 //! | 1 obstacle height | 0 without obstacle, else `clamp(0.5 + (h − z)/(4·level spacing), 0.05, 1)`: above or below the UAV, in levels |
-//! | 2 target | `e^{−age/TARGET_FADE_STEPS}` in the cell of the last sighting (clamped to the border when outside the grid) |
+//! | 2 target | `e^{−age/TARGET_FADE_STEPS}` in the cell of the target estimate (clamped to the border when outside the grid) |
 //! | 3 footprint | 1 inside the camera footprint at the current altitude |
 //!
 //! | scalar | value |
 //! |---|---|
 //! | 0 | altitude level / top level |
 //! | 1 | 1 if the target was seen this step |
-//! | 2, 3 | last sighting minus UAV, east and north, / `OFFSET_SCALE_M`, clamped to ±2 |
+//! | 2, 3 | target estimate minus UAV, east and north, / `OFFSET_SCALE_M`, clamped to ±2 |
 //! | 4, 5 | target velocity, east and north, / step length, clamped to ±2 |
 //! | 6 | age of the sighting / `MAX_AGE_STEPS` (1 when never seen) |
 //! | 7 | `t_nv` / `MAX_AGE_STEPS`, clamped to 1 |
 //!
 //! Layout in the flat array: channel-major grid `[c][row][col]`, then the
 //! scalars.
+//!
+//! The target estimate is a [`TargetEstimate`], carried by the model file
+//! (a network is trained for one): the last sighting itself, or the last
+//! sighting dead-reckoned at the track's velocity for the sighting's age.
+//! Dead reckoning is what lets a policy follow a target it has lost: with a
+//! narrow camera the target leaves the footprint often, and a network does
+//! not learn to multiply the velocity by the age itself.
 
 use crate::action::UavState;
 use crate::config::ValidConfig;
@@ -60,6 +67,44 @@ const FOOTPRINT: usize = 3;
 /// The network input.
 pub type NetworkInput = [f32; OBSERVATION_LEN];
 
+/// Where the observation places the target (grid channel 2, scalars 2 and 3).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+pub enum TargetEstimate {
+    /// The last sighting (every model before format 4).
+    #[default]
+    LastSighting,
+    /// The last sighting plus the track's velocity times the sighting's age.
+    DeadReckoned,
+}
+
+impl TargetEstimate {
+    /// Code in the model file.
+    pub const fn code(self) -> u32 {
+        match self {
+            Self::LastSighting => 1,
+            Self::DeadReckoned => 2,
+        }
+    }
+
+    /// The estimate of a file's code.
+    pub const fn from_code(code: u32) -> Option<Self> {
+        match code {
+            1 => Some(Self::LastSighting),
+            2 => Some(Self::DeadReckoned),
+            _ => None,
+        }
+    }
+
+    /// The target's estimated horizontal position from `report`, `age`
+    /// steps old, on `track`.
+    fn position(self, report: Vec2, track: &TargetTrack, age: u32) -> Vec2 {
+        match self {
+            Self::LastSighting => report,
+            Self::DeadReckoned => report + track.velocity() * (age as f32),
+        }
+    }
+}
+
 fn set(obs: &mut NetworkInput, channel: usize, row: usize, col: usize, value: f32) {
     if let Some(v) = obs.get_mut((channel * GRID_SIZE + row) * GRID_SIZE + col) {
         *v = value;
@@ -90,13 +135,15 @@ fn clamp_unit(v: f32, bound: f32) -> f32 {
     }
 }
 
-/// Encodes the observation at decision step `step`.
+/// Encodes the observation at decision step `step`, the target placed by
+/// `estimate`.
 pub fn encode(
     config: &ValidConfig,
     state: &UavState,
     obstacles: &ObstacleMap,
     track: &TargetTrack,
     step: u32,
+    estimate: TargetEstimate,
 ) -> NetworkInput {
     let mut obs = [0.0f32; OBSERVATION_LEN];
     let uav = state.position();
@@ -136,7 +183,7 @@ pub fn encode(
     scalars[6] = 1.0;
     scalars[7] = (track.steps_not_visible() as f32 / MAX_AGE_STEPS).min(1.0);
     if let (Some(report), Some(age)) = (track.last(), track.age(step)) {
-        let offset = report.position.horizontal() - uav.horizontal();
+        let offset = estimate.position(report.position.horizontal(), track, age) - uav.horizontal();
         let (row, col) = cell_of(offset);
         set(
             &mut obs,
@@ -178,7 +225,14 @@ mod tests {
         let mut track = TargetTrack::new();
         track.update(0, TargetPosition::new(50.0, 56.0).ok());
         track.update(1, TargetPosition::new(50.0, 60.0).ok());
-        let obs = encode(&config, &state, &map, &track, 1);
+        let obs = encode(
+            &config,
+            &state,
+            &map,
+            &track,
+            1,
+            TargetEstimate::LastSighting,
+        );
         // Row 5 and 6 straddle the UAV's latitude (cell centres at ±1.5 m).
         assert_eq!(grid(&obs, BLOCKED, 5, 8), 1.0);
         assert_eq!(grid(&obs, BLOCKED, 5, 2), 0.0);
@@ -203,7 +257,17 @@ mod tests {
         // At the fence's west edge: the western columns are outside.
         let state = UavState::new(-8.0, 50.0, 0, config.levels()).unwrap();
         let mut track = TargetTrack::new();
-        let unknown = encode(&config, &state, &ObstacleMap::new(), &track, 0);
+        let at = |track: &TargetTrack, step| {
+            encode(
+                &config,
+                &state,
+                &ObstacleMap::new(),
+                track,
+                step,
+                TargetEstimate::LastSighting,
+            )
+        };
+        let unknown = at(&track, 0);
         assert_eq!(grid(&unknown, BLOCKED, 5, 0), 1.0);
         assert_eq!(grid(&unknown, BLOCKED, 5, 11), 0.0);
         assert_eq!(unknown[GRID_LEN + 6], 1.0, "never seen");
@@ -212,10 +276,41 @@ mod tests {
             .all(|v| *v == 0.0));
         track.update(0, TargetPosition::new(200.0, 50.0).ok());
         track.update(1, None);
-        let far = encode(&config, &state, &ObstacleMap::new(), &track, 1);
+        let far = at(&track, 1);
         // Due east, on the eastern border (row 5.5 rounds to 6).
         assert!((grid(&far, TARGET, 6, 11) - libm::expf(-0.1)).abs() < 1e-7);
         assert_eq!(far[GRID_LEN + 2], 2.0, "clamped offset");
         assert_eq!(far[GRID_LEN + 7], 1.0 / MAX_AGE_STEPS);
+    }
+
+    #[test]
+    fn dead_reckoning_moves_a_lost_target_along_its_track() {
+        let config = Config::default().validate().unwrap();
+        let state = UavState::new(50.0, 50.0, 1, config.levels()).unwrap();
+        let mut track = TargetTrack::new();
+        // Seen at 50 and 54 m east, moving 4 m a step; then lost for 2 steps.
+        track.update(0, TargetPosition::new(50.0, 50.0).ok());
+        track.update(1, TargetPosition::new(54.0, 50.0).ok());
+        track.update(2, None);
+        track.update(3, None);
+        let at = |estimate| encode(&config, &state, &ObstacleMap::new(), &track, 3, estimate);
+        let (last, reckoned) = (
+            at(TargetEstimate::LastSighting),
+            at(TargetEstimate::DeadReckoned),
+        );
+        assert_eq!(last[GRID_LEN + 2], 4.0 / OFFSET_SCALE_M);
+        assert_eq!(reckoned[GRID_LEN + 2], 12.0 / OFFSET_SCALE_M, "54 + 2·4 m");
+        // Column 5.5 + 4/3 → 7 for the sighting, 5.5 + 12/3 → 10 (9.5 rounds up) reckoned.
+        assert!(grid(&last, TARGET, 6, 7) > 0.0 && grid(&reckoned, TARGET, 6, 7) == 0.0);
+        assert!(grid(&reckoned, TARGET, 6, 10) > 0.0);
+        // Everything else is the same observation.
+        let differs = (0..OBSERVATION_LEN)
+            .filter(|&i| last[i] != reckoned[i])
+            .count();
+        assert_eq!(differs, 3, "two grid cells and the east offset");
+        for estimate in [TargetEstimate::LastSighting, TargetEstimate::DeadReckoned] {
+            assert_eq!(TargetEstimate::from_code(estimate.code()), Some(estimate));
+        }
+        assert_eq!(TargetEstimate::from_code(0), None);
     }
 }

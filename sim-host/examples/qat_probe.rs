@@ -281,7 +281,7 @@ fn main() -> Result<()> {
         });
     }
     let student = FoldedNet { layers };
-    let (file, rounding) = quantize(&student, &calibration)?;
+    let (file, rounding) = quantize(&student, &calibration, policy.target_estimate)?;
     let measured = agreement(&policy, &student, &file, &held_out)?;
     println!(
         "fine-tuned {epochs} epochs at lr {lr}: int8 file vs the original f32 network {:.2} % of {} held-out states (the fine-tuned f32 network: {:.2} %; adaptive rounding on calibration {:.2} → {:.2} %)",

@@ -115,6 +115,72 @@ fn quantile(mut values: Vec<f32>, q: f64) -> f32 {
     values[((values.len() - 1) as f64 * q) as usize]
 }
 
+/// Bands of the f32 network's margin: its best allowed Q-value minus the
+/// next allowed one, relative to the state's largest |Q| (the scale the
+/// export's adaptive rounding judges by).
+const MARGIN_BANDS: [(f32, f32); 4] = [
+    (0.0, 1e-4),
+    (1e-4, 1e-3),
+    (1e-3, 1e-2),
+    (1e-2, f32::INFINITY),
+];
+
+/// Where the device's disagreements fall among the f32 network's margins,
+/// and how large the device's error is in the differences that decide:
+/// why the int8 file loses what it loses.
+fn margins(
+    net: &FoldedNet,
+    held_out: &[(NetworkInput, ActionMask)],
+    device_q: &dyn Fn(&NetworkInput) -> Vec<f32>,
+) -> String {
+    // (margin, error in the allowed Q differences, same choice) per state
+    // with at least two allowed actions.
+    let mut rows = Vec::new();
+    for (input, mask) in held_out {
+        let allowed: Vec<usize> = mask.iter().map(|a| a.index()).collect();
+        let (q, q8) = (net.q_values(input), device_q(input));
+        let (Some(&first), true) = (allowed.first(), allowed.len() >= 2) else {
+            continue;
+        };
+        let scale = q.iter().fold(1e-6f32, |m, v| m.max(v.abs()));
+        let mut best: Vec<f32> = allowed.iter().map(|&a| q[a]).collect();
+        best.sort_by(|a, b| b.total_cmp(a));
+        let error = allowed
+            .iter()
+            .map(|&a| ((q8[a] - q8[first]) - (q[a] - q[first])).abs() / scale)
+            .fold(0f32, f32::max);
+        let same = mask.best_by(|a| q[a.index()]) == mask.best_by(|a| q8[a.index()]);
+        rows.push(((best[0] - best[1]) / scale, error, same));
+    }
+    if rows.is_empty() {
+        return String::new();
+    }
+    let n = rows.len() as f64;
+    let mut out = format!(
+        "\nThe f32 network's margin (best allowed Q minus the next, relative to the \
+         state's largest |Q|) on the {} held-out states with two or more allowed \
+         actions, and where the int8 file decides otherwise:\n\n\
+         | margin | states % | int8 disagreements |\n|---|---|---|\n",
+        rows.len()
+    );
+    for (lo, hi) in MARGIN_BANDS {
+        let band: Vec<_> = rows.iter().filter(|r| r.0 >= lo && r.0 < hi).collect();
+        out += &format!(
+            "| [{lo:.0e}, {hi:.0e}) | {:.2} | {} |\n",
+            100.0 * band.len() as f64 / n,
+            band.iter().filter(|r| !r.2).count()
+        );
+    }
+    let errors: Vec<f32> = rows.iter().map(|r| r.1).collect();
+    let errors = [0.5, 0.9, 0.99].map(|q| quantile(errors.clone(), q));
+    out += &format!(
+        "\nThe int8 file's error in those Q differences, relative to the same scale: \
+         median {:.1e}, 90th percentile {:.1e}, 99th {:.1e}.\n",
+        errors[0], errors[1], errors[2]
+    );
+    out
+}
+
 fn main() -> Result<()> {
     let mut args = std::env::args().skip(1);
     let run = PathBuf::from(
@@ -135,7 +201,7 @@ fn main() -> Result<()> {
     println!("recording the export's states ({})", weights.display());
     let calibration = record_states(&settings, &mut policy, 5000, 80)?;
     let held_out = record_states(&settings, &mut policy, 6000, 20)?;
-    let (file, _) = quantize(&net, &calibration)?;
+    let (file, _) = quantize(&net, &calibration, policy.target_estimate)?;
     let aligned = ModelBytes::new(&file);
     let model = Model::parse(aligned.as_bytes()).map_err(|e| anyhow::anyhow!("{e}"))?;
     let int8 = QNet::new(model);
@@ -243,10 +309,12 @@ fn main() -> Result<()> {
         table += &format!("| {name} | {pct:.2} |\n");
     }
     let arena = std::cell::RefCell::new(&mut arena);
-    let device = agree(&|input| int8.forward(input, &mut arena.borrow_mut()).to_vec());
+    let device_q = |input: &NetworkInput| int8.forward(input, &mut arena.borrow_mut()).to_vec();
+    let device = agree(&device_q);
     table += &format!(
         "| the int8 file on firmware-core (adaptive rounding of fc1 and fc2) | {device:.2} |\n"
     );
+    table += &margins(&net, &held_out, &device_q);
     sim_host::output::write_text(&out, &table)?;
     print!("{table}");
     println!("wrote {}", out.display());

@@ -39,8 +39,8 @@ fn folding_calibration_file_and_agreement() {
         }
     }
 
-    let (bytes, (before, after)) = quantize(&folded, &calibration).unwrap();
-    let (again, _) = quantize(&folded, &calibration).unwrap();
+    let (bytes, (before, after)) = quantize(&folded, &calibration, policy.target_estimate).unwrap();
+    let (again, _) = quantize(&folded, &calibration, policy.target_estimate).unwrap();
     assert!(bytes == again, "calibration is deterministic");
     assert!(after >= before, "adaptive rounding {before} → {after}");
 

@@ -39,8 +39,11 @@ pub(crate) fn export(
     use sim_host::learn::export::{agreement as measure_agreement, record_states};
     println!("recording {calibration} calibration episodes");
     let calibration_states = record_states(&settings, &mut f32_policy, 5000, calibration)?;
-    let (bytes, (rounding_before, rounding_after)) =
-        sim_host::learn::export::quantize(&folded, &calibration_states)?;
+    let (bytes, (rounding_before, rounding_after)) = sim_host::learn::export::quantize(
+        &folded,
+        &calibration_states,
+        f32_policy.target_estimate,
+    )?;
     println!("adaptive rounding of fc1 and fc2: agreement on the calibration states {rounding_before:.2}% → {rounding_after:.2}%");
     let aligned = sim_host::policy::model_bytes::ModelBytes::new(&bytes);
     let model = firmware_core::model::Model::parse(aligned.as_bytes())
@@ -171,7 +174,7 @@ pub(crate) fn export(
     Ok(())
 }
 
-/// `upgrade-model`: a format 2 file in the current format, its metadata
+/// `upgrade-model`: a format 2 or 3 file in the current format, its metadata
 /// carried over with the new hash.
 pub(crate) fn upgrade_model(model: &Path, out: &Path) -> Result<()> {
     use sha2::Digest;
@@ -179,7 +182,7 @@ pub(crate) fn upgrade_model(model: &Path, out: &Path) -> Result<()> {
         bail!("--out must differ from --model: the original is kept until the upgrade is checked");
     }
     let old = std::fs::read(model).with_context(|| format!("cannot read {}", model.display()))?;
-    let bytes = sim_host::learn::export::upgrade(&old)
+    let (bytes, old_format) = sim_host::learn::export::upgrade(&old)
         .with_context(|| format!("cannot upgrade {}", model.display()))?;
     let aligned = sim_host::policy::model_bytes::ModelBytes::new(&bytes);
     let config = firmware_core::config::Config::default()
@@ -201,7 +204,8 @@ pub(crate) fn upgrade_model(model: &Path, out: &Path) -> Result<()> {
         meta["file"] = out.file_name().map(|f| f.to_string_lossy()).into();
         meta["format_version"] = firmware_core::model::FORMAT_VERSION.into();
         meta["sha256"] = sha256.clone().into();
-        meta["upgraded_from"] = serde_json::json!({ "format_version": 2, "sha256": old_sha });
+        meta["upgraded_from"] =
+            serde_json::json!({ "format_version": old_format, "sha256": old_sha });
         write_text(
             &out.with_extension("json"),
             &serde_json::to_string_pretty(&meta)?,

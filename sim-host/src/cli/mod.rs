@@ -125,7 +125,7 @@ pub(crate) enum Command {
         #[arg(long, default_value_t = 100)]
         eval_episodes: u64,
     },
-    /// Rewrite a format 2 `.tfdq` in the current format: the same weights,
+    /// Rewrite a format 2 or 3 `.tfdq` in the current format: the same weights,
     /// the self-test digests recomputed (a re-export would record new
     /// calibration states and could round differently). Its `.json`
     /// metadata, if beside it, is carried over with the new hash.

@@ -12,7 +12,7 @@
 //!    an exponent. fc1 has two parts, over the last convolution and over
 //!    the scalars, each with its own weight scales; the scalars' scales are
 //!    folded into their weights.
-//! 4. Lay the tensors out as firmware-core reads them (format 3, see
+//! 4. Lay the tensors out as firmware-core reads them (format 4, see
 //!    `firmware_core::model`): filters channel-last, fc1's columns in the
 //!    convolution's HWC order, weight bytes interleaved for SXTB16.
 //! 5. Adaptive rounding of fc1 and fc2 on the calibration states
@@ -29,7 +29,7 @@ use firmware_core::model::{
     crc32, field, Model, FORMAT_VERSION, HEADER_LEN, MAGIC, MIN_SELF_TESTS, SELF_TEST_LEN,
 };
 use firmware_core::observe::{
-    NetworkInput, GRID_CHANNELS, GRID_LEN, GRID_SIZE, OBSERVATION_LEN, SCALARS,
+    NetworkInput, TargetEstimate, GRID_CHANNELS, GRID_LEN, GRID_SIZE, OBSERVATION_LEN, SCALARS,
 };
 use firmware_core::qnet::kernels::{requant_of, Requant, INTERLEAVE};
 use firmware_core::qnet::{Arena, QNet, LAYER_TESTS};
@@ -184,6 +184,7 @@ fn quantize_layers(
     net: &FoldedNet,
     calibration: &[NetworkInput],
     self_tests: usize,
+    estimate: TargetEstimate,
 ) -> Result<Quantized> {
     let (ranges, scalar_ranges, teacher) = ranges(net, calibration);
     let (grid_scale, grid_zp) = asymmetric(ranges[0].0, ranges[0].1);
@@ -221,6 +222,7 @@ fn quantize_layers(
         bail!("layer {i}'s output range does not start at 0: a ReLU output was expected");
     }
     h.extend_from_slice(&[0u8; 4 * LAYER_TESTS]); // the layer digests, once sealed
+    h.extend_from_slice(&estimate.code().to_le_bytes());
     if h.len() != HEADER_LEN {
         bail!("header is {} bytes, expected {HEADER_LEN}", h.len());
     }
@@ -395,13 +397,14 @@ fn activations(model_bytes: &[u8], states: &[(NetworkInput, ActionMask)]) -> Res
 }
 
 /// The `.tfdq` bytes of `net`, calibrated on `calibration` states (their
-/// observations and safety masks), with [`MIN_SELF_TESTS`] self-test
-/// vectors drawn from them. Also returns the agreement with the f32
+/// observations and safety masks, encoded with `estimate`, which the file
+/// records), with [`MIN_SELF_TESTS`] self-test vectors drawn from them. Also returns the agreement with the f32
 /// network on the calibration states before and after the adaptive
 /// rounding of fc1 and fc2 ([`crate::learn::rounding`]).
 pub fn quantize(
     net: &FoldedNet,
     calibration: &[(NetworkInput, ActionMask)],
+    estimate: TargetEstimate,
 ) -> Result<(Vec<u8>, (f64, f64))> {
     if calibration.len() < MIN_SELF_TESTS {
         bail!(
@@ -417,7 +420,7 @@ pub fn quantize(
         mut fc1,
         mut fc2,
         teacher,
-    } = quantize_layers(net, &observations, self_tests.len())?;
+    } = quantize_layers(net, &observations, self_tests.len(), estimate)?;
     let tensors = |fc1: &Fc1, fc2: &Fc2| {
         let mut t = convs.clone();
         t.extend(fc1_bytes(fc1));
@@ -490,64 +493,89 @@ fn write_crc(bytes: &mut [u8]) -> Result<()> {
     Ok(())
 }
 
-/// The format this build writes of a format 2 file: the same weights,
-/// records and recorded states; the digests recomputed as format 3 defines
-/// them (format 2 digested every accumulator). A file whose CRC does not
-/// match is refused, not resealed.
-pub fn upgrade(old: &[u8]) -> Result<Vec<u8>> {
+/// The format this build writes of a format 2 or 3 file: the same
+/// weights, records and recorded states; the target estimate field added
+/// (those networks use the last sighting) and the digests recomputed as
+/// format 3 defines them (format 2 digested every accumulator). A file
+/// whose CRC does not match is refused, not resealed. Returns the bytes
+/// and the old format.
+pub fn upgrade(old: &[u8]) -> Result<(Vec<u8>, u16)> {
     let version = old
         .get(field::VERSION)
         .map(|v| u16::from_le_bytes([v[0], v[1]]))
         .filter(|_| old.get(field::MAGIC) == Some(&MAGIC[..]))
         .context("not a .tfdq model file")?;
-    if version != 2 {
-        bail!("model format {version}: only format 2 files upgrade (format {FORMAT_VERSION} is current; format 1 needs `sim-host export`)");
+    if !matches!(version, 2 | 3) {
+        bail!("model format {version}: only format 2 and 3 files upgrade (format {FORMAT_VERSION} is current; format 1 needs `sim-host export`)");
     }
     let crc_at = old.len().checked_sub(4).context("truncated")?;
+    if crc_at < field::TARGET_ESTIMATE.start {
+        bail!("the file is shorter than its header: it is damaged, re-export it");
+    }
     if crc32(&old[..crc_at]).to_le_bytes() != old[crc_at..] {
         bail!("the file's CRC does not match: it is damaged, re-export it");
     }
-    let mut bytes = old.to_vec();
+    // Formats 2 and 3 end their header where the target estimate goes.
+    let (header, rest) = old.split_at(field::TARGET_ESTIMATE.start);
+    let mut bytes = header.to_vec();
+    bytes.extend(TargetEstimate::LastSighting.code().to_le_bytes());
+    bytes.extend_from_slice(rest);
     bytes[field::VERSION].copy_from_slice(&FORMAT_VERSION.to_le_bytes());
+    bytes[field::HEADER_LEN].copy_from_slice(&(HEADER_LEN as u16).to_le_bytes());
     seal(&mut bytes)?;
-    Ok(bytes)
+    Ok((bytes, version))
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    fn shipped() -> Vec<u8> {
+    /// The shipped specialist, a network of the last sighting.
+    fn specialist() -> Vec<u8> {
         std::fs::read(concat!(
             env!("CARGO_MANIFEST_DIR"),
-            "/../models/tfddqn.tfdq"
+            "/../models/specialist-n3.tfdq"
         ))
-        .expect("the shipped model")
+        .expect("the shipped specialist")
     }
 
-    /// The shipped file as format 2 wrote it: the same tensors and states,
-    /// other digests, its own CRC.
-    fn as_format_2(mut bytes: Vec<u8>) -> Vec<u8> {
-        bytes[field::VERSION].copy_from_slice(&2u16.to_le_bytes());
-        bytes[field::LAYER_DIGESTS].fill(0xAB);
+    /// A current file of the last sighting as format `version` (2 or 3)
+    /// wrote it: the same tensors and states, no target estimate field,
+    /// format 2 with other digests, its own CRC.
+    fn as_old_format(current: &[u8], version: u16) -> Vec<u8> {
+        let mut bytes = current[..field::TARGET_ESTIMATE.start].to_vec();
+        bytes.extend_from_slice(&current[field::TARGET_ESTIMATE.end..]);
+        bytes[field::VERSION].copy_from_slice(&version.to_le_bytes());
+        bytes[field::HEADER_LEN]
+            .copy_from_slice(&(field::TARGET_ESTIMATE.start as u16).to_le_bytes());
+        if version == 2 {
+            bytes[field::LAYER_DIGESTS].fill(0xAB);
+        }
         write_crc(&mut bytes).unwrap();
         bytes
     }
 
     #[test]
-    fn a_format_2_file_upgrades_to_the_current_file_of_the_same_weights() {
-        let current = shipped();
-        assert_eq!(upgrade(&as_format_2(current.clone())).unwrap(), current);
+    fn format_2_and_3_files_upgrade_to_the_current_file_of_the_same_weights() {
+        let current = specialist();
+        for version in [2, 3] {
+            let old = as_old_format(&current, version);
+            assert_eq!(upgrade(&old).unwrap(), (current.clone(), version));
+        }
     }
 
     #[test]
     fn upgrade_refuses_current_damaged_and_foreign_files() {
-        let current = shipped();
-        let msg = |r: Result<Vec<u8>>| format!("{:#}", r.unwrap_err());
-        assert!(msg(upgrade(&current)).contains("only format 2"));
-        let mut damaged = as_format_2(current);
+        let current = specialist();
+        let msg = |r: Result<(Vec<u8>, u16)>| format!("{:#}", r.unwrap_err());
+        assert!(msg(upgrade(&current)).contains("only format 2 and 3"));
+        let mut damaged = as_old_format(&current, 3);
         damaged[HEADER_LEN + 100] ^= 1;
         assert!(msg(upgrade(&damaged)).contains("CRC"));
         assert!(msg(upgrade(b"PK\x03\x04")).contains("not a .tfdq"));
+        let mut short = MAGIC.to_vec();
+        short.extend(3u16.to_le_bytes());
+        short.extend([0; 8]);
+        assert!(msg(upgrade(&short)).contains("shorter than its header"));
     }
 }

@@ -25,6 +25,7 @@ use crate::eval::metrics::episode_metrics;
 use crate::learn::replay::ReplayBuffer;
 use crate::output::write_text;
 use crate::policy::ablation::Ablation;
+use crate::policy::estimate::Estimate;
 use crate::policy::learned::LearnedPolicy;
 use crate::policy::Policy;
 use crate::seeds::{self, Purpose};
@@ -104,6 +105,12 @@ pub struct TrainArgs {
     #[arg(long, value_enum, default_value = "none")]
     #[serde(default)]
     pub ablate: Ablation,
+    /// Where the observation places the target: the last sighting, or the
+    /// last sighting dead-reckoned at the track's velocity (the shipped
+    /// model's; see `firmware_core::observe`).
+    #[arg(long, value_enum, default_value = "last-sighting")]
+    #[serde(default)]
+    pub target_estimate: Estimate,
 }
 
 impl TrainArgs {
@@ -169,6 +176,7 @@ fn validate(
         None,
     );
     policy.ablation = args.ablate;
+    policy.target_estimate = args.target_estimate.core();
     let seed = args.seed.wrapping_add(VALIDATION_SEED_OFFSET);
     let evaluation = crate::eval::evaluate::evaluate(
         settings,
@@ -303,6 +311,7 @@ fn run(
     let exploration = &core.config().exploration;
     let mut policy = LearnedPolicy::new("training", state.learner.online.clone(), core, None);
     policy.ablation = args.ablate;
+    policy.target_estimate = args.target_estimate.core();
     let mut curve = Vec::new();
     let first = state.checkpoint.episodes_done;
     let mut unsaved = 0;

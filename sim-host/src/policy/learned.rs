@@ -11,6 +11,7 @@
 
 use super::Policy;
 use crate::policy::ablation::Ablation;
+use crate::policy::estimate::Estimate;
 use crate::policy::qnet::QNet;
 use crate::seeds::{stream, Purpose};
 use crate::world::percept::Percept;
@@ -19,7 +20,7 @@ use anyhow::{Context, Result};
 use candle_core::Device;
 use candle_nn::VarMap;
 use firmware_core::config::ValidConfig;
-use firmware_core::observe::{encode, NetworkInput};
+use firmware_core::observe::{encode, NetworkInput, TargetEstimate};
 use firmware_core::safety::{ActionMask, Command};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -61,6 +62,8 @@ struct RunArgs {
     algo: Algorithm,
     #[serde(default)]
     ablate: Ablation,
+    #[serde(default)]
+    target_estimate: Estimate,
 }
 
 /// What a decision is made from: the network input, the safety mask and
@@ -89,6 +92,8 @@ pub struct LearnedPolicy {
     pub epsilon: f64,
     /// The part of the observation blanked (ablation studies).
     pub ablation: Ablation,
+    /// Where the observation places the target (the network's training).
+    pub target_estimate: TargetEstimate,
     training_hours: Option<f64>,
 }
 
@@ -112,9 +117,13 @@ impl LearnedPolicy {
             }
         });
         let ablation = run.as_ref().map_or(Ablation::None, |r| r.args.ablate);
+        let estimate = run
+            .as_ref()
+            .map_or(Estimate::LastSighting, |r| r.args.target_estimate);
         let hours = run.map(|r| r.cpu_seconds.unwrap_or(r.training_seconds) / 3600.0);
         let mut policy = Self::new(&name, net, settings.core(), hours);
         policy.ablation = ablation;
+        policy.target_estimate = estimate.core();
         Ok(policy)
     }
 
@@ -128,6 +137,7 @@ impl LearnedPolicy {
             rng: ChaCha8Rng::seed_from_u64(0),
             epsilon: 0.0,
             ablation: Ablation::None,
+            target_estimate: TargetEstimate::LastSighting,
             training_hours,
         }
     }
@@ -146,6 +156,7 @@ impl LearnedPolicy {
             percept.obstacles,
             &percept.track,
             percept.step,
+            self.target_estimate,
         );
         self.ablation.apply(&mut input);
         let safety = self.config.safety();

@@ -4,9 +4,11 @@
 //! the one [`Policy`] trait, so the evaluation scheme treats them alike.
 //! [`qnet`] is the f32 Q-network the learned policy runs (and training
 //! fits), [`ablation`] the observation parts an ablation blanks,
+//! [`estimate`] where the observation places the target,
 //! [`model_bytes`] the aligned bytes of an int8 model file.
 
 pub mod ablation;
+pub mod estimate;
 pub mod learned;
 pub mod model_bytes;
 pub mod pursuit;

@@ -94,7 +94,7 @@ fn main() -> Result<()> {
     let mut args = std::env::args().skip(1);
     let epochs: usize = args.next().map_or(Ok(8), |a| a.parse())?;
     let lr: f64 = args.next().map_or(Ok(1e-4), |a| a.parse())?;
-    let run = Path::new("reports/training/randomized");
+    let run = Path::new("reports/training/randomized_dr");
     let settings = SimConfig::load(&run.join("config.toml"))?;
     let weights = run.join("best.safetensors");
     let net = FoldedNet::load(&weights)?;

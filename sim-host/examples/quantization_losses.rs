@@ -1,7 +1,7 @@
 //! What each part of the int8 quantization costs in argmax agreement.
 //!
 //! `cargo run --release -p sim-host --example quantization_losses -- [RUN [OUT]]`
-//! (default `reports/training/randomized`, the shipped model's run, and
+//! (default `reports/training/randomized_dr`, the shipped model's run, and
 //! `reports/quantization_losses.md`).
 //!
 //! Records the export's states (80 calibration episodes of seed 5000, 20
@@ -185,7 +185,7 @@ fn main() -> Result<()> {
     let mut args = std::env::args().skip(1);
     let run = PathBuf::from(
         args.next()
-            .unwrap_or_else(|| "reports/training/randomized".into()),
+            .unwrap_or_else(|| "reports/training/randomized_dr".into()),
     );
     let out = PathBuf::from(
         args.next()

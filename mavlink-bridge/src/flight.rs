@@ -3,7 +3,7 @@
 //!
 //! - a decision is taken on the first position report at or after each step
 //!   boundary, with a target report as recent as it (waiting up to
-//!   `target_wait_ms` for one); no position within `stale_ms` after the
+//!   `target_wait_ms` for one; an older report is none); no position within `stale_ms` after the
 //!   boundary → Hold at the last *reported* position;
 //! - no target report for `target_lost_ms` → Hold at the last reported
 //!   position until one comes (the search-space exploration runs only
@@ -202,7 +202,7 @@ pub fn fly(
             used_fix = Some(f.time_ms);
             let target_report = session.telemetry.target;
             let target = target_report
-                .filter(|r| clock_ms.saturating_sub(r.time_ms) <= config.target_fresh_ms)
+                .filter(|r| r.time_ms.saturating_add(config.target_align_ms) >= f.time_ms)
                 .map(|r| [r.enu[0], r.enu[1]]);
             let lost = target_report
                 .is_none_or(|r| clock_ms.saturating_sub(r.time_ms) > config.target_lost_ms)

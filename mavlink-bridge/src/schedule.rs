@@ -16,12 +16,12 @@ pub struct FlightConfig {
     pub stale_ms: u64,
     /// Vehicle ms to wait at the start position before the first decision.
     pub settle_ms: u64,
-    /// A target report older than this is no report.
-    pub target_fresh_ms: u64,
     /// No target report for this long → Hold (vehicle ms).
     pub target_lost_ms: u64,
     /// A target report more than this older than the position fix is from
-    /// an earlier report period (vehicle ms).
+    /// an earlier report period (vehicle ms), and the step decides without
+    /// a report: the target of a step ago given as now's would show the
+    /// track a wrong velocity, which the dead-reckoned estimate follows.
     pub target_align_ms: u64,
     /// How long after the boundary to wait for a target report as recent as
     /// the fix before deciding without one (vehicle ms).
@@ -37,7 +37,6 @@ impl Default for FlightConfig {
             period_ms: 1000,
             stale_ms: 500,
             settle_ms: 100,
-            target_fresh_ms: 1000,
             target_lost_ms: 10_000,
             // One report period at 20 Hz; three more periods to wait.
             target_align_ms: 50,

@@ -37,6 +37,8 @@ struct Script {
     silent_from: Option<u64>,
     /// No position reports in this window.
     gap: Option<(u64, u64)>,
+    /// No target reports in this window (positions go on).
+    target_gap: Option<(u64, u64)>,
     /// A GCS switches the mode at this time.
     gcs_takes_over_at: Option<u64>,
     /// The vehicle reboots (clock back to 0) at this time.
@@ -154,8 +156,10 @@ impl Bench {
             if t.is_multiple_of(50) && !in_gap {
                 let p = position(clock as u32, [10.0, 20.0, self.altitude]);
                 self.deliver(1, 1, p);
-                let target = position(clock as u32, [30.0, 25.0, 0.0]);
-                self.deliver(2, 1, target);
+                if !self.script.target_gap.is_some_and(|(a, b)| t >= a && t < b) {
+                    let target = position(clock as u32, [30.0, 25.0, 0.0]);
+                    self.deliver(2, 1, target);
+                }
             }
         }
         let mut out = Vec::new();
@@ -470,6 +474,36 @@ fn silence_ends_the_flight_within_the_loss_time_and_a_gap_holds_at_the_last_repo
     assert!(stale
         .iter()
         .all(|r| r.command == Some(6) && r.observation.uav == [10.0, 20.0, ALTITUDE]));
+}
+
+#[test]
+fn a_target_report_from_an_earlier_period_is_no_report() {
+    let mut probe = Bench::new(Script::default());
+    probe.run(60_000);
+    // The target's reports stop for 0.6 s around the second decision: it
+    // waits for a newer report than the 0.3 s old one, then decides
+    // without a target; the others have it.
+    let second = probe.decided_at[1];
+    let gap = (second - 300, second + 300);
+    let mut b = Bench::new(Script {
+        target_gap: Some(gap),
+        ..Script::default()
+    });
+    assert_eq!(
+        b.run(60_000),
+        Some(CompanionEnd::Completed { handed_over: true })
+    );
+    let in_gap = |r: &DecisionRecord| (gap.0 + 50..gap.1).contains(&u64::from(r.time_ms));
+    let (inside, outside): (Vec<&DecisionRecord>, Vec<&DecisionRecord>) = b
+        .records
+        .iter()
+        .filter(|r| r.kind == BoundaryKind::Decided)
+        .partition(|r| in_gap(r));
+    assert!(!inside.is_empty(), "{:?}", b.records);
+    assert!(inside.iter().all(|r| r.observation.target.is_none()));
+    assert!(outside
+        .iter()
+        .all(|r| r.observation.target == Some([30.0, 25.0])));
 }
 
 #[test]

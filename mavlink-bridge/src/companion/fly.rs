@@ -69,7 +69,7 @@ impl Companion {
             l.used_fix = Some(f.time_ms);
             let target = self
                 .target
-                .filter(|r| clock_ms.saturating_sub(r.time_ms) <= flight.target_fresh_ms)
+                .filter(|r| r.time_ms.saturating_add(flight.target_align_ms) >= f.time_ms)
                 .map(|r| [r.enu[0], r.enu[1]]);
             let lost = self
                 .target

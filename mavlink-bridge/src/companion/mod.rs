@@ -12,7 +12,7 @@
 //!
 //! - Decisions on the first position report at or after each step
 //!   boundary, with a target report as recent as it (waiting up to
-//!   `target_wait_ms`); no fix within `stale_ms` → Hold at the last
+//!   `target_wait_ms`; an older report is none); no fix within `stale_ms` → Hold at the last
 //!   *reported* position; no target for `target_lost_ms` → one Hold point
 //!   for the whole loss. Every boundary is reported as a
 //!   [`DecisionRecord`].

@@ -68,10 +68,9 @@ const FOOTPRINT: usize = 3;
 pub type NetworkInput = [f32; OBSERVATION_LEN];
 
 /// Where the observation places the target (grid channel 2, scalars 2 and 3).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum TargetEstimate {
     /// The last sighting (every model before format 4).
-    #[default]
     LastSighting,
     /// The last sighting plus the track's velocity times the sighting's age.
     DeadReckoned,

@@ -193,7 +193,7 @@ pub fn fly(
             let behind = session
                 .telemetry
                 .target
-                .is_some_and(|r| r.time_ms + config.target_align_ms < f.time_ms);
+                .is_some_and(|r| config.is_behind(r.time_ms, f.time_ms));
             if behind && clock_ms < next + config.target_wait_ms {
                 continue;
             }
@@ -202,7 +202,7 @@ pub fn fly(
             used_fix = Some(f.time_ms);
             let target_report = session.telemetry.target;
             let target = target_report
-                .filter(|r| r.time_ms.saturating_add(config.target_align_ms) >= f.time_ms)
+                .filter(|r| !config.is_behind(r.time_ms, f.time_ms))
                 .map(|r| [r.enu[0], r.enu[1]]);
             let lost = target_report
                 .is_none_or(|r| clock_ms.saturating_sub(r.time_ms) > config.target_lost_ms)

@@ -30,6 +30,15 @@ pub struct FlightConfig {
     pub on_end: EndAction,
 }
 
+impl FlightConfig {
+    /// A target report stamped `report_ms` is from an earlier report period
+    /// than the position fix stamped `fix_ms` (more than `target_align_ms`
+    /// older): the bridge waits for a newer one, then decides without it.
+    pub fn is_behind(&self, report_ms: u64, fix_ms: u64) -> bool {
+        report_ms.saturating_add(self.target_align_ms) < fix_ms
+    }
+}
+
 impl Default for FlightConfig {
     fn default() -> Self {
         Self {

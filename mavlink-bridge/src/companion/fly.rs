@@ -45,7 +45,7 @@ impl Companion {
         if let Some(f) = fresh {
             let behind = self
                 .target
-                .is_some_and(|r| r.time_ms + flight.target_align_ms < f.time_ms);
+                .is_some_and(|r| flight.is_behind(r.time_ms, f.time_ms));
             if behind && clock_ms < next + flight.target_wait_ms {
                 return Phase::Flying;
             }
@@ -69,7 +69,7 @@ impl Companion {
             l.used_fix = Some(f.time_ms);
             let target = self
                 .target
-                .filter(|r| r.time_ms.saturating_add(flight.target_align_ms) >= f.time_ms)
+                .filter(|r| !flight.is_behind(r.time_ms, f.time_ms))
                 .map(|r| [r.enu[0], r.enu[1]]);
             let lost = self
                 .target

@@ -398,9 +398,10 @@ fn activations(model_bytes: &[u8], states: &[(NetworkInput, ActionMask)]) -> Res
 
 /// The `.tfdq` bytes of `net`, calibrated on `calibration` states (their
 /// observations and safety masks, encoded with `estimate`, which the file
-/// records), with [`MIN_SELF_TESTS`] self-test vectors drawn from them. Also returns the agreement with the f32
-/// network on the calibration states before and after the adaptive
-/// rounding of fc1 and fc2 ([`crate::learn::rounding`]).
+/// records), with [`MIN_SELF_TESTS`] self-test vectors drawn from them.
+/// Also returns the agreement with the f32 network on the calibration
+/// states before and after the adaptive rounding of fc1 and fc2
+/// ([`crate::learn::rounding`]).
 pub fn quantize(
     net: &FoldedNet,
     calibration: &[(NetworkInput, ActionMask)],

@@ -160,6 +160,20 @@ impl TrainArgs {
 /// Seed offset of the validation worlds (the final evaluation's is 1000).
 pub const VALIDATION_SEED_OFFSET: u64 = 2000;
 
+/// The policy of the run's online network, observing as `args` say (the
+/// ablation, the target estimate): training and validation see alike.
+fn observing_policy(
+    name: &str,
+    state: &RunState,
+    settings: &ValidSettings,
+    args: &TrainArgs,
+) -> LearnedPolicy {
+    let mut policy = LearnedPolicy::new(name, state.learner.online.clone(), settings.core(), None);
+    policy.ablation = args.ablate;
+    policy.target_estimate = args.target_estimate.core();
+    policy
+}
+
 /// Flies the greedy policy of θ on the validation episodes, appends the
 /// result to `validation.csv`, and keeps θ as `best.safetensors` when it
 /// beats the best so far.
@@ -169,14 +183,7 @@ fn validate(
     args: &TrainArgs,
     files: &RunFiles,
 ) -> Result<()> {
-    let mut policy = LearnedPolicy::new(
-        "validation",
-        state.learner.online.clone(),
-        settings.core(),
-        None,
-    );
-    policy.ablation = args.ablate;
-    policy.target_estimate = args.target_estimate.core();
+    let mut policy = observing_policy("validation", state, settings, args);
     let seed = args.seed.wrapping_add(VALIDATION_SEED_OFFSET);
     let evaluation = crate::eval::evaluate::evaluate(
         settings,
@@ -309,9 +316,7 @@ fn run(
     args.check()?;
     let core = settings.core();
     let exploration = &core.config().exploration;
-    let mut policy = LearnedPolicy::new("training", state.learner.online.clone(), core, None);
-    policy.ablation = args.ablate;
-    policy.target_estimate = args.target_estimate.core();
+    let mut policy = observing_policy("training", &state, settings, &args);
     let mut curve = Vec::new();
     let first = state.checkpoint.episodes_done;
     let mut unsaved = 0;

@@ -1,11 +1,11 @@
-//! The `.tfdq` model file, format 4: the int8 Q-network, parsed zero-copy
-//! from flash.
+//! The `.tfdq` model file, format 5: the integer Q-network, parsed
+//! zero-copy from flash.
 //!
 //! Once [`Model::parse`] returns `Ok`, every tensor has the length its layer
 //! needs, every activation fits its buffer ([`crate::qnet::PING_WORDS`],
 //! [`crate::qnet::PONG_WORDS`]), every scale
-//! is finite and within [`SCALE_RANGE`], and every requantization is in
-//! range, so [`crate::qnet::QNet::forward`] reads nothing out of bounds and
+//! is finite and within [`SCALE_RANGE`], every requantization, int16 weight
+//! and the ReLU range are in range (so no accumulator leaves int32), and [`crate::qnet::QNet::forward`] reads nothing out of bounds and
 //! returns finite Q-values. The self-tests run when a
 //! [`crate::controller::Controller`] is made, in its arena.
 //!
@@ -16,32 +16,41 @@
 //!
 //! ```text
 //! self-tests × N     observation (f32 × 584), digest of the forward pass's tensors (u32)
-//! conv 0, 1, 2       weights (i8, [out][ky][kx][in], interleaved), out × (bias, multiplier, exponent: i32)
-//! fc1, conv part     weights (i8, [out][in], HWC order), out × (bias, multiplier, exponent: i32)
-//! fc1, scalar part   weights (i8, [out][scalar]), out × (multiplier, exponent: i32)
-//! fc2                weights (i8, [action][hidden]), action × (bias: i32, Q scale: f32)
+//! conv 0             weights (i16, [out][ky][kx][in], paired), out × (bias, multiplier, exponent: i32)
+//! conv 1, 2          weights (i8, [out][ky][kx][in], paired), out × (bias, multiplier, exponent: i32)
+//! fc1, conv part     weights (i16, [out][in], HWC order, paired), out × (bias, multiplier, exponent: i32)
+//! fc1, scalar part   weights (i16, [out][scalar], paired), out × (multiplier, exponent: i32)
+//! fc2                weights (i16, [action][hidden]), action × (bias: i32, Q scale: f32)
 //! CRC-32 (IEEE) of every byte before it
 //! ```
 //!
-//! "Interleaved": weights go by pairs of output channels, four inputs of
-//! one then four of the other, each four [`kernels::INTERLEAVE`]d for
-//! SXTB16. Activations are offsets from their zero points (see
-//! [`crate::qnet::kernels`]), so only the inputs' zero points are stored:
-//! every hidden activation is a ReLU output quantized over `[0, max]`, zero
-//! point −128, offsets `0..=255` ([`kernels::RELU_MAX`]).
+//! "Paired": weights go by pairs of output channels, four inputs of one
+//! then four of the other; int8 fours are [`kernels::INTERLEAVE`]d for
+//! SXTB16, int16 fours are two lane pairs ([`kernels::WeightWidth`]). Only
+//! conv1 and conv2 keep int8 weights: the other layers' weights rounded to
+//! int8 cost the most agreement with the f32 network
+//! (`reports/quantization_losses.md`), and int16 weights (within
+//! ±[`kernels::MAX_WIDE_WEIGHT`]) are no slower on the M4 (no SXTB16). Activations are offsets from their zero points
+//! (see [`crate::qnet::kernels`]), so only the inputs' zero points are
+//! stored: every hidden activation is a ReLU output quantized over
+//! `[0, max]` in the header's `RELU_MAX` steps (255: 8 bits; 4095: 12).
 //!
 //! The kernels read weights and records as 32-bit words, so the file must
 //! start at a 4-byte boundary ([`Aligned`]; flash images and heap buffers
 //! are). Older formats are refused ([`ModelError::UnsupportedVersion`]):
 //! format 1's layout and rounding differ (re-export the run with
 //! `sim-host export`); format 2's digests covered every accumulator (one
-//! copy of the kernels per digest on the device), and format 3 has no
-//! target estimate field (its networks use the last sighting): both keep
-//! their weights through `sim-host upgrade-model`.
+//! copy of the kernels per digest on the device), format 3 has no target
+//! estimate field (its networks use the last sighting), and format 4 has
+//! int8 weights everywhere and 8-bit activations: all three keep their
+//! network, bit for bit, through `sim-host upgrade-model`.
 
 use crate::action::ACTION_COUNT;
 use crate::observe::{TargetEstimate, GRID_CHANNELS, GRID_SIZE, OBSERVATION_LEN, SCALARS};
-use crate::qnet::kernels::{self, ConvShape, CHANNEL_RECORD, MAX_EXPONENT, REQUANT_RECORD};
+use crate::qnet::kernels::{
+    self, ConvShape, WeightWidth, CHANNEL_RECORD, MAX_EXPONENT, MAX_RELU_OFFSET, MAX_WIDE_INPUTS,
+    MAX_WIDE_WEIGHT, REQUANT_RECORD,
+};
 use crate::qnet::{LAYER_TESTS, PING_WORDS, PONG_WORDS};
 
 /// Offsets of the header's fields (smoltcp's `mod field` style).
@@ -73,8 +82,10 @@ pub mod field {
     /// The observation's target estimate the network was trained on (u32,
     /// [`crate::observe::TargetEstimate::code`]).
     pub const TARGET_ESTIMATE: Field = 124..128;
+    /// Highest offset of every hidden activation (u32, `1..=`[`crate::qnet::kernels::MAX_RELU_OFFSET`]).
+    pub const RELU_MAX: Field = 128..132;
     /// End of the header.
-    pub const END: usize = 128;
+    pub const END: usize = 132;
 }
 
 /// Bytes at a 4-byte boundary, as [`Model::parse`] needs them:
@@ -86,7 +97,7 @@ pub struct Aligned<B: ?Sized>(pub B);
 /// File magic.
 pub const MAGIC: [u8; 4] = *b"TFDQ";
 /// The format version this crate reads.
-pub const FORMAT_VERSION: u16 = 4;
+pub const FORMAT_VERSION: u16 = 5;
 /// Bytes of the header.
 pub const HEADER_LEN: usize = field::END;
 /// Bytes of one self-test vector: the observation and its digest.
@@ -97,6 +108,13 @@ pub const MIN_SELF_TESTS: usize = 8;
 pub const MAX_SELF_TESTS: usize = 32;
 /// Convolutions, then the two fully connected layers.
 pub const CONV_LAYERS: usize = 3;
+/// How each convolution's weights are stored.
+pub const CONV_WIDTHS: [WeightWidth; CONV_LAYERS] =
+    [WeightWidth::Int16, WeightWidth::Int8, WeightWidth::Int8];
+/// How fc1's weights (both parts) are stored.
+pub const FC1_WIDTH: WeightWidth = WeightWidth::Int16;
+/// How fc2's weights are stored.
+pub const FC2_WIDTH: WeightWidth = WeightWidth::Int16;
 /// Most output channels of a convolution.
 pub const MAX_CONV_CHANNELS: usize = 32;
 /// Most hidden units.
@@ -137,10 +155,12 @@ pub enum ModelError {
     InputShapeMismatch,
     /// A layer is empty, not a multiple of 4 channels, has a bad stride,
     /// gives a fully connected layer inputs not a multiple of
-    /// [`DENSE_INPUT_MULTIPLE`], or exceeds a capacity.
+    /// [`DENSE_INPUT_MULTIPLE`], or exceeds a capacity (a layer of int16
+    /// weights: [`MAX_WIDE_INPUTS`]).
     ShapeOverCapacity,
     /// A scale is not finite or out of [`SCALE_RANGE`], a zero point is not
-    /// int8, or a requantization is out of range.
+    /// int8, a requantization, an int16 weight or the ReLU range is out of
+    /// range.
     BadQuantization,
     /// Fewer than [`MIN_SELF_TESTS`] or more than [`MAX_SELF_TESTS`] self-tests.
     SelfTestCount,
@@ -162,7 +182,7 @@ impl core::fmt::Display for ModelError {
             Self::Truncated => f.write_str("the model file is truncated"),
             Self::TrailingBytes => f.write_str("the model file has bytes after its end"),
             Self::BadMagic => f.write_str("not a .tfdq model file"),
-            Self::UnsupportedVersion(v @ (2 | 3)) => write!(
+            Self::UnsupportedVersion(v @ 2..=4) => write!(
                 f,
                 "model format {v} is not read by this build (it reads {FORMAT_VERSION}): \
                  `sim-host upgrade-model --model FILE --out NEW` rewrites it with the same weights"
@@ -279,12 +299,14 @@ impl InputQuant {
     }
 }
 
-/// A convolution: shape, tensors, output clamp.
+/// A convolution: shape, tensors.
 #[derive(Clone, Copy, Debug)]
 pub struct ConvLayer<'a> {
     /// Shape.
     pub shape: ConvShape,
-    /// Weights, `[out][ky][kx][in]`, interleaved, four to a word.
+    /// How the weights are stored.
+    pub width: WeightWidth,
+    /// Weights, `[out][ky][kx][in]`, paired.
     pub weights: &'a [u32],
     /// [`CHANNEL_RECORD`]s, one per output channel.
     pub records: &'a [u32],
@@ -297,7 +319,9 @@ pub struct DenseLayer<'a> {
     pub inputs: usize,
     /// Outputs (even).
     pub outputs: usize,
-    /// Weights, `[out][in]`, interleaved, four to a word.
+    /// How the weights are stored.
+    pub width: WeightWidth,
+    /// Weights, `[out][in]`, paired.
     pub weights: &'a [u32],
     /// One record per output.
     pub records: &'a [u32],
@@ -322,6 +346,8 @@ pub struct Model<'a> {
     pub layer_digests: [u32; LAYER_TESTS],
     /// Where the observation places the target for this network.
     pub target_estimate: TargetEstimate,
+    /// Highest offset of every hidden activation.
+    pub relu_max: i32,
     self_tests: &'a [u8],
     bytes: &'a [u8],
 }
@@ -462,7 +488,16 @@ impl Layout {
         let flat = side * side * inputs;
         // The M4's dot-product loop reads eight inputs a pass.
         let dense_ok = |n: usize| n.is_multiple_of(DENSE_INPUT_MULTIPLE);
-        if !fits || !dense_ok(flat) || !dense_ok(hidden) {
+        // Layers of int16 weights have few enough inputs for int32 sums.
+        let wide_ok =
+            |n: usize, width: WeightWidth| width == WeightWidth::Int8 || n <= MAX_WIDE_INPUTS;
+        let narrow_enough = shapes
+            .iter()
+            .zip(CONV_WIDTHS)
+            .all(|(s, width)| wide_ok(s.filter_len(), width))
+            && wide_ok(flat, FC1_WIDTH)
+            && wide_ok(hidden, FC2_WIDTH);
+        if !fits || !dense_ok(flat) || !dense_ok(hidden) || !narrow_enough {
             return Err(ModelError::ShapeOverCapacity);
         }
         Ok(Self {
@@ -474,7 +509,21 @@ impl Layout {
     }
 }
 
-/// Every requantization record in range, and fc2's output scales.
+/// Every int16 weight of `words` within ±[`MAX_WIDE_WEIGHT`] (int8
+/// weights are in range by their type).
+fn check_weights(words: &[u32], width: WeightWidth) -> Result<(), ModelError> {
+    let in_range = |w: u32| {
+        let (lo, hi) = kernels::lanes(u32::from_le(w));
+        lo.abs() <= MAX_WIDE_WEIGHT && hi.abs() <= MAX_WIDE_WEIGHT
+    };
+    if width == WeightWidth::Int16 && !words.iter().all(|w| in_range(*w)) {
+        return Err(ModelError::BadQuantization);
+    }
+    Ok(())
+}
+
+/// Every requantization record and int16 weight in range, and fc2's
+/// output scales.
 fn check_quantization(
     convs: &[ConvLayer<'_>],
     fc1_grid: &DenseLayer<'_>,
@@ -483,7 +532,9 @@ fn check_quantization(
 ) -> Result<(), ModelError> {
     for layer in convs {
         check_records(layer.records, CHANNEL_RECORD, 1)?;
+        check_weights(layer.weights, layer.width)?;
     }
+    check_weights(fc2.weights, fc2.width)?;
     check_records(fc1_grid.records, CHANNEL_RECORD, 1)?;
     check_records(fc1_scalars.records, REQUANT_RECORD, 0)?;
     for r in fc2.records.as_chunks::<2>().0 {
@@ -514,27 +565,30 @@ impl<'a> Model<'a> {
         let self_test_bytes = cursor.take(self_tests * SELF_TEST_LEN)?;
         let mut convs = [ConvLayer {
             shape: EMPTY_SHAPE,
+            width: WeightWidth::Int8,
             weights: &[],
             records: &[],
         }; CONV_LAYERS];
-        for (layer, shape) in convs.iter_mut().zip(shapes) {
+        for ((layer, shape), width) in convs.iter_mut().zip(shapes).zip(CONV_WIDTHS) {
             *layer = ConvLayer {
                 shape,
-                weights: cursor.words(shape.outputs * shape.filter_len() / 4)?,
+                width,
+                weights: cursor.words(width.words(shape.outputs * shape.filter_len()))?,
                 records: cursor.words(shape.outputs * CHANNEL_RECORD)?,
             };
         }
-        let mut dense = |inputs: usize, outputs: usize, record: usize| {
+        let mut dense = |inputs: usize, outputs: usize, width: WeightWidth, record: usize| {
             Ok::<_, ModelError>(DenseLayer {
                 inputs,
                 outputs,
-                weights: cursor.words(inputs * outputs / 4)?,
+                width,
+                weights: cursor.words(width.words(inputs * outputs))?,
                 records: cursor.words(outputs * record)?,
             })
         };
-        let fc1_grid = dense(flat, hidden, CHANNEL_RECORD)?;
-        let fc1_scalars = dense(SCALARS, hidden, REQUANT_RECORD)?;
-        let fc2 = dense(hidden, ACTION_COUNT, 2)?;
+        let fc1_grid = dense(flat, hidden, FC1_WIDTH, CHANNEL_RECORD)?;
+        let fc1_scalars = dense(SCALARS, hidden, FC1_WIDTH, REQUANT_RECORD)?;
+        let fc2 = dense(hidden, ACTION_COUNT, FC2_WIDTH, 2)?;
         let end = cursor.at;
         if bytes.len() < end + 4 {
             return Err(ModelError::Truncated);
@@ -557,6 +611,10 @@ impl<'a> Model<'a> {
         let code = i32_at(bytes, field::TARGET_ESTIMATE.start)? as u32;
         let target_estimate =
             TargetEstimate::from_code(code).ok_or(ModelError::UnknownTargetEstimate(code))?;
+        let relu_max = i32_at(bytes, field::RELU_MAX.start)?;
+        if !(1..=MAX_RELU_OFFSET).contains(&relu_max) {
+            return Err(ModelError::BadQuantization);
+        }
         let mut layer_digests = [0u32; LAYER_TESTS];
         for (i, d) in layer_digests.iter_mut().enumerate() {
             *d = i32_at(bytes, field::LAYER_DIGESTS.start + 4 * i)? as u32;
@@ -570,6 +628,7 @@ impl<'a> Model<'a> {
             scalar_quant,
             layer_digests,
             target_estimate,
+            relu_max,
             self_tests: self_test_bytes,
             bytes,
         })
@@ -594,7 +653,7 @@ impl<'a> Model<'a> {
         digest.first_chunk::<4>().map(|d| u32::from_le_bytes(*d))
     }
 
-    /// Weight bytes of the network (four to a word).
+    /// Weight bytes of the network.
     pub fn weight_bytes(&self) -> usize {
         let words = self.convs.iter().map(|c| c.weights.len()).sum::<usize>()
             + self.fc1_grid.weights.len()
@@ -624,7 +683,7 @@ mod tests {
         let mut junk = [0u8; HEADER_LEN + 8];
         assert_eq!(Model::parse(&junk).err(), Some(ModelError::BadMagic));
         junk[..4].copy_from_slice(&MAGIC);
-        for old in [1, 2, 3] {
+        for old in [1, 2, 3, 4] {
             junk[4] = old;
             assert_eq!(
                 Model::parse(&junk).err(),
@@ -635,7 +694,7 @@ mod tests {
         use std::string::ToString;
         let message = ModelError::UnsupportedVersion(1).to_string();
         assert!(message.contains("sim-host export"), "{message}");
-        for upgradable in [2, 3] {
+        for upgradable in [2, 3, 4] {
             let message = ModelError::UnsupportedVersion(upgradable).to_string();
             assert!(message.contains("sim-host upgrade-model"), "{message}");
         }

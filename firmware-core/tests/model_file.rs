@@ -11,7 +11,8 @@
 use firmware_core::config::Config;
 use firmware_core::controller::{Controller, Observation};
 use firmware_core::geometry::ObstacleMap;
-use firmware_core::model::{crc32, Aligned, Model, ModelError, HEADER_LEN, SELF_TEST_LEN};
+use firmware_core::model::{crc32, field, Aligned, Model, ModelError, HEADER_LEN, SELF_TEST_LEN};
+use firmware_core::qnet::kernels::MAX_WIDE_WEIGHT;
 use proptest::prelude::*;
 
 static MODEL: &[u8] = &ALIGNED.0;
@@ -47,8 +48,9 @@ fn the_shipped_model_loads_and_decides() {
     assert!(d.target_visible);
     assert!(d.q.iter().all(|q| q.is_finite()));
     let m = Model::parse(MODEL).unwrap();
-    // 14 046 parameters less 362 biases and batch-norm terms: 13 856 weights.
-    assert_eq!(m.weight_bytes(), 13_856);
+    // 14 046 parameters less 190 biases and batch-norm terms: 13 856
+    // weights, the 3 456 of conv1 and conv2 int8, the other 10 400 int16.
+    assert_eq!(m.weight_bytes(), 3_456 + 2 * 10_400);
     assert!(m.self_test_count() >= firmware_core::model::MIN_SELF_TESTS);
 }
 
@@ -174,6 +176,24 @@ fn resealed_defects_get_their_own_error() {
         }),
         Err(ModelError::BadQuantization)
     );
+    // The ReLU range: 0 and past 12 bits are refused.
+    let relu_max = field::RELU_MAX.start;
+    for bad in [0u32, 4096] {
+        assert_eq!(
+            with(&|b| b[relu_max..relu_max + 4].copy_from_slice(&bad.to_le_bytes())),
+            Err(ModelError::BadQuantization)
+        );
+    }
+    // An int16 weight (conv0's first) past ±MAX_WIDE_WEIGHT.
+    let first = weight_offsets()[0];
+    let too_wide = (MAX_WIDE_WEIGHT as i16 + 1).to_le_bytes();
+    assert_eq!(
+        with(&|b| b[first..first + 2].copy_from_slice(&too_wide)),
+        Err(ModelError::BadQuantization)
+    );
+    // conv2 at stride 1: fc1 gets 6 × 6 × 16 = 576 inputs, more than the
+    // 256 a layer of int16 weights may have.
+    assert_eq!(with(&|b| b[26] = 1), Err(ModelError::ShapeOverCapacity));
     // A weight changed and the CRC recomputed: only the self-tests notice.
     let first = weight_offsets()[0];
     assert_eq!(
@@ -220,7 +240,8 @@ proptest! {
     }
 
     /// Any weight byte changed by any amount, the file resealed: its
-    /// layer's digest fails.
+    /// layer's digest fails (or, where an int16 weight leaves its range,
+    /// the range check before it).
     #[test]
     fn a_resealed_file_with_a_changed_weight_fails_its_self_tests(pick in any::<prop::sample::Index>(), delta in 1u8..=255) {
         let offsets = weight_offsets();
@@ -228,6 +249,6 @@ proptest! {
         let mut bytes = MODEL.to_vec();
         bytes[at] = bytes[at].wrapping_add(delta);
         let verdict = controller(&resealed(bytes));
-        prop_assert!(matches!(verdict, Err(ModelError::LayerDigestMismatch(_))), "byte {} changed by {}: {:?}", at, delta, verdict);
+        prop_assert!(matches!(verdict, Err(ModelError::LayerDigestMismatch(_) | ModelError::BadQuantization)), "byte {} changed by {}: {:?}", at, delta, verdict);
     }
 }

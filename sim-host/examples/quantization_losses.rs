@@ -1,22 +1,25 @@
-//! What each part of the int8 quantization costs in argmax agreement.
+//! What each part of the integer quantization costs in argmax agreement.
 //!
 //! `cargo run --release -p sim-host --example quantization_losses -- [RUN [OUT]]`
 //! (default `reports/training/randomized_dr`, the shipped model's run, and
 //! `reports/quantization_losses.md`).
 //!
 //! Records the export's states (80 calibration episodes of seed 5000, 20
-//! held-out episodes of seed 6000: 10 000 states), exports the int8 file
+//! held-out episodes of seed 6000: 10 000 states), exports the `.tfdq` file
 //! as `sim-host export` does, then runs the folded f32 network with one
-//! part at a time rounded as the file rounds it (weights symmetric per
-//! output channel, ReLU outputs over `[0, max]` with the export's 0.9999
-//! quantile as `max`) and prints the agreement of each variant's allowed
-//! argmax with the f32 network's on the held-out states. Finer grids than
-//! the file's (12-bit activations, exact weights) show what a wider format
-//! would recover.
+//! part at a time rounded as an int8 file would round it (weights
+//! symmetric per output channel, ReLU outputs over `[0, max]` with the
+//! export's 0.9999 quantile as `max`), then whole formats (format 4: all
+//! int8; format 5: 11-bit weights but in conv1 and conv2, 12-bit
+//! activations) and
+//! prints the agreement of each variant's allowed argmax with the f32
+//! network's on the held-out states: what each part costs, and what a
+//! wider format recovers.
 
 use anyhow::{Context, Result};
 use firmware_core::model::Model;
 use firmware_core::observe::{NetworkInput, GRID_CHANNELS, GRID_LEN, GRID_SIZE};
+use firmware_core::qnet::kernels::MAX_WIDE_WEIGHT;
 use firmware_core::qnet::{Arena, QNet};
 use firmware_core::safety::{ActionMask, Command};
 use sim_host::learn::export::{quantize, record_states, FoldedNet, CALIBRATION_QUANTILE};
@@ -41,6 +44,8 @@ struct Rounding {
 const INT8_WEIGHTS: Option<f32> = Some(127.0);
 const BITS8: Option<f32> = Some(255.0);
 const BITS12: Option<f32> = Some(4095.0);
+/// firmware-core's int16 weights ([`MAX_WIDE_WEIGHT`]).
+const WIDE_WEIGHTS: Option<f32> = Some(MAX_WIDE_WEIGHT as f32);
 
 /// `row` rounded to `steps` steps either side of 0 (its own scale).
 fn round_weights(row: &[f32], steps: Option<f32>) -> Vec<f32> {
@@ -127,7 +132,7 @@ const MARGIN_BANDS: [(f32, f32); 4] = [
 
 /// Where the device's disagreements fall among the f32 network's margins,
 /// and how large the device's error is in the differences that decide:
-/// why the int8 file loses what it loses.
+/// why the file loses what it loses.
 fn margins(
     net: &FoldedNet,
     held_out: &[(NetworkInput, ActionMask)],
@@ -159,8 +164,8 @@ fn margins(
     let mut out = format!(
         "\nThe f32 network's margin (best allowed Q minus the next, relative to the \
          state's largest |Q|) on the {} held-out states with two or more allowed \
-         actions, and where the int8 file decides otherwise:\n\n\
-         | margin | states % | int8 disagreements |\n|---|---|---|\n",
+         actions, and where the format 5 file decides otherwise:\n\n\
+         | margin | states % | the file's disagreements |\n|---|---|---|\n",
         rows.len()
     );
     for (lo, hi) in MARGIN_BANDS {
@@ -174,7 +179,7 @@ fn margins(
     let errors: Vec<f32> = rows.iter().map(|r| r.1).collect();
     let errors = [0.5, 0.9, 0.99].map(|q| quantile(errors.clone(), q));
     out += &format!(
-        "\nThe int8 file's error in those Q differences, relative to the same scale: \
+        "\nThe file's error in those Q differences, relative to the same scale: \
          median {:.1e}, 90th percentile {:.1e}, 99th {:.1e}.\n",
         errors[0], errors[1], errors[2]
     );
@@ -204,7 +209,7 @@ fn main() -> Result<()> {
     let (file, _) = quantize(&net, &calibration, policy.target_estimate)?;
     let aligned = ModelBytes::new(&file);
     let model = Model::parse(aligned.as_bytes()).map_err(|e| anyhow::anyhow!("{e}"))?;
-    let int8 = QNet::new(model);
+    let device = QNet::new(model);
 
     let mut tensors: [Vec<f32>; 4] = Default::default();
     for (input, _) in &calibration {
@@ -256,19 +261,35 @@ fn main() -> Result<()> {
         ("fc1 output 8-bit", activation_only(3, BITS8)),
         ("fc1 output 12-bit", activation_only(3, BITS12)),
         (
-            "convolutions as the file (int8 weights, 8-bit outputs)",
+            "convolutions in int8 (int8 weights, 8-bit outputs)",
             Rounding {
                 grid: true,
                 weights: [INT8_WEIGHTS, INT8_WEIGHTS, INT8_WEIGHTS, None, None],
                 activations: [BITS8, BITS8, BITS8, None],
             },
         ),
-        ("everything as the file, nearest rounding", file_rounding),
+        ("all weights int8, 8-bit activations (format 4), nearest rounding", file_rounding),
         (
             "conv0 weights f32, conv1-2 int8, 12-bit activations, fc f32",
             Rounding {
                 grid: true,
                 weights: [None, INT8_WEIGHTS, INT8_WEIGHTS, None, None],
+                activations: [BITS12; 4],
+            },
+        ),
+        (
+            "conv0 and fc2 weights 11-bit, the rest int8, 12-bit activations, nearest rounding",
+            Rounding {
+                grid: true,
+                weights: [WIDE_WEIGHTS, INT8_WEIGHTS, INT8_WEIGHTS, INT8_WEIGHTS, WIDE_WEIGHTS],
+                activations: [BITS12; 4],
+            },
+        ),
+        (
+            "conv0, fc1 and fc2 weights 11-bit, conv1-2 int8, 12-bit activations (format 5), nearest rounding",
+            Rounding {
+                grid: true,
+                weights: [WIDE_WEIGHTS, INT8_WEIGHTS, INT8_WEIGHTS, WIDE_WEIGHTS, WIDE_WEIGHTS],
                 activations: [BITS12; 4],
             },
         ),
@@ -309,10 +330,10 @@ fn main() -> Result<()> {
         table += &format!("| {name} | {pct:.2} |\n");
     }
     let arena = std::cell::RefCell::new(&mut arena);
-    let device_q = |input: &NetworkInput| int8.forward(input, &mut arena.borrow_mut()).to_vec();
-    let device = agree(&device_q);
+    let device_q = |input: &NetworkInput| device.forward(input, &mut arena.borrow_mut()).to_vec();
+    let file_pct = agree(&device_q);
     table += &format!(
-        "| the int8 file on firmware-core (adaptive rounding of fc1 and fc2) | {device:.2} |\n"
+        "| the format 5 file on firmware-core (adaptive rounding of fc1 and fc2) | {file_pct:.2} |\n"
     );
     table += &margins(&net, &held_out, &device_q);
     sim_host::output::write_text(&out, &table)?;

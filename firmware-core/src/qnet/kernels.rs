@@ -1,39 +1,43 @@
-//! Int8 kernels on the DSP extension's 16-bit lanes: 3×3 convolution
+//! Integer kernels on the DSP extension's 16-bit lanes: 3×3 convolution
 //! (padding 1, stride 1 or 2), fully connected, and the one requantization
 //! rule of the crate.
 //!
-//! **Numbers.** A tensor is int8 with a scale `s` and a zero point `zp`
+//! **Numbers.** A tensor has a scale `s` and a zero point `zp`
 //! (`real = s·(q − zp)`). Activations are kept as int16 *offsets* `q − zp`,
 //! two to a 32-bit word (low lane: the even channel). Padding and ReLU's
 //! floor are then 0, no zero point enters a product, and SMLAD multiplies
-//! two lanes at once. Weights are int8, symmetric per output channel;
-//! biases are int32 at `s_in·s_w[c]`:
+//! two lanes at once. Weights are symmetric per output channel, int8 or
+//! (where the model says so, [`WeightWidth`]) int16; biases are int32 at
+//! `s_in·s_w[c]`:
 //!
 //! ```text
-//! acc[c] = bias[c] + Σ offset·w[c]                   (int32, wrapping)
-//! out[c] = clamp(requantize(acc[c], M[c]), 0, 255)   (the next tensor's offset)
+//! acc[c] = bias[c] + Σ offset·w[c]                       (int32, wrapping)
+//! out[c] = clamp(requantize(acc[c], M[c]), 0, relu_max)  (the next tensor's offset)
 //! ```
 //!
 //! with `M[c] ≈ s_in·s_w[c]/s_out`. Every layer that is requantized ends in
-//! a ReLU, and a ReLU output quantized over `[0, max]` has zero point −128:
-//! its offsets are `0..=RELU_MAX`, one USAT.
+//! a ReLU, quantized over `[0, max]` in `relu_max` steps (255 for 8 bits,
+//! at most [`MAX_RELU_OFFSET`] = 4095 for 12): its offsets are
+//! `0..=relu_max`. The lanes hold 16 bits, so 12-bit activations cost the
+//! kernels nothing.
 //!
 //! **Layout** (the model file stores it so; the parser checks the lengths):
 //! activations channel-last (HWC) inside a one-pixel zero border, so every
 //! 3×3 window is three contiguous runs of `3·C_in` lanes and no pixel needs
 //! an edge case. Filters are `[ky][kx][c_in]`, rows of fully connected
 //! layers `[in]`. Weights go by pairs of output channels, in groups of four
-//! inputs: `[4 bytes of channel c][4 bytes of channel c+1]`, each four stored
-//! `[w0 w2 w1 w3]` so that `SXTB16 w` and `SXTB16 w, ROR #8` are the lane
+//! inputs: `[channel c][channel c+1]`. An int8 group is 4 bytes stored
+//! `[w0 w2 w1 w3]`, so that `SXTB16 w` and `SXTB16 w, ROR #8` are the lane
 //! pairs `(w0, w1)` and `(w2, w3)` matching the activation words `(x0, x1)`,
-//! `(x2, x3)`. A convolution gathers the windows of two pixels into one
+//! `(x2, x3)`; an int16 group is those two lane pairs as two words. A convolution gathers the windows of two pixels into one
 //! column, word pairs interleaved (`[a01 a23 b01 b23]` per four inputs), so
 //! the inner loop reads one stream of activations and one of weights.
 //!
 //! **Two paths, one result.** With the `arm-dsp` feature on ARM the inner
 //! loops are naked assembly over SXTB16, SMLAD and SMUAD (`mod dsp`: a 2×2
 //! block of two pixels × two channels per group, conv0's nine taps read in
-//! place, a whole fully connected layer in eight-input passes); elsewhere
+//! place, a whole fully connected layer in eight-input passes; one copy per
+//! weight width); elsewhere
 //! (`mod portable`) they are the same sums in Rust. Integer sums wrap, so
 //! the order of the products cannot change a bit: the QEMU parity check
 //! runs the DSP path against the host's, and the tests here check the
@@ -127,18 +131,18 @@ pub const INTERLEAVE: [usize; 4] = [0, 2, 1, 3];
 #[cfg(all(feature = "arm-dsp", target_arch = "arm"))]
 mod dsp {
     //! SXTB16 and SMLAD (ARMv7E-M: Cortex-M4/M7).
+    use super::WeightWidth;
 
-    /// The 2×2 block's sixteen multiply-accumulates of one group: activation
-    /// words a01 a23 b01 b23 in the four named registers (r8–r11 in some
-    /// order), the channel pair's weight words in r12 and lr, accumulators
-    /// a·c, a·c+1, b·c, b·c+1 in r4–r7, r3 scratch. After `first`, each
-    /// accumulator's first product is an SMUAD (no accumulator to clear).
+    /// The 2×2 block's sixteen multiply-accumulates of one group of int8
+    /// weights: activation words a01 a23 b01 b23 in the four named
+    /// registers (r8–r11 in some order), the channel pair's two weight words
+    /// loaded from r1 into r12 and lr, accumulators a·c, a·c+1, b·c, b·c+1
+    /// in r4–r7, r3 scratch. After `first`, each accumulator's first product
+    /// is an SMUAD (no accumulator to clear).
     macro_rules! sixteen_macs {
-        () => {
-            sixteen_macs!("r8", "r9", "r10", "r11")
-        };
         ($a01:literal, $a23:literal, $b01:literal, $b23:literal) => {
             concat!(
+                "ldrd r12, lr, [r1], #8\n",
                 "sxtb16 r3, r12\n",
                 "smlad r4, ", $a01, ", r3, r4\n",
                 "smlad r6, ", $b01, ", r3, r6\n",
@@ -147,6 +151,7 @@ mod dsp {
         };
         (first $a01:literal, $a23:literal, $b01:literal, $b23:literal) => {
             concat!(
+                "ldrd r12, lr, [r1], #8\n",
                 "sxtb16 r3, r12\n",
                 "smuad r4, ", $a01, ", r3\n",
                 "smuad r6, ", $b01, ", r3\n",
@@ -176,162 +181,290 @@ mod dsp {
         };
     }
 
+    /// [`sixteen_macs`] for a group of int16 weights: each channel's two
+    /// weight words are already the lane pairs, loaded together into r12
+    /// and lr (ten instructions, where int8 weights take thirteen).
+    #[rustfmt::skip]
+    macro_rules! sixteen_wide_macs {
+        ($($first:ident)? $a01:literal, $a23:literal, $b01:literal, $b23:literal) => {
+            concat!(
+                sixteen_wide_macs!(@channel [$($first)?] "r4", "r6", $a01, $a23, $b01, $b23),
+                sixteen_wide_macs!(@channel [$($first)?] "r5", "r7", $a01, $a23, $b01, $b23),
+            )
+        };
+        // One channel's eight products into pixel a's and pixel b's accumulators.
+        (@channel [$($first:ident)?] $acc_a:literal, $acc_b:literal,
+         $a01:literal, $a23:literal, $b01:literal, $b23:literal) => {
+            concat!(
+                "ldrd r12, lr, [r1], #8\n",
+                sixteen_wide_macs!(@start $($first)? $acc_a, $a01),
+                sixteen_wide_macs!(@start $($first)? $acc_b, $b01),
+                "smlad ", $acc_a, ", ", $a23, ", lr, ", $acc_a, "\n",
+                "smlad ", $acc_b, ", ", $b23, ", lr, ", $acc_b, "\n",
+            )
+        };
+        (@start first $acc:literal, $x:literal) => {
+            concat!("smuad ", $acc, ", ", $x, ", r12\n")
+        };
+        (@start $acc:literal, $x:literal) => {
+            concat!("smlad ", $acc, ", ", $x, ", r12, ", $acc, "\n")
+        };
+    }
+
     /// The three taps of a window row read in place (r0 at the row's first
     /// pixel, two words a pixel): pixels 0 and 1, then 1 and 2, then 2 and
     /// 3 — the second tap's pixel a is the first tap's pixel b, still in
     /// registers, so a tap after the first loads two words.
     macro_rules! window_row {
-        ($($first:ident)?) => {
+        ($macs:ident $($first:ident)?) => {
             concat!(
                 "ldm r0, {{r8, r9, r10, r11}}\n",
-                "ldrd r12, lr, [r1], #8\n",
-                sixteen_macs!($($first)? "r8", "r9", "r10", "r11"),
+                $macs!($($first)? "r8", "r9", "r10", "r11"),
                 "ldrd r8, r9, [r0, #16]\n",
-                "ldrd r12, lr, [r1], #8\n",
-                sixteen_macs!("r10", "r11", "r8", "r9"),
+                $macs!("r10", "r11", "r8", "r9"),
                 "ldrd r10, r11, [r0, #24]\n",
-                "ldrd r12, lr, [r1], #8\n",
-                sixteen_macs!("r8", "r9", "r10", "r11"),
+                $macs!("r8", "r9", "r10", "r11"),
             )
         };
     }
 
-    /// [`super::conv_blocks`] in assembly: for each of `pairs` channel
-    /// pairs, the 2×2 block of `groups` groups, accumulators from zero,
-    /// stored to `out` (four per pair). Inner loop: r0 column, r1 weights,
-    /// r2 groups left, r4–r7 accumulators, r8–r11 four activation words,
-    /// r12/lr two weight words, r3 scratch; the outer loop's counters live
-    /// on the stack. The first group starts the accumulators (SMUAD).
-    ///
-    /// # Safety
-    /// `groups` must be at least 1 if `pairs` is not 0; `column` must be
-    /// valid for `4·groups` words, `weights` for `2·groups·pairs` words,
-    /// `out` for `4·pairs` words.
-    #[unsafe(naked)]
-    unsafe extern "C" fn conv_blocks_loop(
-        column: *const u32,
-        weights: *const u32,
-        groups: usize,
-        pairs: usize,
-        out: *mut i32,
-    ) {
-        core::arch::naked_asm!(
-            "push {{r4-r11, lr}}",
-            // [sp]: column, [sp+4]: groups, [sp+8]: pairs; `out` was at [sp+36], now [sp+48].
-            "push {{r0, r2, r3}}",
-            "cmp r3, #0",
-            "beq 4f",
-            "3:",
-            "ldr r0, [sp]",
-            "ldr r2, [sp, #4]",
-            "ldm r0!, {{r8, r9, r10, r11}}",
-            "ldrd r12, lr, [r1], #8",
-            sixteen_macs!(first "r8", "r9", "r10", "r11"),
-            "subs r2, r2, #1",
-            "beq 2f",
-            "1:",
-            "ldm r0!, {{r8, r9, r10, r11}}",
-            "ldrd r12, lr, [r1], #8",
-            sixteen_macs!(),
-            "subs r2, r2, #1",
-            "bne 1b",
-            "2:",
-            "ldr r3, [sp, #48]",
-            "stm r3!, {{r4, r5, r6, r7}}",
-            "str r3, [sp, #48]",
-            "ldr r3, [sp, #8]",
-            "subs r3, r3, #1",
-            "str r3, [sp, #8]",
-            "bne 3b",
-            "4:",
-            "add sp, sp, #12",
-            "pop {{r4-r11, pc}}",
-        );
+    /// The convolution loops of one weight width (`$macs`: the group's
+    /// sixteen multiply-accumulates, loading its own weights).
+    macro_rules! conv_loops {
+        ($macs:ident, $blocks:ident, $in_place:ident) => {
+            /// [`super::conv_blocks`] in assembly: for each of `pairs` channel
+            /// pairs, the 2×2 block of `groups` groups, accumulators from zero,
+            /// stored to `out` (four per pair). Inner loop: r0 column, r1 weights,
+            /// r2 groups left, r4–r7 accumulators, r8–r11 four activation words,
+            /// r12/lr weight words, r3 scratch; the outer loop's counters live
+            /// on the stack. The first group starts the accumulators (SMUAD).
+            ///
+            /// # Safety
+            /// `groups` must be at least 1 if `pairs` is not 0; `column` must be
+            /// valid for `4·groups` words, `weights` for `groups·pairs` groups
+            /// of the width's words, `out` for `4·pairs` words.
+            #[unsafe(naked)]
+            unsafe extern "C" fn $blocks(
+                column: *const u32,
+                weights: *const u32,
+                groups: usize,
+                pairs: usize,
+                out: *mut i32,
+            ) {
+                core::arch::naked_asm!(
+                    "push {{r4-r11, lr}}",
+                    // [sp]: column, [sp+4]: groups, [sp+8]: pairs; `out` was at [sp+36], now [sp+48].
+                    "push {{r0, r2, r3}}",
+                    "cmp r3, #0",
+                    "beq 4f",
+                    "3:",
+                    "ldr r0, [sp]",
+                    "ldr r2, [sp, #4]",
+                    "ldm r0!, {{r8, r9, r10, r11}}",
+                    $macs!(first "r8", "r9", "r10", "r11"),
+                    "subs r2, r2, #1",
+                    "beq 2f",
+                    "1:",
+                    "ldm r0!, {{r8, r9, r10, r11}}",
+                    $macs!("r8", "r9", "r10", "r11"),
+                    "subs r2, r2, #1",
+                    "bne 1b",
+                    "2:",
+                    "ldr r3, [sp, #48]",
+                    "stm r3!, {{r4, r5, r6, r7}}",
+                    "str r3, [sp, #48]",
+                    "ldr r3, [sp, #8]",
+                    "subs r3, r3, #1",
+                    "str r3, [sp, #8]",
+                    "bne 3b",
+                    "4:",
+                    "add sp, sp, #12",
+                    "pop {{r4-r11, pc}}",
+                );
+            }
+
+            /// The blocks' loop reading the two windows in place: for four
+            /// input channels (two words a pixel) and stride 1, the group of
+            /// a tap is the four words at the tap's pixel in pixel a's window
+            /// (pixel b's tap is the next pixel), so no column is gathered.
+            /// The nine taps are written out ([`window_row`]), r2 holding
+            /// `pitch`, the bytes from a row's start to the next.
+            ///
+            /// # Safety
+            /// `window` must be valid for two row pitches plus 32 bytes;
+            /// `weights` for `9·pairs` groups of the width's words, `out` for
+            /// `4·pairs` words.
+            #[unsafe(naked)]
+            unsafe extern "C" fn $in_place(
+                window: *const u32,
+                weights: *const u32,
+                pairs: usize,
+                out: *mut i32,
+                pitch: usize,
+            ) {
+                core::arch::naked_asm!(
+                    "push {{r4-r11, lr}}",
+                    // [sp]: window, [sp+4]: pairs left, [sp+8]: out; pitch at [sp+48].
+                    "push {{r0, r2, r3}}",
+                    "ldr r2, [sp, #48]",
+                    "ldr r3, [sp, #4]",
+                    "cmp r3, #0",
+                    "beq 9f",
+                    "3:",
+                    "ldr r0, [sp]",
+                    window_row!($macs first),
+                    "add r0, r0, r2",
+                    window_row!($macs),
+                    "add r0, r0, r2",
+                    window_row!($macs),
+                    "ldr r3, [sp, #8]",
+                    "stm r3!, {{r4, r5, r6, r7}}",
+                    "str r3, [sp, #8]",
+                    "ldr r3, [sp, #4]",
+                    "subs r3, r3, #1",
+                    "str r3, [sp, #4]",
+                    "bne 3b",
+                    "9:",
+                    "add sp, sp, #12",
+                    "pop {{r4-r11, pc}}",
+                );
+            }
+        };
     }
 
-    /// `acc[p] += Σ x·w` for one input vector against each of `pairs` pairs
-    /// of rows, eight inputs per pass: r0 inputs, r1 weights, r2 passes
-    /// left, r4/r5 the pair's accumulators, r6–r9 four activation words,
-    /// r10–r12/lr four weight words, r3 scratch. After a pair's `octets`
-    /// passes the weights skip `skip` bytes (the rows' odd group, left to
-    /// the caller); the outer loop's counters live on the stack.
-    ///
-    /// # Safety
-    /// `x` must be valid for `4·octets` words, `weights` for `pairs` pairs
-    /// of `4·octets` words plus `skip` bytes, `acc` for `pairs` pairs.
-    #[unsafe(naked)]
-    unsafe extern "C" fn dot_pairs_loop(
-        x: *const u32,
-        weights: *const u32,
-        octets: usize,
-        pairs: usize,
-        acc: *mut [i32; 2],
-        skip: usize,
-    ) {
-        core::arch::naked_asm!(
-            "push {{r4-r11, lr}}",
-            // [sp]: x, [sp+4]: octets, [sp+8]: pairs left; acc, skip at [sp+48], [sp+52].
-            "push {{r0, r2, r3}}",
-            "cbz r3, 9f",
-            "3:",
-            "ldr r0, [sp]",
-            "ldr r2, [sp, #4]",
-            "ldr r3, [sp, #48]",
-            "ldrd r4, r5, [r3]",
-            "cbz r2, 2f",
-            "1:",
-            "ldm r0!, {{r6, r7, r8, r9}}",
-            "ldm r1!, {{r10, r11, r12, lr}}",
-            "sxtb16 r3, r10",
-            "smlad r4, r6, r3, r4",
-            "sxtb16 r10, r10, ror #8",
-            "smlad r4, r7, r10, r4",
-            "sxtb16 r3, r11",
-            "smlad r5, r6, r3, r5",
-            "sxtb16 r11, r11, ror #8",
-            "smlad r5, r7, r11, r5",
-            "sxtb16 r3, r12",
-            "smlad r4, r8, r3, r4",
-            "sxtb16 r12, r12, ror #8",
-            "smlad r4, r9, r12, r4",
-            "sxtb16 r3, lr",
-            "smlad r5, r8, r3, r5",
-            "sxtb16 lr, lr, ror #8",
-            "smlad r5, r9, lr, r5",
-            "subs r2, r2, #1",
-            "bne 1b",
-            "2:",
-            "ldr r3, [sp, #48]",
-            "strd r4, r5, [r3], #8",
-            "str r3, [sp, #48]",
-            "ldr r3, [sp, #52]",
-            "add r1, r1, r3",
-            "ldr r3, [sp, #8]",
-            "subs r3, r3, #1",
-            "str r3, [sp, #8]",
-            "bne 3b",
-            "9:",
-            "add sp, sp, #12",
-            "pop {{r4-r11, pc}}",
-        );
+    conv_loops!(sixteen_macs, conv_blocks_loop, conv_blocks_in_place_loop);
+    conv_loops!(
+        sixteen_wide_macs,
+        conv_blocks_wide_loop,
+        conv_blocks_wide_in_place_loop
+    );
+
+    /// One eight-input pass of the dot-product loop over int8 rows: the
+    /// activation words in r6–r9, four weight words (the pair's two rows ×
+    /// two groups) loaded into r10–r12/lr, r3 scratch.
+    macro_rules! int8_pass {
+        () => {
+            concat!(
+                "ldm r1!, {{r10, r11, r12, lr}}\n",
+                "sxtb16 r3, r10\n",
+                "smlad r4, r6, r3, r4\n",
+                "sxtb16 r10, r10, ror #8\n",
+                "smlad r4, r7, r10, r4\n",
+                "sxtb16 r3, r11\n",
+                "smlad r5, r6, r3, r5\n",
+                "sxtb16 r11, r11, ror #8\n",
+                "smlad r5, r7, r11, r5\n",
+                "sxtb16 r3, r12\n",
+                "smlad r4, r8, r3, r4\n",
+                "sxtb16 r12, r12, ror #8\n",
+                "smlad r4, r9, r12, r4\n",
+                "sxtb16 r3, lr\n",
+                "smlad r5, r8, r3, r5\n",
+                "sxtb16 lr, lr, ror #8\n",
+                "smlad r5, r9, lr, r5\n",
+            )
+        };
     }
 
-    /// `acc[p] += Σ x·w` over the rows of pair `p` (`x.len()` words each)
-    /// for every pair `weights` holds whole, the inputs' first `4·⌊len/4⌋`
-    /// words only.
+    /// [`int8_pass`] over int16 rows: the pass's eight weight words
+    /// (`[c: w01 w23][c+1: w01 w23]` per four inputs) are the lane pairs
+    /// themselves, two LDMs and eight SMLADs, no SXTB16.
+    macro_rules! wide_pass {
+        () => {
+            concat!(
+                "ldm r1!, {{r10, r11, r12, lr}}\n",
+                "smlad r4, r6, r10, r4\n",
+                "smlad r4, r7, r11, r4\n",
+                "smlad r5, r6, r12, r5\n",
+                "smlad r5, r7, lr, r5\n",
+                "ldm r1!, {{r10, r11, r12, lr}}\n",
+                "smlad r4, r8, r10, r4\n",
+                "smlad r4, r9, r11, r4\n",
+                "smlad r5, r8, r12, r5\n",
+                "smlad r5, r9, lr, r5\n",
+            )
+        };
+    }
+
+    /// The dot-product loop of one weight width (`$pass`).
+    macro_rules! dot_pairs_loop {
+        ($pass:ident, $name:ident) => {
+            /// `acc[p] += Σ x·w` for one input vector against each of `pairs`
+            /// pairs of rows, eight inputs per pass: r0 inputs, r1 weights, r2
+            /// passes left, r4/r5 the pair's accumulators, r6–r9 four
+            /// activation words, r10–r12/lr weight words, r3 scratch. After a
+            /// pair's `octets` passes the weights skip `skip` bytes (the rows'
+            /// odd group, left to the caller); the outer loop's counters live
+            /// on the stack.
+            ///
+            /// # Safety
+            /// `x` must be valid for `4·octets` words, `weights` for `pairs`
+            /// pairs of `octets` passes' words plus `skip` bytes, `acc` for
+            /// `pairs` pairs.
+            #[unsafe(naked)]
+            unsafe extern "C" fn $name(
+                x: *const u32,
+                weights: *const u32,
+                octets: usize,
+                pairs: usize,
+                acc: *mut [i32; 2],
+                skip: usize,
+            ) {
+                core::arch::naked_asm!(
+                    "push {{r4-r11, lr}}",
+                    // [sp]: x, [sp+4]: octets, [sp+8]: pairs left; acc, skip at [sp+48], [sp+52].
+                    "push {{r0, r2, r3}}",
+                    "cbz r3, 9f",
+                    "3:",
+                    "ldr r0, [sp]",
+                    "ldr r2, [sp, #4]",
+                    "ldr r3, [sp, #48]",
+                    "ldrd r4, r5, [r3]",
+                    "cbz r2, 2f",
+                    "1:",
+                    "ldm r0!, {{r6, r7, r8, r9}}",
+                    $pass!(),
+                    "subs r2, r2, #1",
+                    "bne 1b",
+                    "2:",
+                    "ldr r3, [sp, #48]",
+                    "strd r4, r5, [r3], #8",
+                    "str r3, [sp, #48]",
+                    "ldr r3, [sp, #52]",
+                    "add r1, r1, r3",
+                    "ldr r3, [sp, #8]",
+                    "subs r3, r3, #1",
+                    "str r3, [sp, #8]",
+                    "bne 3b",
+                    "9:",
+                    "add sp, sp, #12",
+                    "pop {{r4-r11, pc}}",
+                );
+            }
+        };
+    }
+
+    dot_pairs_loop!(int8_pass, dot_pairs_int8_loop);
+    dot_pairs_loop!(wide_pass, dot_pairs_wide_loop);
+
+    /// `acc[p] += Σ x·w` over the rows of pair `p` (`width.pair_words(x.len())`
+    /// words) for every pair `weights` holds whole, the inputs' first
+    /// `4·⌊len/4⌋` words only.
     #[inline(always)]
-    pub fn dot_pairs_octets(x: &[u32], weights: &[u32], acc: &mut [[i32; 2]]) {
+    pub fn dot_pairs_octets(x: &[u32], weights: &[u32], width: WeightWidth, acc: &mut [[i32; 2]]) {
         let octets = x.len() / 4;
-        let pairs = weights
-            .len()
-            .checked_div(x.len())
-            .unwrap_or(0)
-            .min(acc.len());
-        let skip = 4 * (x.len() - 4 * octets);
+        let pair = width.pair_words(x.len());
+        let pairs = weights.len().checked_div(pair).unwrap_or(0).min(acc.len());
+        let skip = 4 * (pair - width.pair_words(4 * octets));
+        let run = match width {
+            WeightWidth::Int8 => dot_pairs_int8_loop,
+            WeightWidth::Int16 => dot_pairs_wide_loop,
+        };
         // SAFETY: `x` holds `4·octets` words; `weights` `pairs` pairs of
-        // `x.len() = 4·octets + skip/4` words; `acc` at least `pairs` pairs.
+        // `pair` words, of which the passes read the first `pair − skip/4`;
+        // `acc` at least `pairs` pairs.
         unsafe {
-            dot_pairs_loop(
+            run(
                 x.as_ptr(),
                 weights.as_ptr(),
                 octets,
@@ -340,52 +473,6 @@ mod dsp {
                 skip,
             )
         };
-    }
-
-    /// [`conv_blocks_loop`] reading the two windows in place: for four input
-    /// channels (two words a pixel) and stride 1, the pair's interleaved
-    /// group of a tap is the four words at the tap's pixel in pixel a's
-    /// window (pixel b's tap is the next pixel), so no column is gathered.
-    /// The nine taps are written out ([`window_row`]), r2 holding `pitch`,
-    /// the bytes from a row's start to the next.
-    ///
-    /// # Safety
-    /// `window` must be valid for two row pitches plus 32 bytes; `weights`
-    /// for `18·pairs` words, `out` for `4·pairs` words.
-    #[unsafe(naked)]
-    unsafe extern "C" fn conv_blocks_in_place_loop(
-        window: *const u32,
-        weights: *const u32,
-        pairs: usize,
-        out: *mut i32,
-        pitch: usize,
-    ) {
-        core::arch::naked_asm!(
-            "push {{r4-r11, lr}}",
-            // [sp]: window, [sp+4]: pairs left, [sp+8]: out; pitch at [sp+48].
-            "push {{r0, r2, r3}}",
-            "ldr r2, [sp, #48]",
-            "ldr r3, [sp, #4]",
-            "cmp r3, #0",
-            "beq 9f",
-            "3:",
-            "ldr r0, [sp]",
-            window_row!(first),
-            "add r0, r0, r2",
-            window_row!(),
-            "add r0, r0, r2",
-            window_row!(),
-            "ldr r3, [sp, #8]",
-            "stm r3!, {{r4, r5, r6, r7}}",
-            "str r3, [sp, #8]",
-            "ldr r3, [sp, #4]",
-            "subs r3, r3, #1",
-            "str r3, [sp, #4]",
-            "bne 3b",
-            "9:",
-            "add sp, sp, #12",
-            "pop {{r4-r11, pc}}",
-        );
     }
 
     /// The 2×2 blocks of a pixel pair read in place (four input channels,
@@ -397,18 +484,23 @@ mod dsp {
         window: &[u32],
         pitch: usize,
         weights: &[u32],
+        width: WeightWidth,
         out: &mut [[i32; 4]],
     ) -> bool {
         // Two words a pixel; the last row reads four pixels (pixel b's last tap).
         let needed = (2 * pitch).saturating_add(8);
-        let pairs = (weights.len() / 18).min(out.len());
+        let pairs = (weights.len() / (9 * width.group_words())).min(out.len());
         if window.len() < needed || pitch < 8 {
             return false;
         }
+        let run = match width {
+            WeightWidth::Int8 => conv_blocks_in_place_loop,
+            WeightWidth::Int16 => conv_blocks_wide_in_place_loop,
+        };
         // SAFETY: `window` holds the `needed` words the rows read, `weights`
-        // `pairs` pairs of 18 words, `out` at least `pairs` blocks.
+        // `pairs` pairs of nine groups, `out` at least `pairs` blocks.
         unsafe {
-            conv_blocks_in_place_loop(
+            run(
                 window.as_ptr(),
                 weights.as_ptr(),
                 pairs,
@@ -422,18 +514,27 @@ mod dsp {
     /// The 2×2 blocks of every channel pair whose filters `weights` holds
     /// whole, into `out` (four accumulators per pair, from zero).
     #[inline(always)]
-    pub fn conv_blocks(column: &[[u32; 4]], weights: &[u32], out: &mut [[i32; 4]]) {
+    pub fn conv_blocks(
+        column: &[[u32; 4]],
+        weights: &[u32],
+        width: WeightWidth,
+        out: &mut [[i32; 4]],
+    ) {
         let groups = column.len();
         let pairs = weights
             .len()
-            .checked_div(2 * groups)
+            .checked_div(width.group_words() * groups)
             .unwrap_or(0)
             .min(out.len());
+        let run = match width {
+            WeightWidth::Int8 => conv_blocks_loop,
+            WeightWidth::Int16 => conv_blocks_wide_loop,
+        };
         // SAFETY: `pairs` is 0 unless `groups` ≥ 1; `weights` holds `pairs`
-        // pairs of `2·groups` words, `column` `groups` groups, `out` at
+        // pairs of `groups` groups, `column` `groups` groups, `out` at
         // least `pairs` blocks.
         unsafe {
-            conv_blocks_loop(
+            run(
                 column.as_ptr().cast(),
                 weights.as_ptr(),
                 groups,
@@ -449,7 +550,7 @@ mod portable {
     //! The assembly loops' sums in Rust, with SXTB16 and SMLAD written as
     //! integer arithmetic: the reference the QEMU parity check holds the
     //! M4's loops to.
-    use super::{lanes, pack};
+    use super::{lanes, pack, WeightWidth};
 
     /// Bytes 0 and 2 sign-extended into the two lanes.
     #[inline(always)]
@@ -470,56 +571,96 @@ mod portable {
         acc.wrapping_add(a * c).wrapping_add(b * d)
     }
 
+    /// One channel's four weights (`channel` 0 or 1 of the pair) as the two
+    /// lane-pair words `(w0, w1)`, `(w2, w3)`, from a pair's group of
+    /// `GROUP` words: 2 for int8 (one word a channel), 4 for int16.
+    #[inline(always)]
+    fn lane_pairs<const GROUP: usize>(w: &[u32; GROUP], channel: usize) -> (u32, u32) {
+        let word = |i: usize| w.get(i).copied().map_or(0, u32::from_le);
+        if GROUP == 2 {
+            (sxtb16(word(channel)), sxtb16_ror8(word(channel)))
+        } else {
+            (word(2 * channel), word(2 * channel + 1))
+        }
+    }
+
     /// The 2×2 blocks of every channel pair whose filters `weights` holds
     /// whole, into `out` (four accumulators per pair, from zero).
-    pub fn conv_blocks(column: &[[u32; 4]], weights: &[u32], out: &mut [[i32; 4]]) {
-        let (pairs, _) = weights.as_chunks::<2>();
-        for (filters, out) in pairs.chunks_exact(column.len().max(1)).zip(out) {
+    pub fn conv_blocks(
+        column: &[[u32; 4]],
+        weights: &[u32],
+        width: WeightWidth,
+        out: &mut [[i32; 4]],
+    ) {
+        match width {
+            WeightWidth::Int8 => blocks::<2>(column, weights.as_chunks().0, out),
+            WeightWidth::Int16 => blocks::<4>(column, weights.as_chunks().0, out),
+        }
+    }
+
+    /// [`conv_blocks`] for groups of `GROUP` words.
+    fn blocks<const GROUP: usize>(
+        column: &[[u32; 4]],
+        groups: &[[u32; GROUP]],
+        out: &mut [[i32; 4]],
+    ) {
+        for (filters, out) in groups.chunks_exact(column.len().max(1)).zip(out) {
             *out = block_2x2(column, filters);
         }
     }
 
     /// `Σ x·w` for 2 pixels × 2 output channels: `column` holds the two
     /// pixels' inputs interleaved (`[a01 a23 b01 b23]` per four inputs),
-    /// `weights` the channel pair's (`[c: 4 bytes][c+1: 4 bytes]` per four
-    /// inputs). Returns `[a·w_c, a·w_c+1, b·w_c, b·w_c+1]`.
+    /// `weights` the channel pair's groups (`[c][c+1]` per four inputs).
+    /// Returns `[a·w_c, a·w_c+1, b·w_c, b·w_c+1]`.
     ///
-    /// Sixteen multiply-accumulates per pass: two loads, four SXTB16 and
-    /// eight SMLAD. On the M4 the loop is `dsp::conv_blocks`, written out
-    /// because its fourteen live values need every register (LLVM, keeping
-    /// r7 as frame pointer, spills).
-    fn block_2x2(column: &[[u32; 4]], weights: &[[u32; 2]]) -> [i32; 4] {
+    /// Sixteen multiply-accumulates per group: eight SMLAD, after two loads
+    /// and four SXTB16 (int8) or four loads (int16). On the M4 the loop is
+    /// `dsp::conv_blocks`, written out because its fourteen live values need
+    /// every register (LLVM, keeping r7 as frame pointer, spills).
+    fn block_2x2<const GROUP: usize>(column: &[[u32; 4]], weights: &[[u32; GROUP]]) -> [i32; 4] {
         let [mut a0, mut a1, mut b0, mut b1] = [0; 4];
         for (x, w) in column.iter().zip(weights) {
             let [x0, x1, x2, x3] = *x;
             // One channel's four weights against both pixels.
-            let macs = |w: u32, a: i32, b: i32| {
-                let (lo, hi) = (sxtb16(w), sxtb16_ror8(w));
+            let macs = |(lo, hi): (u32, u32), a: i32, b: i32| {
                 (
                     smlad(x1, hi, smlad(x0, lo, a)),
                     smlad(x3, hi, smlad(x2, lo, b)),
                 )
             };
-            (a0, b0) = macs(u32::from_le(w[0]), a0, b0);
-            (a1, b1) = macs(u32::from_le(w[1]), a1, b1);
+            (a0, b0) = macs(lane_pairs(w, 0), a0, b0);
+            (a1, b1) = macs(lane_pairs(w, 1), a1, b1);
         }
         [a0, a1, b0, b1]
     }
 
-    /// `acc[p] += Σ x·w` over the rows of pair `p` (`x.len()` words each)
-    /// for every pair `weights` holds whole, the inputs' first `4·⌊len/4⌋`
-    /// words only, as `dsp::dot_pairs_octets`.
-    pub fn dot_pairs_octets(x: &[u32], weights: &[u32], acc: &mut [[i32; 2]]) {
+    /// `acc[p] += Σ x·w` over the rows of pair `p` for every pair `weights`
+    /// holds whole, the inputs' first `4·⌊len/4⌋` words only, as
+    /// `dsp::dot_pairs_octets`.
+    pub fn dot_pairs_octets(x: &[u32], weights: &[u32], width: WeightWidth, acc: &mut [[i32; 2]]) {
+        let pair = width.pair_words(x.len()).max(1);
+        match width {
+            WeightWidth::Int8 => dot_pairs::<2>(x, weights, pair, acc),
+            WeightWidth::Int16 => dot_pairs::<4>(x, weights, pair, acc),
+        }
+    }
+
+    /// [`dot_pairs_octets`] for groups of `GROUP` words, pairs of `pair` words.
+    fn dot_pairs<const GROUP: usize>(
+        x: &[u32],
+        weights: &[u32],
+        pair: usize,
+        acc: &mut [[i32; 2]],
+    ) {
         let (x8, _) = x.as_chunks::<4>();
-        for (acc, rows) in acc.iter_mut().zip(weights.chunks_exact(x.len().max(1))) {
-            let (w8, _) = rows.as_chunks::<4>();
+        for (acc, rows) in acc.iter_mut().zip(weights.chunks_exact(pair)) {
             let [mut a0, mut a1] = *acc;
-            for (x, w) in x8.iter().zip(w8) {
-                for (x, w) in x.as_chunks::<2>().0.iter().zip(w.as_chunks::<2>().0) {
-                    let (w0, w1) = (u32::from_le(w[0]), u32::from_le(w[1]));
-                    a0 = smlad(x[1], sxtb16_ror8(w0), smlad(x[0], sxtb16(w0), a0));
-                    a1 = smlad(x[1], sxtb16_ror8(w1), smlad(x[0], sxtb16(w1), a1));
-                }
+            let inputs = x8.iter().flat_map(|x| x.as_chunks::<2>().0);
+            for (x, w) in inputs.zip(rows.as_chunks::<GROUP>().0) {
+                let ((l0, h0), (l1, h1)) = (lane_pairs(w, 0), lane_pairs(w, 1));
+                a0 = smlad(x[1], h0, smlad(x[0], l0, a0));
+                a1 = smlad(x[1], h1, smlad(x[0], l1, a1));
             }
             *acc = [a0, a1];
         }
@@ -535,13 +676,60 @@ use portable::{conv_blocks, dot_pairs_octets};
 /// exponent (little-endian int32 each).
 pub const CHANNEL_RECORD: usize = 3;
 
-/// Highest offset of a ReLU output (zero point −128).
-pub const RELU_MAX: i32 = 255;
+/// Highest offset a model may give a ReLU output: 12 bits. With it the
+/// products of no layer can sum past ±2^30 (half of int32, the rest left
+/// to the bias): a convolution's 288 taps (32 channels) × 4095 × 127, an
+/// int8 layer's 1600 inputs × 4095 × 127, an int16 layer's
+/// [`MAX_WIDE_INPUTS`] × 4095 × [`MAX_WIDE_WEIGHT`].
+pub const MAX_RELU_OFFSET: i32 = 4095;
 
-/// A requantized ReLU output: the offset `0..=RELU_MAX`.
+/// Largest magnitude of an int16 weight ([`WeightWidth::Int16`]): 11 bits,
+/// eight times finer than int8.
+pub const MAX_WIDE_WEIGHT: i32 = 1023;
+
+/// Most inputs (taps) of a layer of int16 weights.
+pub const MAX_WIDE_INPUTS: usize = 256;
+
+const _: () =
+    assert!(MAX_WIDE_INPUTS as i64 * MAX_RELU_OFFSET as i64 * MAX_WIDE_WEIGHT as i64 <= 1 << 30);
+
+/// A requantized ReLU output: the offset `0..=max` (`max` ≥ 0).
 #[inline(always)]
-fn relu(v: i32) -> i32 {
-    v.clamp(0, RELU_MAX)
+fn relu(v: i32, max: i32) -> i32 {
+    v.max(0).min(max)
+}
+
+/// How a layer's weights are stored.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum WeightWidth {
+    /// int8, four to a word, each group of four [`INTERLEAVE`]d for SXTB16.
+    Int8,
+    /// int16 within ±[`MAX_WIDE_WEIGHT`], two to a word: each word is the
+    /// lane pair SMLAD multiplies.
+    Int16,
+}
+
+impl WeightWidth {
+    /// Words of a channel pair's group of four inputs.
+    pub const fn group_words(self) -> usize {
+        match self {
+            Self::Int8 => 2,
+            Self::Int16 => 4,
+        }
+    }
+
+    /// Words of a pair of rows over `x_words` activation words.
+    pub const fn pair_words(self, x_words: usize) -> usize {
+        x_words.saturating_mul(self.group_words()) / 2
+    }
+
+    /// Words of `weights` weights.
+    pub const fn words(self, weights: usize) -> usize {
+        match self {
+            Self::Int8 => weights / 4,
+            Self::Int16 => weights / 2,
+        }
+    }
 }
 
 /// Shape of a 3×3 convolution with padding 1.
@@ -566,7 +754,7 @@ impl ConvShape {
             .map_or(0, |s| s.saturating_add(1))
     }
 
-    /// Weight bytes of one filter.
+    /// Weights of one filter.
     pub fn filter_len(&self) -> usize {
         self.inputs.saturating_mul(9)
     }
@@ -591,30 +779,40 @@ fn read_in_place(
     (oy, ox): (usize, usize),
     input: &[u32],
     in_pitch: usize,
-    weights: &[u32],
+    weights: Weights<'_>,
     blocks: &mut [[i32; 4]],
 ) -> bool {
     let pitch = in_pitch.wrapping_mul(2);
     let start = oy.wrapping_mul(pitch).wrapping_add(ox.wrapping_mul(2));
-    input
-        .get(start..)
-        .is_some_and(|window| dsp::conv_blocks_in_place(window, pitch, weights, blocks))
+    input.get(start..).is_some_and(|window| {
+        dsp::conv_blocks_in_place(window, pitch, weights.words, weights.width, blocks)
+    })
 }
 
 /// Elsewhere the windows are always gathered.
 #[cfg(not(all(feature = "arm-dsp", target_arch = "arm")))]
 #[inline(always)]
-fn read_in_place(_: (usize, usize), _: &[u32], _: usize, _: &[u32], _: &mut [[i32; 4]]) -> bool {
+fn read_in_place(_: (usize, usize), _: &[u32], _: usize, _: Weights, _: &mut [[i32; 4]]) -> bool {
     false
+}
+
+/// A layer's weight words and how they are stored.
+#[derive(Clone, Copy, Debug)]
+pub struct Weights<'a> {
+    /// The words, in the layout of the module note.
+    pub words: &'a [u32],
+    /// int8 or int16.
+    pub width: WeightWidth,
 }
 
 /// Accumulators of one pixel pair: four per channel pair.
 pub const BLOCK_WORDS: usize = 2 * crate::model::MAX_CONV_CHANNELS;
 
-/// 3×3 convolution with ReLU: `input` a bordered channel-last tensor of
-/// `shape.in_side`, `output` channel-last of the output side, bordered when
-/// `padded_output` (its border must already be zero); `column` and
-/// `blocks` are scratch for [`COLUMN_WORDS`] and [`BLOCK_WORDS`].
+/// 3×3 convolution with ReLU to `0..=relu_max`: `input` a bordered
+/// channel-last tensor of `shape.in_side`, `output` channel-last of the
+/// output side, bordered when `padded_output` (its border must already be
+/// zero); `column` and `blocks` are scratch for [`COLUMN_WORDS`] and
+/// [`BLOCK_WORDS`].
 ///
 /// Output-stationary, 2 pixels × 2 output channels per block: the windows
 /// of two pixels are gathered once into `column`, then every channel pair's
@@ -624,8 +822,9 @@ pub const BLOCK_WORDS: usize = 2 * crate::model::MAX_CONV_CHANNELS;
 #[allow(clippy::too_many_arguments)]
 pub fn conv3x3(
     shape: ConvShape,
-    weights: &[u32],
+    weights: Weights<'_>,
     records: &[u32],
+    relu_max: i32,
     input: &[u32],
     padded_output: bool,
     column: &mut [u32],
@@ -675,7 +874,12 @@ pub fn conv3x3(
     let column = column.get_mut(..filter / 4).unwrap_or(&mut []);
     let (blocks, _) = blocks.as_chunks_mut::<4>();
     let blocks = blocks.get_mut(..out_pixel_words).unwrap_or(&mut []);
-    let weights = weights.get(..out_pixel_words * filter / 2).unwrap_or(&[]);
+    let width = weights.width;
+    let filters = width.words(shape.outputs.saturating_mul(filter));
+    let weights = Weights {
+        words: weights.words.get(..filters).unwrap_or(&[]),
+        width,
+    };
     let pixels = out_side.saturating_mul(out_side);
     // Four input channels at stride 1 with pairs inside rows: on the M4 the
     // windows are read in place (`dsp::conv_blocks_in_place`).
@@ -697,7 +901,7 @@ pub fn conv3x3(
                     *slot = [x[0], x[1], y[0], y[1]];
                 }
             }
-            conv_blocks(column, weights, blocks);
+            conv_blocks(column, weights.words, width, blocks);
         }
         // Pixel b's words lie after pixel a's. An odd last pixel is its own
         // pair (b = a, both halves of a block alike): written through b,
@@ -714,7 +918,8 @@ pub fn conv3x3(
             let [b0, m0, e0, b1, m1, e1] = *records;
             let (r0, r1) = (Requant::of_words(m0, e0), Requant::of_words(m1, e1));
             let (b0, b1) = (u32::from_le(b0) as i32, u32::from_le(b1) as i32);
-            let out = |acc: i32, bias: i32, r| relu(requantize(acc.wrapping_add(bias), r));
+            let out =
+                |acc: i32, bias: i32, r| relu(requantize(acc.wrapping_add(bias), r), relu_max);
             let [x0, x1, y0, y1] = *block;
             *wa = pack(out(x0, b0, r0), out(x1, b1, r1));
             *wb = pack(out(y0, b0, r0), out(y1, b1, r1));
@@ -724,13 +929,13 @@ pub fn conv3x3(
 }
 
 /// The int32 accumulators `acc[c] += Σ x·w[c]` of a fully connected layer
-/// (`acc` has an even length; each pair of rows is `x.len()` weight words,
-/// interleaved).
-pub fn fully_connected(weights: &[u32], x: &[u32], acc: &mut [i32]) {
+/// (`acc` has an even length; each pair of rows is
+/// `weights.width.pair_words(x.len())` words).
+pub fn fully_connected(weights: Weights<'_>, x: &[u32], acc: &mut [i32]) {
     if x.is_empty() {
         return;
     }
-    dot_pairs_octets(x, weights, acc.as_chunks_mut::<2>().0);
+    dot_pairs_octets(x, weights.words, weights.width, acc.as_chunks_mut::<2>().0);
 }
 
 /// Pairs of rows whose accumulators [`fully_connected_requantized`] keeps
@@ -738,11 +943,13 @@ pub fn fully_connected(weights: &[u32], x: &[u32], acc: &mut [i32]) {
 const PAIRS_PER_BATCH: usize = 8;
 
 /// A requantized fully connected layer with ReLU into offset words:
-/// `out[c] = relu(requantize(bias[c] + Σ x·w[c], M[c]) + extra[c])`, where
-/// `extra` is a second input's contribution already in the output's units.
+/// `out[c] = relu(requantize(bias[c] + Σ x·w[c], M[c]) + extra[c])` to
+/// `0..=relu_max`, where `extra` is a second input's contribution already
+/// in the output's units.
 pub fn fully_connected_requantized(
-    weights: &[u32],
+    weights: Weights<'_>,
     records: &[u32],
+    relu_max: i32,
     x: &[u32],
     extra: &[i32],
     output: &mut [u32],
@@ -752,8 +959,13 @@ pub fn fully_connected_requantized(
     }
     let pairs = records.as_chunks::<{ 2 * CHANNEL_RECORD }>().0;
     let (extra, _) = extra.as_chunks::<2>();
+    // At least one word: `chunks` of 0 would panic.
+    let batch = PAIRS_PER_BATCH
+        .saturating_mul(weights.width.pair_words(x.len()))
+        .max(1);
     let batches = weights
-        .chunks(PAIRS_PER_BATCH * x.len())
+        .words
+        .chunks(batch)
         .zip(pairs.chunks(PAIRS_PER_BATCH))
         .zip(
             extra
@@ -766,10 +978,11 @@ pub fn fully_connected_requantized(
         for (acc, r) in acc.iter_mut().zip(records) {
             *acc = [u32::from_le(r[0]) as i32, u32::from_le(r[3]) as i32];
         }
-        dot_pairs_octets(x, rows, &mut acc);
+        dot_pairs_octets(x, rows, weights.width, &mut acc);
         for (((acc, records), extra), out) in acc.iter().zip(records).zip(extra).zip(out) {
             let [_, m0, e0, _, m1, e1] = *records;
-            let out_of = |acc, r, extra: i32| relu(requantize(acc, r).wrapping_add(extra));
+            let out_of =
+                |acc, r, extra: i32| relu(requantize(acc, r).wrapping_add(extra), relu_max);
             *out = pack(
                 out_of(acc[0], Requant::of_words(m0, e0), extra[0]),
                 out_of(acc[1], Requant::of_words(m1, e1), extra[1]),
@@ -783,13 +996,13 @@ pub const REQUANT_RECORD: usize = 2;
 
 /// `out[c] = requantize(Σ x·w[c], M[c])`: a second input of a layer brought
 /// into the layer's output units (no bias, no clamp).
-pub fn fully_connected_partial(weights: &[u32], records: &[u32], x: &[u32], out: &mut [i32]) {
+pub fn fully_connected_partial(weights: Weights<'_>, records: &[u32], x: &[u32], out: &mut [i32]) {
     if x.is_empty() {
         return;
     }
     let (out, _) = out.as_chunks_mut::<2>();
     out.fill([0; 2]);
-    dot_pairs_octets(x, weights, out);
+    dot_pairs_octets(x, weights.words, weights.width, out);
     let pairs = records.as_chunks::<{ 2 * REQUANT_RECORD }>().0;
     for (out, records) in out.iter_mut().zip(pairs) {
         let [m0, e0, m1, e1] = *records;
@@ -816,18 +1029,42 @@ mod tests {
     }
 
     /// Weights (`rows` rows) in file order: row pairs, groups of four
-    /// alternating, each group permuted.
-    fn interleaved(w: &[i8], rows: usize) -> Vec<u32> {
+    /// alternating, each int8 group permuted, each int16 group two lane
+    /// pairs.
+    fn laid_out(w: &[i32], rows: usize, width: WeightWidth) -> Vec<u32> {
         let k = w.len() / rows;
         let mut out = Vec::new();
         for pair in w.chunks(2 * k) {
             let (r0, r1) = pair.split_at(k);
             for (g0, g1) in r0.chunks(4).zip(r1.chunks(4)) {
-                out.push(u32::from_le_bytes(INTERLEAVE.map(|i| g0[i] as u8)));
-                out.push(u32::from_le_bytes(INTERLEAVE.map(|i| g1[i] as u8)));
+                for g in [g0, g1] {
+                    match width {
+                        WeightWidth::Int8 => {
+                            out.push(u32::from_le_bytes(INTERLEAVE.map(|i| g[i] as u8)))
+                        }
+                        WeightWidth::Int16 => out.extend([pack(g[0], g[1]), pack(g[2], g[3])]),
+                    }
+                }
             }
         }
         out
+    }
+
+    /// Random weights of `width`, `n` of them.
+    fn weights(g: &mut Lcg, n: usize, width: WeightWidth) -> Vec<i32> {
+        let max = match width {
+            WeightWidth::Int8 => 127,
+            WeightWidth::Int16 => MAX_WIDE_WEIGHT,
+        };
+        (0..n).map(|_| g.next() % (2 * max + 1) - max).collect()
+    }
+
+    fn width_of(wide: bool) -> WeightWidth {
+        if wide {
+            WeightWidth::Int16
+        } else {
+            WeightWidth::Int8
+        }
     }
 
     fn records(bias: &[i32], r: &[Requant]) -> Vec<u32> {
@@ -897,12 +1134,14 @@ mod tests {
         fn conv_matches_a_reference(
             inputs in (1usize..4).prop_map(|n| 4 * n), outputs in (1usize..3).prop_map(|n| 4 * n),
             side in 1usize..7, stride in 1usize..3, padded_output in any::<bool>(),
+            wide in any::<bool>(), relu_max in prop_oneof![Just(255), Just(MAX_RELU_OFFSET)],
             seed in any::<u64>(),
         ) {
             let shape = ConvShape { inputs, outputs, in_side: side, stride };
+            let width = width_of(wide);
             let mut g = Lcg(seed);
-            let x: Vec<i32> = (0..side * side * inputs).map(|_| g.next() % 256).collect();
-            let w: Vec<i8> = (0..outputs * 9 * inputs).map(|_| (g.next() % 255 - 127) as i8).collect();
+            let x: Vec<i32> = (0..side * side * inputs).map(|_| g.next() % (relu_max + 1)).collect();
+            let w = weights(&mut g, outputs * 9 * inputs, width);
             let bias: Vec<i32> = (0..outputs).map(|_| g.next() % 4000 - 2000).collect();
             let req: Vec<Requant> = (0..outputs).map(|_| requant_of(0.0005 + (g.next() % 1000) as f64 / 10000.0).unwrap()).collect();
             // The bordered input.
@@ -918,7 +1157,8 @@ mod tests {
             let out_side = shape.out_side();
             let mut out = std::vec![0u32; tensor_words(out_side, outputs, padded_output)];
             let (mut column, mut blocks) = (std::vec![0u32; COLUMN_WORDS], std::vec![0i32; BLOCK_WORDS]);
-            conv3x3(shape, &interleaved(&w, outputs), &records(&bias, &req),
+            let filters = Weights { words: &laid_out(&w, outputs, width), width };
+            conv3x3(shape, filters, &records(&bias, &req), relu_max,
                 &words_of(&padded), padded_output, &mut column, &mut blocks, &mut out);
             let out_pitch = if padded_output { out_side + 2 } else { out_side };
             let origin = usize::from(padded_output);
@@ -938,7 +1178,7 @@ mod tests {
                                 }
                             }
                         }
-                        let expect = reference_requant(acc as i32, req[c]).clamp(0, RELU_MAX);
+                        let expect = reference_requant(acc as i32, req[c]).clamp(0, relu_max);
                         let at = ((oy + origin) * out_pitch + ox + origin) * outputs + c;
                         let (l, h) = lanes(out[at / 2]);
                         prop_assert_eq!(if at % 2 == 0 { l } else { h }, expect);
@@ -962,30 +1202,33 @@ mod tests {
         #[test]
         fn fully_connected_matches_a_reference(
             inputs in (1usize..12).prop_map(|n| 8 * n), outputs in (1usize..21).prop_map(|n| 2 * n),
+            wide in any::<bool>(), relu_max in prop_oneof![Just(255), Just(MAX_RELU_OFFSET)],
             seed in any::<u64>(),
         ) {
             let mut g = Lcg(seed);
-            let x: Vec<i32> = (0..inputs).map(|_| g.next() % 511 - 255).collect();
-            let w: Vec<i8> = (0..outputs * inputs).map(|_| (g.next() % 255 - 127) as i8).collect();
+            let x: Vec<i32> = (0..inputs).map(|_| g.next() % (2 * relu_max + 1) - relu_max).collect();
+            let width = width_of(wide);
+            let w = weights(&mut g, outputs * inputs, width);
             let bias: Vec<i32> = (0..outputs).map(|_| g.next() % 4000 - 2000).collect();
             let extra: Vec<i32> = (0..outputs).map(|_| g.next() % 20 - 10).collect();
             let req: Vec<Requant> = (0..outputs).map(|_| requant_of(0.0001 + (g.next() % 1000) as f64 / 20000.0).unwrap()).collect();
-            let dot = |c: usize| (0..inputs).map(|i| i64::from(x[i]) * i64::from(w[c * inputs + i])).sum::<i64>() as i32;
+            let dot = |w: &[i32], c: usize| (0..inputs).map(|i| i64::from(x[i]) * i64::from(w[c * inputs + i])).sum::<i64>() as i32;
 
             let mut acc = bias.clone();
-            fully_connected(&interleaved(&w, outputs), &words_of(&x), &mut acc);
+            let rows = laid_out(&w, outputs, width);
+            fully_connected(Weights { words: &rows, width }, &words_of(&x), &mut acc);
             for c in 0..outputs {
-                prop_assert_eq!(acc[c], bias[c] + dot(c));
+                prop_assert_eq!(acc[c], bias[c] + dot(&w, c));
             }
             let mut partial = std::vec![0i32; outputs];
             let req_records: Vec<u32> = req.iter().flat_map(|r| [r.multiplier as u32, r.exponent]).collect();
-            fully_connected_partial(&interleaved(&w, outputs), &req_records, &words_of(&x), &mut partial);
+            fully_connected_partial(Weights { words: &rows, width }, &req_records, &words_of(&x), &mut partial);
             let mut out = std::vec![0u32; outputs / 2];
-            fully_connected_requantized(&interleaved(&w, outputs), &records(&bias, &req), &words_of(&x), &extra, &mut out);
+            fully_connected_requantized(Weights { words: &rows, width }, &records(&bias, &req), relu_max, &words_of(&x), &extra, &mut out);
             for c in 0..outputs {
-                prop_assert_eq!(partial[c], reference_requant(dot(c), req[c]));
+                prop_assert_eq!(partial[c], reference_requant(dot(&w, c), req[c]));
                 let (l, h) = lanes(out[c / 2]);
-                let expect = (reference_requant(bias[c] + dot(c), req[c]) + extra[c]).clamp(0, 255);
+                let expect = (reference_requant(bias[c] + dot(&w, c), req[c]) + extra[c]).clamp(0, relu_max);
                 prop_assert_eq!(if c % 2 == 0 { l } else { h }, expect);
             }
         }

@@ -1,4 +1,6 @@
-//! Int8 inference of the TF-DDQN Q-network, in a fixed activation arena.
+//! Integer inference of the TF-DDQN Q-network (int8 weights in conv1 and
+//! conv2, int16 elsewhere, as the model format says), in a fixed
+//! activation arena.
 //!
 //! ```text
 //! grid 4×12×12 ─quantize─ conv0 ─ conv1 ─ conv2 ─ fc1 (conv part) ─┐
@@ -19,7 +21,7 @@ use crate::model::{Model, MAX_HIDDEN};
 use crate::observe::{NetworkInput, GRID_CHANNELS, GRID_LEN, GRID_SIZE, SCALARS};
 use kernels::{
     conv3x3, fully_connected, fully_connected_partial, fully_connected_requantized, pack,
-    tensor_words, BLOCK_WORDS, COLUMN_WORDS,
+    tensor_words, Weights, BLOCK_WORDS, COLUMN_WORDS,
 };
 
 /// Words (two int16 lanes each) of the "ping" activation buffer: the
@@ -220,8 +222,12 @@ impl<'a> QNet<'a> {
             }
             conv3x3(
                 s,
-                layer.weights,
+                Weights {
+                    words: layer.weights,
+                    width: layer.width,
+                },
                 layer.records,
+                m.relu_max,
                 src.get(..in_words).unwrap_or(&[]),
                 padded,
                 column,
@@ -249,15 +255,22 @@ impl<'a> QNet<'a> {
         let units = m.fc1_grid.outputs;
         let partial = partial.get_mut(..units).unwrap_or(&mut []);
         fully_connected_partial(
-            m.fc1_scalars.weights,
+            Weights {
+                words: m.fc1_scalars.weights,
+                width: m.fc1_scalars.width,
+            },
             m.fc1_scalars.records,
             scalars,
             partial,
         );
         let hidden = hidden.get_mut(..units / 2).unwrap_or(&mut []);
         fully_connected_requantized(
-            m.fc1_grid.weights,
+            Weights {
+                words: m.fc1_grid.weights,
+                width: m.fc1_grid.width,
+            },
             m.fc1_grid.records,
+            m.relu_max,
             flat,
             partial,
             hidden,
@@ -269,7 +282,11 @@ impl<'a> QNet<'a> {
         for (acc, r) in q.iter_mut().zip(records) {
             *acc = u32::from_le(r[0]) as i32;
         }
-        fully_connected(m.fc2.weights, hidden, q);
+        let fc2 = Weights {
+            words: m.fc2.weights,
+            width: m.fc2.width,
+        };
+        fully_connected(fc2, hidden, q);
         probe.stage(Stage::Fc2, bytemuck::cast_slice(q));
         let mut out = q.map(|acc| acc as f32);
         for (value, r) in out.iter_mut().zip(records) {

@@ -125,7 +125,7 @@ pub(crate) fn export(
          | what | value | goal |\n|---|---|---|\n\
          | file | {bytes} bytes, format {format}, sha256 `{sha_head}…{sha_tail}` | |\n\
          | parameters / MACs per forward | {params} / {macs} | |\n\
-         | int8 weight bytes / activation arena | {weights} / {arena} | |\n\
+         | weight bytes (int16; int8 in conv1 and conv2) / activation arena | {weights} / {arena} | |\n\
          | int8 vs f32 argmax agreement | {agreement_pct:.2}% of {states} recorded states (seed 6000) | ≥ 99.5%: {met} |\n\
          | adaptive rounding of fc1 and fc2 (on the calibration states) | {rounding_before:.2}% → {rounding_after:.2}% | |\n\
          | TIME %, f32 → int8 ({eval_episodes} episodes, seed 7000) | {ft:.1} ± {ftc:.1} → {qt:.1} ± {qtc:.1} | int8 within f32's CI: {time_met} |\n\
@@ -174,8 +174,9 @@ pub(crate) fn export(
     Ok(())
 }
 
-/// `upgrade-model`: a format 2 or 3 file in the current format, its metadata
-/// carried over with the new hash.
+/// `upgrade-model`: a format 2, 3 or 4 file in the current format (the same
+/// network, bit for bit), its metadata carried over with the new size and
+/// hash.
 pub(crate) fn upgrade_model(model: &Path, out: &Path) -> Result<()> {
     use sha2::Digest;
     if model == out {
@@ -204,6 +205,10 @@ pub(crate) fn upgrade_model(model: &Path, out: &Path) -> Result<()> {
         meta["file"] = out.file_name().map(|f| f.to_string_lossy()).into();
         meta["format_version"] = firmware_core::model::FORMAT_VERSION.into();
         meta["sha256"] = sha256.clone().into();
+        meta["bytes"] = bytes.len().into();
+        if let Ok(model) = firmware_core::model::Model::parse(aligned.as_bytes()) {
+            meta["network"]["weight_bytes"] = model.weight_bytes().into();
+        }
         meta["upgraded_from"] =
             serde_json::json!({ "format_version": old_format, "sha256": old_sha });
         write_text(

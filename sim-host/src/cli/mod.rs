@@ -125,12 +125,13 @@ pub(crate) enum Command {
         #[arg(long, default_value_t = 100)]
         eval_episodes: u64,
     },
-    /// Rewrite a format 2 or 3 `.tfdq` in the current format: the same weights,
-    /// the self-test digests recomputed (a re-export would record new
-    /// calibration states and could round differently). Its `.json`
-    /// metadata, if beside it, is carried over with the new hash.
+    /// Rewrite a format 2, 3 or 4 `.tfdq` in the current format: the same
+    /// network, bit for bit (its self-tests must give the digests they gave;
+    /// a re-export would record new calibration states and round
+    /// differently). Its `.json` metadata, if beside it, is carried over
+    /// with the new size and hash.
     UpgradeModel {
-        /// The format 2 file.
+        /// The format 2, 3 or 4 file.
         #[arg(long)]
         model: PathBuf,
         /// Where to write the upgraded file (never the input).

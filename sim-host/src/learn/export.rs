@@ -1,4 +1,4 @@
-//! Export of a trained network to the int8 `.tfdq` file firmware-core runs.
+//! Export of a trained network to the integer `.tfdq` file firmware-core runs.
 //!
 //! 1. Fold each batch norm into its convolution:
 //!    `w' = w·γ/√(σ²+ε)`, `b' = (b − μ)·γ/√(σ²+ε) + β`.
@@ -6,15 +6,18 @@
 //!    keep each tensor's range (the input grid; every layer's output; the
 //!    last convolution's output together with the scalars, which share its
 //!    quantization to form the first fully connected layer's input).
-//! 3. Quantize TFLite style: activations asymmetric per tensor (each of the
-//!    eight scalars its own), weights symmetric per output channel (±127),
-//!    biases int32 at `s_in·s_w`, requantization ratios as a multiplier and
-//!    an exponent. fc1 has two parts, over the last convolution and over
-//!    the scalars, each with its own weight scales; the scalars' scales are
+//! 3. Quantize TFLite style: the inputs asymmetric int8 per tensor (each of
+//!    the eight scalars its own), the hidden ReLU outputs over `[0, max]` in
+//!    [`RELU_STEPS`] steps (12 bits), weights symmetric per output channel
+//!    (int8 ±127 in conv1 and conv2, int16 within ±`MAX_WIDE_WEIGHT`
+//!    elsewhere), biases
+//!    int32 at `s_in·s_w`, requantization ratios as a multiplier and an
+//!    exponent. fc1 has two parts, over the last convolution and over the
+//!    scalars, each with its own weight scales; the scalars' scales are
 //!    folded into their weights.
-//! 4. Lay the tensors out as firmware-core reads them (format 4, see
+//! 4. Lay the tensors out as firmware-core reads them (format 5, see
 //!    `firmware_core::model`): filters channel-last, fc1's columns in the
-//!    convolution's HWC order, weight bytes interleaved for SXTB16.
+//!    convolution's HWC order, weights paired for SXTB16 and SMLAD.
 //! 5. Adaptive rounding of fc1 and fc2 on the calibration states
 //!    ([`crate::learn::rounding`]): the device's decisions, not the weights'
 //!    values, are what has to match.
@@ -26,12 +29,15 @@ use crate::learn::rounding::{self, Activations, Fc1, Fc2, Targets};
 use crate::policy::qnet::{CONV_CHANNELS, CONV_STRIDES, HIDDEN, OUTPUTS};
 use anyhow::{anyhow, bail, Context, Result};
 use firmware_core::model::{
-    crc32, field, Model, FORMAT_VERSION, HEADER_LEN, MAGIC, MIN_SELF_TESTS, SELF_TEST_LEN,
+    crc32, field, Model, CONV_WIDTHS, FC1_WIDTH, FC2_WIDTH, FORMAT_VERSION, HEADER_LEN, MAGIC,
+    MIN_SELF_TESTS, SELF_TEST_LEN,
 };
 use firmware_core::observe::{
     NetworkInput, TargetEstimate, GRID_CHANNELS, GRID_LEN, GRID_SIZE, OBSERVATION_LEN, SCALARS,
 };
-use firmware_core::qnet::kernels::{requant_of, Requant, INTERLEAVE};
+use firmware_core::qnet::kernels::{
+    requant_of, Requant, WeightWidth, INTERLEAVE, MAX_RELU_OFFSET, MAX_WIDE_WEIGHT,
+};
 use firmware_core::qnet::{Arena, QNet, LAYER_TESTS};
 use firmware_core::safety::ActionMask;
 
@@ -43,6 +49,10 @@ pub const CALIBRATION_QUANTILE: f64 = 0.9999;
 
 /// Candidate states examined for the self-test vectors.
 const SELF_TEST_CANDIDATES: usize = 400;
+
+/// Steps of every hidden ReLU output: 12 bits (8 bits lost 0.2–0.6 points
+/// of agreement per tensor, `reports/quantization_losses.md`).
+pub const RELU_STEPS: i32 = MAX_RELU_OFFSET;
 
 /// Asymmetric int8 parameters covering `[lo, hi]` (always including 0); a
 /// value that never moves gets the unit range.
@@ -65,30 +75,44 @@ fn push_f32(out: &mut Vec<u8>, v: f32) {
     out.extend_from_slice(&v.to_le_bytes());
 }
 
-/// Symmetric int8 weights of one output row (±127) and their scale.
-fn symmetric(row: &[f32]) -> (Vec<i8>, f32) {
-    let max = row.iter().fold(0.0f32, |m, v| m.max(v.abs()));
-    let scale = (max / 127.0).max(1e-10);
+/// The largest weight magnitude of `width`.
+fn max_weight(width: WeightWidth) -> i32 {
+    match width {
+        WeightWidth::Int8 => 127,
+        WeightWidth::Int16 => MAX_WIDE_WEIGHT,
+    }
+}
+
+/// Symmetric weights of one output row (±`max`) and their scale.
+fn symmetric(row: &[f32], max: i32) -> (Vec<i32>, f32) {
+    let largest = row.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+    let steps = max as f32;
+    let scale = (largest / steps).max(1e-10);
     let q = row
         .iter()
-        .map(|v| (v / scale).round().clamp(-127.0, 127.0) as i8)
+        .map(|v| (v / scale).round().clamp(-steps, steps) as i32)
         .collect();
     (q, scale)
 }
 
 /// A layer's weight rows in file order: rows by pairs, groups of four
-/// inputs alternating between the two rows, each group permuted for SXTB16.
-fn interleaved(rows: &[Vec<i8>]) -> Vec<u8> {
+/// inputs alternating between the two rows; an int8 group permuted for
+/// SXTB16, an int16 group as its four values (two lane pairs).
+fn paired(rows: &[Vec<i32>], width: WeightWidth) -> Vec<u8> {
     let mut out = Vec::new();
     for pair in rows.chunks(2) {
         let (r0, r1) = (&pair[0], pair.get(1).unwrap_or(&pair[0]));
         for (g0, g1) in r0.chunks(4).zip(r1.chunks(4)) {
             for g in [g0, g1] {
-                out.extend(
-                    INTERLEAVE
-                        .iter()
-                        .map(|&i| g.get(i).copied().unwrap_or(0) as u8),
-                );
+                let at = |i: usize| g.get(i).copied().unwrap_or(0);
+                match width {
+                    WeightWidth::Int8 => out.extend(INTERLEAVE.iter().map(|&i| at(i) as i8 as u8)),
+                    WeightWidth::Int16 => {
+                        for i in 0..4 {
+                            out.extend((at(i) as i16).to_le_bytes());
+                        }
+                    }
+                }
             }
         }
     }
@@ -116,13 +140,13 @@ struct Quantized {
 /// exponent) per unit, then the scalar part's weights and (multiplier,
 /// exponent) per unit.
 fn fc1_bytes(fc1: &Fc1) -> Vec<u8> {
-    let mut out = interleaved(&fc1.rows);
+    let mut out = paired(&fc1.rows, FC1_WIDTH);
     for (b, r) in fc1.bias.iter().zip(&fc1.requant) {
         push_i32(&mut out, *b);
         push_i32(&mut out, r.multiplier);
         push_i32(&mut out, r.exponent as i32);
     }
-    out.extend(interleaved(&fc1.scalar_rows));
+    out.extend(paired(&fc1.scalar_rows, FC1_WIDTH));
     for r in &fc1.scalar_requant {
         push_i32(&mut out, r.multiplier);
         push_i32(&mut out, r.exponent as i32);
@@ -132,7 +156,7 @@ fn fc1_bytes(fc1: &Fc1) -> Vec<u8> {
 
 /// The file's fc2 section: weights, then (bias, scale) per action.
 fn fc2_bytes(fc2: &Fc2) -> Vec<u8> {
-    let mut out = interleaved(&fc2.rows);
+    let mut out = paired(&fc2.rows, FC2_WIDTH);
     for (b, s) in fc2.bias.iter().zip(&fc2.scale) {
         push_i32(&mut out, *b);
         push_f32(&mut out, *s);
@@ -188,8 +212,14 @@ fn quantize_layers(
 ) -> Result<Quantized> {
     let (ranges, scalar_ranges, teacher) = ranges(net, calibration);
     let (grid_scale, grid_zp) = asymmetric(ranges[0].0, ranges[0].1);
-    // Outputs of conv0..2 and fc1 (all ReLU): scale and zero point.
-    let out_q: Vec<(f32, i32)> = ranges[1..].iter().map(|r| asymmetric(r.0, r.1)).collect();
+    // Outputs of conv0..2 and fc1 (all ReLU): offsets 0..=RELU_STEPS over [0, max].
+    if let Some(i) = ranges[1..].iter().position(|r| r.0 < 0.0) {
+        bail!("layer {i}'s output range does not start at 0: a ReLU output was expected");
+    }
+    let out_scale: Vec<f32> = ranges[1..]
+        .iter()
+        .map(|r| r.1.max(1e-6) / RELU_STEPS as f32)
+        .collect();
     let scalar_q: Vec<(f32, i32)> = scalar_ranges.iter().map(|r| asymmetric(r.0, r.1)).collect();
 
     let mut h = Vec::new();
@@ -216,13 +246,9 @@ fn quantize_layers(
         push_f32(&mut h, 1.0 / scale);
         push_i32(&mut h, zp);
     }
-    // ReLU outputs, quantized over [0, max]: zero point −128, offsets
-    // 0..=255, which firmware-core assumes.
-    if let Some((i, _)) = out_q.iter().enumerate().find(|(_, (_, zp))| *zp != -128) {
-        bail!("layer {i}'s output range does not start at 0: a ReLU output was expected");
-    }
     h.extend_from_slice(&[0u8; 4 * LAYER_TESTS]); // the layer digests, once sealed
     h.extend_from_slice(&estimate.code().to_le_bytes());
+    h.extend_from_slice(&(RELU_STEPS as u32).to_le_bytes());
     if h.len() != HEADER_LEN {
         bail!("header is {} bytes, expected {HEADER_LEN}", h.len());
     }
@@ -236,15 +262,15 @@ fn quantize_layers(
     // Convolutions: rows [in][ky][kx] → [ky][kx][in].
     let mut s_in = grid_scale;
     let mut inputs = GRID_CHANNELS;
-    for (i, layer) in net.layers[..3].iter().enumerate() {
-        let s_out = out_q[i].0;
+    for (i, (layer, width)) in net.layers[..3].iter().zip(CONV_WIDTHS).enumerate() {
+        let s_out = out_scale[i];
         let mut records = Vec::new();
         let mut rows = Vec::new();
         for (w, b) in layer.weights.iter().zip(&layer.bias) {
             let hwc: Vec<f32> = (0..9 * inputs)
                 .map(|k| w[(k % inputs) * 9 + k / inputs])
                 .collect();
-            let (q, s_w) = symmetric(&hwc);
+            let (q, s_w) = symmetric(&hwc, max_weight(width));
             rows.push(q);
             let ratio = f64::from(s_in) * f64::from(s_w) / f64::from(s_out);
             record(
@@ -253,7 +279,7 @@ fn quantize_layers(
                 requant(&format!("conv{i}"), ratio)?,
             );
         }
-        t.extend(interleaved(&rows));
+        t.extend(paired(&rows, width));
         t.extend(records);
         s_in = s_out;
         inputs = layer.bias.len();
@@ -263,7 +289,7 @@ fn quantize_layers(
     let side = crate::policy::qnet::conv_output_side();
     let pixels = side * side;
     let flat = inputs * pixels;
-    let s_hidden = out_q[3].0;
+    let s_hidden = out_scale[3];
     let layer = &net.layers[3];
     let mut fc1 = Fc1 {
         rows: Vec::new(),
@@ -271,13 +297,15 @@ fn quantize_layers(
         requant: Vec::new(),
         scalar_rows: Vec::new(),
         scalar_requant: Vec::new(),
+        max_weight: max_weight(FC1_WIDTH),
+        relu_max: RELU_STEPS,
     };
     let mut scalar_rows = Vec::new();
     for (w, b) in layer.weights.iter().zip(&layer.bias) {
         let hwc: Vec<f32> = (0..flat)
             .map(|k| w[(k % inputs) * pixels + k / inputs])
             .collect();
-        let (q, s_w) = symmetric(&hwc);
+        let (q, s_w) = symmetric(&hwc, fc1.max_weight);
         fc1.rows.push(q);
         let ratio = f64::from(s_in) * f64::from(s_w) / f64::from(s_hidden);
         fc1.bias
@@ -288,7 +316,7 @@ fn quantize_layers(
             .zip(&scalar_q)
             .map(|(w, (s, _))| w * s)
             .collect();
-        scalar_rows.push(symmetric(&folded));
+        scalar_rows.push(symmetric(&folded, fc1.max_weight));
     }
     for (q, s_w) in scalar_rows {
         fc1.scalar_rows.push(q);
@@ -301,11 +329,12 @@ fn quantize_layers(
     let layer = &net.layers[4];
     let mut fc2 = Fc2 {
         rows: Vec::new(),
+        max_weight: max_weight(FC2_WIDTH),
         bias: Vec::new(),
         scale: Vec::new(),
     };
     for (w, b) in layer.weights.iter().zip(&layer.bias) {
-        let (q, s_w) = symmetric(w);
+        let (q, s_w) = symmetric(w, fc2.max_weight);
         fc2.rows.push(q);
         fc2.bias
             .push((f64::from(*b) / (f64::from(s_hidden) * f64::from(s_w))).round() as i32);
@@ -494,36 +523,154 @@ fn write_crc(bytes: &mut [u8]) -> Result<()> {
     Ok(())
 }
 
-/// The format this build writes of a format 2 or 3 file: the same
-/// weights, records and recorded states; the target estimate field added
-/// (those networks use the last sighting) and the digests recomputed as
-/// format 3 defines them (format 2 digested every accumulator). A file
-/// whose CRC does not match is refused, not resealed. Returns the bytes
-/// and the old format.
+/// Format 4's hidden activations: 8 bits.
+const FORMAT_4_RELU_MAX: u32 = 255;
+
+/// Format 4's header ends where the ReLU range goes.
+const FORMAT_4_HEADER_LEN: usize = field::RELU_MAX.start;
+
+/// A file body (no CRC) with its first `header` bytes copied and the
+/// weights of the layers format 5 stores as int16 (all but conv1, conv2) passed
+/// through `convert`; those weights take `wide_bytes` bytes each in `body`
+/// (1 in format 4, 2 in format 5). The sections are found from the shape
+/// fields, which formats 4 and 5 keep at the same offsets.
+fn rewrite_wide_layers(
+    body: &[u8],
+    header: usize,
+    wide_bytes: usize,
+    convert: impl Fn(&[u8]) -> Vec<u8>,
+) -> Result<Vec<u8>> {
+    let u16_at = |f: &field::Field| -> Result<usize> {
+        let b = body.get(f.clone()).context("the header is truncated")?;
+        Ok(usize::from(u16::from_le_bytes([b[0], b[1]])))
+    };
+    let byte_at = |at: usize| body.get(at).copied().map(usize::from);
+    let tests = byte_at(field::SELF_TESTS).context("the header is truncated")?;
+    let mut out = body
+        .get(..header + tests * SELF_TEST_LEN)
+        .context("the file is shorter than its self-tests")?
+        .to_vec();
+    let mut at = out.len();
+    let mut take = |n: usize| -> Result<&[u8]> {
+        let section = body
+            .get(at..at + n)
+            .context("the file is shorter than its layers")?;
+        at += n;
+        Ok(section)
+    };
+    let weight_bytes = |width: WeightWidth| match width {
+        WeightWidth::Int8 => 1,
+        WeightWidth::Int16 => wide_bytes,
+    };
+    let (mut inputs, mut side) = (GRID_CHANNELS, GRID_SIZE);
+    for (i, width) in CONV_WIDTHS.into_iter().enumerate() {
+        let outputs = u16_at(&field::CONV_CHANNELS[i])?;
+        let stride = byte_at(field::STRIDES[i]).filter(|s| *s > 0);
+        let stride = stride.context("a convolution's stride is 0")?;
+        let weights = take(outputs * 9 * inputs * weight_bytes(width))?;
+        out.extend(match width {
+            WeightWidth::Int8 => weights.to_vec(),
+            WeightWidth::Int16 => convert(weights),
+        });
+        out.extend(take(outputs * 12)?);
+        side = (side.max(1) - 1) / stride + 1;
+        inputs = outputs;
+    }
+    let hidden = u16_at(&field::HIDDEN)?;
+    let dense_layers = [
+        (side * side * inputs, hidden, FC1_WIDTH, 12),
+        (SCALARS, hidden, FC1_WIDTH, 8),
+        (hidden, OUTPUTS, FC2_WIDTH, 8),
+    ];
+    for (inputs, outputs, width, record) in dense_layers {
+        let weights = take(inputs * outputs * weight_bytes(width))?;
+        out.extend(match width {
+            WeightWidth::Int8 => weights.to_vec(),
+            WeightWidth::Int16 => convert(weights),
+        });
+        out.extend(take(outputs * record)?);
+    }
+    if at != body.len() {
+        bail!("the file has bytes after its layers: it is damaged, re-export it");
+    }
+    Ok(out)
+}
+
+/// int8 weights as format 4 stores them (fours [`INTERLEAVE`]d) written as
+/// int16 (fours as two lane pairs): the same values.
+fn widened(int8: &[u8]) -> Vec<u8> {
+    let mut out = Vec::with_capacity(2 * int8.len());
+    for four in int8.chunks(4) {
+        for &i in &[0, 1, 2, 3] {
+            let w = four.get(INTERLEAVE[i]).copied().unwrap_or(0) as i8;
+            out.extend(i16::from(w).to_le_bytes());
+        }
+    }
+    out
+}
+
+/// The self-test digests of a body (no CRC) with `header` bytes of header.
+fn self_test_digests(body: &[u8], header: usize) -> Vec<[u8; 4]> {
+    let tests = body.get(field::SELF_TESTS).copied().map_or(0, usize::from);
+    (0..tests)
+        .filter_map(|i| {
+            let at = header + i * SELF_TEST_LEN + 4 * OBSERVATION_LEN;
+            body.get(at..at + 4).and_then(|d| d.try_into().ok())
+        })
+        .collect()
+}
+
+/// The format this build writes of a format 2, 3 or 4 file, computing the
+/// same network bit for bit: the target estimate field added to formats 2
+/// and 3 (those networks use the last sighting), the ReLU range 255 (their
+/// 8-bit activations), the int8 weights of every layer but conv1 and conv2
+/// written as int16,
+/// the digests recomputed (format 2 digested every accumulator). For
+/// formats 3 and 4 every self-test digest must come out as it was: the
+/// proof that the new file computes what the old one did. A file whose CRC
+/// does not match is refused, not resealed. Returns the bytes and the old
+/// format.
 pub fn upgrade(old: &[u8]) -> Result<(Vec<u8>, u16)> {
     let version = old
         .get(field::VERSION)
         .map(|v| u16::from_le_bytes([v[0], v[1]]))
         .filter(|_| old.get(field::MAGIC) == Some(&MAGIC[..]))
         .context("not a .tfdq model file")?;
-    if !matches!(version, 2 | 3) {
-        bail!("model format {version}: only format 2 and 3 files upgrade (format {FORMAT_VERSION} is current; format 1 needs `sim-host export`)");
+    if !matches!(version, 2..=4) {
+        bail!("model format {version}: only format 2, 3 and 4 files upgrade (format {FORMAT_VERSION} is current; format 1 needs `sim-host export`)");
     }
     let crc_at = old.len().checked_sub(4).context("truncated")?;
-    if crc_at < field::TARGET_ESTIMATE.start {
+    if crc_at < FORMAT_4_HEADER_LEN {
         bail!("the file is shorter than its header: it is damaged, re-export it");
     }
     if crc32(&old[..crc_at]).to_le_bytes() != old[crc_at..] {
         bail!("the file's CRC does not match: it is damaged, re-export it");
     }
-    // Formats 2 and 3 end their header where the target estimate goes.
-    let (header, rest) = old.split_at(field::TARGET_ESTIMATE.start);
-    let mut bytes = header.to_vec();
-    bytes.extend(TargetEstimate::LastSighting.code().to_le_bytes());
-    bytes.extend_from_slice(rest);
+    let format_4 = if version == 4 {
+        old[..crc_at].to_vec()
+    } else {
+        // Formats 2 and 3 end their header where the target estimate goes.
+        let (header, rest) = old[..crc_at].split_at(field::TARGET_ESTIMATE.start);
+        let mut bytes = header.to_vec();
+        bytes.extend(TargetEstimate::LastSighting.code().to_le_bytes());
+        bytes.extend_from_slice(rest);
+        bytes
+    };
+    let mut bytes = rewrite_wide_layers(&format_4, FORMAT_4_HEADER_LEN, 1, widened)?;
+    bytes.splice(
+        FORMAT_4_HEADER_LEN..FORMAT_4_HEADER_LEN,
+        FORMAT_4_RELU_MAX.to_le_bytes(),
+    );
     bytes[field::VERSION].copy_from_slice(&FORMAT_VERSION.to_le_bytes());
     bytes[field::HEADER_LEN].copy_from_slice(&(HEADER_LEN as u16).to_le_bytes());
+    bytes.extend_from_slice(&[0u8; 4]);
     seal(&mut bytes)?;
+    if version >= 3
+        && self_test_digests(&bytes, HEADER_LEN)
+            != self_test_digests(&format_4, FORMAT_4_HEADER_LEN)
+    {
+        bail!("the upgraded file does not reproduce the old file's self-tests: this build computes another network");
+    }
     Ok((bytes, version))
 }
 
@@ -540,36 +687,66 @@ mod tests {
         .expect("the shipped specialist")
     }
 
-    /// A current file of the last sighting as format `version` (2 or 3)
-    /// wrote it: the same tensors and states, no target estimate field,
-    /// format 2 with other digests, its own CRC.
+    /// int16 weights within int8, written as format 4 stores them.
+    fn narrowed(int16: &[u8]) -> Vec<u8> {
+        let values: Vec<i8> = int16
+            .chunks(2)
+            .map(|b| i16::from_le_bytes([b[0], b[1]]) as i8)
+            .collect();
+        values
+            .chunks(4)
+            .flat_map(|four| INTERLEAVE.map(|i| four[i] as u8))
+            .collect()
+    }
+
+    /// A current file of the last sighting with int8-valued weights as
+    /// format `version` (2, 3 or 4) wrote it: the same network and states,
+    /// no ReLU range (and for 2 and 3 no target estimate) field, format 2
+    /// with other digests, its own CRC.
     fn as_old_format(current: &[u8], version: u16) -> Vec<u8> {
-        let mut bytes = current[..field::TARGET_ESTIMATE.start].to_vec();
-        bytes.extend_from_slice(&current[field::TARGET_ESTIMATE.end..]);
+        let body = &current[..current.len() - 4];
+        let mut bytes = rewrite_wide_layers(body, HEADER_LEN, 2, narrowed).unwrap();
+        bytes.drain(field::RELU_MAX);
+        let mut header_len = FORMAT_4_HEADER_LEN;
+        if version < 4 {
+            bytes.drain(field::TARGET_ESTIMATE);
+            header_len = field::TARGET_ESTIMATE.start;
+        }
         bytes[field::VERSION].copy_from_slice(&version.to_le_bytes());
-        bytes[field::HEADER_LEN]
-            .copy_from_slice(&(field::TARGET_ESTIMATE.start as u16).to_le_bytes());
+        bytes[field::HEADER_LEN].copy_from_slice(&(header_len as u16).to_le_bytes());
         if version == 2 {
             bytes[field::LAYER_DIGESTS].fill(0xAB);
         }
+        bytes.extend_from_slice(&[0u8; 4]);
         write_crc(&mut bytes).unwrap();
         bytes
     }
 
     #[test]
-    fn format_2_and_3_files_upgrade_to_the_current_file_of_the_same_weights() {
+    fn format_2_3_and_4_files_upgrade_to_the_current_file_of_the_same_network() {
         let current = specialist();
-        for version in [2, 3] {
+        for version in [2, 3, 4] {
             let old = as_old_format(&current, version);
             assert_eq!(upgrade(&old).unwrap(), (current.clone(), version));
         }
     }
 
     #[test]
+    fn an_upgrade_that_would_change_the_network_is_refused() {
+        let mut old = as_old_format(&specialist(), 4);
+        // A self-test digest the old file's network does not give.
+        let at = FORMAT_4_HEADER_LEN + 4 * OBSERVATION_LEN;
+        old[at] ^= 1;
+        write_crc(&mut old).unwrap();
+        let msg = format!("{:#}", upgrade(&old).unwrap_err());
+        assert!(msg.contains("does not reproduce"), "{msg}");
+    }
+
+    #[test]
     fn upgrade_refuses_current_damaged_and_foreign_files() {
         let current = specialist();
         let msg = |r: Result<(Vec<u8>, u16)>| format!("{:#}", r.unwrap_err());
-        assert!(msg(upgrade(&current)).contains("only format 2 and 3"));
+        assert!(msg(upgrade(&current)).contains("only format 2, 3 and 4"));
         let mut damaged = as_old_format(&current, 3);
         damaged[HEADER_LEN + 100] ^= 1;
         assert!(msg(upgrade(&damaged)).contains("CRC"));

@@ -1,7 +1,7 @@
 //! Adaptive rounding of the two fully connected layers, after calibration:
 //! the quantization-aware fine-tuning of the export, in integers.
 //!
-//! Rounding each weight to its nearest int8 value is not what keeps the
+//! Rounding each weight to its nearest integer step is not what keeps the
 //! device's decisions equal to the f32 network's: near-ties between two
 //! actions are common (1 % of recorded states have the best two Q-values
 //! within 0.1 % of each other), and there any rounding error picks. So the
@@ -13,7 +13,7 @@
 //! does with a continuous relaxation; here the steps are exact.
 
 use firmware_core::action::ACTION_COUNT;
-use firmware_core::qnet::kernels::{requantize, Requant, RELU_MAX};
+use firmware_core::qnet::kernels::{requantize, Requant};
 use firmware_core::safety::{ActionMask, Command};
 
 /// Passes over each layer's weights.
@@ -76,8 +76,10 @@ impl Targets {
 /// fc2 in integers: `Q[c] = (bias[c] + Σ h·w[c])·scale[c]`.
 #[derive(Clone, Debug)]
 pub struct Fc2 {
-    /// Weight rows, one per action.
-    pub rows: Vec<Vec<i8>>,
+    /// Weight rows, one per action, within ±`max_weight`.
+    pub rows: Vec<Vec<i32>>,
+    /// The largest weight magnitude the file's width holds.
+    pub max_weight: i32,
     /// Biases, in accumulator units.
     pub bias: Vec<i32>,
     /// Q scales.
@@ -89,16 +91,20 @@ pub struct Fc2 {
 /// the scalars `s`.
 #[derive(Clone, Debug)]
 pub struct Fc1 {
-    /// Weight rows of the conv part, one per hidden unit.
-    pub rows: Vec<Vec<i8>>,
+    /// Weight rows of the conv part, one per hidden unit, within ±`max_weight`.
+    pub rows: Vec<Vec<i32>>,
     /// Biases, in accumulator units.
     pub bias: Vec<i32>,
     /// Requantizations of the conv part.
     pub requant: Vec<Requant>,
-    /// Weight rows of the scalar part.
-    pub scalar_rows: Vec<Vec<i8>>,
+    /// Weight rows of the scalar part, within ±`max_weight`.
+    pub scalar_rows: Vec<Vec<i32>>,
     /// Requantizations of the scalar part.
     pub scalar_requant: Vec<Requant>,
+    /// The largest weight magnitude the file's width holds.
+    pub max_weight: i32,
+    /// Highest hidden offset.
+    pub relu_max: i32,
 }
 
 /// The integer state of the calibration set as the device computes it.
@@ -109,8 +115,8 @@ pub struct Activations {
     pub s: Vec<Vec<i32>>,
 }
 
-fn dot(w: &[i8], x: &[i32]) -> i32 {
-    w.iter().zip(x).map(|(w, v)| i32::from(*w) * v).sum()
+fn dot(w: &[i32], x: &[i32]) -> i32 {
+    w.iter().zip(x).map(|(w, v)| w * v).sum()
 }
 
 impl Fc1 {
@@ -125,13 +131,13 @@ impl Fc1 {
     /// Unit `c`'s offset from its two accumulators.
     fn unit(&self, c: usize, (grid, scalar): (i32, i32)) -> i32 {
         (requantize(grid, self.requant[c]) + requantize(scalar, self.scalar_requant[c]))
-            .clamp(0, RELU_MAX)
+            .clamp(0, self.relu_max)
     }
 }
 
-/// A weight changed by ±1 within the int8 range, or `None`.
-fn stepped(w: i8, delta: i8) -> Option<i8> {
-    w.checked_add(delta).filter(|w| (-127..=127).contains(w))
+/// A weight changed by ±1 within `±max`, or `None`.
+fn stepped(w: i32, delta: i32, max: i32) -> Option<i32> {
+    Some(w + delta).filter(|w| w.abs() <= max)
 }
 
 /// fc1's hidden offsets of every state.
@@ -204,8 +210,8 @@ pub fn refine_fc2(fc2: &mut Fc2, fc1: &Fc1, a: &Activations, t: &Targets) {
         for c in 0..fc2.rows.len() {
             #[allow(clippy::needless_range_loop)] // j indexes both the row and every state's h
             for j in 0..inputs {
-                for delta in [1i8, -1] {
-                    let Some(w) = stepped(fc2.rows[c][j], delta) else {
+                for delta in [1, -1] {
+                    let Some(w) = stepped(fc2.rows[c][j], delta, fc2.max_weight) else {
                         continue;
                     };
                     if attempt(fc2, &mut accs, c, i64::from(delta), &|s| i64::from(h[s][j])) {
@@ -263,19 +269,19 @@ pub fn refine_fc1(fc1: &mut Fc1, fc2: &Fc2, a: &Activations, t: &Targets) {
     for _ in 0..PASSES {
         for c in 0..units {
             for (k, states_k) in active.iter().enumerate() {
-                for delta in [1i8, -1] {
+                for delta in [1, -1] {
                     let weight = if k < grid_inputs {
                         fc1.rows[c][k]
                     } else {
                         fc1.scalar_rows[c][k - grid_inputs]
                     };
-                    let Some(w) = stepped(weight, delta) else {
+                    let Some(w) = stepped(weight, delta, fc1.max_weight) else {
                         continue;
                     };
                     changes.clear();
                     let mut gain = 0.0f32;
                     for &s in states_k {
-                        let step = i32::from(delta) * input(s, k);
+                        let step = delta * input(s, k);
                         let (grid, scalar) = acc[s][c];
                         let new_acc = if k < grid_inputs {
                             (grid + step, scalar)

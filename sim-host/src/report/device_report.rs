@@ -112,7 +112,7 @@ fn stage_macs() -> [(&'static str, u64); 7] {
 /// The function group a controller symbol belongs to.
 fn group(name: &str) -> &'static str {
     [
-        ("firmware_core::qnet::kernels", "int8 kernels"),
+        ("firmware_core::qnet::kernels", "integer kernels"),
         ("firmware_core::qnet", "Q-network: forward, self-tests"),
         ("firmware_core::model", "model parser"),
         ("firmware_core::geometry", "geometry"),

@@ -34,7 +34,7 @@ pub fn markdown(size: &SizeReport, latency: &LatencyReport) -> (String, String) 
     }
     s += &format!(
         "\n| part | bytes | KiB |\n|---|---|---|\n\
-         | **controller code** (firmware-core: observation, int8 network, safety filter, geometry) | {} | {:.1} |\n",
+         | **controller code** (firmware-core: observation, integer network, safety filter, geometry) | {} | {:.1} |\n",
         size.controller_code,
         kib(size.controller_code)
     );

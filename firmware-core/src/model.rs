@@ -4,9 +4,10 @@
 //! Once [`Model::parse`] returns `Ok`, every tensor has the length its layer
 //! needs, every activation fits its buffer ([`crate::qnet::PING_WORDS`],
 //! [`crate::qnet::PONG_WORDS`]), every scale
-//! is finite and within [`SCALE_RANGE`], every requantization, int16 weight
-//! and the ReLU range are in range (so no accumulator leaves int32), and [`crate::qnet::QNet::forward`] reads nothing out of bounds and
-//! returns finite Q-values. The self-tests run when a
+//! is finite and within [`SCALE_RANGE`], and every requantization, int16
+//! weight and the ReLU range are in range (so no sum of products leaves
+//! ±2^30), so [`crate::qnet::QNet::forward`] reads nothing out of bounds
+//! and returns finite Q-values. The self-tests run when a
 //! [`crate::controller::Controller`] is made, in its arena.
 //!
 //! All fields are little-endian; the header's offsets are in [`field`].
@@ -30,9 +31,9 @@
 //! conv1 and conv2 keep int8 weights: the other layers' weights rounded to
 //! int8 cost the most agreement with the f32 network
 //! (`reports/quantization_losses.md`), and int16 weights (within
-//! ±[`kernels::MAX_WIDE_WEIGHT`]) are no slower on the M4 (no SXTB16). Activations are offsets from their zero points
-//! (see [`crate::qnet::kernels`]), so only the inputs' zero points are
-//! stored: every hidden activation is a ReLU output quantized over
+//! ±[`kernels::MAX_WIDE_WEIGHT`]) are no slower on the M4 (no SXTB16).
+//! Activations are offsets from their zero points (see
+//! [`crate::qnet::kernels`]), so only the inputs' zero points are stored: every hidden activation is a ReLU output quantized over
 //! `[0, max]` in the header's `RELU_MAX` steps (255: 8 bits; 4095: 12).
 //!
 //! The kernels read weights and records as 32-bit words, so the file must
@@ -82,7 +83,8 @@ pub mod field {
     /// The observation's target estimate the network was trained on (u32,
     /// [`crate::observe::TargetEstimate::code`]).
     pub const TARGET_ESTIMATE: Field = 124..128;
-    /// Highest offset of every hidden activation (u32, `1..=`[`crate::qnet::kernels::MAX_RELU_OFFSET`]).
+    /// Highest offset of every hidden activation (u32,
+    /// `1..=`[`crate::qnet::kernels::MAX_RELU_OFFSET`]).
     pub const RELU_MAX: Field = 128..132;
     /// End of the header.
     pub const END: usize = 132;

@@ -29,9 +29,10 @@
 //! inputs: `[channel c][channel c+1]`. An int8 group is 4 bytes stored
 //! `[w0 w2 w1 w3]`, so that `SXTB16 w` and `SXTB16 w, ROR #8` are the lane
 //! pairs `(w0, w1)` and `(w2, w3)` matching the activation words `(x0, x1)`,
-//! `(x2, x3)`; an int16 group is those two lane pairs as two words. A convolution gathers the windows of two pixels into one
-//! column, word pairs interleaved (`[a01 a23 b01 b23]` per four inputs), so
-//! the inner loop reads one stream of activations and one of weights.
+//! `(x2, x3)`; an int16 group is those two lane pairs as two words. A
+//! convolution gathers the windows of two pixels into one column, word
+//! pairs interleaved (`[a01 a23 b01 b23]` per four inputs), so the inner
+//! loop reads one stream of activations and one of weights.
 //!
 //! **Two paths, one result.** With the `arm-dsp` feature on ARM the inner
 //! loops are naked assembly over SXTB16, SMLAD and SMUAD (`mod dsp`: a 2×2

@@ -28,7 +28,8 @@ use candle_core::{DType, Device, Tensor, Var, D};
 use candle_nn::{AdamW, Optimizer, ParamsAdamW};
 use firmware_core::observe::{GRID_CHANNELS, GRID_LEN, GRID_SIZE, OBSERVATION_LEN};
 use sim_host::learn::export::{
-    agreement, quantize, record_states, FoldedLayer, FoldedNet, CALIBRATION_QUANTILE,
+    agreement, quantize, record_states, FoldedLayer, FoldedNet, WeightRounding,
+    CALIBRATION_QUANTILE,
 };
 use sim_host::policy::qnet::CONV_STRIDES;
 use sim_host::policy::LearnedPolicy;
@@ -281,7 +282,12 @@ fn main() -> Result<()> {
         });
     }
     let student = FoldedNet { layers };
-    let (file, rounding) = quantize(&student, &calibration, policy.target_estimate)?;
+    let (file, rounding) = quantize(
+        &student,
+        &calibration,
+        policy.target_estimate,
+        WeightRounding::Adaptive,
+    )?;
     let measured = agreement(&policy, &student, &file, &held_out)?;
     println!(
         "fine-tuned {epochs} epochs at lr {lr}: int8 file vs the original f32 network {:.2} % of {} held-out states (the fine-tuned f32 network: {:.2} %; adaptive rounding on calibration {:.2} → {:.2} %)",

@@ -22,7 +22,9 @@ use firmware_core::observe::{NetworkInput, GRID_CHANNELS, GRID_LEN, GRID_SIZE};
 use firmware_core::qnet::kernels::MAX_WIDE_WEIGHT;
 use firmware_core::qnet::{Arena, QNet};
 use firmware_core::safety::{ActionMask, Command};
-use sim_host::learn::export::{quantize, record_states, FoldedNet, CALIBRATION_QUANTILE};
+use sim_host::learn::export::{
+    quantize, record_states, FoldedNet, WeightRounding, CALIBRATION_QUANTILE,
+};
 use sim_host::learn::fold::conv_relu;
 use sim_host::policy::model_bytes::ModelBytes;
 use sim_host::policy::qnet::CONV_STRIDES;
@@ -186,6 +188,11 @@ fn margins(
     out
 }
 
+/// The model of a file's bytes.
+fn parsed(bytes: &[u8]) -> Result<Model<'_>> {
+    Model::parse(bytes).map_err(|e| anyhow::anyhow!("{e}"))
+}
+
 fn main() -> Result<()> {
     let mut args = std::env::args().skip(1);
     let run = PathBuf::from(
@@ -206,10 +213,22 @@ fn main() -> Result<()> {
     println!("recording the export's states ({})", weights.display());
     let calibration = record_states(&settings, &mut policy, 5000, 80)?;
     let held_out = record_states(&settings, &mut policy, 6000, 20)?;
-    let (file, _) = quantize(&net, &calibration, policy.target_estimate)?;
-    let aligned = ModelBytes::new(&file);
-    let model = Model::parse(aligned.as_bytes()).map_err(|e| anyhow::anyhow!("{e}"))?;
-    let device = QNet::new(model);
+    // The file as exported, and with fc1 and fc2 rounded to nearest.
+    let (file, _) = quantize(
+        &net,
+        &calibration,
+        policy.target_estimate,
+        WeightRounding::Adaptive,
+    )?;
+    let (nearest_file, _) = quantize(
+        &net,
+        &calibration,
+        policy.target_estimate,
+        WeightRounding::Nearest,
+    )?;
+    let (aligned, nearest_aligned) = (ModelBytes::new(&file), ModelBytes::new(&nearest_file));
+    let device = QNet::new(parsed(aligned.as_bytes())?);
+    let nearest_device = QNet::new(parsed(nearest_aligned.as_bytes())?);
 
     let mut tensors: [Vec<f32>; 4] = Default::default();
     for (input, _) in &calibration {
@@ -330,10 +349,18 @@ fn main() -> Result<()> {
         table += &format!("| {name} | {pct:.2} |\n");
     }
     let arena = std::cell::RefCell::new(&mut arena);
+    let nearest_pct = agree(&|input: &NetworkInput| {
+        nearest_device
+            .forward(input, &mut arena.borrow_mut())
+            .to_vec()
+    });
+    table += &format!(
+        "| the format 5 file on firmware-core, fc1 and fc2 rounded to nearest | {nearest_pct:.2} |\n"
+    );
     let device_q = |input: &NetworkInput| device.forward(input, &mut arena.borrow_mut()).to_vec();
     let file_pct = agree(&device_q);
     table += &format!(
-        "| the format 5 file on firmware-core (adaptive rounding of fc1 and fc2) | {file_pct:.2} |\n"
+        "| the format 5 file on firmware-core, as exported (adaptive rounding of fc1 and fc2) | {file_pct:.2} |\n"
     );
     table += &margins(&net, &held_out, &device_q);
     sim_host::output::write_text(&out, &table)?;

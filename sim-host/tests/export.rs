@@ -3,7 +3,7 @@
 //! file parses and passes firmware-core's self-tests at load, and its
 //! decisions agree with the f32 network's on unseen states.
 
-use sim_host::learn::export::{agreement, quantize, record_states, FoldedNet};
+use sim_host::learn::export::{agreement, quantize, record_states, FoldedNet, WeightRounding};
 use sim_host::policy::{LearnedPolicy, QuantizedPolicy};
 use sim_host::world::settings::SimConfig;
 use std::path::Path;
@@ -39,8 +39,10 @@ fn folding_calibration_file_and_agreement() {
         }
     }
 
-    let (bytes, (before, after)) = quantize(&folded, &calibration, policy.target_estimate).unwrap();
-    let (again, _) = quantize(&folded, &calibration, policy.target_estimate).unwrap();
+    let adaptive = WeightRounding::Adaptive;
+    let (bytes, (before, after)) =
+        quantize(&folded, &calibration, policy.target_estimate, adaptive).unwrap();
+    let (again, _) = quantize(&folded, &calibration, policy.target_estimate, adaptive).unwrap();
     assert!(bytes == again, "calibration is deterministic");
     assert!(after >= before, "adaptive rounding {before} → {after}");
 

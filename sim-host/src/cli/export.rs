@@ -36,13 +36,14 @@ pub(crate) fn export(
             f32_policy.ablation.label()
         );
     }
-    use sim_host::learn::export::{agreement as measure_agreement, record_states};
+    use sim_host::learn::export::{agreement as measure_agreement, record_states, WeightRounding};
     println!("recording {calibration} calibration episodes");
     let calibration_states = record_states(&settings, &mut f32_policy, 5000, calibration)?;
     let (bytes, (rounding_before, rounding_after)) = sim_host::learn::export::quantize(
         &folded,
         &calibration_states,
         f32_policy.target_estimate,
+        WeightRounding::Adaptive,
     )?;
     println!("adaptive rounding of fc1 and fc2: agreement on the calibration states {rounding_before:.2}% → {rounding_after:.2}%");
     let aligned = sim_host::policy::model_bytes::ModelBytes::new(&bytes);

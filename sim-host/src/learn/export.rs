@@ -425,16 +425,27 @@ fn activations(model_bytes: &[u8], states: &[(NetworkInput, ActionMask)]) -> Res
     Ok(out)
 }
 
+/// How the export rounds fc1's and fc2's weights.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum WeightRounding {
+    /// Each to its nearest step.
+    Nearest,
+    /// Nearest, then adaptively on the calibration states
+    /// ([`crate::learn::rounding`]): what `sim-host export` writes.
+    Adaptive,
+}
+
 /// The `.tfdq` bytes of `net`, calibrated on `calibration` states (their
 /// observations and safety masks, encoded with `estimate`, which the file
-/// records), with [`MIN_SELF_TESTS`] self-test vectors drawn from them.
-/// Also returns the agreement with the f32 network on the calibration
-/// states before and after the adaptive rounding of fc1 and fc2
-/// ([`crate::learn::rounding`]).
+/// records), with [`MIN_SELF_TESTS`] self-test vectors drawn from them,
+/// fc1 and fc2 rounded by `rounding`. Also returns the agreement with the
+/// f32 network on the calibration states before and after the adaptive
+/// rounding (equal for [`WeightRounding::Nearest`]).
 pub fn quantize(
     net: &FoldedNet,
     calibration: &[(NetworkInput, ActionMask)],
     estimate: TargetEstimate,
+    rounding: WeightRounding,
 ) -> Result<(Vec<u8>, (f64, f64))> {
     if calibration.len() < MIN_SELF_TESTS {
         bail!(
@@ -467,9 +478,11 @@ pub fn quantize(
     let masks: Vec<ActionMask> = calibration.iter().map(|(_, m)| *m).collect();
     let targets = Targets::new(&teacher, &masks);
     let before = rounding::agreement(&fc1, &fc2, &acts, &targets);
-    rounding::refine_fc2(&mut fc2, &fc1, &acts, &targets);
-    rounding::refine_fc1(&mut fc1, &fc2, &acts, &targets);
-    rounding::refine_fc2(&mut fc2, &fc1, &acts, &targets);
+    if rounding == WeightRounding::Adaptive {
+        rounding::refine_fc2(&mut fc2, &fc1, &acts, &targets);
+        rounding::refine_fc1(&mut fc1, &fc2, &acts, &targets);
+        rounding::refine_fc2(&mut fc2, &fc1, &acts, &targets);
+    }
     let agreement = (before, rounding::agreement(&fc1, &fc2, &acts, &targets));
     let mut bytes = header;
     for state in &self_tests {

@@ -49,8 +49,8 @@
 use crate::action::ACTION_COUNT;
 use crate::observe::{TargetEstimate, GRID_CHANNELS, GRID_SIZE, OBSERVATION_LEN, SCALARS};
 use crate::qnet::kernels::{
-    self, ConvShape, WeightWidth, CHANNEL_RECORD, MAX_EXPONENT, MAX_RELU_OFFSET, MAX_WIDE_INPUTS,
-    MAX_WIDE_WEIGHT, REQUANT_RECORD,
+    self, ConvShape, WeightWidth, Weights, CHANNEL_RECORD, MAX_EXPONENT, MAX_RELU_OFFSET,
+    MAX_WIDE_INPUTS, MAX_WIDE_WEIGHT, REQUANT_RECORD,
 };
 use crate::qnet::{LAYER_TESTS, PING_WORDS, PONG_WORDS};
 
@@ -306,10 +306,8 @@ impl InputQuant {
 pub struct ConvLayer<'a> {
     /// Shape.
     pub shape: ConvShape,
-    /// How the weights are stored.
-    pub width: WeightWidth,
-    /// Weights, `[out][ky][kx][in]`, paired.
-    pub weights: &'a [u32],
+    /// Weights, `[out][ky][kx][in]`, paired, and their width.
+    pub weights: Weights<'a>,
     /// [`CHANNEL_RECORD`]s, one per output channel.
     pub records: &'a [u32],
 }
@@ -321,10 +319,8 @@ pub struct DenseLayer<'a> {
     pub inputs: usize,
     /// Outputs (even).
     pub outputs: usize,
-    /// How the weights are stored.
-    pub width: WeightWidth,
-    /// Weights, `[out][in]`, paired.
-    pub weights: &'a [u32],
+    /// Weights, `[out][in]`, paired, and their width.
+    pub weights: Weights<'a>,
     /// One record per output.
     pub records: &'a [u32],
 }
@@ -511,14 +507,14 @@ impl Layout {
     }
 }
 
-/// Every int16 weight of `words` within ±[`MAX_WIDE_WEIGHT`] (int8
-/// weights are in range by their type).
-fn check_weights(words: &[u32], width: WeightWidth) -> Result<(), ModelError> {
+/// Every int16 weight within ±[`MAX_WIDE_WEIGHT`] (int8 weights are in
+/// range by their type).
+fn check_weights(weights: Weights<'_>) -> Result<(), ModelError> {
     let in_range = |w: u32| {
         let (lo, hi) = kernels::lanes(u32::from_le(w));
         lo.abs() <= MAX_WIDE_WEIGHT && hi.abs() <= MAX_WIDE_WEIGHT
     };
-    if width == WeightWidth::Int16 && !words.iter().all(|w| in_range(*w)) {
+    if weights.width == WeightWidth::Int16 && !weights.words.iter().all(|w| in_range(*w)) {
         return Err(ModelError::BadQuantization);
     }
     Ok(())
@@ -534,9 +530,11 @@ fn check_quantization(
 ) -> Result<(), ModelError> {
     for layer in convs {
         check_records(layer.records, CHANNEL_RECORD, 1)?;
-        check_weights(layer.weights, layer.width)?;
+        check_weights(layer.weights)?;
     }
-    check_weights(fc2.weights, fc2.width)?;
+    check_weights(fc1_grid.weights)?;
+    check_weights(fc1_scalars.weights)?;
+    check_weights(fc2.weights)?;
     check_records(fc1_grid.records, CHANNEL_RECORD, 1)?;
     check_records(fc1_scalars.records, REQUANT_RECORD, 0)?;
     for r in fc2.records.as_chunks::<2>().0 {
@@ -567,24 +565,26 @@ impl<'a> Model<'a> {
         let self_test_bytes = cursor.take(self_tests * SELF_TEST_LEN)?;
         let mut convs = [ConvLayer {
             shape: EMPTY_SHAPE,
-            width: WeightWidth::Int8,
-            weights: &[],
+            weights: Weights {
+                words: &[],
+                width: WeightWidth::Int8,
+            },
             records: &[],
         }; CONV_LAYERS];
         for ((layer, shape), width) in convs.iter_mut().zip(shapes).zip(CONV_WIDTHS) {
+            let words = cursor.words(width.words(shape.outputs * shape.filter_len()))?;
             *layer = ConvLayer {
                 shape,
-                width,
-                weights: cursor.words(width.words(shape.outputs * shape.filter_len()))?,
+                weights: Weights { words, width },
                 records: cursor.words(shape.outputs * CHANNEL_RECORD)?,
             };
         }
         let mut dense = |inputs: usize, outputs: usize, width: WeightWidth, record: usize| {
+            let words = cursor.words(width.words(inputs * outputs))?;
             Ok::<_, ModelError>(DenseLayer {
                 inputs,
                 outputs,
-                width,
-                weights: cursor.words(width.words(inputs * outputs))?,
+                weights: Weights { words, width },
                 records: cursor.words(outputs * record)?,
             })
         };
@@ -657,10 +657,14 @@ impl<'a> Model<'a> {
 
     /// Weight bytes of the network.
     pub fn weight_bytes(&self) -> usize {
-        let words = self.convs.iter().map(|c| c.weights.len()).sum::<usize>()
-            + self.fc1_grid.weights.len()
-            + self.fc1_scalars.weights.len()
-            + self.fc2.weights.len();
+        let words = self
+            .convs
+            .iter()
+            .map(|c| c.weights.words.len())
+            .sum::<usize>()
+            + self.fc1_grid.weights.words.len()
+            + self.fc1_scalars.weights.words.len()
+            + self.fc2.weights.words.len();
         4 * words
     }
 

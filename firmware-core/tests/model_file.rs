@@ -58,8 +58,12 @@ fn the_shipped_model_loads_and_decides() {
 fn weight_offsets() -> Vec<usize> {
     let m = Model::parse(MODEL).unwrap();
     let base = MODEL.as_ptr() as usize;
-    let mut sections: Vec<&[u32]> = m.convs.iter().map(|c| c.weights).collect();
-    sections.extend([m.fc1_grid.weights, m.fc1_scalars.weights, m.fc2.weights]);
+    let mut sections: Vec<&[u32]> = m.convs.iter().map(|c| c.weights.words).collect();
+    sections.extend([
+        m.fc1_grid.weights.words,
+        m.fc1_scalars.weights.words,
+        m.fc2.weights.words,
+    ]);
     sections
         .iter()
         .flat_map(|w| {

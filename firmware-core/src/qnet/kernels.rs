@@ -724,6 +724,15 @@ impl WeightWidth {
         x_words.saturating_mul(self.group_words()) / 2
     }
 
+    /// Largest weight magnitude the width holds (int8 keeps −128 unused,
+    /// so that every weight is symmetric).
+    pub const fn max_weight(self) -> i32 {
+        match self {
+            Self::Int8 => 127,
+            Self::Int16 => MAX_WIDE_WEIGHT,
+        }
+    }
+
     /// Words of `weights` weights.
     pub const fn words(self, weights: usize) -> usize {
         match self {
@@ -1053,10 +1062,7 @@ mod tests {
 
     /// Random weights of `width`, `n` of them.
     fn weights(g: &mut Lcg, n: usize, width: WeightWidth) -> Vec<i32> {
-        let max = match width {
-            WeightWidth::Int8 => 127,
-            WeightWidth::Int16 => MAX_WIDE_WEIGHT,
-        };
+        let max = width.max_weight();
         (0..n).map(|_| g.next() % (2 * max + 1) - max).collect()
     }
 

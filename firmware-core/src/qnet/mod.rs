@@ -21,7 +21,7 @@ use crate::model::{Model, MAX_HIDDEN};
 use crate::observe::{NetworkInput, GRID_CHANNELS, GRID_LEN, GRID_SIZE, SCALARS};
 use kernels::{
     conv3x3, fully_connected, fully_connected_partial, fully_connected_requantized, pack,
-    tensor_words, Weights, BLOCK_WORDS, COLUMN_WORDS,
+    tensor_words, BLOCK_WORDS, COLUMN_WORDS,
 };
 
 /// Words (two int16 lanes each) of the "ping" activation buffer: the
@@ -135,12 +135,12 @@ impl<'a> QNet<'a> {
         let m = &self.model;
         let [c0, c1, c2] = &m.convs;
         let layers = [
-            (c0.weights, c0.records),
-            (c1.weights, c1.records),
-            (c2.weights, c2.records),
-            (m.fc1_grid.weights, m.fc1_grid.records),
-            (m.fc1_scalars.weights, m.fc1_scalars.records),
-            (m.fc2.weights, m.fc2.records),
+            (c0.weights.words, c0.records),
+            (c1.weights.words, c1.records),
+            (c2.weights.words, c2.records),
+            (m.fc1_grid.weights.words, m.fc1_grid.records),
+            (m.fc1_scalars.weights.words, m.fc1_scalars.records),
+            (m.fc2.weights.words, m.fc2.records),
         ];
         layers.map(|(weights, records)| digest(digest(DIGEST_BASIS, weights), records))
     }
@@ -222,10 +222,7 @@ impl<'a> QNet<'a> {
             }
             conv3x3(
                 s,
-                Weights {
-                    words: layer.weights,
-                    width: layer.width,
-                },
+                layer.weights,
                 layer.records,
                 m.relu_max,
                 src.get(..in_words).unwrap_or(&[]),
@@ -255,20 +252,14 @@ impl<'a> QNet<'a> {
         let units = m.fc1_grid.outputs;
         let partial = partial.get_mut(..units).unwrap_or(&mut []);
         fully_connected_partial(
-            Weights {
-                words: m.fc1_scalars.weights,
-                width: m.fc1_scalars.width,
-            },
+            m.fc1_scalars.weights,
             m.fc1_scalars.records,
             scalars,
             partial,
         );
         let hidden = hidden.get_mut(..units / 2).unwrap_or(&mut []);
         fully_connected_requantized(
-            Weights {
-                words: m.fc1_grid.weights,
-                width: m.fc1_grid.width,
-            },
+            m.fc1_grid.weights,
             m.fc1_grid.records,
             m.relu_max,
             flat,
@@ -282,11 +273,7 @@ impl<'a> QNet<'a> {
         for (acc, r) in q.iter_mut().zip(records) {
             *acc = u32::from_le(r[0]) as i32;
         }
-        let fc2 = Weights {
-            words: m.fc2.weights,
-            width: m.fc2.width,
-        };
-        fully_connected(fc2, hidden, q);
+        fully_connected(m.fc2.weights, hidden, q);
         probe.stage(Stage::Fc2, bytemuck::cast_slice(q));
         let mut out = q.map(|acc| acc as f32);
         for (value, r) in out.iter_mut().zip(records) {

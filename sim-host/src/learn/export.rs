@@ -36,7 +36,8 @@ use firmware_core::observe::{
     NetworkInput, TargetEstimate, GRID_CHANNELS, GRID_LEN, GRID_SIZE, OBSERVATION_LEN, SCALARS,
 };
 use firmware_core::qnet::kernels::{
-    requant_of, Requant, WeightWidth, INTERLEAVE, MAX_RELU_OFFSET, MAX_WIDE_WEIGHT,
+    requant_of, ConvShape, Requant, WeightWidth, CHANNEL_RECORD, INTERLEAVE, MAX_RELU_OFFSET,
+    REQUANT_RECORD,
 };
 use firmware_core::qnet::{Arena, QNet, LAYER_TESTS};
 use firmware_core::safety::ActionMask;
@@ -73,14 +74,6 @@ fn push_i32(out: &mut Vec<u8>, v: i32) {
 
 fn push_f32(out: &mut Vec<u8>, v: f32) {
     out.extend_from_slice(&v.to_le_bytes());
-}
-
-/// The largest weight magnitude of `width`.
-fn max_weight(width: WeightWidth) -> i32 {
-    match width {
-        WeightWidth::Int8 => 127,
-        WeightWidth::Int16 => MAX_WIDE_WEIGHT,
-    }
 }
 
 /// Symmetric weights of one output row (±`max`) and their scale.
@@ -270,7 +263,7 @@ fn quantize_layers(
             let hwc: Vec<f32> = (0..9 * inputs)
                 .map(|k| w[(k % inputs) * 9 + k / inputs])
                 .collect();
-            let (q, s_w) = symmetric(&hwc, max_weight(width));
+            let (q, s_w) = symmetric(&hwc, width.max_weight());
             rows.push(q);
             let ratio = f64::from(s_in) * f64::from(s_w) / f64::from(s_out);
             record(
@@ -297,7 +290,7 @@ fn quantize_layers(
         requant: Vec::new(),
         scalar_rows: Vec::new(),
         scalar_requant: Vec::new(),
-        max_weight: max_weight(FC1_WIDTH),
+        max_weight: FC1_WIDTH.max_weight(),
         relu_max: RELU_STEPS,
     };
     let mut scalar_rows = Vec::new();
@@ -329,7 +322,7 @@ fn quantize_layers(
     let layer = &net.layers[4];
     let mut fc2 = Fc2 {
         rows: Vec::new(),
-        max_weight: max_weight(FC2_WIDTH),
+        max_weight: FC2_WIDTH.max_weight(),
         bias: Vec::new(),
         scale: Vec::new(),
     };
@@ -571,37 +564,45 @@ fn rewrite_wide_layers(
         at += n;
         Ok(section)
     };
-    let weight_bytes = |width: WeightWidth| match width {
-        WeightWidth::Int8 => 1,
-        WeightWidth::Int16 => wide_bytes,
-    };
+    // Every layer's (weights, their width, record words), in file order:
+    // fc1's parts have the convolutions' records and records without bias,
+    // fc2's are (bias, Q scale).
+    let mut layers = Vec::new();
     let (mut inputs, mut side) = (GRID_CHANNELS, GRID_SIZE);
     for (i, width) in CONV_WIDTHS.into_iter().enumerate() {
         let outputs = u16_at(&field::CONV_CHANNELS[i])?;
         let stride = byte_at(field::STRIDES[i]).filter(|s| *s > 0);
-        let stride = stride.context("a convolution's stride is 0")?;
-        let weights = take(outputs * 9 * inputs * weight_bytes(width))?;
-        out.extend(match width {
-            WeightWidth::Int8 => weights.to_vec(),
-            WeightWidth::Int16 => convert(weights),
-        });
-        out.extend(take(outputs * 12)?);
-        side = (side.max(1) - 1) / stride + 1;
+        let shape = ConvShape {
+            inputs,
+            outputs,
+            in_side: side,
+            stride: stride.context("a convolution's stride is 0")?,
+        };
+        layers.push((
+            outputs * shape.filter_len(),
+            width,
+            outputs * CHANNEL_RECORD,
+        ));
+        side = shape.out_side();
         inputs = outputs;
     }
     let hidden = u16_at(&field::HIDDEN)?;
-    let dense_layers = [
-        (side * side * inputs, hidden, FC1_WIDTH, 12),
-        (SCALARS, hidden, FC1_WIDTH, 8),
-        (hidden, OUTPUTS, FC2_WIDTH, 8),
-    ];
-    for (inputs, outputs, width, record) in dense_layers {
-        let weights = take(inputs * outputs * weight_bytes(width))?;
-        out.extend(match width {
-            WeightWidth::Int8 => weights.to_vec(),
-            WeightWidth::Int16 => convert(weights),
-        });
-        out.extend(take(outputs * record)?);
+    layers.extend([
+        (
+            side * side * inputs * hidden,
+            FC1_WIDTH,
+            hidden * CHANNEL_RECORD,
+        ),
+        (SCALARS * hidden, FC1_WIDTH, hidden * REQUANT_RECORD),
+        (hidden * OUTPUTS, FC2_WIDTH, OUTPUTS * 2),
+    ]);
+    for (weights, width, records) in layers {
+        let bytes = match width {
+            WeightWidth::Int8 => take(weights)?.to_vec(),
+            WeightWidth::Int16 => convert(take(weights * wide_bytes)?),
+        };
+        out.extend(bytes);
+        out.extend(take(4 * records)?);
     }
     if at != body.len() {
         bail!("the file has bytes after its layers: it is damaged, re-export it");

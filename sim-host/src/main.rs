@@ -131,6 +131,13 @@ fn run() -> Result<()> {
             seed,
             out,
         } => paper(config.as_deref(), episodes, seed, &out),
+        Command::Bound {
+            config,
+            episodes,
+            seed,
+            threads,
+            out,
+        } => cli::probe::bound(config.as_deref(), episodes, seed, threads, &out),
         Command::Probe {
             config,
             policy,

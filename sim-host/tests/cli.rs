@@ -421,6 +421,63 @@ fn probe_writes_its_table_and_refuses_bad_policies_before_writing() {
     std::fs::remove_dir_all(&out).unwrap();
 }
 
+#[test]
+fn bound_refuses_bad_counts_and_lies_above_pursuit_in_every_cell() {
+    let out = scratch("bound");
+    let config = out.join("short.toml");
+    std::fs::create_dir_all(&out).unwrap();
+    std::fs::write(&config, "[episode]\nmax_steps = 20\n").unwrap();
+    let results = out.join("results");
+    for (flag, value, says) in [
+        ("--episodes", "0", "--episodes must lie in 1..=100000"),
+        ("--threads", "0", "--threads must be at least 1"),
+    ] {
+        let r = sim_host()
+            .args(["bound", flag, value, "--config"])
+            .arg(&config)
+            .arg("--out")
+            .arg(&results)
+            .output()
+            .unwrap();
+        assert_eq!(r.status.code(), Some(1), "{flag}");
+        let stderr = String::from_utf8_lossy(&r.stderr);
+        assert!(stderr.contains(says), "{stderr}");
+        assert!(!results.exists());
+    }
+    for args in [
+        &["bound", "--episodes", "2", "--threads", "2"][..],
+        &["probe", "--episodes", "2", "--policy", "pursuit"][..],
+    ] {
+        let r = sim_host()
+            .args(args)
+            .arg("--config")
+            .arg(&config)
+            .arg("--out")
+            .arg(&results)
+            .output()
+            .unwrap();
+        assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    }
+    let read = |name: &str| -> Vec<serde_json::Value> {
+        let text = std::fs::read_to_string(results.join(name)).unwrap();
+        serde_json::from_str::<serde_json::Value>(&text)
+            .unwrap()
+            .as_array()
+            .unwrap()
+            .clone()
+    };
+    let (bounds, pursuit) = (read("bound.json"), read("probe.json"));
+    assert_eq!(bounds.len(), 14);
+    for (bound, flown) in bounds.iter().zip(&pursuit) {
+        assert_eq!(bound["cell"], flown["cell"]);
+        let mean = |v: &serde_json::Value| v["time_pct"]["mean"].as_f64().unwrap();
+        assert!(mean(bound) >= mean(flown), "{bound} below {flown}");
+    }
+    let table = std::fs::read_to_string(results.join("bound.md")).unwrap();
+    assert!(table.contains("| FOV 15° |"), "{table}");
+    std::fs::remove_dir_all(&out).unwrap();
+}
+
 /// Bad configurations fail with one short line naming the field, exit 1,
 /// and write nothing.
 #[test]

@@ -241,6 +241,26 @@ pub(crate) enum Command {
         #[arg(long, default_value = "reports/filter-check")]
         out: PathBuf,
     },
+    /// The clairvoyant bound over the probe grid: the most TIME any policy
+    /// could earn in each cell, knowing the target's path and the drift;
+    /// writes bound.md and bound.json.
+    Bound {
+        /// TOML configuration the cells change (as `probe`'s).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Episodes per cell (1 to 100000; about 1.4 s each per thread).
+        #[arg(long, default_value_t = 100)]
+        episodes: u64,
+        /// Seed of the worlds (the probe's, so the bound is over its worlds).
+        #[arg(long, default_value_t = 90_001)]
+        seed: u64,
+        /// Threads (default: every core).
+        #[arg(long)]
+        threads: Option<usize>,
+        /// Output directory.
+        #[arg(long, default_value = "reports/generalization")]
+        out: PathBuf,
+    },
     /// Policies over the probe grid: the trained world and one change at a
     /// time (obstacles, wind, camera, target speed, roads); writes
     /// probe.md (the README's table), probe.json, probe.png.

@@ -1,7 +1,9 @@
-//! `probe`: policies over the probe grid of settings (issue 14's table).
+//! `probe`: policies over the probe grid of settings (issue 14's table);
+//! `bound`: the clairvoyant bound over the same grid.
 
 use super::*;
 use anyhow::{bail, Result};
+use sim_host::eval::clairvoyant::{self, cell_bounds};
 use sim_host::eval::probe::{grid, markdown, run, EVERY_CELL_TIME_PCT};
 use sim_host::output::write_text;
 use sim_host::policy::{by_name, Policy};
@@ -108,6 +110,39 @@ pub(crate) fn probe(
         &categories,
         &series,
         Some(EVERY_CELL_TIME_PCT),
+    )?;
+    println!("{md}");
+    println!("wrote {}", out.display());
+    Ok(())
+}
+
+pub(crate) fn bound(
+    config: Option<&Path>,
+    episodes: u64,
+    seed: u64,
+    threads: Option<usize>,
+    out: &Path,
+) -> Result<()> {
+    if !(1..=100_000).contains(&episodes) {
+        bail!("--episodes must lie in 1..=100000");
+    }
+    let threads = match threads {
+        Some(0) => bail!("--threads must be at least 1"),
+        Some(n) => n,
+        None => std::thread::available_parallelism().map_or(1, |n| n.get()),
+    };
+    let base = config_or_default(config)?;
+    let cells = grid();
+    let bar = progress(cells.len() as u64 * episodes);
+    bar.set_message("clairvoyant bound");
+    let bounds = cell_bounds(&base, &cells, seed, episodes, threads, || bar.inc(1))?;
+    bar.finish_and_clear();
+    let command = format!("sim-host bound --episodes {episodes} --seed {seed}");
+    let md = clairvoyant::markdown(&bounds, &command, episodes, seed);
+    write_text(&out.join("bound.md"), &md)?;
+    write_text(
+        &out.join("bound.json"),
+        &serde_json::to_string_pretty(&bounds)?,
     )?;
     println!("{md}");
     println!("wrote {}", out.display());

@@ -414,8 +414,8 @@ fn probe_writes_its_table_and_refuses_bad_policies_before_writing() {
             .unwrap();
     assert_eq!(
         json.as_array().unwrap().len(),
-        2 * 14,
-        "two policies × 14 cells"
+        2 * 16,
+        "two policies × 16 cells"
     );
     assert!(results.join("probe.png").exists());
     std::fs::remove_dir_all(&out).unwrap();
@@ -467,7 +467,7 @@ fn bound_refuses_bad_counts_and_lies_above_pursuit_in_every_cell() {
             .clone()
     };
     let (bounds, pursuit) = (read("bound.json"), read("probe.json"));
-    assert_eq!(bounds.len(), 14);
+    assert_eq!(bounds.len(), 16);
     for (bound, flown) in bounds.iter().zip(&pursuit) {
         assert_eq!(bound["cell"], flown["cell"]);
         let mean = |v: &serde_json::Value| v["time_pct"]["mean"].as_f64().unwrap();

@@ -1,7 +1,8 @@
 //! The probe grid: policies tried in every setting a user will fly, one
 //! value changed at a time from the trained world (obstacle count, wind,
 //! camera half-angle, target speed, road spacing) plus wind 0/2/4 at
-//! n = 3 and 7, with the generalization goals checked on the result.
+//! n = 3 and 7 and the two hardest cells started at the top level, with
+//! the generalization goals checked on the result.
 
 use crate::eval::aggregate::Estimate;
 use crate::eval::evaluate::{evaluate, Records};
@@ -27,6 +28,9 @@ pub struct ProbeCell {
     pub target_speed_m: f32,
     /// `roads.spacing_m`.
     pub road_spacing_m: f32,
+    /// `run.start_level`: the altitude level the UAV starts at, above the
+    /// target.
+    pub start_level: u8,
 }
 
 /// The world the n = 3 specialist was trained in (the paper's defaults).
@@ -37,6 +41,7 @@ pub const TRAINED: ProbeCell = ProbeCell {
     fov_deg: 30.0,
     target_speed_m: 4.0,
     road_spacing_m: 25.0,
+    start_level: 1,
 };
 
 /// Every cell, the trained world first.
@@ -111,6 +116,21 @@ pub fn grid() -> Vec<ProbeCell> {
             label: "roads 50 m",
             ..t
         },
+        // The two hardest cells again, started at the top level: what is
+        // lost at the start, where the footprint is smaller than a target
+        // step (15°) or the target as fast as the UAV leaves no step to climb.
+        ProbeCell {
+            fov_deg: 15.0,
+            start_level: 5,
+            label: "FOV 15°, start at 30 m",
+            ..t
+        },
+        ProbeCell {
+            target_speed_m: 5.0,
+            start_level: 5,
+            label: "target 5 m/step, start at 30 m",
+            ..t
+        },
     ]
 }
 
@@ -124,6 +144,7 @@ impl ProbeCell {
         c.vehicle.fov_half_angle_deg = self.fov_deg;
         c.roads.target_speed_m = self.target_speed_m;
         c.roads.spacing_m = self.road_spacing_m;
+        c.run.start_level = self.start_level;
         c.validate()
             .with_context(|| format!("probe cell {:?}", self.label))
     }
@@ -210,7 +231,7 @@ pub fn goals(results: &[ProbeResult], policy: &str, pursuit: Option<&str>) -> Ve
         .copied()
         .filter(|r| r.cell.wind == 2.0 && [3, 5, 7].contains(&r.cell.obstacles))
         .filter(|r| r.cell.fov_deg == 30.0 && r.cell.target_speed_m == 4.0)
-        .filter(|r| r.cell.road_spacing_m == 25.0)
+        .filter(|r| r.cell.road_spacing_m == 25.0 && r.cell.start_level == TRAINED.start_level)
         .collect();
     let low = wind_2
         .iter()
@@ -265,7 +286,7 @@ pub fn markdown(
     let _ = writeln!(
         out,
         "`{command}`: {episodes} episodes per cell on seed {seed} (used nowhere else), \
-         each cell one change from the trained world. TIME % ± 95 % CI, DIS m (3-D) in brackets.\n"
+         each cell one change from the trained world (the two started at 30 m: two changes). TIME % ± 95 % CI, DIS m (3-D) in brackets.\n"
     );
     let _ = writeln!(out, "| setting | {} |", policies.join(" | "));
     let _ = writeln!(out, "|---|{}", "---|".repeat(policies.len()));

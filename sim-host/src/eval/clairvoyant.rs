@@ -20,7 +20,7 @@
 
 use crate::eval::aggregate::Estimate;
 use crate::eval::probe::ProbeCell;
-use crate::world::env::{Env, EpisodeError};
+use crate::world::env::{transition, Env, EpisodeError};
 use crate::world::reward::classify;
 use crate::world::settings::{SimConfig, ValidSettings};
 use anyhow::{anyhow, Context, Result};
@@ -28,8 +28,10 @@ use firmware_core::action::UavState;
 use firmware_core::geometry::{collides_with_any, ObstacleMap, Sighting};
 use firmware_core::safety::{Command, SafetyFilter};
 use serde::Serialize;
+use std::collections::hash_map::DefaultHasher;
 use std::collections::HashMap;
 use std::fmt::Write as _;
+use std::hash::BuildHasherDefault;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Mutex;
 
@@ -61,6 +63,12 @@ impl EpisodeBound {
 /// A state's merge key: its level and its position in millimetres.
 type Key = (u8, i64, i64);
 
+/// The states of one step, each with its most visible steps. A fixed hasher,
+/// so states are visited (and ties kept) in the same order on every run:
+/// `RandomState` made the merged positions, and so the state counts, differ
+/// from run to run.
+type States = HashMap<Key, (UavState, u32), BuildHasherDefault<DefaultHasher>>;
+
 fn key(state: &UavState) -> Key {
     let p = state.position().horizontal();
     let cell = |v: f32| (f64::from(v) / f64::from(MERGE_M)).round() as i64;
@@ -68,14 +76,19 @@ fn key(state: &UavState) -> Key {
 }
 
 /// The commands a policy can have flown from `state`: each safe action, and
-/// the fallback a `Hold` turns into.
-fn commands(filter: &SafetyFilter, state: &UavState, map: &ObstacleMap) -> Vec<Command> {
-    let mut out: Vec<Command> = filter.mask(state, map).iter().map(Command::Move).collect();
+/// the fallback a `Hold` turns into (when it is not one of them).
+fn commands(
+    filter: &SafetyFilter,
+    state: &UavState,
+    map: &ObstacleMap,
+) -> impl Iterator<Item = Command> {
+    let mask = filter.mask(state, map);
     let fallback = filter.fallback(state, map);
-    if !out.contains(&fallback) {
-        out.push(fallback);
-    }
-    out
+    let extra = match fallback {
+        Command::Move(action) if mask.iter().any(|a| a == action) => None,
+        other => Some(other),
+    };
+    mask.iter().map(Command::Move).chain(extra)
 }
 
 /// The bound for episode `episode` of `seed` in `settings`: the same world
@@ -90,7 +103,7 @@ pub fn episode_bound(
     let core = settings.core();
     let (motion, filter, fov) = (core.motion(), core.safety(), core.fov());
     let steps = settings.raw().episode.max_steps;
-    let mut states: HashMap<Key, (UavState, u32)> = HashMap::new();
+    let mut states = States::default();
     states.insert(key(&env.uav()), (env.uav(), 0));
     let mut peak_states = 1;
     let start = env.uav().position();
@@ -104,14 +117,10 @@ pub fn episode_bound(
         if step == 0 {
             leaves_start_footprint = !Sighting::assess(&start, &target, &obstacles, fov).in_fov;
         }
-        let mut next: HashMap<Key, (UavState, u32)> = HashMap::with_capacity(states.len() * 2);
+        let mut next = States::with_capacity_and_hasher(states.len() * 2, Default::default());
         for (uav, seen) in states.values() {
             for command in commands(filter, uav, &obstacles) {
-                let flown = match command {
-                    Command::Move(action) => motion.apply(uav, action),
-                    Command::Hold => *uav,
-                };
-                let after = flown.moved_to(flown.position().horizontal() + drift);
+                let after = transition(motion, uav, command, drift);
                 let position = after.position();
                 let sighting = Sighting::assess(&position, &target, &obstacles, fov);
                 let collision = collides_with_any(&position, &obstacles, 0.0);
@@ -218,7 +227,7 @@ pub fn markdown(bounds: &[CellBound], command: &str, episodes: u64, seed: u64) -
          The most TIME any policy flying the six actions through the safety filter could earn, \
          knowing the target's whole path and every drift. TIME % ± 95 % CI; \
          beside it, the episodes whose target is outside the start's footprint after one step \
-         (the UAV starts above it at level 1), and the programme's most states at one step.\n\n\
+         (the UAV starts above it), and the programme's most states at one step.\n\n\
          | setting | clairvoyant bound | target outside the start footprint after step 1 | states |\n\
          |---|---|---|---|\n",
         episodes.saturating_sub(1)
@@ -267,6 +276,15 @@ mod tests {
                     );
                 }
             }
+        }
+    }
+
+    #[test]
+    fn the_same_episode_gives_the_same_bound_every_time() {
+        let settings = short(15.0);
+        let first = episode_bound(&settings, 7, 2).unwrap();
+        for _ in 0..3 {
+            assert_eq!(episode_bound(&settings, 7, 2).unwrap(), first);
         }
     }
 

@@ -20,7 +20,7 @@ use crate::world::roads::RoadGrid;
 use crate::world::settings::{SettingsError, ValidSettings};
 use crate::world::target::{JunctionEvent, Target};
 use crate::world::wind::Wind;
-use firmware_core::action::UavState;
+use firmware_core::action::{Motion, UavState};
 use firmware_core::geometry::{
     collides_with_any, ObstacleMap, Sighting, TargetPosition, UavPosition, Vec2,
 };
@@ -87,6 +87,16 @@ pub fn judge(
         sighting,
         collision,
     }
+}
+
+/// Where the UAV ends a step: `command` flown from `uav` with `motion`,
+/// then `drift` added. Every step of [`Env`] and of the clairvoyant bound.
+pub fn transition(motion: &Motion, uav: &UavState, command: Command, drift: Vec2) -> UavState {
+    let flown = match command {
+        Command::Move(action) => motion.apply(uav, action),
+        Command::Hold => *uav,
+    };
+    flown.moved_to(flown.position().horizontal() + drift)
 }
 
 /// Why an episode's world could not be built.
@@ -220,11 +230,8 @@ impl Env {
 
     /// Flies `command` for one step.
     pub fn step(&mut self, command: Command) -> StepOutcome {
-        if let Command::Move(action) = command {
-            self.uav = self.settings.core().motion().apply(&self.uav, action);
-        }
         let drift = self.draw_drift();
-        self.uav = self.uav.moved_to(self.uav.position().horizontal() + drift);
+        self.uav = transition(self.settings.core().motion(), &self.uav, command, drift);
         let junction = self.advance_target();
         self.step += 1;
         let target = self.target_position();

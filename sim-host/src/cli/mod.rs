@@ -53,7 +53,7 @@ pub(crate) enum Command {
     Eval {
         #[command(flatten)]
         world: WorldArgs,
-        /// Policies: random, vision, pursuit, a trained model's
+        /// Policies: random, vision, pursuit, belief, a trained model's
         /// `.safetensors` file or an int8 `.tfdq` model.
         #[arg(long, value_delimiter = ',', default_value = "vision,pursuit")]
         policy: Vec<String>,
@@ -74,7 +74,7 @@ pub(crate) enum Command {
     Render {
         #[command(flatten)]
         world: WorldArgs,
-        /// Policy: random, vision, pursuit, a trained model's `.safetensors`
+        /// Policy: random, vision, pursuit, belief, a trained model's `.safetensors`
         /// file or an int8 `.tfdq` model.
         #[arg(long, default_value = "pursuit")]
         policy: String,
@@ -269,13 +269,13 @@ pub(crate) enum Command {
         /// Table 1; its `[randomize]` ranges are dropped).
         #[arg(long)]
         config: Option<PathBuf>,
-        /// Policies as `label=spec` (spec: random, vision, pursuit, a
+        /// Policies as `label=spec` (spec: random, vision, pursuit, belief, a
         /// `.safetensors` or a `.tfdq` file); the first is judged against
         /// the goals, a `pursuit` one is the reference.
         #[arg(
             long,
             value_delimiter = ',',
-            default_value = "shipped=models/tfddqn.tfdq,specialist=models/specialist-n3.tfdq,pursuit"
+            default_value = "shipped=models/tfddqn.tfdq,specialist=models/specialist-n3.tfdq,pursuit,belief"
         )]
         policy: Vec<String>,
         /// Episodes per cell and policy (1 to 1000000).

@@ -264,7 +264,7 @@ mod tests {
     fn no_policy_beats_the_bound() {
         for fov in [15.0, 30.0] {
             let settings = short(fov);
-            for name in ["pursuit", "random", "vision"] {
+            for name in ["pursuit", "random", "vision", "belief"] {
                 let mut policy = by_name(name, &settings).unwrap();
                 for episode in 0..3 {
                     let bound = episode_bound(&settings, 11, episode).unwrap();

@@ -5,9 +5,12 @@
 //! [`qnet`] is the f32 Q-network the learned policy runs (and training
 //! fits), [`ablation`] the observation parts an ablation blanks,
 //! [`estimate`] where the observation places the target,
+//! [`road_belief`] the exact filter over the target's road states that
+//! the [`belief`] baseline plans on,
 //! [`model_bytes`] the aligned bytes of an int8 model file.
 
 pub mod ablation;
+pub mod belief;
 pub mod estimate;
 pub mod learned;
 pub mod model_bytes;
@@ -15,6 +18,7 @@ pub mod pursuit;
 pub mod qnet;
 pub mod quantized;
 pub mod random;
+pub mod road_belief;
 pub mod vision;
 
 use crate::world::percept::Percept;
@@ -24,6 +28,7 @@ use firmware_core::safety::{ActionMask, Command};
 use rand::Rng;
 use std::path::Path;
 
+pub use belief::BeliefTracker;
 pub use learned::LearnedPolicy;
 pub use pursuit::PursuitBaseline;
 pub use quantized::QuantizedPolicy;
@@ -68,7 +73,8 @@ pub(crate) fn random_allowed(mask: ActionMask, rng: &mut impl Rng) -> Command {
     mask.iter().nth(pick).map_or(Command::Hold, Command::Move)
 }
 
-/// The policy a command line names: `random`, `vision`, `pursuit`, a
+/// The policy a command line names: `random`, `vision`, `pursuit`,
+/// `belief`, a
 /// trained network's `.safetensors` file or an int8 `.tfdq` model.
 pub fn by_name(name: &str, settings: &ValidSettings) -> Result<Box<dyn Policy>> {
     let raw = settings.raw();
@@ -80,6 +86,7 @@ pub fn by_name(name: &str, settings: &ValidSettings) -> Result<Box<dyn Policy>> 
             raw.world.side_m,
             raw.roads.target_speed_m,
         )),
+        "belief" => Box::new(BeliefTracker::new(settings)),
         path if path.ends_with(".safetensors") => Box::new(LearnedPolicy::load(Path::new(path), settings)?),
         path if path.ends_with(".tfdq") => {
             let bytes = std::fs::read(path).with_context(|| format!("cannot read {path}"))?;
@@ -89,7 +96,7 @@ pub fn by_name(name: &str, settings: &ValidSettings) -> Result<Box<dyn Policy>> 
             )
         }
         other => bail!(
-            "unknown policy {other:?}: expected random, vision, pursuit, a .safetensors or a .tfdq file"
+            "unknown policy {other:?}: expected random, vision, pursuit, belief, a .safetensors or a .tfdq file"
         ),
     })
 }

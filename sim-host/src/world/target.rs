@@ -85,17 +85,9 @@ impl Target {
         let mut event = None;
         // A step is at most `MAX_STEP_M` and a block at least 1 m long, so
         // this loop passes a bounded number of junctions.
-        while self.travelled + remaining >= grid.spacing() {
-            remaining -= grid.spacing() - self.travelled;
-            let Some(next) = grid.neighbour(self.from, self.heading) else {
-                // Headings always lead to a neighbour (exits are checked);
-                // stop at the junction rather than leave the grid.
-                remaining = 0.0;
-                break;
-            };
-            self.from = next;
-            self.travelled = 0.0;
-            let exits = grid.exits(next, self.heading);
+        while let Some(left) = self.drive(grid, remaining) {
+            remaining = left;
+            let exits = grid.exits(self.from, self.heading);
             let chosen = exits
                 .get(rng.random_range(0..exits.len()))
                 .copied()
@@ -107,12 +99,94 @@ impl Target {
             };
             self.heading = chosen;
             event = Some(JunctionEvent {
-                position: grid.position(next),
+                position: grid.position(self.from),
                 pass,
             });
         }
-        self.travelled += remaining;
         event
+    }
+
+    /// Every target this one can become after driving `speed` metres, with
+    /// its probability: the draws of [`advance`](Self::advance) enumerated
+    /// (uniform among the exits at each junction passed). A causal tracker
+    /// that knows the target's rules predicts with it.
+    pub fn branches(&self, grid: &RoadGrid, speed: f32) -> Vec<(Target, f64)> {
+        let mut done = Vec::new();
+        let mut driving = vec![(*self, speed, 1.0_f64)];
+        // Bounded as `advance` is: each junction consumes a whole block.
+        while let Some((mut target, remaining, p)) = driving.pop() {
+            let Some(left) = target.drive(grid, remaining) else {
+                done.push((target, p));
+                continue;
+            };
+            let exits = grid.exits(target.from, target.heading);
+            let share = p / exits.len().max(1) as f64;
+            for exit in exits {
+                driving.push((
+                    Target {
+                        heading: exit,
+                        ..target
+                    },
+                    left,
+                    share,
+                ));
+            }
+        }
+        done
+    }
+
+    /// Every target state whose position is within `tolerance_m` of `p`:
+    /// on a junction, one per road leaving it; between two, one per
+    /// direction of travel.
+    pub fn placements(grid: &RoadGrid, p: Vec2, tolerance_m: f32) -> Vec<Target> {
+        let mut found = Vec::new();
+        for i in 0..=grid.blocks() {
+            for j in 0..=grid.blocks() {
+                let from = Junction { i, j };
+                for heading in Heading::ALL {
+                    if grid.neighbour(from, heading).is_none() {
+                        continue;
+                    }
+                    let along = (p - grid.position(from)).dot(heading.unit());
+                    let travelled = along.max(0.0);
+                    let target = Target {
+                        from,
+                        heading,
+                        travelled,
+                    };
+                    let close = (target.position(grid) - p).norm() <= tolerance_m;
+                    if close && travelled < grid.spacing() - tolerance_m {
+                        found.push(target);
+                    }
+                }
+            }
+        }
+        found
+    }
+
+    /// A key equal for equal states (the tracker merges on it).
+    pub fn key(&self) -> (i32, i32, u8, u32) {
+        let heading = match self.heading {
+            Heading::North => 0,
+            Heading::South => 1,
+            Heading::West => 2,
+            Heading::East => 3,
+        };
+        (self.from.i, self.from.j, heading, self.travelled.to_bits())
+    }
+
+    /// Drives towards the next junction for at most `remaining` metres; on
+    /// reaching it, stops there and returns the metres still to drive.
+    /// (With no junction ahead, which exits never allow, it stays.)
+    fn drive(&mut self, grid: &RoadGrid, remaining: f32) -> Option<f32> {
+        if self.travelled + remaining < grid.spacing() {
+            self.travelled += remaining;
+            return None;
+        }
+        let left = remaining - (grid.spacing() - self.travelled);
+        self.from = grid.neighbour(self.from, self.heading)?;
+        self.travelled = 0.0;
+        Some(left)
     }
 }
 
@@ -193,6 +267,52 @@ mod tests {
         for c in counts.values() {
             let share = f64::from(*c) / f64::from(n);
             assert!((share - 1.0 / 3.0).abs() < 0.015, "{counts:?}");
+        }
+    }
+
+    #[test]
+    fn branches_are_the_draws_of_advance() {
+        let grid = RoadGrid::new(100.0, 25.0);
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let mut target = Target::random_start(&grid, &mut rng);
+        for step in 0..300 {
+            let branches = target.branches(&grid, 4.5);
+            let total: f64 = branches.iter().map(|(_, p)| p).sum();
+            assert!((total - 1.0).abs() < 1e-12, "step {step}: {total}");
+            if step % 50 == 0 {
+                // Many draws from here land on the branches, as often as
+                // their probabilities say.
+                let mut counts: HashMap<(i32, i32, u8, u32), u32> = HashMap::new();
+                let n = 20_000;
+                for _ in 0..n {
+                    let mut t = target;
+                    t.advance(&grid, 4.5, &mut rng);
+                    *counts.entry(t.key()).or_default() += 1;
+                }
+                for (key, count) in &counts {
+                    let p = branches
+                        .iter()
+                        .find(|(b, _)| b.key() == *key)
+                        .map(|(_, p)| *p)
+                        .expect("every draw is a branch");
+                    assert!((f64::from(*count) / f64::from(n) - p).abs() < 0.02);
+                }
+            }
+            target.advance(&grid, 4.5, &mut rng);
+        }
+    }
+
+    #[test]
+    fn placements_hold_the_true_state() {
+        let grid = RoadGrid::new(100.0, 25.0);
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let mut target = Target::random_start(&grid, &mut rng);
+        for _ in 0..2_000 {
+            let found = Target::placements(&grid, target.position(&grid), 1e-3);
+            assert!(found.iter().any(|t| t.key() == target.key()), "{target:?}");
+            // On a junction every road out; between two, both directions.
+            assert!((2..=4).contains(&found.len()), "{found:?}");
+            target.advance(&grid, 3.5, &mut rng);
         }
     }
 }

@@ -23,8 +23,11 @@
 //! the distance term keeps the UAV over the target, which is over a road,
 //! where obstacles do not cut it off.
 //!
-//! It knows the obstacle map, the road grid and the target's speed (as
-//! `pursuit` knows the speed), but not the wind: it plans without drift.
+//! Only the first action is checked by the safety filter; the later ones
+//! of a sequence are scored as flown, and a sequence into an obstacle
+//! sees nothing there. It knows the obstacle map, the road grid and the
+//! target's speed (as `pursuit` knows the speed), but not the wind: it
+//! plans without drift.
 //! It is a baseline for the host, not a controller for the device.
 
 use super::road_belief::RoadBelief;
@@ -136,14 +139,13 @@ impl Policy for BeliefTracker {
 
     fn act(&mut self, percept: &Percept<'_>) -> Command {
         self.update(percept);
-        let mut horizon = Vec::with_capacity(PLAN_DEPTH);
-        let mut next = self.belief.predict(&self.grid, self.speed_m);
-        for _ in 1..PLAN_DEPTH {
-            let after = next.predict(&self.grid, self.speed_m);
-            horizon.push(next);
-            next = after;
-        }
-        horizon.push(next);
+        let (grid, speed) = (&self.grid, self.speed_m);
+        let horizon: Vec<RoadBelief> =
+            std::iter::successors(Some(self.belief.predict(grid, speed)), |b| {
+                Some(b.predict(grid, speed))
+            })
+            .take(PLAN_DEPTH)
+            .collect();
         let motion = self.config.motion();
         let h_max = f64::from(self.config.levels().h_max());
         self.config

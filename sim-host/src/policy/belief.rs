@@ -166,6 +166,32 @@ mod tests {
     use super::*;
     use crate::world::env::Env;
     use crate::world::settings::SimConfig;
+    use firmware_core::geometry::TargetPosition;
+    use firmware_core::track::TargetTrack;
+
+    #[test]
+    fn flies_towards_a_target_no_plan_can_see_yet() {
+        // Seen 50 m east, beyond what four 5 m steps can bring into view:
+        // every sequence sees nothing, and the gap to the footprint must
+        // still decide (a max started at 0 once made this a tie, which
+        // the altitude tie-break settled by descending).
+        let settings = SimConfig::default().validate().expect("valid");
+        let levels = settings.core().levels();
+        let uav = UavState::new(25.0, 50.0, 1, levels).expect("inside");
+        let obstacles = ObstacleMap::from_slice(&[]).expect("an empty map fits");
+        let seen = TargetPosition::new(75.0, 50.0).expect("inside");
+        let mut track = TargetTrack::new();
+        track.update(0, Some(seen));
+        let percept = Percept {
+            step: 0,
+            uav,
+            obstacles: &obstacles,
+            target_report: Some(seen),
+            track,
+        };
+        let mut tracker = BeliefTracker::new(&settings);
+        assert_eq!(tracker.act(&percept), Command::Move(Action::East));
+    }
 
     #[test]
     fn climbs_where_the_start_footprint_is_smaller_than_a_target_step() {

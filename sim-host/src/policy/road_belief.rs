@@ -11,12 +11,13 @@
 //! [`Target::branches`]; [`correct`](RoadBelief::correct) keeps the states
 //! at a sighting's position, or, with no sighting, drops the states the
 //! camera would have seen. What the camera "would have seen" is the
-//! simulator's own test (field of view, sight line, collision), so the
-//! filter and the world agree on every step.
+//! simulator's own test (Algorithm 1's visible branch: no collision, a
+//! clear sight line, in the field of view), so the filter and the world
+//! agree on every step. The UAV's collision is tested once per position,
+//! not once per state.
 
-use crate::world::reward::classify;
 use crate::world::roads::{Junction, RoadGrid};
-use crate::world::target::Target;
+use crate::world::target::{Target, TargetKey};
 use firmware_core::geometry::{
     collides_with_any, FieldOfView, FovShape, ObstacleMap, Sighting, TargetPosition, UavPosition,
 };
@@ -30,20 +31,6 @@ const SAME_PLACE_M: f32 = 1e-3;
 #[derive(Clone, Debug, Default)]
 pub struct RoadBelief {
     states: Vec<(Target, f64)>,
-}
-
-/// Whether a camera at `uav` sees a target at `target` (Algorithm 1's
-/// "visible" branch: in the field of view, the sight line clear, no
-/// collision).
-pub fn sees(
-    uav: &UavPosition,
-    target: &TargetPosition,
-    obstacles: &ObstacleMap,
-    fov: &FieldOfView,
-) -> bool {
-    let sighting = Sighting::assess(uav, target, obstacles, fov);
-    let collision = collides_with_any(uav, obstacles, 0.0);
-    classify(collision, sighting.line_of_sight_clear, sighting.in_fov).sees_target()
 }
 
 impl RoadBelief {
@@ -85,7 +72,7 @@ impl RoadBelief {
 
     /// One step of the target's motion at `speed` metres per step.
     pub fn predict(&self, grid: &RoadGrid, speed: f32) -> Self {
-        let mut merged: BTreeMap<(i32, i32, u8, u32), (Target, f64)> = BTreeMap::new();
+        let mut merged: BTreeMap<TargetKey, (Target, f64)> = BTreeMap::new();
         for (state, p) in &self.states {
             for (next, q) in state.branches(grid, speed) {
                 merged.entry(next.key()).or_insert((next, 0.0)).1 += p * q;
@@ -107,6 +94,9 @@ impl RoadBelief {
         obstacles: &ObstacleMap,
         fov: &FieldOfView,
     ) -> Option<Self> {
+        // A camera inside an obstacle sees nothing (Algorithm 1's collision
+        // branch comes first), so its miss rules nothing out.
+        let collided = collides_with_any(uav, obstacles, 0.0);
         let kept: Vec<(Target, f64)> = self
             .states
             .iter()
@@ -114,7 +104,7 @@ impl RoadBelief {
                 let at = state.report(grid);
                 match report {
                     Some(seen) => (at.horizontal() - seen.horizontal()).norm() <= SAME_PLACE_M,
-                    None => !sees(uav, &at, obstacles, fov),
+                    None => collided || !Sighting::assess(uav, &at, obstacles, fov).visible(),
                 }
             })
             .copied()
@@ -133,6 +123,9 @@ impl RoadBelief {
         fov: &FieldOfView,
         margin_m: f32,
     ) -> f64 {
+        if collides_with_any(uav, obstacles, 0.0) {
+            return 0.0;
+        }
         let radius = fov.footprint_radius(uav.z()) - margin_m;
         self.states
             .iter()
@@ -143,7 +136,7 @@ impl RoadBelief {
                     FovShape::Circle => offset.norm() <= radius,
                     FovShape::Square => offset.x.abs().max(offset.y.abs()) <= radius,
                 };
-                inside && sees(uav, &at, obstacles, fov)
+                inside && Sighting::assess(uav, &at, obstacles, fov).visible()
             })
             .map(|(_, p)| p)
             .sum()
@@ -208,7 +201,9 @@ mod tests {
             let centre = target.position(&grid) + Vec2::new((step % 7) as f32, 3.0);
             let uav = UavPosition::saturating(centre, 20.0);
             let truth = target.report(&grid);
-            let report = sees(&uav, &truth, &obstacles, &fov).then_some(truth);
+            let report = Sighting::assess(&uav, &truth, &obstacles, &fov)
+                .visible()
+                .then_some(truth);
             belief = belief
                 .predict(&grid, 4.0)
                 .correct(&grid, report.as_ref(), &uav, &obstacles, &fov)

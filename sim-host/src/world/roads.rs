@@ -8,7 +8,7 @@
 use firmware_core::geometry::Vec2;
 
 /// A direction of travel along a road.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
 pub enum Heading {
     /// +y.
     North,
@@ -52,7 +52,7 @@ impl Heading {
 }
 
 /// A junction, by grid index.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
 pub struct Junction {
     /// Index along x.
     pub i: i32,

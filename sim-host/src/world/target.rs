@@ -27,6 +27,10 @@ pub struct JunctionEvent {
     pub pass: JunctionPass,
 }
 
+/// A target state as an ordered key: the junction it left, its heading,
+/// the bits of the distance travelled.
+pub type TargetKey = (Junction, Heading, u32);
+
 /// The target on the grid.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Target {
@@ -165,14 +169,8 @@ impl Target {
     }
 
     /// A key equal for equal states (the tracker merges on it).
-    pub fn key(&self) -> (i32, i32, u8, u32) {
-        let heading = match self.heading {
-            Heading::North => 0,
-            Heading::South => 1,
-            Heading::West => 2,
-            Heading::East => 3,
-        };
-        (self.from.i, self.from.j, heading, self.travelled.to_bits())
+    pub fn key(&self) -> TargetKey {
+        (self.from, self.heading, self.travelled.to_bits())
     }
 
     /// Drives towards the next junction for at most `remaining` metres; on
@@ -282,7 +280,7 @@ mod tests {
             if step % 50 == 0 {
                 // Many draws from here land on the branches, as often as
                 // their probabilities say.
-                let mut counts: HashMap<(i32, i32, u8, u32), u32> = HashMap::new();
+                let mut counts: HashMap<TargetKey, u32> = HashMap::new();
                 let n = 20_000;
                 for _ in 0..n {
                     let mut t = target;

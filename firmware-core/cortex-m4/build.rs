@@ -288,6 +288,7 @@ fn mission_file(out_dir: &std::path::Path) {
                 0,
                 config.config().episode.max_steps,
                 altitude,
+                None,
             );
             let mut buf = [0u8; firmware_core::mission::MAX_MISSION_BYTES];
             let bytes = mission
@@ -329,6 +330,9 @@ fn controller_trace() -> String {
             target_x.to_bits(),
             50.0f32.to_bits(),
         ];
+        if i == trace::ROADS_FROM_STEP {
+            controller.set_roads(trace::roads());
+        }
         let d = controller.step(i as u64 * trace::STEP_MS, &trace::observation(&o));
         observations.push(o);
         decisions.push(trace::words(&d));

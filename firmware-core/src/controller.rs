@@ -14,18 +14,29 @@
 //!   7. Decision { command, setpoint, q, flags }
 //! ```
 //!
+//! With the target's roads given ([`Controller::set_roads`]), the
+//! controller also keeps a [`RoadBelief`] of where the target is (step 3)
+//! and, on a step without a sighting, flies the [`recovery`] plan on it in
+//! place of steps 4–5 and exploration (the allowed action of highest plan
+//! score; the same fallback when none is allowed). The network steers while
+//! the camera sees the target; the plan finds it again.
+//!
+//! [`recovery`]: crate::recovery
+//!
 //! The controller reads no clock and allocates nothing; its size is fixed
 //! (`core::mem::size_of::<Controller>()`). The activation arena is its own
 //! or borrowed ([`Controller::with_arena`]), so firmware can keep the 8 KiB
 //! arena in a `static` and the controller wherever it likes.
 
 use crate::action::{UavState, ACTION_COUNT};
+use crate::belief::{RoadBelief, TargetRoads};
 use crate::config::ValidConfig;
 use crate::geometry::{ObstacleMap, Sighting, TargetPosition, UavPosition, WorldError};
 use crate::model::{Model, ModelError};
 use crate::observe::encode;
 use crate::observe::OBSERVATION_LEN;
 use crate::qnet::{Arena, QNet};
+use crate::recovery;
 use crate::rng::ChaCha8;
 use crate::safety::{ActionMask, Command};
 use crate::track::TargetTrack;
@@ -75,6 +86,9 @@ pub struct Decision {
     /// The action is the safety filter's escape: nothing was allowed (or
     /// the Q-values were unusable) and holding was not safe.
     pub escaping: bool,
+    /// The action is the recovery plan's: the target is not in view, and
+    /// the controller knows its roads.
+    pub recovering: bool,
     /// The actions the safety filter allowed.
     pub mask: ActionMask,
     /// Decision index, from 0.
@@ -90,6 +104,11 @@ pub struct Controller<'a, A: BorrowMut<Arena> = Arena> {
     arena: A,
     obstacles: ObstacleMap,
     track: TargetTrack,
+    roads: Option<TargetRoads>,
+    belief: RoadBelief,
+    /// The decision the belief is about; `None` when it is stale (no
+    /// decision yet, or a step held before the camera was read).
+    belief_step: Option<u32>,
     rng: ChaCha8,
     step: u32,
     last_ms: Option<u64>,
@@ -181,6 +200,9 @@ impl<'a, A: BorrowMut<Arena>> Controller<'a, A> {
             arena,
             obstacles,
             track: TargetTrack::new(),
+            roads: None,
+            belief: RoadBelief::default(),
+            belief_step: None,
             rng: ChaCha8::seed_from_u64(config.config().exploration.seed),
             step: 0,
             last_ms: None,
@@ -230,9 +252,23 @@ impl<'a, A: BorrowMut<Arena>> Controller<'a, A> {
         self.obstacles = obstacles;
     }
 
+    /// The target's roads, for finding it again when it is lost (`None`:
+    /// the network decides every step, as the paper's agent does).
+    pub fn set_roads(&mut self, roads: Option<TargetRoads>) {
+        self.roads = roads;
+        self.belief_step = None;
+    }
+
+    /// Where the controller believes the target is (empty without roads).
+    pub fn belief(&self) -> &RoadBelief {
+        &self.belief
+    }
+
     /// Starts a new episode: forgets the target and reseeds exploration.
     pub fn reset(&mut self, seed: u64) {
         self.track = TargetTrack::new();
+        self.belief = RoadBelief::default();
+        self.belief_step = None;
         self.rng = ChaCha8::seed_from_u64(seed);
         self.step = 0;
         self.last_ms = None;
@@ -247,9 +283,27 @@ impl<'a, A: BorrowMut<Arena>> Controller<'a, A> {
             target_visible: false,
             exploring: false,
             escaping: false,
+            recovering: false,
             mask: ActionMask::NONE,
             step: self.step,
         }
+    }
+
+    /// Step 3 with roads: the belief after this step's camera (`seen`),
+    /// from the last step's when that one is fresh.
+    fn update_belief(
+        &mut self,
+        roads: &TargetRoads,
+        seen: Option<&TargetPosition>,
+        here: &UavPosition,
+    ) {
+        let fresh = self
+            .belief_step
+            .is_some_and(|b| b.checked_add(1) == Some(self.step));
+        let fov = self.config.fov();
+        self.belief
+            .update(fresh, roads, seen, here, &self.obstacles, fov);
+        self.belief_step = Some(self.step);
     }
 
     /// One decision at time `now_ms`.
@@ -259,19 +313,26 @@ impl<'a, A: BorrowMut<Arena>> Controller<'a, A> {
             // Hold for this call only: the next call is measured from here,
             // so one bad stamp (a far-future time) cannot latch the hold.
             self.last_ms = Some(now_ms);
+            self.belief_step = None;
             return self.hold(HoldReason::ClockWentBackwards, None);
         }
         let [x, y, z] = observation.uav;
         let position = match UavPosition::new(x, y, z) {
             Ok(p) => p,
-            Err(e) => return self.hold(HoldReason::InvalidPosition(e), None),
+            Err(e) => {
+                self.belief_step = None;
+                return self.hold(HoldReason::InvalidPosition(e), None);
+            }
         };
         self.last_ms = Some(now_ms);
         let levels = self.config.levels();
         let level = levels.nearest_level(position.z());
         let state = match UavState::new(x, y, level, levels) {
             Ok(s) => s,
-            Err(e) => return self.hold(HoldReason::InvalidPosition(e), None),
+            Err(e) => {
+                self.belief_step = None;
+                return self.hold(HoldReason::InvalidPosition(e), None);
+            }
         };
         let report = observation
             .target
@@ -280,6 +341,33 @@ impl<'a, A: BorrowMut<Arena>> Controller<'a, A> {
             Sighting::assess(&position, t, &self.obstacles, self.config.fov()).visible()
         });
         self.track.update(self.step, seen);
+        let mask = self.config.safety().mask(&state, &self.obstacles);
+        if let Some(roads) = self.roads {
+            self.update_belief(&roads, seen.as_ref(), &position);
+            if seen.is_none() && !self.belief.is_empty() {
+                let plan =
+                    recovery::scores(&self.config, &roads, &self.belief, &state, &self.obstacles);
+                if let Ok(scores) = plan {
+                    let command = self.config.safety().decide(&state, &self.obstacles, |_| {
+                        mask.best_by(|a| scores.get(a.index()).copied().unwrap_or(f32::NAN))
+                    });
+                    let choice = Choice {
+                        command,
+                        exploring: false,
+                        escaping: mask.is_empty() && command != Command::Hold,
+                        hold_reason: (command == Command::Hold).then_some(HoldReason::NoSafeAction),
+                    };
+                    return self.decide(
+                        &state,
+                        choice,
+                        [f32::NAN; ACTION_COUNT],
+                        mask,
+                        false,
+                        true,
+                    );
+                }
+            }
+        }
         let input = encode(
             &self.config,
             &state,
@@ -289,7 +377,6 @@ impl<'a, A: BorrowMut<Arena>> Controller<'a, A> {
             self.net.model().target_estimate,
         );
         let q = self.net.forward(&input, self.arena.borrow_mut());
-        let mask = self.config.safety().mask(&state, &self.obstacles);
         let e = &self.config.config().exploration;
         let lost = self.track.steps_not_visible() > u32::from(e.search_space_threshold_steps);
         let p_explore = if lost { e.p_search_space } else { 0.0 };
@@ -298,9 +385,22 @@ impl<'a, A: BorrowMut<Arena>> Controller<'a, A> {
         let choice = choose(&q, mask, p_explore, &mut self.rng, || {
             safety.fallback(&state, obstacles)
         });
+        self.decide(&state, choice, q, mask, seen.is_some(), false)
+    }
+
+    /// Step 7: the decision for `choice`, and the next step's index.
+    fn decide(
+        &mut self,
+        state: &UavState,
+        choice: Choice,
+        q: [f32; ACTION_COUNT],
+        mask: ActionMask,
+        target_visible: bool,
+        recovering: bool,
+    ) -> Decision {
         let command = choice.command;
         let setpoint = match command {
-            Command::Move(a) => self.config.motion().apply(&state, a).position(),
+            Command::Move(a) => self.config.motion().apply(state, a).position(),
             Command::Hold => state.position(),
         };
         let decision = Decision {
@@ -308,9 +408,10 @@ impl<'a, A: BorrowMut<Arena>> Controller<'a, A> {
             hold_reason: choice.hold_reason,
             setpoint: Some(setpoint),
             q,
-            target_visible: seen.is_some(),
+            target_visible,
             exploring: choice.exploring,
             escaping: choice.escaping,
+            recovering,
             mask,
             step: self.step,
         };

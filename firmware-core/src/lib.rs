@@ -14,6 +14,9 @@
 //! - [`track`]: what the controller knows of the target (last report,
 //!   velocity, `t_nv`);
 //! - [`observe`]: the Q-network's input, an egocentric grid and scalars;
+//! - [`roads`]: the road grid and a target's state on it;
+//! - [`belief`]: where a lost target may be on its roads (a Bayes filter);
+//! - [`recovery`]: the plan that looks for a lost target on that belief;
 //! - [`rng`]: the exploration's ChaCha8 stream, one block at a time;
 //! - [`config`]: the one validated configuration, with the paper's Table 1
 //!   defaults;
@@ -43,6 +46,7 @@
 )]
 
 pub mod action;
+pub mod belief;
 pub mod config;
 pub mod controller;
 pub mod geometry;
@@ -51,6 +55,8 @@ pub mod mission;
 pub mod model;
 pub mod observe;
 pub mod qnet;
+pub mod recovery;
 pub mod rng;
+pub mod roads;
 pub mod safety;
 pub mod track;

@@ -14,8 +14,10 @@
 //! - A decoded mission is checked as the controller would check it: the
 //!   configuration validates and every obstacle is a valid [`Obstacle`].
 
+use crate::belief::TargetRoads;
 use crate::config::{Config, ValidConfig};
 use crate::geometry::{Obstacle, ObstacleMap, MAX_OBSTACLES};
+use crate::roads::RoadGrid;
 use heapless::Vec;
 
 /// Bytes a mission takes at most (the configuration is ~150 bytes, each
@@ -24,6 +26,10 @@ pub const MAX_MISSION_BYTES: usize = 512;
 
 /// One obstacle as it travels: east, north, radius, height (m).
 pub type ObstacleRecord = [f32; 4];
+
+/// The target's roads as they travel: road spacing (m), target speed (m a
+/// step), sighting tolerance (m); the square is the configuration's.
+pub type RoadsRecord = [f32; 3];
 
 /// One episode for a companion to fly.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -38,6 +44,9 @@ pub struct Mission {
     pub steps: u32,
     /// Take-off altitude above the start, m.
     pub start_altitude_m: f32,
+    /// The target's roads, when the controller is to look for a lost
+    /// target on them ([`crate::controller::Controller::set_roads`]).
+    pub roads: Option<RoadsRecord>,
 }
 
 /// Why a mission was refused.
@@ -53,6 +62,9 @@ pub enum MissionError {
     InvalidObstacle(u8),
     /// The start altitude is not a finite positive height.
     InvalidAltitude,
+    /// The roads make no grid in the square, or one the controller's
+    /// belief cannot hold.
+    InvalidRoads,
 }
 
 /// A mission that passed [`Mission::check`].
@@ -68,6 +80,8 @@ pub struct CheckedMission {
     pub steps: u32,
     /// As [`Mission::start_altitude_m`].
     pub start_altitude_m: f32,
+    /// As [`Mission::roads`], checked.
+    pub roads: Option<TargetRoads>,
 }
 
 impl Mission {
@@ -78,6 +92,7 @@ impl Mission {
         exploration_seed: u64,
         steps: u32,
         start_altitude_m: f32,
+        roads: Option<&TargetRoads>,
     ) -> Self {
         let mut records = Vec::new();
         for o in obstacles.as_slice() {
@@ -90,6 +105,7 @@ impl Mission {
             exploration_seed,
             steps,
             start_altitude_m,
+            roads: roads.map(|r| [r.grid().spacing(), r.speed_m(), r.tolerance_m()]),
         }
     }
 
@@ -104,7 +120,8 @@ impl Mission {
         mission.check()
     }
 
-    /// Validates the configuration, the obstacles and the altitude.
+    /// Validates the configuration, the obstacles, the altitude and the
+    /// roads.
     pub fn check(&self) -> Result<CheckedMission, MissionError> {
         let config = self
             .config
@@ -119,12 +136,23 @@ impl Mission {
         if !(self.start_altitude_m.is_finite() && self.start_altitude_m > 0.0) {
             return Err(MissionError::InvalidAltitude);
         }
+        let roads = match self.roads {
+            None => None,
+            Some([spacing, speed, tolerance]) => {
+                let grid = RoadGrid::new(self.config.world.side_m, spacing)
+                    .map_err(|_| MissionError::InvalidRoads)?;
+                let roads = TargetRoads::new(grid, speed, tolerance)
+                    .map_err(|_| MissionError::InvalidRoads)?;
+                Some(roads)
+            }
+        };
         Ok(CheckedMission {
             config,
             obstacles,
             exploration_seed: self.exploration_seed,
             steps: self.steps,
             start_altitude_m: self.start_altitude_m,
+            roads,
         })
     }
 }
@@ -140,7 +168,16 @@ mod tests {
             .unwrap();
         map.push(Obstacle::new(62.5, 37.5, 8.0, 12.0).unwrap())
             .unwrap();
-        Mission::new(Config::default(), &map, 0xDEAD_BEEF, 500, 20.0)
+        let grid = RoadGrid::new(100.0, 25.0).unwrap();
+        let roads = TargetRoads::new(grid, 4.0, 0.01).unwrap();
+        Mission::new(
+            Config::default(),
+            &map,
+            0xDEAD_BEEF,
+            500,
+            20.0,
+            Some(&roads),
+        )
     }
 
     #[test]
@@ -153,6 +190,8 @@ mod tests {
         assert_eq!(checked.exploration_seed, 0xDEAD_BEEF);
         assert_eq!(*checked.config.config(), m.config);
         assert_eq!(checked.steps, 500);
+        let roads = checked.roads.unwrap();
+        assert_eq!((roads.grid().spacing(), roads.speed_m()), (25.0, 4.0));
     }
 
     #[test]
@@ -166,6 +205,17 @@ mod tests {
         let mut m = sample();
         m.start_altitude_m = 0.0;
         assert_eq!(m.check(), Err(MissionError::InvalidAltitude));
+        // Roads wider than the square, a target faster than a block, a
+        // grid too large for the belief.
+        for roads in [[150.0, 4.0, 0.01], [25.0, 30.0, 0.01], [25.0, 4.0, 0.0]] {
+            let mut m = sample();
+            m.roads = Some(roads);
+            assert_eq!(m.check(), Err(MissionError::InvalidRoads));
+        }
+        let mut m = sample();
+        m.config.world.side_m = 200.0;
+        m.roads = Some([20.0, 4.0, 0.01]);
+        assert_eq!(m.check(), Err(MissionError::InvalidRoads));
     }
 
     #[test]

@@ -54,6 +54,59 @@ fn the_shipped_model_loads_and_decides() {
     assert!(m.self_test_count() >= firmware_core::model::MIN_SELF_TESTS);
 }
 
+#[test]
+fn with_roads_a_lost_target_is_looked_for_by_the_recovery_plan() {
+    use firmware_core::action::{Action, UavState};
+    use firmware_core::belief::TargetRoads;
+    use firmware_core::recovery;
+    use firmware_core::roads::RoadGrid;
+    use firmware_core::safety::Command;
+    let config = Config::default().validate().unwrap();
+    let roads = TargetRoads::new(RoadGrid::new(100.0, 25.0).unwrap(), 4.0, 0.01).unwrap();
+    let seen = Observation {
+        uav: [50.0, 50.0, 10.0],
+        target: Some([50.0, 50.0]),
+    };
+    // 10 m south: the 5.8 m footprint reaches none of the four places the
+    // target can have driven to, so no miss rules one out.
+    let lost = Observation {
+        uav: [50.0, 40.0, 10.0],
+        target: None,
+    };
+    let mut plain = Controller::new(MODEL, &config, ObstacleMap::new()).unwrap();
+    let mut tracker = Controller::new(MODEL, &config, ObstacleMap::new()).unwrap();
+    tracker.set_roads(Some(roads));
+    // In view, both let the network decide alike.
+    let (a, b) = (plain.step(0, &seen), tracker.step(0, &seen));
+    assert_eq!(a, b);
+    assert!(!b.recovering);
+    assert_eq!(tracker.belief().states().len(), 4);
+    // Lost: only the one with roads plans, on the belief a step on.
+    let a = plain.step(1_000, &lost);
+    assert!(!a.recovering && a.q.iter().all(|q| q.is_finite()));
+    let before = tracker.belief().clone();
+    let b = tracker.step(1_000, &lost);
+    assert!(b.recovering && b.q.iter().all(|q| q.is_nan()));
+    let level = config.levels().nearest_level(10.0);
+    let state = UavState::new(50.0, 40.0, level, config.levels()).unwrap();
+    let obstacles = ObstacleMap::new();
+    let here = state.position();
+    let mut expected_belief = before;
+    expected_belief.predict(&roads);
+    assert!(expected_belief.correct(&roads, None, &here, &obstacles, config.fov()));
+    assert_eq!(tracker.belief(), &expected_belief);
+    assert_eq!(expected_belief.states().len(), 4);
+    let scores = recovery::scores(&config, &roads, &expected_belief, &state, &obstacles).unwrap();
+    let mask = config.safety().mask(&state, &obstacles);
+    assert_eq!(b.command, mask.best_by(|a| scores[a.index()]));
+    // Every road the target may be on lies north: it flies north, or climbs
+    // to see farther.
+    assert!(
+        matches!(b.command, Command::Move(Action::North | Action::Up)),
+        "{b:?}"
+    );
+}
+
 /// Offsets of the weight bytes in the file: every layer's weights.
 fn weight_offsets() -> Vec<usize> {
     let m = Model::parse(MODEL).unwrap();

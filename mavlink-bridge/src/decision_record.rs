@@ -64,7 +64,7 @@ pub struct DecisionRecord {
     pub q: [f32; ACTION_COUNT],
     /// Action index, or 6 for Hold (`None`: nothing commanded).
     pub command: Option<u8>,
-    /// Bit 0 target visible, bit 1 exploring, bit 2 escaping.
+    /// Bit 0 target visible, bit 1 exploring, bit 2 escaping, bit 3 recovering.
     pub flags: u8,
     /// The safety filter's mask.
     pub mask: u8,
@@ -90,7 +90,8 @@ impl DecisionRecord {
             command: Some(command_code(d.command) as u8),
             flags: u8::from(d.target_visible)
                 | u8::from(d.exploring) << 1
-                | u8::from(d.escaping) << 2,
+                | u8::from(d.escaping) << 2
+                | u8::from(d.recovering) << 3,
             mask: d.mask.bits(),
             cost,
         }

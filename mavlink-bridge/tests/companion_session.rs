@@ -173,6 +173,7 @@ impl Bench {
                 target_visible: o.target.is_some(),
                 exploring: false,
                 escaping: false,
+                recovering: false,
                 mask: ActionMask::NONE,
                 step: 0,
             };

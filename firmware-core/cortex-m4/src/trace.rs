@@ -3,23 +3,30 @@
 //!
 //! `build.rs` flies [`TRACE_STEPS`] decisions: the UAV reaches each setpoint
 //! with a small scripted drift while the target drives east along the road
-//! y = 50 m, and every seventh report is missing. It records each
-//! observation and the decision's words; the image feeds the same
+//! y = 50 m, and every seventh report is missing. From step
+//! [`ROADS_FROM_STEP`] the controller knows the target's roads, so the
+//! second half also covers the belief and the recovery plan. It records
+//! each observation and the decision's words; the image feeds the same
 //! observations to its own controller and compares the words bit for bit.
 
+use firmware_core::belief::TargetRoads;
 use firmware_core::config::{Config, ValidConfig};
 use firmware_core::controller::{Controller, Decision, Observation};
 use firmware_core::geometry::{Obstacle, ObstacleMap};
+use firmware_core::roads::RoadGrid;
 use firmware_core::safety::Command;
 
 /// Decisions in the trace.
 pub const TRACE_STEPS: usize = 240;
 /// Words of a decision: six Q-value bits, the command (action index, 6 for
-/// Hold), flags (bit 0 target visible, bit 1 exploring, bit 2 escaping), the
+/// Hold), flags (bit 0 target visible, bit 1 exploring, bit 2 escaping, bit 3
+/// recovering), the
 /// mask.
 pub const DECISION_WORDS: usize = 9;
 /// Milliseconds between decisions.
 pub const STEP_MS: u64 = 1000;
+/// The first decision taken with the target's roads known.
+pub const ROADS_FROM_STEP: usize = TRACE_STEPS / 2;
 
 /// The trace's configuration: the defaults.
 pub fn config() -> Option<ValidConfig> {
@@ -41,6 +48,13 @@ pub fn obstacles() -> ObstacleMap {
     map
 }
 
+/// The target's roads from [`ROADS_FROM_STEP`] on: the paper's grid,
+/// 4 m a step (the trace's target drives along y = 50 m at that speed).
+pub fn roads() -> Option<TargetRoads> {
+    let grid = RoadGrid::new(100.0, 25.0).ok()?;
+    TargetRoads::new(grid, 4.0, 0.01).ok()
+}
+
 /// A decision as words.
 pub fn words(d: &Decision) -> [u32; DECISION_WORDS] {
     let mut w = [0u32; DECISION_WORDS];
@@ -51,7 +65,10 @@ pub fn words(d: &Decision) -> [u32; DECISION_WORDS] {
         Command::Move(a) => a.index() as u32,
         Command::Hold => 6,
     };
-    w[7] = u32::from(d.target_visible) | u32::from(d.exploring) << 1 | u32::from(d.escaping) << 2;
+    w[7] = u32::from(d.target_visible)
+        | u32::from(d.exploring) << 1
+        | u32::from(d.escaping) << 2
+        | u32::from(d.recovering) << 3;
     w[8] = u32::from(d.mask.bits());
     w
 }
@@ -71,14 +88,17 @@ pub fn observation(w: &ObservationWords) -> Observation {
     }
 }
 
-/// Replays the trace on `controller`, calling `check` with each decision's
-/// words.
+/// Replays the trace on `controller` (roads unknown until
+/// [`ROADS_FROM_STEP`]), calling `check` with each decision's words.
 pub fn replay<A: core::borrow::BorrowMut<firmware_core::qnet::Arena>>(
     controller: &mut Controller<'_, A>,
     observations: &[ObservationWords],
     mut check: impl FnMut(usize, [u32; DECISION_WORDS]),
 ) {
     for (i, o) in observations.iter().enumerate() {
+        if i == 0 || i == ROADS_FROM_STEP {
+            controller.set_roads(if i == 0 { None } else { roads() });
+        }
         let d = controller.step(i as u64 * STEP_MS, &observation(o));
         check(i, words(&d));
     }

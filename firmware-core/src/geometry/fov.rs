@@ -66,7 +66,18 @@ impl FieldOfView {
 
     /// Whether the target lies in the footprint (boundary included).
     pub fn contains(&self, uav: &UavPosition, target: &TargetPosition) -> bool {
-        let radius = self.footprint_radius(uav.z());
+        self.contains_inset(uav, target, 0.0)
+    }
+
+    /// Whether the target lies at least `inset` metres inside the
+    /// footprint's edge (boundary included): where a drift of up to `inset`
+    /// cannot carry it out of view. `inset` 0 is [`contains`](Self::contains),
+    /// bit for bit (`r − 0 = r`).
+    pub fn contains_inset(&self, uav: &UavPosition, target: &TargetPosition, inset: f32) -> bool {
+        let radius = self.footprint_radius(uav.z()) - inset;
+        if radius < 0.0 {
+            return false;
+        }
         let offset = target.horizontal() - uav.horizontal();
         match self.shape {
             FovShape::Circle => offset.norm_squared() <= radius * radius,

@@ -5,8 +5,7 @@
 //! [`qnet`] is the f32 Q-network the learned policy runs (and training
 //! fits), [`ablation`] the observation parts an ablation blanks,
 //! [`estimate`] where the observation places the target,
-//! [`road_belief`] the exact filter over the target's road states that
-//! the [`belief`] baseline plans on,
+//! [`belief`] firmware-core's recovery plan flown every step,
 //! [`model_bytes`] the aligned bytes of an int8 model file.
 
 pub mod ablation;
@@ -18,7 +17,6 @@ pub mod pursuit;
 pub mod qnet;
 pub mod quantized;
 pub mod random;
-pub mod road_belief;
 pub mod vision;
 
 use crate::world::percept::Percept;
@@ -86,7 +84,7 @@ pub fn by_name(name: &str, settings: &ValidSettings) -> Result<Box<dyn Policy>> 
             raw.world.side_m,
             raw.roads.target_speed_m,
         )),
-        "belief" => Box::new(BeliefTracker::new(settings)),
+        "belief" => Box::new(BeliefTracker::new(settings)?),
         path if path.ends_with(".safetensors") => Box::new(LearnedPolicy::load(Path::new(path), settings)?),
         path if path.ends_with(".tfdq") => {
             let bytes = std::fs::read(path).with_context(|| format!("cannot read {path}"))?;

@@ -58,6 +58,7 @@ impl Policy for QuantizedPolicy {
 
     fn begin_episode(&mut self, seed: u64, episode: u64, world: &ValidSettings) {
         self.controller.set_config(world.core());
+        self.controller.set_roads(world.recovery_roads());
         self.controller.reset(exploration_seed(seed, episode));
     }
 

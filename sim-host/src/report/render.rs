@@ -58,7 +58,7 @@ pub fn render_episode(
     path: &Path,
 ) -> Result<()> {
     let raw = settings.raw();
-    let grid = RoadGrid::new(raw.world.side_m, raw.roads.spacing_m);
+    let grid = *settings.road_grid();
     let scene = Scene {
         grid: &grid,
         side_m: raw.world.side_m,

@@ -48,6 +48,7 @@ pub fn mission(settings: &ValidSettings, seed: u64, episode: u64) -> Result<Miss
         exploration_seed(seed, episode),
         raw.episode.max_steps,
         core.levels().height(raw.run.start_level),
+        settings.recovery_roads().as_ref(),
     ))
 }
 
@@ -64,6 +65,7 @@ pub fn mission_bytes(mission: &Mission) -> Result<Vec<u8>> {
 pub fn controller_for<'m>(model: &'m [u8], mission: &CheckedMission) -> Result<Controller<'m>> {
     let mut c = Controller::new(model, &mission.config, mission.obstacles.clone())
         .map_err(|e| anyhow!("invalid model: {e:?}"))?;
+    c.set_roads(mission.roads);
     c.reset(mission.exploration_seed);
     Ok(c)
 }

@@ -161,6 +161,7 @@ pub fn fly(
     let core = settings.core();
     let mut controller = Controller::new(model, core, obstacles.clone())
         .map_err(|e| anyhow!("invalid model: {e}"))?;
+    controller.set_roads(settings.recovery_roads());
     controller.reset(exploration_seed(seed, episode));
     let altitude = core.levels().height(raw.run.start_level);
     let flight = FlightConfig {

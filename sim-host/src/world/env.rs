@@ -156,8 +156,7 @@ impl Env {
             let drawn = draws
                 .next_world()
                 .map_err(|source| EpisodeError::Drawn { episode, source })?;
-            let raw = drawn.raw();
-            let grid = RoadGrid::new(raw.world.side_m, raw.roads.spacing_m);
+            let grid = *drawn.road_grid();
             attempts += 1;
             match obstacle_map(&drawn, &grid, &mut obstacle_rng) {
                 Ok(map) => break (drawn, grid, map),

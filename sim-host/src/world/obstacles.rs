@@ -98,7 +98,7 @@ mod tests {
         let mut c = SimConfig::default();
         c.world.obstacle_count = 7;
         let settings = c.validate().unwrap();
-        let grid = RoadGrid::new(100.0, 25.0);
+        let grid = RoadGrid::new(100.0, 25.0).expect("valid grid");
         for seed in 0..200 {
             let map = obstacle_map(&settings, &grid, &mut ChaCha8Rng::seed_from_u64(seed)).unwrap();
             assert_eq!(map.len(), 7);
@@ -121,7 +121,7 @@ mod tests {
         c.world.obstacle_count = 5;
         c.world.obstacle_radius_min_m = 10.0;
         let settings = c.validate().unwrap();
-        let grid = RoadGrid::new(50.0, 25.0);
+        let grid = RoadGrid::new(50.0, 25.0).expect("valid grid");
         let e = obstacle_map(&settings, &grid, &mut ChaCha8Rng::seed_from_u64(0)).unwrap_err();
         assert!(matches!(e, ObstacleError::NoRoom { .. }), "{e}");
     }
@@ -134,7 +134,7 @@ mod tests {
         )
         .unwrap();
         let settings = c.validate().unwrap();
-        let grid = RoadGrid::new(100.0, 25.0);
+        let grid = RoadGrid::new(100.0, 25.0).expect("valid grid");
         let map = obstacle_map(&settings, &grid, &mut ChaCha8Rng::seed_from_u64(0)).unwrap();
         assert_eq!(map.len(), 1);
         assert_eq!(map.as_slice()[0].height(), 20.0);

@@ -7,10 +7,12 @@
 //! its allowed range.
 
 use crate::world::randomize::Randomization;
+use firmware_core::belief::{TargetRoads, TargetRoadsError};
 use firmware_core::config::{
     Config, ConfigError, EpisodeConfig, ExplorationConfig, RewardConfig, ValidConfig,
     VehicleConfig, WorldConfig,
 };
+use firmware_core::roads::RoadGrid;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -67,6 +69,14 @@ pub struct RoadSettings {
     pub target_speed_m: f32,
     /// Least gap between an obstacle's wall and a road's centre line, metres.
     pub obstacle_clearance_m: f32,
+    /// Whether the int8 controller knows these roads and the target's
+    /// speed, and flies firmware-core's recovery plan on a belief over
+    /// them while the target is out of view (not in the paper).
+    pub recovery: bool,
+    /// Metres within which a report and a road state are the same place,
+    /// for that belief. The simulator's reports are exact; a real camera's
+    /// are not.
+    pub sighting_tolerance_m: f32,
 }
 
 impl Default for RoadSettings {
@@ -75,6 +85,8 @@ impl Default for RoadSettings {
             spacing_m: 25.0,
             target_speed_m: 4.0,
             obstacle_clearance_m: 1.0,
+            recovery: false,
+            sighting_tolerance_m: 0.01,
         }
     }
 }
@@ -192,6 +204,14 @@ pub enum SettingsError {
     /// A core field out of its range.
     #[error("{0}")]
     Core(ConfigError),
+    /// `roads.recovery` asks for a belief the core cannot keep.
+    #[error(
+        "roads.recovery = true, but the controller's belief cannot hold these roads ({0:?}): \
+         at most 80 directed road segments (4 × 4 blocks), roads.target_speed_m at most \
+         roads.spacing_m, roads.sighting_tolerance_m above 0 and below a quarter of \
+         roads.spacing_m"
+    )]
+    NoRecovery(TargetRoadsError),
     /// The wind drifts the UAV more per step than the safety filter can
     /// out-fly.
     #[error(
@@ -265,6 +285,8 @@ fn shortened(message: &str) -> String {
 pub struct ValidSettings {
     raw: SimConfig,
     core: ValidConfig,
+    grid: RoadGrid,
+    target_roads: Option<TargetRoads>,
 }
 
 impl SimConfig {
@@ -392,7 +414,24 @@ impl SimConfig {
             }
         }
         self.randomize.check(&self)?;
-        Ok(ValidSettings { raw: self, core })
+        // The spacing was checked to lie in [1, side] above.
+        let grid = RoadGrid::new(self.world.side_m, self.roads.spacing_m).map_err(|_| {
+            SettingsError::Range {
+                field: "roads.spacing_m".into(),
+                value: self.roads.spacing_m.into(),
+                allowed: format!("[1, {}]", self.world.side_m),
+            }
+        })?;
+        let target_roads = TargetRoads::new(grid, r.target_speed_m, r.sighting_tolerance_m);
+        if let (true, Err(e)) = (r.recovery, target_roads) {
+            return Err(SettingsError::NoRecovery(e));
+        }
+        Ok(ValidSettings {
+            target_roads: target_roads.ok(),
+            raw: self,
+            core,
+            grid,
+        })
     }
 }
 
@@ -400,6 +439,24 @@ impl ValidSettings {
     /// The checked values.
     pub fn raw(&self) -> &SimConfig {
         &self.raw
+    }
+
+    /// The road grid the target drives on.
+    pub fn road_grid(&self) -> &RoadGrid {
+        &self.grid
+    }
+
+    /// The roads and speed a belief over the target's state assumes;
+    /// `None` where the grid is too large for the core's belief or the
+    /// target passes more than one junction a step.
+    pub fn target_roads(&self) -> Option<&TargetRoads> {
+        self.target_roads.as_ref()
+    }
+
+    /// The roads the int8 controller looks for a lost target on: the
+    /// target's, with `roads.recovery`; else `None`.
+    pub fn recovery_roads(&self) -> Option<TargetRoads> {
+        self.target_roads.filter(|_| self.raw.roads.recovery)
     }
 
     /// The core's validated configuration and geometry.

@@ -2,11 +2,12 @@
 //! junction, picks uniformly among the ways on (paper, "Urban Simulator":
 //! "choosing a direction randomly at each junction of the road").
 //!
-//! Its position is kept as the junction it left, its heading and the
-//! distance travelled, so it stays exactly on a road centre line.
+//! Its state and motion are firmware-core's [`RoadState`], the same a
+//! controller's belief enumerates; this adds the random draws.
 
 use crate::world::roads::{Heading, Junction, RoadGrid};
 use firmware_core::geometry::{TargetPosition, Vec2};
+use firmware_core::roads::{RoadKey, RoadState};
 use rand::Rng;
 
 /// What the target did at a junction it passed this step.
@@ -27,17 +28,9 @@ pub struct JunctionEvent {
     pub pass: JunctionPass,
 }
 
-/// A target state as an ordered key: the junction it left, its heading,
-/// the bits of the distance travelled.
-pub type TargetKey = (Junction, Heading, u32);
-
 /// The target on the grid.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Target {
-    from: Junction,
-    heading: Heading,
-    travelled: f32,
-}
+pub struct Target(RoadState);
 
 impl Target {
     /// A target at a uniformly random junction with a random heading that
@@ -47,144 +40,62 @@ impl Target {
             i: rng.random_range(0..=grid.blocks()),
             j: rng.random_range(0..=grid.blocks()),
         };
-        let ways: heapless::Vec<Heading, 4> = Heading::ALL
-            .into_iter()
-            .filter(|h| grid.neighbour(from, *h).is_some())
-            .collect();
+        let ways = grid.leaving(from);
         let heading = ways
             .get(rng.random_range(0..ways.len().max(1)))
             .copied()
             .unwrap_or(Heading::East);
-        Self {
-            from,
-            heading,
-            travelled: 0.0,
-        }
+        Self(RoadState::leaving(from, heading))
+    }
+
+    /// Its state on the roads.
+    pub fn state(&self) -> &RoadState {
+        &self.0
     }
 
     /// Where the target is.
     pub fn position(&self, grid: &RoadGrid) -> Vec2 {
-        grid.position(self.from) + self.heading.unit() * self.travelled
+        self.0.position(grid)
     }
 
-    /// As the core's type (always valid: the grid is inside the square).
+    /// As the core's type.
     pub fn report(&self, grid: &RoadGrid) -> TargetPosition {
-        let p = self.position(grid);
-        TargetPosition::new(p.x, p.y).expect("grid positions lie inside the validated square")
+        self.0.report(grid)
     }
 
     /// The direction of travel.
     pub fn heading(&self) -> Heading {
-        self.heading
+        self.0.heading()
     }
 
-    /// Drives `speed` metres; returns the last junction passed, if any.
+    /// A key equal for equal states.
+    pub fn key(&self) -> RoadKey {
+        self.0.key()
+    }
+
+    /// Drives `speed` metres, choosing uniformly among each junction's
+    /// exits; returns the last junction passed, if any.
     pub fn advance(
         &mut self,
         grid: &RoadGrid,
         speed: f32,
         rng: &mut impl Rng,
     ) -> Option<JunctionEvent> {
-        let mut remaining = speed;
-        let mut event = None;
-        // A step is at most `MAX_STEP_M` and a block at least 1 m long, so
-        // this loop passes a bounded number of junctions.
-        while let Some(left) = self.drive(grid, remaining) {
-            remaining = left;
-            let exits = grid.exits(self.from, self.heading);
-            let chosen = exits
-                .get(rng.random_range(0..exits.len()))
+        let passage = self.0.advance(grid, speed, |exits| {
+            exits
+                .get(rng.random_range(0..exits.len().max(1)))
                 .copied()
-                .unwrap_or(self.heading.opposite());
-            let pass = if chosen == self.heading {
-                JunctionPass::Straight
-            } else {
-                JunctionPass::Turn
-            };
-            self.heading = chosen;
-            event = Some(JunctionEvent {
-                position: grid.position(self.from),
-                pass,
-            });
-        }
-        event
-    }
-
-    /// Every target this one can become after driving `speed` metres, with
-    /// its probability: the draws of [`advance`](Self::advance) enumerated
-    /// (uniform among the exits at each junction passed). A causal tracker
-    /// that knows the target's rules predicts with it.
-    pub fn branches(&self, grid: &RoadGrid, speed: f32) -> Vec<(Target, f64)> {
-        let mut done = Vec::new();
-        let mut driving = vec![(*self, speed, 1.0_f64)];
-        // Bounded as `advance` is: each junction consumes a whole block.
-        while let Some((mut target, remaining, p)) = driving.pop() {
-            let Some(left) = target.drive(grid, remaining) else {
-                done.push((target, p));
-                continue;
-            };
-            let exits = grid.exits(target.from, target.heading);
-            let share = p / exits.len().max(1) as f64;
-            for exit in exits {
-                driving.push((
-                    Target {
-                        heading: exit,
-                        ..target
-                    },
-                    left,
-                    share,
-                ));
-            }
-        }
-        done
-    }
-
-    /// Every target state whose position is within `tolerance_m` of `p`:
-    /// on a junction, one per road leaving it; between two, one per
-    /// direction of travel.
-    pub fn placements(grid: &RoadGrid, p: Vec2, tolerance_m: f32) -> Vec<Target> {
-        let mut found = Vec::new();
-        for i in 0..=grid.blocks() {
-            for j in 0..=grid.blocks() {
-                let from = Junction { i, j };
-                for heading in Heading::ALL {
-                    if grid.neighbour(from, heading).is_none() {
-                        continue;
-                    }
-                    let along = (p - grid.position(from)).dot(heading.unit());
-                    let travelled = along.max(0.0);
-                    let target = Target {
-                        from,
-                        heading,
-                        travelled,
-                    };
-                    let close = (target.position(grid) - p).norm() <= tolerance_m;
-                    if close && travelled < grid.spacing() - tolerance_m {
-                        found.push(target);
-                    }
-                }
-            }
-        }
-        found
-    }
-
-    /// A key equal for equal states (the tracker merges on it).
-    pub fn key(&self) -> TargetKey {
-        (self.from, self.heading, self.travelled.to_bits())
-    }
-
-    /// Drives towards the next junction for at most `remaining` metres; on
-    /// reaching it, stops there and returns the metres still to drive.
-    /// (With no junction ahead, which exits never allow, it stays.)
-    fn drive(&mut self, grid: &RoadGrid, remaining: f32) -> Option<f32> {
-        if self.travelled + remaining < grid.spacing() {
-            self.travelled += remaining;
-            return None;
-        }
-        let left = remaining - (grid.spacing() - self.travelled);
-        self.from = grid.neighbour(self.from, self.heading)?;
-        self.travelled = 0.0;
-        Some(left)
+                .unwrap_or(Heading::East)
+        })?;
+        let pass = if passage.leaving == passage.arriving {
+            JunctionPass::Straight
+        } else {
+            JunctionPass::Turn
+        };
+        Some(JunctionEvent {
+            position: grid.position(passage.junction),
+            pass,
+        })
     }
 }
 
@@ -197,7 +108,7 @@ mod tests {
 
     #[test]
     fn stays_on_roads_never_u_turns_and_takes_every_exit() {
-        let grid = RoadGrid::new(100.0, 25.0);
+        let grid = RoadGrid::new(100.0, 25.0).expect("valid grid");
         let mut rng = ChaCha8Rng::seed_from_u64(1);
         let mut target = Target::random_start(&grid, &mut rng);
         let mut choices: HashMap<(i32, i32, Heading, Heading), u32> = HashMap::new();
@@ -212,8 +123,8 @@ mod tests {
                 assert_ne!(target.heading(), heading_before.opposite(), "U-turn");
                 *choices
                     .entry((
-                        target.from.i,
-                        target.from.j,
+                        target.state().from().i,
+                        target.state().from().j,
                         heading_before,
                         target.heading(),
                     ))
@@ -248,16 +159,13 @@ mod tests {
 
     #[test]
     fn exits_are_chosen_uniformly() {
-        let grid = RoadGrid::new(100.0, 25.0);
+        let grid = RoadGrid::new(100.0, 25.0).expect("valid grid");
         let mut rng = ChaCha8Rng::seed_from_u64(2);
         let mut counts: HashMap<Heading, u32> = HashMap::new();
         let n = 30_000;
         for _ in 0..n {
-            let mut t = Target {
-                from: Junction { i: 2, j: 1 },
-                heading: Heading::North,
-                travelled: 24.0,
-            };
+            let mut t = Target(RoadState::leaving(Junction { i: 2, j: 1 }, Heading::North));
+            t.advance(&grid, 24.0, &mut rng);
             t.advance(&grid, 2.0, &mut rng);
             *counts.entry(t.heading()).or_default() += 1;
         }
@@ -270,17 +178,20 @@ mod tests {
 
     #[test]
     fn branches_are_the_draws_of_advance() {
-        let grid = RoadGrid::new(100.0, 25.0);
+        let grid = RoadGrid::new(100.0, 25.0).expect("valid grid");
         let mut rng = ChaCha8Rng::seed_from_u64(3);
         let mut target = Target::random_start(&grid, &mut rng);
         for step in 0..300 {
-            let branches = target.branches(&grid, 4.5);
-            let total: f64 = branches.iter().map(|(_, p)| p).sum();
-            assert!((total - 1.0).abs() < 1e-12, "step {step}: {total}");
+            let branches = target
+                .state()
+                .branches(&grid, 4.5)
+                .expect("one junction at most");
+            let total: f32 = branches.iter().map(|(_, p)| p).sum();
+            assert!((total - 1.0).abs() < 1e-6, "step {step}: {total}");
             if step % 50 == 0 {
                 // Many draws from here land on the branches, as often as
                 // their probabilities say.
-                let mut counts: HashMap<TargetKey, u32> = HashMap::new();
+                let mut counts: HashMap<RoadKey, u32> = HashMap::new();
                 let n = 20_000;
                 for _ in 0..n {
                     let mut t = target;
@@ -293,7 +204,7 @@ mod tests {
                         .find(|(b, _)| b.key() == *key)
                         .map(|(_, p)| *p)
                         .expect("every draw is a branch");
-                    assert!((f64::from(*count) / f64::from(n) - p).abs() < 0.02);
+                    assert!((f64::from(*count) / f64::from(n) - f64::from(p)).abs() < 0.02);
                 }
             }
             target.advance(&grid, 4.5, &mut rng);
@@ -302,11 +213,11 @@ mod tests {
 
     #[test]
     fn placements_hold_the_true_state() {
-        let grid = RoadGrid::new(100.0, 25.0);
+        let grid = RoadGrid::new(100.0, 25.0).expect("valid grid");
         let mut rng = ChaCha8Rng::seed_from_u64(4);
         let mut target = Target::random_start(&grid, &mut rng);
         for _ in 0..2_000 {
-            let found = Target::placements(&grid, target.position(&grid), 1e-3);
+            let found = RoadState::placements(&grid, target.position(&grid), 1e-3);
             assert!(found.iter().any(|t| t.key() == target.key()), "{target:?}");
             // On a junction every road out; between two, both directions.
             assert!((2..=4).contains(&found.len()), "{found:?}");

@@ -275,6 +275,7 @@ mod target {
                 return false;
             }
         };
+        controller.set_roads(mission.roads);
         controller.reset(mission.exploration_seed);
         start_usart();
 

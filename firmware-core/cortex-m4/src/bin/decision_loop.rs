@@ -158,20 +158,37 @@ mod target {
 
         let mut checksum = 0;
         let mut step_ticks = 0u64;
+        let mut step_ticks_max = 0u32;
+        let (mut recovery_steps, mut recovery_ticks) = (0u64, 0u64);
         let steps = recorded::TRACE_OBSERVATIONS.len();
         for _ in 0..PASSES {
+            controller.set_roads(None);
             controller.reset(0);
             for (i, o) in recorded::TRACE_OBSERVATIONS.iter().enumerate() {
+                if i == trace::ROADS_FROM_STEP {
+                    controller.set_roads(trace::roads());
+                }
                 let observation = trace::observation(o);
-                step_ticks += u64::from(ticks(|| {
+                let mut recovering = false;
+                let t = ticks(|| {
                     let d = controller.step(i as u64 * trace::STEP_MS, &observation);
                     checksum ^= trace::words(&d)[6];
-                }));
+                    recovering = d.recovering;
+                });
+                step_ticks += u64::from(t);
+                step_ticks_max = step_ticks_max.max(t);
+                if recovering {
+                    recovery_steps += 1;
+                    recovery_ticks += u64::from(t);
+                }
             }
         }
         checksum ^= decision_loop(controller);
         report!("steps: {}", steps * PASSES);
         report!("step_ticks: {}", step_ticks);
+        report!("step_ticks_max: {}", step_ticks_max);
+        report!("recovery_steps: {}", recovery_steps);
+        report!("recovery_step_ticks: {}", recovery_ticks);
         checksum ^= time_forwards(controller);
         report!("stack_peak_bytes: {}", painted.peak_bytes());
         report!("checksum: {:#010x}", checksum);

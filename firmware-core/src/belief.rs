@@ -1,0 +1,425 @@
+//! Where a lost target may be: a probability over its states on the road
+//! grid, the Bayes filter of a tracker that knows the target's rules
+//! (constant speed, a uniform choice of exit at each junction, no U-turn).
+//!
+//! Each step: [`predict`](RoadBelief::predict) spreads every state over its
+//! [`RoadState::branches`]; [`correct`](RoadBelief::correct) keeps the
+//! states at a sighting's position, or, with no sighting, drops the states
+//! the camera would have seen (Algorithm 1's visible test: no collision, a
+//! clear sight line, in the field of view).
+//!
+//! ## Guarantees
+//!
+//! - Fixed memory: at most [`MAX_BELIEF_STATES`] states, updated in place.
+//!   States that start
+//!   from one sighting (or from the junctions) all travel the same distance
+//!   from their last junction, so a belief holds at most one state per
+//!   directed road segment, which [`TargetRoads::new`] checks fits. States
+//!   of the same segment within the sighting tolerance merge; should a
+//!   belief still fill up, the least probable state gives way, so it stays
+//!   a bounded approximation rather than failing.
+//! - Probabilities are `f32`, summed in the states' fixed order: the same
+//!   bits on the host and the Cortex-M4.
+//! - Never panics; an impossible observation (no state explains it) is a
+//!   `None` the caller restarts from.
+
+use crate::geometry::{
+    collides_with_any, line_of_sight_clear, FieldOfView, ObstacleMap, Sighting, TargetPosition,
+    UavPosition,
+};
+use crate::roads::{RoadGrid, RoadState};
+
+/// Most states a belief holds: one per directed road segment of a grid of
+/// 4 × 4 blocks (`4·b·(b+1)`), the training worlds' (a 100 m square with
+/// roads every 25 to 50 m). Each state takes 20 bytes, and the planner
+/// keeps three beliefs at once; the paper's largest map (200 m, roads every
+/// 25 m: 288 segments) needs this raised, at 17 KB more RAM.
+pub const MAX_BELIEF_STATES: usize = 80;
+/// Largest sighting tolerance, as a fraction of the road spacing: below a
+/// quarter block a place is on at most four states
+/// ([`crate::roads::MAX_PLACEMENTS`]).
+pub const MAX_TOLERANCE_BLOCKS: f32 = 0.25;
+
+/// Why the target's road model was refused.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum TargetRoadsError {
+    /// The grid has more directed segments than [`MAX_BELIEF_STATES`].
+    TooManySegments,
+    /// The speed is not in `[0, road spacing]` (a longer step would pass
+    /// two junctions in one step).
+    SpeedOutOfRange,
+    /// The tolerance is not in `(0, MAX_TOLERANCE_BLOCKS · spacing)`.
+    ToleranceOutOfRange,
+}
+
+/// What a tracker assumes about the target: its roads, its speed, and how
+/// far a report may lie from the road state it comes from.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TargetRoads {
+    grid: RoadGrid,
+    speed_m: f32,
+    tolerance_m: f32,
+}
+
+impl TargetRoads {
+    /// A checked model: `speed_m` metres a step on `grid`, reports within
+    /// `tolerance_m` of the true position.
+    pub fn new(grid: RoadGrid, speed_m: f32, tolerance_m: f32) -> Result<Self, TargetRoadsError> {
+        if grid.directed_segments() > MAX_BELIEF_STATES {
+            return Err(TargetRoadsError::TooManySegments);
+        }
+        if !(0.0..=grid.spacing()).contains(&speed_m) {
+            return Err(TargetRoadsError::SpeedOutOfRange);
+        }
+        if !(tolerance_m > 0.0 && tolerance_m < MAX_TOLERANCE_BLOCKS * grid.spacing()) {
+            return Err(TargetRoadsError::ToleranceOutOfRange);
+        }
+        Ok(Self {
+            grid,
+            speed_m,
+            tolerance_m,
+        })
+    }
+
+    /// The road grid.
+    pub fn grid(&self) -> &RoadGrid {
+        &self.grid
+    }
+
+    /// Metres the target drives a step.
+    pub fn speed_m(&self) -> f32 {
+        self.speed_m
+    }
+
+    /// Metres within which a report and a state are the same place.
+    pub fn tolerance_m(&self) -> f32 {
+        self.tolerance_m
+    }
+}
+
+/// The belief: states with their probabilities, in a fixed order.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct RoadBelief {
+    states: heapless::Vec<(RoadState, f32), MAX_BELIEF_STATES>,
+}
+
+impl RoadBelief {
+    /// Knowledge of nothing but the rules: a target on any junction,
+    /// leaving it by any road, every junction alike.
+    pub fn anywhere(roads: &TargetRoads) -> Self {
+        let grid = roads.grid();
+        let mut belief = Self::default();
+        for from in grid.junctions() {
+            let ways = grid.leaving(from);
+            let share = 1.0 / ways.len().max(1) as f32;
+            for heading in ways {
+                belief.insert(roads, RoadState::leaving(from, heading), share);
+            }
+        }
+        belief.normalise();
+        belief
+    }
+
+    /// A target seen at `p` with no history: every state placed there,
+    /// alike; `None` when no road passes within the tolerance.
+    pub fn seen_at(roads: &TargetRoads, p: &TargetPosition) -> Option<Self> {
+        let mut belief = Self::default();
+        for state in RoadState::placements(roads.grid(), p.horizontal(), roads.tolerance_m()) {
+            belief.insert(roads, state, 1.0);
+        }
+        belief.normalise();
+        (!belief.is_empty()).then_some(belief)
+    }
+
+    /// This step's camera (`seen`, from `uav`) on the belief: predicted
+    /// and corrected when it is `fresh` (about the step before), else (the
+    /// first step, or a sighting or miss no state explains) started from
+    /// this camera alone: the sighting's placements, or every junction less
+    /// what it would have seen. Empty only for a sighting no road passes
+    /// near.
+    pub fn update(
+        &mut self,
+        fresh: bool,
+        roads: &TargetRoads,
+        seen: Option<&TargetPosition>,
+        uav: &UavPosition,
+        obstacles: &ObstacleMap,
+        fov: &FieldOfView,
+    ) {
+        if fresh {
+            self.predict(roads);
+            if self.correct(roads, seen, uav, obstacles, fov) {
+                return;
+            }
+        }
+        *self = match seen {
+            Some(p) => Self::seen_at(roads, p).unwrap_or_default(),
+            None => {
+                let mut rest = Self::anywhere(roads);
+                if !rest.correct(roads, None, uav, obstacles, fov) {
+                    rest = Self::anywhere(roads);
+                }
+                rest
+            }
+        };
+    }
+
+    /// The states and their probabilities.
+    pub fn states(&self) -> &[(RoadState, f32)] {
+        &self.states
+    }
+
+    /// Whether no state is left.
+    pub fn is_empty(&self) -> bool {
+        self.states.is_empty()
+    }
+
+    /// One step of the target's motion. A state whose step cannot be
+    /// enumerated (which [`TargetRoads::new`]'s speed check rules out) keeps
+    /// its place.
+    pub fn predict(&mut self, roads: &TargetRoads) {
+        let mut next = Self::default();
+        for (state, p) in &self.states {
+            match state.branches(roads.grid(), roads.speed_m()) {
+                Ok(branches) => {
+                    for (branch, q) in branches {
+                        next.insert(roads, branch, p * q);
+                    }
+                }
+                Err(_) => next.insert(roads, *state, *p),
+            }
+        }
+        *self = next;
+    }
+
+    /// What this step's camera said: a sighting at `report`, or none from
+    /// `uav`. Keeps the states consistent with it, renormalised; `false`
+    /// (and empty) when it contradicts every state (the caller decides how
+    /// to start over).
+    pub fn correct(
+        &mut self,
+        roads: &TargetRoads,
+        report: Option<&TargetPosition>,
+        uav: &UavPosition,
+        obstacles: &ObstacleMap,
+        fov: &FieldOfView,
+    ) -> bool {
+        // A camera inside an obstacle sees nothing (Algorithm 1's collision
+        // branch comes first), so its miss rules nothing out.
+        let collided = collides_with_any(uav, obstacles, 0.0);
+        let grid = roads.grid();
+        self.states.retain(|(state, _)| {
+            let at = state.report(grid);
+            match report {
+                Some(seen) => (at.horizontal() - seen.horizontal()).norm() <= roads.tolerance_m(),
+                None => collided || !Sighting::assess(uav, &at, obstacles, fov).visible(),
+            }
+        });
+        self.normalise();
+        !self.is_empty()
+    }
+
+    /// The probability that a camera at `uav` sees the target, and would
+    /// still see it moved by up to `inset_m` (a drift) in any direction.
+    pub fn seen_probability(
+        &self,
+        roads: &TargetRoads,
+        uav: &UavPosition,
+        obstacles: &ObstacleMap,
+        fov: &FieldOfView,
+        inset_m: f32,
+    ) -> f32 {
+        if collides_with_any(uav, obstacles, 0.0) {
+            return 0.0;
+        }
+        self.states
+            .iter()
+            .filter(|(state, _)| {
+                let at = state.report(roads.grid());
+                fov.contains_inset(uav, &at, inset_m) && line_of_sight_clear(uav, &at, obstacles)
+            })
+            .map(|(_, p)| p)
+            .sum()
+    }
+
+    /// The expected horizontal distance from `uav` to the target.
+    pub fn expected_distance(&self, roads: &TargetRoads, uav: &UavPosition) -> f32 {
+        self.states
+            .iter()
+            .map(|(state, p)| p * (state.position(roads.grid()) - uav.horizontal()).norm())
+            .sum()
+    }
+
+    /// The expected horizontal distance from the edge of a camera's
+    /// footprint at `uav` to the target (0 for a target inside it): what
+    /// the UAV still has to close to see it.
+    pub fn expected_gap(&self, roads: &TargetRoads, uav: &UavPosition, fov: &FieldOfView) -> f32 {
+        let radius = fov.footprint_radius(uav.z());
+        self.states
+            .iter()
+            .map(|(state, p)| {
+                let distance = (state.position(roads.grid()) - uav.horizontal()).norm();
+                p * (distance - radius).max(0.0)
+            })
+            .sum()
+    }
+
+    /// Adds `p` to the state on `state`'s segment within the tolerance, or
+    /// appends it; a full belief drops its least probable state for a more
+    /// probable newcomer.
+    fn insert(&mut self, roads: &TargetRoads, state: RoadState, p: f32) {
+        let grid = roads.grid();
+        let same = self.states.iter_mut().find(|(s, _)| {
+            s.from() == state.from()
+                && s.heading() == state.heading()
+                && (s.position(grid) - state.position(grid)).norm() <= roads.tolerance_m()
+        });
+        if let Some((_, mass)) = same {
+            *mass += p;
+            return;
+        }
+        if self.states.push((state, p)).is_ok() {
+            return;
+        }
+        let least = self
+            .states
+            .iter_mut()
+            .min_by(|(_, a), (_, b)| a.total_cmp(b));
+        if let Some(slot) = least.filter(|(_, q)| *q < p) {
+            *slot = (state, p);
+        }
+    }
+
+    /// Scales the probabilities to sum to 1 (drops every state when they
+    /// sum to nothing).
+    fn normalise(&mut self) {
+        let total: f32 = self.states.iter().map(|(_, p)| p).sum();
+        if !(total > 0.0 && total.is_finite()) {
+            self.states.clear();
+            return;
+        }
+        for (_, p) in self.states.iter_mut() {
+            *p /= total;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::{FovShape, Vec2};
+    use crate::roads::Heading;
+
+    fn paper() -> TargetRoads {
+        TargetRoads::new(RoadGrid::new(100.0, 25.0).unwrap(), 4.0, 0.01).unwrap()
+    }
+
+    fn no_obstacles() -> ObstacleMap {
+        ObstacleMap::from_slice(&[]).unwrap()
+    }
+
+    #[test]
+    fn refuses_what_it_cannot_hold_or_enumerate() {
+        let grid = |side, spacing| RoadGrid::new(side, spacing).unwrap();
+        assert_eq!(
+            TargetRoads::new(grid(200.0, 25.0), 4.0, 0.1),
+            Err(TargetRoadsError::TooManySegments)
+        );
+        assert!(TargetRoads::new(grid(200.0, 50.0), 4.0, 0.1).is_ok());
+        assert_eq!(
+            TargetRoads::new(grid(100.0, 25.0), 26.0, 0.1),
+            Err(TargetRoadsError::SpeedOutOfRange)
+        );
+        for tolerance in [0.0, 6.25, f32::NAN] {
+            assert_eq!(
+                TargetRoads::new(grid(100.0, 25.0), 4.0, tolerance),
+                Err(TargetRoadsError::ToleranceOutOfRange)
+            );
+        }
+    }
+
+    #[test]
+    fn anywhere_holds_every_way_out_of_every_junction() {
+        let belief = RoadBelief::anywhere(&paper());
+        // 4 corners × 2 + 12 edges × 3 + 9 inner × 4 ways.
+        assert_eq!(belief.states().len(), 80);
+        let total: f32 = belief.states().iter().map(|(_, p)| p).sum();
+        assert!((total - 1.0).abs() < 1e-5);
+    }
+
+    #[test]
+    fn a_sighting_collapses_and_a_miss_removes_what_was_in_view() {
+        let roads = paper();
+        let fov = FieldOfView::new(30.0, FovShape::Circle).unwrap();
+        let obstacles = no_obstacles();
+        let start = TargetPosition::new(50.0, 50.0).unwrap();
+        let belief = RoadBelief::seen_at(&roads, &start).unwrap();
+        assert_eq!(belief.states().len(), 4);
+        let mut next = belief.clone();
+        next.predict(&roads);
+        // A camera right above the junction at 10 m sees 5.8 m around it:
+        // a miss there leaves nothing; one above the east road keeps the
+        // three other roads.
+        let above = UavPosition::saturating(start.horizontal(), 10.0);
+        let mut nothing = next.clone();
+        assert!(!nothing.correct(&roads, None, &above, &obstacles, &fov));
+        assert!(nothing.is_empty());
+        let east = UavPosition::saturating(start.horizontal() + Vec2::new(4.0, 0.0), 5.0);
+        let mut missed = next.clone();
+        assert!(missed.correct(&roads, None, &east, &obstacles, &fov));
+        assert_eq!(missed.states().len(), 3);
+        for (state, p) in missed.states() {
+            assert_ne!(state.heading(), Heading::East);
+            assert!((p - 1.0 / 3.0).abs() < 1e-6);
+        }
+        let east_position = TargetPosition::new(54.0, 50.0).unwrap();
+        let mut seen = next.clone();
+        assert!(seen.correct(&roads, Some(&east_position), &east, &obstacles, &fov));
+        assert_eq!(seen.states().len(), 1);
+        let p = next.seen_probability(&roads, &east, &obstacles, &fov, 0.0);
+        assert!((p - 0.25).abs() < 1e-6);
+        // The east state is right below: 2 m inside the 2.9 m footprint it
+        // still counts; 3 m inside there is no footprint left.
+        assert!((next.seen_probability(&roads, &east, &obstacles, &fov, 2.0) - 0.25).abs() < 1e-6);
+        assert_eq!(
+            next.seen_probability(&roads, &east, &obstacles, &fov, 3.0),
+            0.0
+        );
+        assert!(RoadBelief::seen_at(&roads, &TargetPosition::new(12.0, 12.0).unwrap()).is_none());
+    }
+
+    #[test]
+    fn a_full_belief_keeps_its_most_probable_states() {
+        let roads = paper();
+        let mut belief = RoadBelief::default();
+        let grid = roads.grid();
+        let mut n = 0;
+        'fill: for from in grid.junctions() {
+            for heading in grid.leaving(from) {
+                for k in 0..4 {
+                    let mut s = RoadState::leaving(from, heading);
+                    s.advance(grid, k as f32 * 5.0, |e| e[0]);
+                    belief.insert(&roads, s, 1.0);
+                    n += 1;
+                    if n > MAX_BELIEF_STATES + 10 {
+                        break 'fill;
+                    }
+                }
+            }
+        }
+        assert_eq!(belief.states().len(), MAX_BELIEF_STATES);
+        // Every state above has probability 1: a likelier newcomer takes
+        // one's place, a less likely one is turned away.
+        let newcomer = RoadState::leaving(crate::roads::Junction { i: 4, j: 4 }, Heading::West);
+        let mut turned_away =
+            RoadState::leaving(crate::roads::Junction { i: 4, j: 4 }, Heading::South);
+        turned_away.advance(grid, 1.0, |e| e[0]);
+        belief.insert(&roads, turned_away, 0.5);
+        assert!(!belief.states().iter().any(|(s, _)| *s == turned_away));
+        belief.insert(&roads, newcomer, 5.0);
+        assert!(belief
+            .states()
+            .iter()
+            .any(|(s, p)| *s == newcomer && *p == 5.0));
+    }
+}

@@ -1,0 +1,386 @@
+//! Finding a lost target again: the planner that scores the six actions
+//! when the camera does not see the target, on the [`RoadBelief`] of where
+//! it may be.
+//!
+//! An action's score is the best, over the [`PLAN_DEPTH`]-step action
+//! sequences that start with it, of
+//!
+//! ```text
+//! Σ_{d=1..D} γ^(d−1) · P(target seen at step t+d       belief predicted d steps,
+//!                        under any drift ≤ δ)          no sighting assumed
+//!   − γ^(D−1) · (GAP_WEIGHT · E[gap at t+D]             gap: metres from the
+//!               + DISTANCE_WEIGHT · E[distance at t+D])  footprint's edge to the target
+//!   − ALTITUDE_TIE · z / h_max                          among equals, fly lower
+//! ```
+//!
+//! δ is the safety filter's drift bound: a target at the footprint's edge
+//! is lost to the wind, so the plan counts only targets δ inside it. The
+//! gap term decides where no sequence sees the target soon (it is far, or
+//! lost): fly towards where it probably is, and climb for a wider view;
+//! the distance term keeps the UAV over the target, which is over a road,
+//! where obstacles do not cut it off. The plan ignores the wind; only its
+//! first action is flown, and the safety filter checks that one.
+//!
+//! ## Cost and memory
+//!
+//! A sighting term depends only on the UAV's state and the step, not on the
+//! path there, so the planner scores each state reachable in `d` steps once
+//! (dynamic programming): at most `MAX_PLAN_NODES` states, not the
+//! 6 + 6² + 6³ + 6⁴ = 1 554 of the sequences. A state `d` steps on lies on
+//! the lattice of moves within `d` of the start (clamped moves stay put), so
+//! depth `d` holds at most `1 + Σ_{k=1..d}(4k² + 2)` states, each kept as
+//! whole steps from the start and a level (16 bytes).
+
+use crate::action::{Action, Motion, UavState, ACTION_COUNT};
+use crate::belief::{RoadBelief, TargetRoads};
+use crate::config::ValidConfig;
+use crate::geometry::{ObstacleMap, UavPosition, Vec2};
+
+/// Steps the planner looks ahead (on the host, a 15° camera's target was
+/// kept 80.5 % of the time at depth 3 and 85.5 % at depth 4, tuning seed
+/// 777).
+pub const PLAN_DEPTH: usize = 4;
+/// States scored at depths 1 to 4: 7 + 25 + 63 + 129.
+pub const MAX_PLAN_NODES: usize = 224;
+/// Weight of a sighting one step later than another (γ).
+const DISCOUNT: f32 = 0.9;
+/// Sightings a metre of expected gap is worth.
+const GAP_WEIGHT: f32 = 1e-2;
+/// Sightings a metre of expected distance is worth.
+const DISTANCE_WEIGHT: f32 = 1e-3;
+/// Sightings the whole altitude band is worth: breaks ties only.
+const ALTITUDE_TIE: f32 = 1e-3;
+
+/// Why no plan was made.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PlanError {
+    /// More distinct states than [`MAX_PLAN_NODES`] (the lattice bound
+    /// rules it out; the check keeps the planner total).
+    TooManyStates,
+}
+
+/// A state some steps on, as whole steps east and north of the start and
+/// an altitude level (clamped into the band, as [`Motion::apply`] clamps).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+struct Place {
+    east: i8,
+    north: i8,
+    level: u8,
+}
+
+impl Place {
+    /// Where `action` leads from here.
+    fn after(self, action: Action, motion: &Motion) -> Self {
+        let levels = motion.levels();
+        let (de, dn) = match action {
+            Action::North => (0, 1),
+            Action::South => (0, -1),
+            Action::West => (-1, 0),
+            Action::East => (1, 0),
+            Action::Up | Action::Down => (0, 0),
+        };
+        let level = match action {
+            Action::Up => levels.up(self.level),
+            Action::Down => levels.down(self.level),
+            _ => self.level,
+        };
+        Self {
+            east: self.east.saturating_add(de),
+            north: self.north.saturating_add(dn),
+            level,
+        }
+    }
+
+    /// The UAV's position there, from `start`.
+    fn position(self, start: &UavState, motion: &Motion) -> UavPosition {
+        let offset = Vec2::new(f32::from(self.east), f32::from(self.north)) * motion.step_m();
+        let height = motion.levels().height(self.level);
+        UavPosition::saturating(start.position().horizontal() + offset, height)
+    }
+}
+
+/// A place some steps on, its value, and the index (within the next
+/// depth) of the place each action leads to.
+#[derive(Clone, Copy, Debug)]
+struct Node {
+    place: Place,
+    value: f32,
+    children: [u8; ACTION_COUNT],
+}
+
+/// The places of every depth, each depth's slice after the one before.
+struct Lattice {
+    nodes: heapless::Vec<Node, MAX_PLAN_NODES>,
+    /// `depth_start[d]` is where depth `d + 1` begins; the last entry is
+    /// the end.
+    depth_start: [usize; PLAN_DEPTH + 1],
+}
+
+impl Lattice {
+    /// No places yet.
+    fn new() -> Self {
+        Self {
+            nodes: heapless::Vec::new(),
+            depth_start: [0; PLAN_DEPTH + 1],
+        }
+    }
+
+    /// Fills in every place the six actions reach from `start` in 1 to
+    /// [`PLAN_DEPTH`] steps (in place: the lattice is the planner's largest
+    /// buffer); returns the indices of the first step's six.
+    fn build(
+        &mut self,
+        motion: &Motion,
+        start: &UavState,
+    ) -> Result<[u8; ACTION_COUNT], PlanError> {
+        let lattice = self;
+        lattice.nodes.clear();
+        let origin = Place {
+            east: 0,
+            north: 0,
+            level: start.level(),
+        };
+        let first = lattice.add_children(origin, 0, motion)?;
+        let mut parents = 0..lattice.nodes.len();
+        for d in 1..PLAN_DEPTH {
+            let begin = lattice.nodes.len();
+            if let Some(slot) = lattice.depth_start.get_mut(d) {
+                *slot = begin;
+            }
+            for parent in parents {
+                let Some(place) = lattice.nodes.get(parent).map(|n| n.place) else {
+                    continue;
+                };
+                let children = lattice.add_children(place, begin, motion)?;
+                if let Some(node) = lattice.nodes.get_mut(parent) {
+                    node.children = children;
+                }
+            }
+            parents = begin..lattice.nodes.len();
+        }
+        if let Some(slot) = lattice.depth_start.get_mut(PLAN_DEPTH) {
+            *slot = lattice.nodes.len();
+        }
+        Ok(first)
+    }
+
+    /// Adds the six successors of `place` to the depth starting at `begin`
+    /// (once each); returns their indices from `begin`.
+    fn add_children(
+        &mut self,
+        place: Place,
+        begin: usize,
+        motion: &Motion,
+    ) -> Result<[u8; ACTION_COUNT], PlanError> {
+        let mut children = [0u8; ACTION_COUNT];
+        for (slot, action) in children.iter_mut().zip(Action::ALL) {
+            let next = place.after(action, motion);
+            let depth = self.nodes.get(begin..).unwrap_or(&[]);
+            let (found, len) = (depth.iter().position(|n| n.place == next), depth.len());
+            if found.is_none() {
+                self.nodes
+                    .push(Node {
+                        place: next,
+                        value: 0.0,
+                        children: [0; ACTION_COUNT],
+                    })
+                    .map_err(|_| PlanError::TooManyStates)?;
+            }
+            *slot = u8::try_from(found.unwrap_or(len)).map_err(|_| PlanError::TooManyStates)?;
+        }
+        Ok(children)
+    }
+
+    /// The nodes of depth `d` (from 1) as an index range.
+    fn depth(&self, d: usize) -> core::ops::Range<usize> {
+        let start = d
+            .checked_sub(1)
+            .and_then(|i| self.depth_start.get(i))
+            .copied()
+            .unwrap_or(0);
+        let end = self.depth_start.get(d).copied().unwrap_or(start);
+        start..end
+    }
+}
+
+/// The six actions' scores from `uav` (higher is better; see the module
+/// note), for the target `belief` holds now.
+pub fn scores(
+    config: &ValidConfig,
+    roads: &TargetRoads,
+    belief: &RoadBelief,
+    uav: &UavState,
+    obstacles: &ObstacleMap,
+) -> Result<[f32; ACTION_COUNT], PlanError> {
+    let motion = config.motion();
+    let mut lattice = Lattice::new();
+    let first = lattice.build(motion, uav)?;
+    let fov = config.fov();
+    let inset = config.safety().drift_m();
+    // Forward: the sighting terms, one predicted belief at a time.
+    let mut predicted = belief.clone();
+    predicted.predict(roads);
+    for d in 1..=PLAN_DEPTH {
+        for index in lattice.depth(d) {
+            let Some(node) = lattice.nodes.get_mut(index) else {
+                continue;
+            };
+            let here = node.place.position(uav, motion);
+            let mut value = predicted.seen_probability(roads, &here, obstacles, fov, inset);
+            if d == PLAN_DEPTH {
+                value -= GAP_WEIGHT * predicted.expected_gap(roads, &here, fov)
+                    + DISTANCE_WEIGHT * predicted.expected_distance(roads, &here);
+            }
+            node.value = value;
+        }
+        if d < PLAN_DEPTH {
+            predicted.predict(roads);
+        }
+    }
+    // Backward: each state's best continuation.
+    for d in (1..PLAN_DEPTH).rev() {
+        let next = lattice.depth(d + 1).start;
+        for index in lattice.depth(d) {
+            let Some(children) = lattice.nodes.get(index).map(|n| n.children) else {
+                continue;
+            };
+            let best = children
+                .iter()
+                .filter_map(|c| lattice.nodes.get(next + usize::from(*c)))
+                .map(|n| n.value)
+                .fold(f32::NEG_INFINITY, f32::max);
+            if let Some(node) = lattice.nodes.get_mut(index) {
+                node.value += DISCOUNT * best;
+            }
+        }
+    }
+    let h_max = config.levels().h_max();
+    let mut out = [f32::NEG_INFINITY; ACTION_COUNT];
+    for (score, child) in out.iter_mut().zip(first) {
+        if let Some(node) = lattice.nodes.get(usize::from(child)) {
+            *score = node.value - ALTITUDE_TIE * motion.levels().height(node.place.level) / h_max;
+        }
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::Config;
+    use crate::geometry::{Obstacle, TargetPosition};
+    use crate::roads::RoadGrid;
+    use proptest::prelude::*;
+
+    fn setup() -> (ValidConfig, TargetRoads) {
+        let config = Config::default().validate().unwrap();
+        let roads = TargetRoads::new(RoadGrid::new(100.0, 25.0).unwrap(), 4.0, 0.01).unwrap();
+        (config, roads)
+    }
+
+    #[test]
+    fn flies_towards_a_target_no_plan_can_see_yet() {
+        // Seen 50 m east, beyond what four 5 m steps bring into view: every
+        // sequence sees nothing, and the gap to the footprint decides.
+        let (config, roads) = setup();
+        let uav = UavState::new(25.0, 50.0, 1, config.levels()).unwrap();
+        let belief =
+            RoadBelief::seen_at(&roads, &TargetPosition::new(75.0, 50.0).unwrap()).unwrap();
+        let obstacles = ObstacleMap::new();
+        let s = scores(&config, &roads, &belief, &uav, &obstacles).unwrap();
+        let best = ActionMaskAll::best(&s);
+        assert_eq!(best, Action::East, "{s:?}");
+    }
+
+    /// The highest score, lowest index on ties.
+    struct ActionMaskAll;
+    impl ActionMaskAll {
+        fn best(s: &[f32; ACTION_COUNT]) -> Action {
+            match crate::safety::ActionMask::ALL.best_by(|a| s[a.index()]) {
+                crate::safety::Command::Move(a) => a,
+                crate::safety::Command::Hold => panic!("six actions"),
+            }
+        }
+    }
+
+    #[test]
+    fn matches_the_enumeration_of_every_sequence() {
+        // The dynamic programme against the 1 554 sequences it replaces.
+        let (config, roads) = setup();
+        let obstacles =
+            ObstacleMap::from_slice(&[Obstacle::new(40.0, 45.0, 4.0, 20.0).unwrap()]).unwrap();
+        let belief =
+            RoadBelief::seen_at(&roads, &TargetPosition::new(50.0, 50.0).unwrap()).unwrap();
+        let uav = UavState::new(46.0, 52.0, 2, config.levels()).unwrap();
+        let mut horizon = [
+            belief.clone(),
+            belief.clone(),
+            belief.clone(),
+            belief.clone(),
+        ];
+        for d in 0..PLAN_DEPTH {
+            for later in horizon.iter_mut().skip(d) {
+                later.predict(&roads);
+            }
+        }
+        fn value(
+            config: &ValidConfig,
+            roads: &TargetRoads,
+            uav: &UavState,
+            horizon: &[RoadBelief],
+            obstacles: &ObstacleMap,
+        ) -> f32 {
+            let (now, later) = horizon.split_first().unwrap();
+            let here = uav.position();
+            let fov = config.fov();
+            let seen =
+                now.seen_probability(roads, &here, obstacles, fov, config.safety().drift_m());
+            if later.is_empty() {
+                return seen
+                    - (GAP_WEIGHT * now.expected_gap(roads, &here, fov)
+                        + DISTANCE_WEIGHT * now.expected_distance(roads, &here));
+            }
+            let best = Action::ALL
+                .into_iter()
+                .map(|a| {
+                    value(
+                        config,
+                        roads,
+                        &config.motion().apply(uav, a),
+                        later,
+                        obstacles,
+                    )
+                })
+                .fold(f32::NEG_INFINITY, f32::max);
+            seen + DISCOUNT * best
+        }
+        let s = scores(&config, &roads, &belief, &uav, &obstacles).unwrap();
+        for a in Action::ALL {
+            let end = config.motion().apply(&uav, a);
+            let expected = value(&config, &roads, &end, &horizon, &obstacles)
+                - ALTITUDE_TIE * end.position().z() / config.levels().h_max();
+            assert!(
+                (s[a.index()] - expected).abs() < 1e-6,
+                "{a:?}: {} vs {expected}",
+                s[a.index()]
+            );
+        }
+    }
+
+    proptest! {
+        #[test]
+        fn the_lattice_bound_holds_anywhere_in_the_band(
+            x in -20.0f32..120.0, y in -20.0f32..120.0, level in 0u8..10, step in 2.0f32..10.0,
+        ) {
+            let mut raw = Config::default();
+            raw.vehicle.step_m = step;
+            let config = raw.validate().unwrap();
+            let uav = UavState::new(x, y, level, config.levels()).unwrap();
+            let mut lattice = Lattice::new();
+            lattice.build(config.motion(), &uav).unwrap();
+            for (d, bound) in [(1, 7), (2, 25), (3, 63), (4, 129)] {
+                prop_assert!(lattice.depth(d).len() <= bound);
+            }
+        }
+    }
+}

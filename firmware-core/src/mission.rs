@@ -28,8 +28,9 @@ pub const MAX_MISSION_BYTES: usize = 512;
 pub type ObstacleRecord = [f32; 4];
 
 /// The target's roads as they travel: road spacing (m), target speed (m a
-/// step), sighting tolerance (m); the square is the configuration's.
-pub type RoadsRecord = [f32; 3];
+/// step), sighting tolerance (m), detection probability; the square is the
+/// configuration's.
+pub type RoadsRecord = [f32; 4];
 
 /// One episode for a companion to fly.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -105,7 +106,14 @@ impl Mission {
             exploration_seed,
             steps,
             start_altitude_m,
-            roads: roads.map(|r| [r.grid().spacing(), r.speed_m(), r.tolerance_m()]),
+            roads: roads.map(|r| {
+                [
+                    r.grid().spacing(),
+                    r.speed_m(),
+                    r.tolerance_m(),
+                    r.detection(),
+                ]
+            }),
         }
     }
 
@@ -138,10 +146,10 @@ impl Mission {
         }
         let roads = match self.roads {
             None => None,
-            Some([spacing, speed, tolerance]) => {
+            Some([spacing, speed, tolerance, detection]) => {
                 let grid = RoadGrid::new(self.config.world.side_m, spacing)
                     .map_err(|_| MissionError::InvalidRoads)?;
-                let roads = TargetRoads::new(grid, speed, tolerance)
+                let roads = TargetRoads::new(grid, speed, tolerance, detection)
                     .map_err(|_| MissionError::InvalidRoads)?;
                 Some(roads)
             }
@@ -169,7 +177,7 @@ mod tests {
         map.push(Obstacle::new(62.5, 37.5, 8.0, 12.0).unwrap())
             .unwrap();
         let grid = RoadGrid::new(100.0, 25.0).unwrap();
-        let roads = TargetRoads::new(grid, 4.0, 0.01).unwrap();
+        let roads = TargetRoads::new(grid, 4.0, 0.01, 0.9).unwrap();
         Mission::new(
             Config::default(),
             &map,
@@ -207,14 +215,19 @@ mod tests {
         assert_eq!(m.check(), Err(MissionError::InvalidAltitude));
         // Roads wider than the square, a target faster than a block, a
         // grid too large for the belief.
-        for roads in [[150.0, 4.0, 0.01], [25.0, 30.0, 0.01], [25.0, 4.0, 0.0]] {
+        for roads in [
+            [150.0, 4.0, 0.01, 0.9],
+            [25.0, 30.0, 0.01, 0.9],
+            [25.0, 4.0, 0.0, 0.9],
+            [25.0, 4.0, 0.01, 0.0],
+        ] {
             let mut m = sample();
             m.roads = Some(roads);
             assert_eq!(m.check(), Err(MissionError::InvalidRoads));
         }
         let mut m = sample();
         m.config.world.side_m = 200.0;
-        m.roads = Some([20.0, 4.0, 0.01]);
+        m.roads = Some([20.0, 4.0, 0.01, 0.9]);
         assert_eq!(m.check(), Err(MissionError::InvalidRoads));
     }
 

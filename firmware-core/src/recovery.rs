@@ -274,7 +274,7 @@ mod tests {
 
     fn setup() -> (ValidConfig, TargetRoads) {
         let config = Config::default().validate().unwrap();
-        let roads = TargetRoads::new(RoadGrid::new(100.0, 25.0).unwrap(), 4.0, 0.01).unwrap();
+        let roads = TargetRoads::new(RoadGrid::new(100.0, 25.0).unwrap(), 4.0, 0.01, 1.0).unwrap();
         (config, roads)
     }
 

@@ -62,7 +62,7 @@ fn with_roads_a_lost_target_is_looked_for_by_the_recovery_plan() {
     use firmware_core::roads::RoadGrid;
     use firmware_core::safety::Command;
     let config = Config::default().validate().unwrap();
-    let roads = TargetRoads::new(RoadGrid::new(100.0, 25.0).unwrap(), 4.0, 0.01).unwrap();
+    let roads = TargetRoads::new(RoadGrid::new(100.0, 25.0).unwrap(), 4.0, 0.01, 1.0).unwrap();
     let seen = Observation {
         uav: [50.0, 50.0, 10.0],
         target: Some([50.0, 50.0]),
@@ -105,6 +105,36 @@ fn with_roads_a_lost_target_is_looked_for_by_the_recovery_plan() {
         matches!(b.command, Command::Move(Action::North | Action::Up)),
         "{b:?}"
     );
+}
+
+#[test]
+fn a_report_lost_over_a_target_in_view_keeps_the_belief() {
+    // Seen right below, then no report from the same place: every road it
+    // can have taken is in the 5.8 m footprint. A camera that never misses
+    // would rule all four out and start over from every junction; one that
+    // misses a report in ten keeps the four, as they were.
+    use firmware_core::belief::TargetRoads;
+    use firmware_core::roads::RoadGrid;
+    let config = Config::default().validate().unwrap();
+    let grid = RoadGrid::new(100.0, 25.0).unwrap();
+    let above = Observation {
+        uav: [50.0, 50.0, 10.0],
+        target: Some([50.0, 50.0]),
+    };
+    let lost = Observation {
+        target: None,
+        ..above
+    };
+    let mut states = Vec::new();
+    for detection in [1.0, 0.9] {
+        let mut c = Controller::new(MODEL, &config, ObstacleMap::new()).unwrap();
+        c.set_roads(Some(TargetRoads::new(grid, 4.0, 0.01, detection).unwrap()));
+        c.step(0, &above);
+        assert!(c.step(1_000, &lost).recovering);
+        states.push(c.belief().states().len());
+    }
+    assert!(states[0] > 4, "{states:?}");
+    assert_eq!(states[1], 4);
 }
 
 /// Offsets of the weight bytes in the file: every layer's weights.

@@ -52,7 +52,7 @@ pub fn obstacles() -> ObstacleMap {
 /// 4 m a step (the trace's target drives along y = 50 m at that speed).
 pub fn roads() -> Option<TargetRoads> {
     let grid = RoadGrid::new(100.0, 25.0).ok()?;
-    TargetRoads::new(grid, 4.0, 0.01).ok()
+    TargetRoads::new(grid, 4.0, 0.01, 0.9).ok()
 }
 
 /// A decision as words.

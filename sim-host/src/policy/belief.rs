@@ -115,7 +115,7 @@ mod tests {
         // that sees 5 m around a point that wanders: whatever it sees or
         // misses, the belief keeps the true state and stays small.
         let grid = RoadGrid::new(100.0, 25.0).expect("valid grid");
-        let roads = TargetRoads::new(grid, 4.0, 0.01).expect("fits");
+        let roads = TargetRoads::new(grid, 4.0, 0.01, 1.0).expect("fits");
         let fov = FieldOfView::new(15.0, FovShape::Circle).expect("valid");
         let obstacles = ObstacleMap::new();
         let mut rng = ChaCha8Rng::seed_from_u64(5);

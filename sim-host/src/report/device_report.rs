@@ -69,6 +69,20 @@ pub struct LatencyReport {
     pub instructions_per_tick: f64,
     /// Instructions per `Controller::step` (mean over the trace).
     pub instructions_per_step: f64,
+    /// Of those, the mean of the steps the network decided.
+    pub instructions_per_network_step: f64,
+    /// The mean of the steps the recovery plan decided (the trace's second
+    /// half knows the roads); `None` when none did.
+    pub instructions_per_recovery_step: Option<f64>,
+    /// Steps the recovery plan decided.
+    pub recovery_steps: u64,
+    /// The largest single step.
+    pub instructions_max_step: f64,
+    /// One recovery plan on the fullest belief (every junction's every way
+    /// out), the plan's worst case.
+    pub instructions_full_plan: f64,
+    /// The states of that belief.
+    pub full_plan_states: u64,
     /// Instructions per Q-network forward.
     pub instructions_per_forward: f64,
     /// Multiply-accumulates per forward.
@@ -120,6 +134,9 @@ fn group(name: &str) -> &'static str {
         ("firmware_core::safety", "safety filter"),
         ("firmware_core::controller", "controller step"),
         ("firmware_core::rng", "ChaCha8"),
+        ("firmware_core::roads", "road belief and recovery plan"),
+        ("firmware_core::belief", "road belief and recovery plan"),
+        ("firmware_core::recovery", "road belief and recovery plan"),
         ("firmware_core::", "actions, track, configuration"),
         ("libm", "libm"),
         ("rand_chacha", "ChaCha8"),
@@ -267,7 +284,16 @@ pub fn latency_report(kv: &BTreeMap<String, String>, host_step_us: f64) -> Resul
     let empty = num("empty_ticks")?;
     let steps = num("steps")?;
     let forwards = num("forwards")?;
-    let per_step = (num("step_ticks")? / steps - empty) * per_tick;
+    let step_ticks = num("step_ticks")?;
+    let per_step = (step_ticks / steps - empty) * per_tick;
+    let recovery_steps = num("recovery_steps")?;
+    let recovery_ticks = num("recovery_step_ticks")?;
+    let per_network_step =
+        ((step_ticks - recovery_ticks) / (steps - recovery_steps).max(1.0) - empty) * per_tick;
+    let per_recovery_step =
+        (recovery_steps > 0.0).then(|| (recovery_ticks / recovery_steps - empty) * per_tick);
+    let max_step = (num("step_ticks_max")? - empty) * per_tick;
+    let full_plan = (num("full_plan_ticks")? - empty) * per_tick;
     let per_forward = (num("forward_ticks")? / forwards - empty) * per_tick;
     let macs = crate::policy::qnet::macs_per_forward() as u64;
     let mut stages = Vec::new();
@@ -283,6 +309,12 @@ pub fn latency_report(kv: &BTreeMap<String, String>, host_step_us: f64) -> Resul
     Ok(LatencyReport {
         instructions_per_tick: per_tick,
         instructions_per_step: per_step,
+        instructions_per_network_step: per_network_step,
+        instructions_per_recovery_step: per_recovery_step,
+        recovery_steps: recovery_steps as u64,
+        instructions_max_step: max_step,
+        instructions_full_plan: full_plan,
+        full_plan_states: num("full_plan_states")? as u64,
         instructions_per_forward: per_forward,
         macs_per_forward: macs,
         instructions_per_mac: per_forward / macs as f64,

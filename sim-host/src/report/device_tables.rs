@@ -79,6 +79,8 @@ pub fn markdown(size: &SizeReport, latency: &LatencyReport) -> (String, String) 
          Regenerate: `cargo run --release -p sim-host -- device-report`.\n\n\
          | what | value |\n|---|---|\n\
          | instructions per `Controller::step` (mean of {} decisions of the trace) | {:.0} |\n\
+         | of which the network's steps / the recovery plan's ({} steps, roads known from the trace's middle) / the largest | {:.0} / {} / {:.0} |\n\
+         | one recovery plan on the fullest belief ({} states: every junction's every way out) | {:.0} |\n\
          | instructions per Q-network forward | {:.0} |\n\
          | multiply-accumulates per forward | {} |\n\
          | **instructions per multiply-accumulate, whole forward** | **{:.2}** (CMSIS-NN: {CMSIS_NN_FORWARD}) |\n\
@@ -88,6 +90,13 @@ pub fn markdown(size: &SizeReport, latency: &LatencyReport) -> (String, String) 
         l.instructions_per_tick,
         l.steps,
         l.instructions_per_step,
+        l.recovery_steps,
+        l.instructions_per_network_step,
+        l.instructions_per_recovery_step
+            .map_or("–".to_string(), |v| format!("{v:.0}")),
+        l.instructions_max_step,
+        l.full_plan_states,
+        l.instructions_full_plan,
         l.instructions_per_forward,
         l.macs_per_forward,
         l.instructions_per_mac,
@@ -130,7 +139,8 @@ pub fn summary(size: &SizeReport, latency: &LatencyReport) -> String {
          instructions, not cycles. Full tables: [reports/size.md](reports/size.md), \
          [reports/latency.md](reports/latency.md).\n\n\
          | what | value | goal |\n|---|---|---|\n\
-         | instructions per `Controller::step` | {:.0} | |\n\
+         | instructions per `Controller::step`: network / recovery plan (mean) / largest | {:.0} / {} / {:.0} | |\n\
+         | instructions of one recovery plan on the fullest belief ({} states) | {:.0} | |\n\
          | instructions per Q-network forward / per MAC | {:.0} / {:.2} | ≤ 1.5 per MAC: {} (CMSIS-NN on these shapes: {CMSIS_NN_FORWARD}) |\n\
          | most instructions per MAC in one layer | {} {:.2} | ≤ 2.0: {} |\n\
          | instructions to load the model and run its self-tests | {:.0} | |\n\
@@ -139,7 +149,13 @@ pub fn summary(size: &SizeReport, latency: &LatencyReport) -> String {
          | model in flash / whole image | {} B / {} B | |\n\
          | RAM: static (arena {} B, `Controller` {} B) + peak stack | {} B + {} B = {} B | ≤ 16 KiB: {} |\n\n\
          | layer | instructions per MAC | CMSIS-NN |\n|---|---|---|\n",
-        latency.instructions_per_step,
+        latency.instructions_per_network_step,
+        latency
+            .instructions_per_recovery_step
+            .map_or("–".to_string(), |v| format!("{v:.0}")),
+        latency.instructions_max_step,
+        latency.full_plan_states,
+        latency.instructions_full_plan,
         latency.instructions_per_forward,
         latency.instructions_per_mac,
         met(latency.instructions_per_mac <= 1.5),

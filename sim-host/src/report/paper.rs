@@ -34,6 +34,9 @@ fn settings(base: &SimConfig, n: u8, wind: f32) -> Result<ValidSettings> {
     let mut c = base.clone();
     c.world.obstacle_count = n;
     c.wind.strength = wind;
+    // The paper's agent: the network decides every step (the int8 row
+    // without the controller's recovery plan, which the paper has not).
+    c.roads.recovery = false;
     Ok(c.validate()?)
 }
 
@@ -260,6 +263,7 @@ fn trajectories(root: &Path, base: &SimConfig, seed: u64, out: &Path) -> Result<
         } else {
             c.world.obstacle_height_min_m = c.vehicle.h_min_m;
         }
+        c.roads.recovery = false;
         let s = c.validate()?;
         let mut p = by_name(&int8, &s)?;
         let t = run_episode(&s, p.as_mut(), seed, 0)?;

@@ -71,12 +71,18 @@ pub struct RoadSettings {
     pub obstacle_clearance_m: f32,
     /// Whether the int8 controller knows these roads and the target's
     /// speed, and flies firmware-core's recovery plan on a belief over
-    /// them while the target is out of view (not in the paper).
+    /// them while the target is out of view (not in the paper; `false` is
+    /// the paper's agent, the network every step).
     pub recovery: bool,
     /// Metres within which a report and a road state are the same place,
     /// for that belief. The simulator's reports are exact; a real camera's
     /// are not.
     pub sighting_tolerance_m: f32,
+    /// The probability that the belief gives a report of a target in view:
+    /// below 1, a step without a report only weighs down the places the
+    /// camera covers, so a report lost on the link does not rule out where
+    /// the target is.
+    pub detection_probability: f32,
 }
 
 impl Default for RoadSettings {
@@ -85,8 +91,9 @@ impl Default for RoadSettings {
             spacing_m: 25.0,
             target_speed_m: 4.0,
             obstacle_clearance_m: 1.0,
-            recovery: false,
+            recovery: true,
             sighting_tolerance_m: 0.01,
+            detection_probability: 0.9,
         }
     }
 }
@@ -209,7 +216,8 @@ pub enum SettingsError {
         "roads.recovery = true, but the controller's belief cannot hold these roads ({0:?}): \
          at most 80 directed road segments (4 × 4 blocks), roads.target_speed_m at most \
          roads.spacing_m, roads.sighting_tolerance_m above 0 and below a quarter of \
-         roads.spacing_m"
+         roads.spacing_m, roads.detection_probability in (0, 1]; or set roads.recovery = false \
+         (the network decides every step)"
     )]
     NoRecovery(TargetRoadsError),
     /// The wind drifts the UAV more per step than the safety filter can
@@ -422,7 +430,12 @@ impl SimConfig {
                 allowed: format!("[1, {}]", self.world.side_m),
             }
         })?;
-        let target_roads = TargetRoads::new(grid, r.target_speed_m, r.sighting_tolerance_m);
+        let target_roads = TargetRoads::new(
+            grid,
+            r.target_speed_m,
+            r.sighting_tolerance_m,
+            r.detection_probability,
+        );
         if let (true, Err(e)) = (r.recovery, target_roads) {
             return Err(SettingsError::NoRecovery(e));
         }
@@ -503,6 +516,21 @@ mod tests {
         assert!(e.to_string().contains("h_maxx"), "{e}");
         let e = SimConfig::from_toml("[wind]\nstrength = \"strong\"", "cfg.toml").unwrap_err();
         assert!(e.to_string().contains("strength"), "{e}");
+    }
+
+    #[test]
+    fn recovery_is_on_by_default_and_refused_where_the_belief_cannot_hold_the_roads() {
+        let settings = SimConfig::default().validate().unwrap();
+        assert!(settings.recovery_roads().is_some());
+        // A 200 m square with roads every 25 m has 288 directed segments.
+        let mut c = SimConfig::default();
+        c.world.side_m = 200.0;
+        let e = c.clone().validate().unwrap_err().to_string();
+        assert!(e.contains("roads.recovery") && e.contains("80"), "{e}");
+        c.roads.recovery = false;
+        let settings = c.validate().unwrap();
+        assert!(settings.recovery_roads().is_none());
+        assert!(settings.target_roads().is_none());
     }
 
     #[test]

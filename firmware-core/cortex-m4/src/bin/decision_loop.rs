@@ -190,6 +190,7 @@ mod target {
         report!("recovery_steps: {}", recovery_steps);
         report!("recovery_step_ticks: {}", recovery_ticks);
         checksum ^= time_forwards(controller);
+        checksum ^= time_full_plan();
         report!("stack_peak_bytes: {}", painted.peak_bytes());
         report!("checksum: {:#010x}", checksum);
         report!(
@@ -233,6 +234,34 @@ mod target {
             }
             self.last = SYST::get_current();
         }
+    }
+
+    /// Times one recovery plan on the fullest belief there is, every
+    /// junction's every way out (80 states on the trace's roads): the
+    /// trace's own plans run on the few states a lost target leaves.
+    #[inline(never)]
+    fn time_full_plan() -> u32 {
+        use firmware_core::action::UavState;
+        use firmware_core::belief::RoadBelief;
+        let (Some(config), Some(roads)) = (trace::config(), trace::roads()) else {
+            return 0;
+        };
+        let Ok(uav) = UavState::new(50.0, 50.0, 2, config.levels()) else {
+            return 0;
+        };
+        let belief = RoadBelief::anywhere(&roads);
+        let obstacles = trace::obstacles();
+        let mut checksum = 0;
+        let t = ticks(|| {
+            if let Ok(scores) =
+                firmware_core::recovery::scores(&config, &roads, &belief, &uav, &obstacles)
+            {
+                checksum = scores.iter().fold(0, |c, s| c ^ s.to_bits());
+            }
+        });
+        report!("full_plan_states: {}", belief.states().len());
+        report!("full_plan_ticks: {}", t);
+        checksum
     }
 
     /// Times Q-network forwards in the controller's own arena, whole and

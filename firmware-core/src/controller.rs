@@ -348,9 +348,12 @@ impl<'a, A: BorrowMut<Arena>> Controller<'a, A> {
                 let plan =
                     recovery::scores(&self.config, &roads, &self.belief, &state, &self.obstacles);
                 if let Ok(scores) = plan {
-                    let command = self.config.safety().decide(&state, &self.obstacles, |_| {
-                        mask.best_by(|a| scores.get(a.index()).copied().unwrap_or(f32::NAN))
-                    });
+                    // As `SafetyFilter::decide`, on the mask already made.
+                    let best = mask.best_by(|a| scores.get(a.index()).copied().unwrap_or(f32::NAN));
+                    let command = match best {
+                        Command::Hold => self.config.safety().fallback(&state, &self.obstacles),
+                        moving => moving,
+                    };
                     let choice = Choice {
                         command,
                         exploring: false,

@@ -140,26 +140,33 @@ impl RoadGrid {
 
     /// Headings that lead somewhere from `junction`.
     pub fn leaving(&self, junction: Junction) -> heapless::Vec<Heading, 4> {
-        Heading::ALL
-            .into_iter()
-            .filter(|h| self.neighbour(junction, *h).is_some())
-            .collect()
+        self.headings(|h| self.neighbour(junction, h).is_some())
     }
 
     /// Headings a vehicle arriving at `junction` while driving `arriving` may
     /// leave by: every road that exists, never a U-turn (unless it is the
     /// only way, which a grid of at least one block never needs).
     pub fn exits(&self, junction: Junction, arriving: Heading) -> heapless::Vec<Heading, 4> {
-        let mut exits: heapless::Vec<Heading, 4> = self
-            .leaving(junction)
-            .into_iter()
-            .filter(|h| *h != arriving.opposite())
-            .collect();
+        let mut exits =
+            self.headings(|h| h != arriving.opposite() && self.neighbour(junction, h).is_some());
         if exits.is_empty() {
             // Capacity 4 holds the one U-turn.
             let _ = exits.push(arriving.opposite());
         }
         exits
+    }
+
+    /// The headings `keep` accepts, in [`Heading::ALL`] order. Pushed one
+    /// by one, not collected: heapless's `collect` panics on overflow, and
+    /// four of four always fit.
+    fn headings(&self, keep: impl Fn(Heading) -> bool) -> heapless::Vec<Heading, 4> {
+        let mut out = heapless::Vec::new();
+        for h in Heading::ALL {
+            if keep(h) {
+                let _ = out.push(h);
+            }
+        }
+        out
     }
 
     /// Horizontal distance from `p` to the nearest road centre line.

@@ -171,14 +171,20 @@ impl RoadGrid {
 
     /// Horizontal distance from `p` to the nearest road centre line.
     pub fn distance_to_road(&self, p: Vec2) -> f32 {
+        // `max`/`min`, not `f32::clamp`: clamp asserts its bounds, and this
+        // crate keeps no panic path (the bounds here are 0 and a positive
+        // extent, so the results are the same).
         let to_line = |v: f32| {
-            let k = libm::roundf(v / self.spacing).clamp(0.0, self.blocks as f32);
+            let k = libm::roundf(v / self.spacing)
+                .max(0.0)
+                .min(self.blocks as f32);
             (v - k * self.spacing).abs()
         };
         let extent = self.road(self.blocks);
+        let inside = |v: f32| v.max(0.0).min(extent);
         // Distance to the segment of each family of lines.
-        let dx = to_line(p.x) + (p.y - p.y.clamp(0.0, extent)).abs();
-        let dy = to_line(p.y) + (p.x - p.x.clamp(0.0, extent)).abs();
+        let dx = to_line(p.x) + (p.y - inside(p.y)).abs();
+        let dy = to_line(p.y) + (p.x - inside(p.x)).abs();
         dx.min(dy)
     }
 }

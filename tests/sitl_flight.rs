@@ -180,3 +180,54 @@ fn the_ardupilot_sitl_cancels_a_take_off_interrupted_on_the_ground() {
     assert!(disarmed_after && !report.armed_at_end);
     assert_eq!(report.episode_start_ms, None);
 }
+
+/// With the autopilots' position controllers in the SITL vehicle and in the
+/// simulator, a flight still tracks as the simulator with the same dynamics
+/// does, and the vehicle covers what a real autopilot covers in a step, not
+/// the ideal vehicle's 5 m.
+#[test]
+fn flights_with_autopilot_dynamics_track_like_the_simulator_with_them() {
+    use sim_host::world::dynamics::VehicleModel;
+    use sim_host::world::settings::SimConfig;
+    let _one = end_to_end::one_flight_at_a_time();
+    for (flavour, model) in [
+        (Flavour::Px4, VehicleModel::Px4),
+        (Flavour::ArduPilot, VehicleModel::Ardupilot),
+    ] {
+        let mut c = SimConfig::default();
+        c.episode.max_steps = 100;
+        c.roads.target_speed_m = 2.5;
+        c.dynamics.model = model;
+        let settings = c.validate().unwrap();
+        let vehicle = Vehicle::sitl_over_udp(SitlOptions {
+            flavour,
+            ..test_options()
+        })
+        .unwrap();
+        let report = fly(
+            &settings,
+            shipped_model(),
+            7,
+            0,
+            vehicle,
+            &BridgeOptions::default(),
+        )
+        .unwrap();
+        assert_eq!(report.log.end, FlightEnd::Completed, "{flavour:?}");
+        let (m, direct) = (&report.metrics, report.direct.unwrap());
+        assert!(m.time_pct >= 80.0, "{flavour:?}: TIME {:.1} %", m.time_pct);
+        assert!(
+            (m.time_pct - direct.time_pct).abs() <= 10.0,
+            "{flavour:?}: {m:?} vs {direct:?}"
+        );
+        let mut moved: Vec<f32> = report
+            .log
+            .steps
+            .windows(2)
+            .map(|w| (w[1].uav[0] - w[0].uav[0]).hypot(w[1].uav[1] - w[0].uav[1]))
+            .collect();
+        moved.sort_by(f32::total_cmp);
+        let median = moved[moved.len() / 2];
+        assert!(median < 4.0, "{flavour:?}: median {median} m per step");
+    }
+}

@@ -19,6 +19,7 @@
 use crate::endpoint::LinkStats;
 pub use crate::schedule::FlightConfig;
 use crate::session::{Session, SessionError};
+use crate::setpoint::Stream;
 use crate::telemetry::TelemetryStats;
 use firmware_core::action::ACTION_COUNT;
 use firmware_core::controller::{Controller, HoldReason, Observation};
@@ -143,7 +144,7 @@ pub fn fly(
         .vehicle()
         .map(|v| v.flavour)
         .ok_or(SessionError::HeartbeatLost)?;
-    session.stream_setpoint(Some(start))?;
+    session.stream_setpoint(Some(Stream::Hold(start)))?;
     let settle_until = session.vehicle_now_ms() + config.settle_ms;
     let mut boundary = None::<u64>;
     let mut used_fix = None::<u64>;
@@ -223,7 +224,7 @@ pub fn fly(
                 // One hold point for the whole loss: re-planting it at each
                 // new report would let wind walk the vehicle away.
                 let at = *lost_hold.get_or_insert(f.enu);
-                session.stream_setpoint(Some(at))?;
+                session.stream_setpoint(Some(Stream::Hold(at)))?;
                 log.command = Some(Command::Hold);
                 log.hold = Some(Hold::TargetLost);
             } else {
@@ -232,7 +233,10 @@ pub fn fly(
                 let setpoint = d
                     .setpoint
                     .map_or(f.enu, |p| [p.horizontal().x, p.horizontal().y, p.z()]);
-                session.stream_setpoint(Some(setpoint))?;
+                let step = config
+                    .shaping
+                    .step(f.enu, setpoint, f.time_ms, config.period_ms);
+                session.stream_setpoint(Some(step))?;
                 log.command = Some(d.command);
                 log.hold = d.hold_reason.map(Hold::Controller);
                 log.q = d.q;
@@ -243,7 +247,7 @@ pub fn fly(
             // Hold where the vehicle last said it was, not where the last
             // decision was taken.
             let hold_at = last_report.unwrap_or(start);
-            session.stream_setpoint(Some(hold_at))?;
+            session.stream_setpoint(Some(Stream::Hold(hold_at)))?;
             StepLog {
                 step,
                 time_ms: clock_ms,

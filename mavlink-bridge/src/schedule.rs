@@ -3,6 +3,7 @@
 //! host's flight loop and the companion's.
 
 use crate::autopilot::EndAction;
+use crate::setpoint::Shaping;
 
 /// The loop's timing.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -28,6 +29,8 @@ pub struct FlightConfig {
     pub target_wait_ms: u64,
     /// What to do with the vehicle when all steps are flown.
     pub on_end: EndAction,
+    /// How each decision's step is streamed to the position controller.
+    pub shaping: Shaping,
 }
 
 impl FlightConfig {
@@ -51,6 +54,7 @@ impl Default for FlightConfig {
             target_align_ms: 50,
             target_wait_ms: 150,
             on_end: EndAction::Hold,
+            shaping: Shaping::PositionOnly,
         }
     }
 }

@@ -29,7 +29,7 @@ use crate::autopilot::{
 };
 use crate::clock::SharedClock;
 use crate::endpoint::Endpoint;
-use crate::setpoint::{position_target, SendSchedule};
+use crate::setpoint::{setpoint_message, SendSchedule, Stream};
 use crate::telemetry::{TargetSource, Telemetry, VehicleStatus};
 use crate::MavMessage;
 use mavlink::dialects::common::{MavCmd, MavResult};
@@ -207,7 +207,7 @@ pub struct Session {
     clock: SharedClock,
     progress: Option<Progress>,
     next_heartbeat: Instant,
-    stream: Option<[f32; 3]>,
+    stream: Option<Stream>,
     schedule: SendSchedule,
     setpoints_sent: u64,
     armed_by_us: bool,
@@ -319,9 +319,9 @@ impl Session {
         }
     }
 
-    /// Streams `setpoint` (ENU) every `setpoint_period_ms` of vehicle time
-    /// from now on; `None` stops the stream.
-    pub fn stream_setpoint(&mut self, setpoint: Option<[f32; 3]>) -> io::Result<()> {
+    /// Streams `setpoint` every `setpoint_period_ms` of vehicle time from
+    /// now on; `None` stops the stream.
+    pub fn stream_setpoint(&mut self, setpoint: Option<Stream>) -> io::Result<()> {
         let changed = setpoint != self.stream;
         self.stream = setpoint;
         if changed {
@@ -332,21 +332,19 @@ impl Session {
     }
 
     /// What is being streamed.
-    pub fn streaming(&self) -> Option<[f32; 3]> {
+    pub fn streaming(&self) -> Option<Stream> {
         self.stream
     }
 
     fn send_due_setpoint(&mut self) -> io::Result<()> {
-        let Some(enu) = self.stream else {
+        let Some(stream) = self.stream else {
             return Ok(());
         };
-        let Some(stamp) = self
-            .schedule
-            .due(self.vehicle_now_ms(), self.config.setpoint_period_ms)
-        else {
+        let now_ms = self.vehicle_now_ms();
+        let Some(stamp) = self.schedule.due(now_ms, self.config.setpoint_period_ms) else {
             return Ok(());
         };
-        let message = position_target(self.target(), stamp, enu);
+        let message = setpoint_message(self.target(), stamp, stream.reference(now_ms));
         let t = self.target();
         if self.endpoint.send_to(t.system, t.component, &message)? {
             self.setpoints_sent += 1;
@@ -539,7 +537,7 @@ impl Session {
         let start = [here[0], here[1], altitude_m];
         match flavour {
             Flavour::Px4 => {
-                self.stream_setpoint(Some(start))?;
+                self.stream_setpoint(Some(Stream::Hold(start)))?;
                 self.wait_vehicle_ms(1000, Duration::from_secs(5))?;
                 self.arm()?;
                 self.enter_guided(flavour)?;
@@ -587,7 +585,7 @@ impl Session {
             self.pump(deadline - now)?;
         }
         // ArduPilot: only now, in the air, the position target.
-        self.stream_setpoint(Some(start))?;
+        self.stream_setpoint(Some(Stream::Hold(start)))?;
         Ok(start)
     }
 
@@ -700,7 +698,7 @@ impl Session {
         let Some(mode) = flavour.end_custom_mode(action) else {
             let here = self.telemetry.position.map(|p| p.enu);
             if here.is_some() {
-                self.stream_setpoint(here)?;
+                self.stream_setpoint(here.map(Stream::Hold))?;
             }
             // A few setpoints at the last report, then silence: GUIDED holds it.
             self.wait_vehicle_ms(4 * self.config.setpoint_period_ms, Duration::from_secs(1))?;

@@ -107,6 +107,26 @@ fn run() -> Result<()> {
             model,
             out,
         } => link_faults(steps, seeds, speedup, &model, &out),
+        Command::Identify {
+            connect,
+            recording,
+            autopilot,
+            steps,
+            seed,
+            out,
+        } => cli::dynamics::identify(&cli::dynamics::IdentifyArgs {
+            connect: connect.as_deref(),
+            recordings: &recording,
+            autopilot: &autopilot,
+            steps,
+            seed,
+            out: &out,
+        }),
+        Command::DynamicsReport {
+            model,
+            episodes,
+            out,
+        } => cli::dynamics::dynamics_report(&model, episodes, &out),
         Command::Readme => readme(),
         Command::FilterCheck {
             config,

@@ -43,6 +43,8 @@ pub enum Purpose {
     Weights,
     /// The link-fault relay's drops, delays and duplicates.
     Relay,
+    /// The action walk flown to identify the vehicle model.
+    Identify,
 }
 
 impl Purpose {
@@ -59,6 +61,7 @@ impl Purpose {
             Purpose::Replay => 3 << 40,
             Purpose::Weights => 4 << 40,
             Purpose::Relay => 5 << 40,
+            Purpose::Identify => 7 << 40,
             Purpose::Random { episode } => (6 << 40) + episode,
         }
     }

@@ -177,6 +177,15 @@ fn fly_refuses_bad_input_in_one_line_before_flying() {
             ],
             "fly flies one world: drop the [randomize] section",
         ),
+        (
+            vec![
+                "--model".into(),
+                model.into(),
+                "--connect".into(),
+                "udpin:127.0.0.1:0".into(),
+            ],
+            "fly --connect: no map of the area",
+        ),
     ];
     for (args, expected) in cases {
         let result = sim_host().arg("fly").args(&args).output().unwrap();

@@ -83,7 +83,7 @@ impl Companion {
             } else if lost {
                 // One hold point for the whole loss.
                 let at = *l.lost_hold.get_or_insert(f.enu);
-                self.stream_setpoint(Some(at), now, out);
+                self.stream_setpoint(Some(Stream::Hold(at)), now, out);
                 record.kind = BoundaryKind::TargetLost;
                 record.command = hold;
             } else {
@@ -92,13 +92,16 @@ impl Companion {
                 let setpoint = d
                     .setpoint
                     .map_or(f.enu, |p| [p.horizontal().x, p.horizontal().y, p.z()]);
-                self.stream_setpoint(Some(setpoint), now, out);
+                let shaped = flight
+                    .shaping
+                    .step(f.enu, setpoint, f.time_ms, flight.period_ms);
+                self.stream_setpoint(Some(shaped), now, out);
                 record = DecisionRecord::decided(step, f.time_ms, &observation, &d, cost);
             }
         } else if clock_ms >= next + flight.stale_ms {
             // Hold where the vehicle last said it was.
             let hold_at = self.fix.map_or(self.start, |f| f.enu);
-            self.stream_setpoint(Some(hold_at), now, out);
+            self.stream_setpoint(Some(Stream::Hold(hold_at)), now, out);
             record.time_ms = clock_ms as u32;
             record.kind = if step == self.steps {
                 BoundaryKind::Last
@@ -128,7 +131,7 @@ impl Companion {
             None => {
                 // ArduPilot's hold: a few setpoints at the last report, then silence.
                 let here = self.fix.map_or(self.start, |f| f.enu);
-                self.stream_setpoint(Some(here), now, out);
+                self.stream_setpoint(Some(Stream::Hold(here)), now, out);
                 Phase::HoldingLast {
                     until_vehicle_ms: self.vehicle_now_ms(now) + 4 * self.config.setpoint_period_ms,
                 }

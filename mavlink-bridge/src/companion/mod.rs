@@ -44,7 +44,7 @@ use crate::decision_record::{command_code, BoundaryKind, DecisionRecord};
 use crate::frame::enu_from_ned;
 use crate::geodesy::LocalTangentPlane;
 use crate::schedule::FlightConfig;
-use crate::setpoint::{position_target, SendSchedule};
+use crate::setpoint::{setpoint_message, SendSchedule, Stream};
 use crate::target::{read_report, update_origin, TargetReport, TargetSource};
 use crate::wire::Frame;
 use crate::MavMessage;
@@ -284,7 +284,7 @@ pub struct Companion {
     pending: Option<Pending>,
     armed_by_us: bool,
     start: [f32; 3],
-    stream: Option<[f32; 3]>,
+    stream: Option<Stream>,
     schedule: SendSchedule,
     next_heartbeat: u64,
     flight: Loop,
@@ -466,7 +466,7 @@ impl Companion {
 
     fn stream_setpoint(
         &mut self,
-        setpoint: Option<[f32; 3]>,
+        setpoint: Option<Stream>,
         now: u64,
         out: &mut impl FnMut(&MavMessage),
     ) {
@@ -478,14 +478,18 @@ impl Companion {
     }
 
     fn send_due_setpoint(&mut self, now: u64, out: &mut impl FnMut(&MavMessage)) {
-        let Some(enu) = self.stream else {
+        let Some(stream) = self.stream else {
             return;
         };
         let t = self.vehicle_now_ms(now);
         let Some(stamp) = self.schedule.due(t, self.config.setpoint_period_ms) else {
             return;
         };
-        out(&position_target(self.config.vehicle, stamp, enu));
+        out(&setpoint_message(
+            self.config.vehicle,
+            stamp,
+            stream.reference(t),
+        ));
         self.setpoints_sent = self.setpoints_sent.wrapping_add(1);
     }
 }

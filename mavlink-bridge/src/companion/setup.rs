@@ -171,7 +171,7 @@ impl Companion {
             } => {
                 if self.origin.is_some() {
                     if flavour == Flavour::Px4 {
-                        self.stream_setpoint(Some(self.start), now, out);
+                        self.stream_setpoint(Some(Stream::Hold(self.start)), now, out);
                     }
                     return self.advance(phase, flavour, now, out);
                 }
@@ -194,7 +194,7 @@ impl Companion {
                 }
             }
             Phase::Prestream { until_vehicle_ms } => {
-                self.stream_setpoint(Some(self.start), now, out);
+                self.stream_setpoint(Some(Stream::Hold(self.start)), now, out);
                 if self.vehicle_now_ms(now) >= until_vehicle_ms {
                     self.advance(phase, flavour, now, out)
                 } else {
@@ -241,7 +241,7 @@ impl Companion {
                     .is_some_and(|f| (f.enu[2] - self.altitude_m).abs() < TAKEOFF_TOLERANCE_M)
                 {
                     // ArduPilot: only now, in the air, the position target.
-                    self.stream_setpoint(Some(self.start), now, out);
+                    self.stream_setpoint(Some(Stream::Hold(self.start)), now, out);
                     self.flight = Loop {
                         settle_until: self.vehicle_now_ms(now) + self.config.flight.settle_ms,
                         ..Loop::default()

@@ -6,6 +6,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use mavlink_bridge::autopilot::{EndAction, Flavour};
 use mavlink_bridge::link::Link;
 use mavlink_bridge::session::SessionConfig;
+use mavlink_bridge::setpoint::Shaping;
 use mavlink_bridge::signing::SigningKey;
 use mavlink_bridge::telemetry::TargetSource;
 use sim_host::eval::trajectory::Trajectory;
@@ -13,6 +14,7 @@ use sim_host::output::{write_atomic, write_text};
 use sim_host::report::render::render_episode;
 use sim_host::sitl::fly::{fly, BridgeOptions, FlightReport, Vehicle};
 use sim_host::sitl::vehicle::SitlOptions;
+use sim_host::world::dynamics::VehicleModel;
 use sim_host::world::settings::{SimConfig, ValidSettings};
 use std::path::{Path, PathBuf};
 
@@ -45,6 +47,29 @@ pub(crate) enum OnEndArg {
     Rtl,
 }
 
+/// Who flies the setpoints.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub(crate) enum DynamicsArg {
+    /// The flavour's position controller (`px4` or `ardupilot`), unless the
+    /// configuration's `[dynamics] model` names one.
+    Flavour,
+    /// The paper's ideal vehicle: exactly one step per decision.
+    Ideal,
+    /// PX4's position controller (identified against PX4 SITL).
+    Px4,
+    /// ArduCopter GUIDED's position controller (its documented defaults).
+    Ardupilot,
+}
+
+/// How each decision is streamed.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub(crate) enum ShapingArg {
+    /// The step's end as a position target.
+    PositionOnly,
+    /// A reference moving along the step, with its velocity.
+    FeedForward,
+}
+
 /// How `fly` connects and supervises.
 #[derive(clap::Args)]
 pub(crate) struct FlyArgs {
@@ -56,6 +81,20 @@ pub(crate) struct FlyArgs {
     /// The built-in SITL vehicle's autopilot.
     #[arg(long, value_enum, default_value = "px4")]
     pub(crate) flavour: FlavourArg,
+    /// Who flies the setpoints, in the SITL vehicle and in the simulator it
+    /// is compared with.
+    #[arg(long, value_enum, default_value = "flavour")]
+    pub(crate) dynamics: DynamicsArg,
+    /// How each decision is streamed (default: the configuration's
+    /// `[dynamics] shaping`).
+    #[arg(long, value_enum)]
+    pub(crate) shaping: Option<ShapingArg>,
+    /// With `--connect`: fly with no map of the area (no obstacles known to
+    /// the controller or the score). Without it, `--connect` needs a
+    /// `--config` whose `[[obstacles]]` are the area's, in the autopilot's
+    /// local frame.
+    #[arg(long, requires = "connect")]
+    pub(crate) no_map: bool,
     /// SITL vehicle time per wall time.
     #[arg(long, default_value_t = 20.0)]
     pub(crate) speedup: f64,
@@ -306,6 +345,8 @@ pub(crate) fn fly_one(
              evaluation) and set the values to fly"
         );
     }
+    let flown = flown_setting(s, link)?;
+    let s = &flown;
     if link.pil {
         return super::pil::fly_pil(s, link, model, seed, episode, out);
     }
@@ -377,6 +418,53 @@ pub(crate) fn fly_one(
         s.obstacles, s.wind, m.time_pct, m.dis, m.collisions
     );
     staging.finish_flight(&report.trajectory, &s.settings, title)
+}
+
+/// The setting `fly` flies: the vehicle model and shaping of the flags,
+/// and with `--connect` the configuration's own map (or none, said so).
+fn flown_setting(s: &Setting, link: &FlyArgs) -> Result<Setting> {
+    let mut config = s.settings.raw().clone();
+    config.dynamics.model = match (link.dynamics, link.connect.is_some()) {
+        // A real autopilot flies itself: the model is only the simulator's
+        // comparison, which a real flight does not have.
+        (_, true) => VehicleModel::Ideal,
+        (DynamicsArg::Flavour, false) if config.dynamics.model != VehicleModel::Ideal => {
+            config.dynamics.model
+        }
+        (DynamicsArg::Flavour, false) => match link.flavour {
+            FlavourArg::Px4 => VehicleModel::Px4,
+            FlavourArg::Ardupilot => VehicleModel::Ardupilot,
+        },
+        (DynamicsArg::Ideal, false) => VehicleModel::Ideal,
+        (DynamicsArg::Px4, false) => VehicleModel::Px4,
+        (DynamicsArg::Ardupilot, false) => VehicleModel::Ardupilot,
+    };
+    if let Some(shaping) = link.shaping {
+        config.dynamics.shaping = match shaping {
+            ShapingArg::PositionOnly => Shaping::PositionOnly,
+            ShapingArg::FeedForward => Shaping::FeedForward,
+        };
+    }
+    let mut obstacles = s.obstacles;
+    if link.connect.is_some() && config.obstacles.is_empty() {
+        if !link.no_map {
+            bail!(
+                "fly --connect: no map of the area: give --config with the area's [[obstacles]]                  (x, y, radius, height in the autopilot's local frame, east/north metres from its                  origin; the world is [0, world.side_m]² from that origin), or --no-map to fly                  knowing no obstacles"
+            );
+        }
+        config.world.obstacle_count = 0;
+        obstacles = 0;
+        eprintln!(
+            "flying without a map: no obstacles known; the safety filter keeps only the altitude              band and the world [0, {}]² m east/north of the autopilot's origin",
+            config.world.side_m
+        );
+    }
+    Ok(Setting {
+        settings: config.validate()?,
+        obstacles,
+        wind: s.wind,
+        fov_deg: s.fov_deg,
+    })
 }
 
 /// The flight's end, link counters and metrics on the terminal.

@@ -1,5 +1,6 @@
 //! The command line: its arguments, and the helpers every subcommand shares.
 
+pub(crate) mod dynamics;
 pub(crate) mod eval;
 pub(crate) mod export;
 pub(crate) mod fly;
@@ -182,6 +183,45 @@ pub(crate) enum Command {
         model: PathBuf,
         /// Output directory: link-faults.md, link-faults.json.
         #[arg(long, default_value = "reports/link-faults")]
+        out: PathBuf,
+    },
+    /// Fly a real autopilot (PX4 SITL) through a seeded walk of decisions,
+    /// position-only then with velocity feed-forward, and compare the
+    /// vehicle model with it (or compare a recording made before).
+    Identify {
+        /// The autopilot's onboard link, e.g. `udpin:0.0.0.0:14540`.
+        #[arg(long, conflicts_with = "recording")]
+        connect: Option<String>,
+        /// Recordings written by earlier `identify --connect` runs.
+        #[arg(long, value_delimiter = ',')]
+        recording: Vec<PathBuf>,
+        /// What is flown, in words, for the report.
+        #[arg(long, default_value = "PX4 SITL (SIH)")]
+        autopilot: String,
+        /// Decisions to fly.
+        #[arg(long, default_value_t = 120, value_parser = clap::value_parser!(u32).range(8..=3600))]
+        steps: u32,
+        /// Seed of the action walk.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Output directory: recording.json, identify.md, identify.png (the
+        /// committed report is `--out reports/dynamics`).
+        #[arg(long, default_value = "runs/identify")]
+        out: PathBuf,
+    },
+    /// Measure what the vehicle's dynamics and the setpoint shaping do to
+    /// tracking: the simulator with each vehicle model and shaping, and the
+    /// SITL vehicle with each flavour's position controller over MAVLink.
+    DynamicsReport {
+        /// The int8 model.
+        #[arg(long, default_value = "models/tfddqn.tfdq")]
+        model: PathBuf,
+        /// Simulator episodes per cell.
+        #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u64).range(1..=10000))]
+        episodes: u64,
+        /// Output directory: dynamics.md (the committed report is
+        /// `--out reports/dynamics`).
+        #[arg(long, default_value = "runs/dynamics")]
         out: PathBuf,
     },
     /// Put the committed reports' tables (reports/flight/flight.md,

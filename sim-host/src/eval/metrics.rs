@@ -144,6 +144,11 @@ pub fn episode_metrics(trajectory: &Trajectory, evaluation: &EvaluationSettings)
     let flown: Vec<&StepRecord> = trajectory.steps.iter().filter(|s| s.t > 0).collect();
     let n = flown.len().max(1) as f64;
     let mean = |f: &dyn Fn(&StepRecord) -> f64| flown.iter().map(|s| f(s)).sum::<f64>() / n;
+    // Distances only where the target is known (NaN when it never is).
+    let known: Vec<&&StepRecord> = flown.iter().filter(|s| s.target_known).collect();
+    let known_mean = |f: &dyn Fn(&StepRecord) -> f64| {
+        known.iter().map(|s| f(s)).sum::<f64>() / known.len() as f64
+    };
     let time_steps = flown.iter().filter(|s| s.visible()).count() as u32;
     let radius = f64::from(evaluation.checkpoint_radius_m);
 
@@ -161,8 +166,10 @@ pub fn episode_metrics(trajectory: &Trajectory, evaluation: &EvaluationSettings)
         .filter_map(by_step)
         .map(|s| f64::from(s.horizontal_distance()))
         .collect();
+    // A checkpoint whose target is unknown is not tracked, and has no error.
     let tracked = errors.iter().filter(|e| **e <= radius).count();
-    let (rmse, aee, ahe, age) = error_means(&errors);
+    let known_errors: Vec<f64> = errors.iter().copied().filter(|e| e.is_finite()).collect();
+    let (rmse, aee, ahe, age) = error_means(&known_errors);
 
     let sparse = sparse_checkpoints(&trajectory.steps, evaluation.sparse_checkpoints as usize);
     let reached = sparse
@@ -186,8 +193,8 @@ pub fn episode_metrics(trajectory: &Trajectory, evaluation: &EvaluationSettings)
         seed: trajectory.seed,
         episode: trajectory.episode,
         steps: flown.len() as u32,
-        dis: mean(&|s| f64::from(s.distance())),
-        dis_horizontal: mean(&|s| f64::from(s.horizontal_distance())),
+        dis: known_mean(&|s| f64::from(s.distance())),
+        dis_horizontal: known_mean(&|s| f64::from(s.horizontal_distance())),
         time_steps,
         time_pct: 100.0 * f64::from(time_steps) / n,
         rew: mean(&|s| f64::from(s.reward)),
@@ -229,6 +236,7 @@ mod tests {
             line_of_sight_clear: true,
             collision: false,
             junction: "",
+            target_known: true,
         }
     }
 

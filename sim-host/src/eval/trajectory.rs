@@ -2,12 +2,14 @@
 //! what the camera saw. The metrics are computed from it and it is written
 //! as CSV.
 
-use crate::world::env::{judge, Env, StepOutcome};
-use crate::world::reward::RewardKind;
+use crate::world::env::{judge, Env, Judgement, StepOutcome};
+use crate::world::reward::{classify, reward, RewardKind};
 use crate::world::settings::ValidSettings;
 use crate::world::target::JunctionPass;
 use firmware_core::geometry::Obstacle;
-use firmware_core::geometry::{ObstacleMap, TargetPosition, UavPosition, Vec2};
+use firmware_core::geometry::{
+    collides_with_any, ObstacleMap, Sighting, TargetPosition, UavPosition, Vec2,
+};
 use firmware_core::safety::Command;
 use firmware_core::track::TargetTrack;
 use serde::Serialize;
@@ -43,6 +45,11 @@ pub struct StepRecord {
     pub collision: bool,
     /// Junction the target passed this step: "", "straight" or "turn".
     pub junction: &'static str,
+    /// Whether the target's position is known at this step: always in the
+    /// simulator; in a flight against a real autopilot, whether a report
+    /// for this step arrived. A step without one is not visible, and has
+    /// no distance (`target_x`, `target_y` NaN).
+    pub target_known: bool,
 }
 
 impl StepRecord {
@@ -67,8 +74,9 @@ impl StepRecord {
 pub struct ObservedStep {
     /// UAV, ENU metres.
     pub uav: [f32; 3],
-    /// Target, east/north metres.
-    pub target: [f32; 2],
+    /// Target, east/north metres; `None` when no report of it came for
+    /// this step (and no truth is known).
+    pub target: Option<[f32; 2]>,
     /// Action flown to get here (−1: hold, or the start).
     pub action: i8,
     /// Junction the target passed: "", "straight" or "turn".
@@ -132,16 +140,22 @@ impl Trajectory {
             .zip(0u32..)
             .map(|(s, t)| {
                 let uav = UavPosition::saturating(Vec2::new(s.uav[0], s.uav[1]), s.uav[2]);
-                let target = TargetPosition::saturating(Vec2::new(s.target[0], s.target[1]));
-                let j = judge(settings, obstacles, &uav, &target, &mut track, t);
+                let j = match s.target {
+                    Some([x, y]) => {
+                        let target = TargetPosition::saturating(Vec2::new(x, y));
+                        judge(settings, obstacles, &uav, &target, &mut track, t)
+                    }
+                    None => unseen(settings, obstacles, &uav, &mut track, t),
+                };
+                let [target_x, target_y] = s.target.unwrap_or([f32::NAN; 2]);
                 StepRecord {
                     t,
                     uav_x: s.uav[0],
                     uav_y: s.uav[1],
                     uav_z: s.uav[2],
                     level: levels.nearest_level(s.uav[2]),
-                    target_x: s.target[0],
-                    target_y: s.target[1],
+                    target_x,
+                    target_y,
                     action: s.action,
                     reward: if t == 0 { 0.0 } else { j.reward },
                     kind: j.kind,
@@ -149,6 +163,7 @@ impl Trajectory {
                     line_of_sight_clear: j.sighting.line_of_sight_clear,
                     collision: t > 0 && j.collision,
                     junction: s.junction,
+                    target_known: s.target.is_some(),
                 }
             })
             .collect();
@@ -172,8 +187,37 @@ impl Trajectory {
     }
 }
 
+/// A step whose target nobody knows: not visible (and `t_nv` grows), its
+/// collision judged as any other.
+fn unseen(
+    settings: &ValidSettings,
+    obstacles: &ObstacleMap,
+    uav: &UavPosition,
+    track: &mut TargetTrack,
+    t: u32,
+) -> Judgement {
+    let collision = collides_with_any(uav, obstacles, 0.0);
+    let kind = classify(collision, true, false);
+    track.update(t, None);
+    Judgement {
+        kind,
+        reward: reward(
+            &settings.raw().reward,
+            kind,
+            0.0,
+            uav.z(),
+            track.steps_not_visible(),
+        ),
+        sighting: Sighting {
+            in_fov: false,
+            line_of_sight_clear: true,
+        },
+        collision,
+    }
+}
+
 fn record(env: &Env, command: Command, outcome: Option<&StepOutcome>, visible: bool) -> StepRecord {
-    let uav = env.uav().position();
+    let uav = env.uav_position();
     let target = env.target_position().horizontal();
     StepRecord {
         t: env.steps(),
@@ -204,5 +248,53 @@ fn record(env: &Env, command: Command, outcome: Option<&StepOutcome>, visible: b
             Some(JunctionPass::Straight) => "straight",
             Some(JunctionPass::Turn) => "turn",
         },
+        target_known: true,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::eval::metrics::episode_metrics;
+    use crate::world::settings::SimConfig;
+
+    fn flight(target: impl Fn(usize) -> Option<[f32; 2]>) -> Trajectory {
+        let mut c = SimConfig::default();
+        c.world.obstacle_count = 0;
+        let settings = c.validate().unwrap();
+        let samples: Vec<ObservedStep> = (0..101)
+            .map(|i| ObservedStep {
+                uav: [50.0, 50.0, 15.0],
+                target: target(i),
+                action: -1,
+                junction: "",
+            })
+            .collect();
+        Trajectory::from_samples(&settings, &ObstacleMap::new(), 1, 0, &samples)
+    }
+
+    #[test]
+    fn a_target_that_never_reports_is_never_visible() {
+        let t = flight(|_| None);
+        let m = episode_metrics(&t, &SimConfig::default().evaluation);
+        assert_eq!(m.time_pct, 0.0);
+        assert!(m.dis.is_nan(), "no distance to an unknown target");
+        assert_eq!(m.tracking_time_pct, 0.0);
+        assert!(t.steps.iter().all(|s| !s.target_known && !s.visible()));
+    }
+
+    #[test]
+    fn steps_without_a_report_count_as_unseen_and_have_no_distance() {
+        // Reports on even steps only, the target right below the UAV.
+        let t = flight(|i| (i % 2 == 0).then_some([50.0, 50.0]));
+        let m = episode_metrics(&t, &SimConfig::default().evaluation);
+        assert!((m.time_pct - 50.0).abs() < 1.0, "{}", m.time_pct);
+        assert!(
+            (m.dis_horizontal - 0.0).abs() < 1e-6,
+            "{}",
+            m.dis_horizontal
+        );
+        let odd = &t.steps[1];
+        assert!(!odd.target_known && !odd.visible() && odd.target_x.is_nan());
     }
 }

@@ -9,8 +9,7 @@ use firmware_core::controller::{Controller, Observation};
 use firmware_core::model::ModelError;
 use firmware_core::safety::Command;
 
-/// Decision period assumed for `now_ms` (the bridge steps at the same rate).
-pub const STEP_MS: u64 = 1000;
+pub use crate::world::env::STEP_MS;
 
 /// The exploration seed of episode `episode` of `seed` (the simulator's
 /// policy and the MAVLink flight use the same, so they draw alike).

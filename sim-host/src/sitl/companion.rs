@@ -15,7 +15,7 @@ use crate::sitl::fly::{judge, AFTERMATH_MS};
 use crate::sitl::vehicle::{Sitl, SitlOptions, SitlReport};
 use crate::world::env::Env;
 use crate::world::settings::ValidSettings;
-use anyhow::{anyhow, Result};
+use anyhow::{anyhow, bail, Result};
 use firmware_core::action::Action;
 use firmware_core::controller::Controller;
 use firmware_core::mission::{CheckedMission, Mission, MAX_MISSION_BYTES};
@@ -27,6 +27,7 @@ use mavlink_bridge::decision_record::{
 use mavlink_bridge::endpoint::Endpoint;
 use mavlink_bridge::flight::{Hold, StepLog};
 use mavlink_bridge::link::Link;
+use mavlink_bridge::setpoint::Shaping;
 use mavlink_bridge::MavMessage;
 use serde::Serialize;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -250,8 +251,15 @@ pub fn fly_companion(
     let env = Env::new(settings, seed, episode)?;
     let settings = &env.settings().clone();
     let obstacles = env.obstacles().clone();
+    if settings.raw().dynamics.shaping != Shaping::PositionOnly {
+        bail!(
+            "the companion image streams position-only setpoints: set [dynamics] shaping = \
+             \"position_only\" (or --shaping position-only) to fly it"
+        );
+    }
     let sitl_options = SitlOptions {
         period_ms: STEP_MS,
+        dynamics: settings.raw().dynamics.model,
         ..options
     };
     // Wall time: the take-off, the steps and a margin, at the SITL's rate.

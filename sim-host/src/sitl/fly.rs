@@ -169,6 +169,7 @@ pub fn fly(
         period_ms: STEP_MS,
         on_end: bridge.on_end,
         target_lost_ms: bridge.target_lost_ms,
+        shaping: raw.dynamics.shaping,
         ..FlightConfig::default()
     };
     let session = bridge.session;
@@ -202,6 +203,7 @@ pub fn fly(
                     target_frame: session.target_source,
                     vehicle_system: session.vehicle_system,
                     target_system: session.target_system,
+                    dynamics: raw.dynamics.model,
                     ..options
                 },
             );
@@ -302,15 +304,14 @@ pub fn judge(
     steps: &[StepLog],
     sitl: Option<&SitlReport>,
 ) -> (Trajectory, EpisodeMetrics) {
-    let junctions = sitl.map(|r| &r.truth);
-    let mut last_target = [f32::NAN; 2];
+    // The truth where the SITL vehicle knows it; a real flight knows the
+    // target only from its reports.
+    let truth = sitl.map(|r| &r.truth);
     let samples: Vec<ObservedStep> = steps
         .iter()
         .enumerate()
         .map(|(i, s)| {
-            if let Some(t) = s.target {
-                last_target = t;
-            }
+            let known = truth.and_then(|t| t.get(i));
             let action = i
                 .checked_sub(1)
                 .and_then(|j| steps.get(j))
@@ -321,9 +322,12 @@ pub fn judge(
                 });
             ObservedStep {
                 uav: s.uav,
-                target: last_target,
+                target: match truth {
+                    Some(_) => known.map(|t| t.target),
+                    None => s.target,
+                },
                 action,
-                junction: junctions.and_then(|t| t.get(i)).map_or("", |t| t.junction),
+                junction: known.map_or("", |t| t.junction),
             }
         })
         .collect();

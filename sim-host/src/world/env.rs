@@ -6,12 +6,20 @@
 //! geometry says whether the UAV collides and what its camera sees, and
 //! Algorithm 1 gives the reward. `step` allocates nothing.
 //!
+//! With `[dynamics] model = "px4" | "ardupilot"` the action is not flown
+//! exactly: it becomes the setpoint the bridge would stream
+//! (`mavlink_bridge::setpoint`, shaped as configured), and the autopilot's
+//! position controller ([`crate::world::dynamics`]) flies it for the step,
+//! with the wind acting on that closed loop. The policies then see what the
+//! bridge sees: the vehicle's true position, at the nearest altitude level.
+//!
 //! Randomness: episode `k` of seed `s` draws its obstacles, target and wind
 //! (and, with `[randomize]`, its world's values) from ChaCha8 streams keyed
 //! by `(s, k, purpose)`, so any episode can be replayed alone and the
 //! streams do not disturb each other.
 
 use crate::seeds::{stream, Purpose};
+use crate::world::dynamics::Vehicle;
 use crate::world::obstacles::{obstacle_map, ObstacleError};
 use crate::world::percept::Percept;
 use crate::world::randomize::{WorldDraws, MAX_WORLD_DRAWS};
@@ -26,6 +34,7 @@ use firmware_core::geometry::{
 };
 use firmware_core::safety::Command;
 use firmware_core::track::TargetTrack;
+use mavlink_bridge::setpoint::Shaping;
 use rand_chacha::ChaCha8Rng;
 
 /// What happened in one step.
@@ -99,6 +108,29 @@ pub fn transition(motion: &Motion, uav: &UavState, command: Command, drift: Vec2
     flown.moved_to(flown.position().horizontal() + drift)
 }
 
+/// Flies one decision period: the step from the vehicle's position to
+/// `goal`, streamed as the bridge streams it (a setpoint every
+/// [`SETPOINT_PERIOD_MS`]), the physics at [`TICK_MS`], in the wind that
+/// drifts an ideal UAV by `drift` in a step.
+pub fn fly_step(vehicle: &mut Vehicle, shaping: Shaping, goal: [f32; 3], drift: Vec2) {
+    let stream = shaping.step(vehicle.position(), goal, 0, STEP_MS);
+    let step_s = STEP_MS as f32 / 1000.0;
+    let wind = [drift.x / step_s, drift.y / step_s];
+    let mut t = 0;
+    while t < STEP_MS {
+        let sent = t / SETPOINT_PERIOD_MS * SETPOINT_PERIOD_MS;
+        vehicle.tick(&stream.reference(sent), wind, TICK_MS as f32 / 1000.0);
+        t += TICK_MS;
+    }
+}
+
+/// One decision period, vehicle ms (the bridge's default `period_ms`).
+pub const STEP_MS: u64 = 1000;
+/// The bridge's setpoint period, ms.
+pub const SETPOINT_PERIOD_MS: u64 = 50;
+/// The vehicle model's physics tick, ms (the SITL vehicle's too).
+pub const TICK_MS: u64 = 10;
+
 /// Why an episode's world could not be built.
 #[derive(Debug, thiserror::Error)]
 pub enum EpisodeError {
@@ -128,6 +160,8 @@ pub struct Env {
     wind: Wind,
     wind_rng: ChaCha8Rng,
     uav: UavState,
+    /// The autopilot-flown vehicle; `None` in the paper's ideal world.
+    vehicle: Option<Vehicle>,
     step: u32,
     /// Sightings as Algorithm 1 counts them: the last one and `t_nv`.
     track: TargetTrack,
@@ -178,6 +212,10 @@ impl Env {
             settings.core().levels(),
         )
         .expect("the target's start lies inside the validated square");
+        let vehicle = raw.dynamics.model.controller().map(|c| {
+            let p = uav.position();
+            Vehicle::at_rest(c, [p.horizontal().x, p.horizontal().y, p.z()])
+        });
         let mut env = Self {
             settings,
             grid,
@@ -188,6 +226,7 @@ impl Env {
             wind,
             wind_rng,
             uav,
+            vehicle,
             step: 0,
             track: TargetTrack::new(),
             sighting: Sighting {
@@ -205,7 +244,7 @@ impl Env {
     fn look(&self) -> Sighting {
         let core = self.settings.core();
         Sighting::assess(
-            &self.uav.position(),
+            &self.uav_position(),
             &self.target_position(),
             &self.obstacles,
             core.fov(),
@@ -230,14 +269,32 @@ impl Env {
     /// Flies `command` for one step.
     pub fn step(&mut self, command: Command) -> StepOutcome {
         let drift = self.draw_drift();
-        self.uav = transition(self.settings.core().motion(), &self.uav, command, drift);
+        match self.vehicle.as_mut() {
+            None => {
+                self.uav = transition(self.settings.core().motion(), &self.uav, command, drift);
+            }
+            Some(vehicle) => {
+                let core = self.settings.core();
+                let goal = match command {
+                    Command::Move(action) => core.motion().apply(&self.uav, action).position(),
+                    Command::Hold => self.uav.position(),
+                };
+                let goal = [goal.horizontal().x, goal.horizontal().y, goal.z()];
+                let shaping = self.settings.raw().dynamics.shaping;
+                fly_step(vehicle, shaping, goal, drift);
+                let [x, y, z] = vehicle.position();
+                let level = core.levels().nearest_level(z);
+                self.uav = UavState::new(x, y, level, core.levels())
+                    .unwrap_or_else(|_| self.uav.moved_to(Vec2::new(x, y)));
+            }
+        }
         let junction = self.advance_target();
         self.step += 1;
         let target = self.target_position();
         let judged = judge(
             &self.settings,
             &self.obstacles,
-            &self.uav.position(),
+            &self.uav_position(),
             &target,
             &mut self.track,
             self.step,
@@ -278,9 +335,22 @@ impl Env {
         self.step
     }
 
-    /// The UAV's state.
+    /// The UAV's state as the controller sees it (at the nearest altitude
+    /// level).
     pub fn uav(&self) -> UavState {
         self.uav
+    }
+
+    /// Where the UAV truly is (between levels while it climbs, when an
+    /// autopilot flies it).
+    pub fn uav_position(&self) -> UavPosition {
+        match &self.vehicle {
+            None => self.uav.position(),
+            Some(v) => {
+                let [x, y, z] = v.position();
+                UavPosition::saturating(Vec2::new(x, y), z)
+            }
+        }
     }
 
     /// Where the target truly is.

@@ -6,10 +6,12 @@
 //! - [`target`]: the target driving on it;
 //! - [`obstacles`]: obstacle maps in the blocks;
 //! - [`wind`]: the drift;
+//! - [`dynamics`]: how the vehicle flies a setpoint (ideal, PX4, ArduPilot);
 //! - [`reward`]: Algorithm 1;
 //! - [`percept`]: what the UAV knows;
 //! - [`env`]: one episode, step by step.
 
+pub mod dynamics;
 pub mod env;
 pub mod obstacles;
 pub mod percept;

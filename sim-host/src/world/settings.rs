@@ -6,6 +6,7 @@
 //! is range-checked before anything runs, with an error naming the field and
 //! its allowed range.
 
+use crate::world::dynamics::VehicleModel;
 use crate::world::randomize::Randomization;
 use firmware_core::belief::{TargetRoads, TargetRoadsError};
 use firmware_core::config::{
@@ -13,6 +14,7 @@ use firmware_core::config::{
     VehicleConfig, WorldConfig,
 };
 use firmware_core::roads::RoadGrid;
+use mavlink_bridge::setpoint::Shaping;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -98,6 +100,22 @@ impl Default for RoadSettings {
     }
 }
 
+/// How the vehicle flies each decision (not in the paper, whose UAV moves
+/// exactly one step per action). The device does not know these: they are
+/// the world's, so they live beside `[vehicle]` (firmware-core's section),
+/// not in it.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DynamicsSettings {
+    /// `ideal` (the paper's), `px4` or `ardupilot`: the autopilot's
+    /// position controller (`world::dynamics`).
+    pub model: VehicleModel,
+    /// How the bridge streams each decision: `position_only` (the step's
+    /// end) or `feed_forward` (a reference moving along the step, with its
+    /// velocity). The ideal vehicle flies both alike.
+    pub shaping: Shaping,
+}
+
 /// Episode options the core does not need.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -176,6 +194,8 @@ pub struct SimConfig {
     pub roads: RoadSettings,
     /// Wind.
     pub wind: WindSettings,
+    /// How the vehicle flies a decision.
+    pub dynamics: DynamicsSettings,
     /// Episode options.
     pub run: EpisodeSettings,
     /// Evaluation checkpoints.

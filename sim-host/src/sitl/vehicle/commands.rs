@@ -10,7 +10,7 @@ use mavlink_bridge::autopilot::{
     GPS_GLOBAL_ORIGIN_ID, HOME_POSITION_ID, LOCAL_POSITION_NED_ID, PX4_MAIN_MODE_AUTO,
     PX4_MAIN_MODE_OFFBOARD, PX4_SUB_MODE_LAND, PX4_SUB_MODE_RTL,
 };
-use mavlink_bridge::setpoint::requested_enu;
+use mavlink_bridge::setpoint::{requested, Reference};
 use mavlink_bridge::MavMessage;
 use std::io;
 use std::time::{Duration, Instant};
@@ -46,15 +46,16 @@ impl Sitl {
             {
                 self.report.setpoints_received += 1;
                 self.last_setpoint_ms = Some(self.t_ms);
-                if let Some(enu) = requested_enu(m) {
+                if let Some(reference) = requested(m) {
+                    let moving = reference.velocity.is_some_and(|v| v != [0.0; 3]);
                     let first_decision = self.report.episode_start_ms.is_none()
                         && self.ready_since.is_some()
                         && self.guided()
-                        && enu != self.start;
+                        && (reference.position != self.start || moving);
                     if first_decision {
                         self.start_episode(u64::from(m.time_boot_ms));
                     }
-                    self.position_target(enu);
+                    self.position_target(reference);
                 }
             }
             MavMessage::COMMAND_LONG(c) if c.target_system == self.options.vehicle_system => {
@@ -81,7 +82,8 @@ impl Sitl {
         }
     }
 
-    pub(super) fn position_target(&mut self, enu: [f32; 3]) {
+    pub(super) fn position_target(&mut self, reference: Reference) {
+        let enu = reference.position;
         if !self.guided() {
             return;
         }
@@ -91,6 +93,7 @@ impl Sitl {
                 // position control on the ground does not lift off.
                 self.takeoff_to = None;
                 self.goal = self.position;
+                self.goal_velocity = None;
                 self.requested = Some(enu);
                 self.event("take-off cancelled: position target received on the ground");
                 return;
@@ -102,7 +105,13 @@ impl Sitl {
             self.requested = Some(enu);
             return;
         }
-        if self.requested != Some(enu) {
+        self.goal_velocity = reference.velocity;
+        if self.dynamics.is_some() {
+            // The autopilot's controller flies it; the wind acts on that.
+            self.goal = enu;
+            self.landing = false;
+            self.returning = false;
+        } else if self.requested != Some(enu) {
             // A new setpoint: the vehicle reaches it off by this step's
             // wind drift.
             let d = if self.report.episode_start_ms.is_some() {
@@ -155,6 +164,7 @@ impl Sitl {
                     return MavResult::MAV_RESULT_DENIED;
                 }
                 self.goal = [self.position[0], self.position[1], c.param7];
+                self.goal_velocity = None;
                 match self.options.flavour {
                     Flavour::Px4 => {
                         self.set_mode(px4_custom_mode(PX4_MAIN_MODE_AUTO, PX4_SUB_MODE_TAKEOFF))
@@ -208,6 +218,7 @@ impl Sitl {
                         }
                         if let Some(r) = self.requested {
                             self.goal = r;
+                            self.goal_velocity = None;
                         }
                         self.landing = false;
                     }
@@ -238,6 +249,7 @@ impl Sitl {
 
     pub(super) fn return_to_launch(&mut self) {
         // Straight home at the RTL altitude, then down.
+        self.goal_velocity = None;
         self.goal = [
             self.home[0],
             self.home[1],

@@ -24,10 +24,15 @@
 //!   ArduCopter does; a position target is held with no timeout; LOITER (5),
 //!   RTL (6), LAND (9).
 //!
-//! Dynamics: the vehicle flies to its goal in a straight line at
-//! `max_speed_mps`, arriving within a step. The wind is the simulator's:
-//! each step's drift, drawn from the same stream, is the error with which
-//! the vehicle reaches a setpoint that arrives during that step. The episode
+//! Dynamics (`dynamics`): with [`VehicleModel::Ideal`] the vehicle flies to
+//! its goal in a straight line at `max_speed_mps`, arriving within a step,
+//! and each step's wind drift, drawn from the simulator's stream, is the
+//! error with which it reaches a setpoint that arrives during that step
+//! (the paper's world). With `Px4` / `Ardupilot` the flavour's position
+//! controller ([`crate::world::dynamics`]) flies every setpoint (position,
+//! and velocity where the setpoint carries one), at the same tick as the
+//! simulator, with the same drift as a wind on that closed loop; a vehicle
+//! that comes to rest at a held point is placed exactly on it. The episode
 //! starts with the companion's first decision once the vehicle holds exactly
 //! the simulator's start state in the guided mode (dated back to the report
 //! it was taken on); from then on the target drives one simulator step per
@@ -37,7 +42,8 @@
 //! Time is the vehicle's: `time_boot_ms` runs `speedup` times faster than the
 //! wall clock.
 
-use crate::world::env::Env;
+use crate::world::dynamics::{Vehicle, VehicleModel};
+use crate::world::env::{Env, STEP_MS};
 use crate::world::target::JunctionPass;
 use firmware_core::geometry::Vec2;
 use mavlink_bridge::autopilot::{
@@ -46,6 +52,7 @@ use mavlink_bridge::autopilot::{
 };
 use mavlink_bridge::endpoint::{Endpoint, LinkStats};
 use mavlink_bridge::geodesy::{GeoPoint, LocalTangentPlane};
+use mavlink_bridge::setpoint::Reference;
 use mavlink_bridge::telemetry::TargetSource;
 use std::io;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -87,8 +94,12 @@ pub struct SitlOptions {
     pub period_ms: u64,
     /// Physics tick, vehicle ms.
     pub tick_ms: u64,
-    /// Fastest flight, m/s (fast enough to reach any setpoint within a step).
+    /// Fastest flight, m/s (fast enough to reach any setpoint within a
+    /// step), with the ideal dynamics.
     pub max_speed_mps: f32,
+    /// Who flies the setpoints: the ideal vehicle or an autopilot's
+    /// position controller.
+    pub dynamics: VehicleModel,
     /// Our system id.
     pub vehicle_system: u8,
     /// The target's system id.
@@ -127,6 +138,7 @@ impl Default for SitlOptions {
             period_ms: 1000,
             tick_ms: 10,
             max_speed_mps: 30.0,
+            dynamics: VehicleModel::Ideal,
             vehicle_system: 1,
             target_system: 2,
             flavour: Flavour::Px4,
@@ -197,6 +209,10 @@ pub struct Sitl {
     t_ms: u64,
     position: [f32; 3],
     goal: [f32; 3],
+    /// The velocity feed-forward of the setpoint being flown.
+    goal_velocity: Option<[f32; 3]>,
+    /// The autopilot-flown vehicle; `None` with the ideal dynamics.
+    dynamics: Option<Vehicle>,
     requested: Option<[f32; 3]>,
     armed: bool,
     custom_mode: u32,
@@ -239,6 +255,11 @@ impl Sitl {
             t_ms: 0,
             position: ground,
             goal: ground,
+            goal_velocity: None,
+            dynamics: options
+                .dynamics
+                .controller()
+                .map(|c| Vehicle::at_rest(c, ground)),
             requested: None,
             armed: false,
             custom_mode,
@@ -310,6 +331,7 @@ impl Sitl {
 
     fn hold_here(&mut self) {
         self.goal = self.position;
+        self.goal_velocity = None;
         self.takeoff_to = None;
         self.landing = false;
         self.returning = false;
@@ -317,6 +339,7 @@ impl Sitl {
 
     fn land(&mut self) {
         self.goal = [self.position[0], self.position[1], 0.0];
+        self.goal_velocity = None;
         self.takeoff_to = None;
         self.landing = true;
         self.returning = false;
@@ -344,20 +367,7 @@ impl Sitl {
         {
             return;
         }
-        let d = [
-            self.goal[0] - self.position[0],
-            self.goal[1] - self.position[1],
-            self.goal[2] - self.position[2],
-        ];
-        let distance = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
-        let reach = self.options.max_speed_mps * tick_ms as f32 / 1000.0;
-        if distance <= reach {
-            self.position = self.goal;
-        } else {
-            for (p, d) in self.position.iter_mut().zip(d) {
-                *p += d / distance * reach;
-            }
-        }
+        self.fly(tick_ms);
         if let Some(altitude) = self.takeoff_to {
             if self.position == self.goal {
                 // Take-off done: it holds there as if asked to.
@@ -383,6 +393,49 @@ impl Sitl {
         } else {
             self.landed_since = None;
         }
+    }
+
+    /// One tick of flight towards the goal.
+    fn fly(&mut self, tick_ms: u64) {
+        let Some(vehicle) = self.dynamics.as_mut() else {
+            let d = [
+                self.goal[0] - self.position[0],
+                self.goal[1] - self.position[1],
+                self.goal[2] - self.position[2],
+            ];
+            let distance = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+            let reach = self.options.max_speed_mps * tick_ms as f32 / 1000.0;
+            if distance <= reach {
+                self.position = self.goal;
+            } else {
+                for (p, d) in self.position.iter_mut().zip(d) {
+                    *p += d / distance * reach;
+                }
+            }
+            return;
+        };
+        let step_s = STEP_MS as f32 / 1000.0;
+        let wind = if self.report.episode_start_ms.is_some() {
+            [self.drift.x / step_s, self.drift.y / step_s]
+        } else {
+            [0.0; 2]
+        };
+        let reference = Reference {
+            position: self.goal,
+            velocity: self.goal_velocity,
+        };
+        vehicle.tick(&reference, wind, tick_ms as f32 / 1000.0);
+        let at_rest_goal = wind == [0.0; 2] && self.goal_velocity.is_none_or(|v| v == [0.0; 3]);
+        if at_rest_goal {
+            vehicle.settle_at(self.goal);
+        }
+        let mut p = vehicle.position();
+        if p[2] < 0.0 {
+            // The ground.
+            p[2] = 0.0;
+            vehicle.rest_at(p);
+        }
+        self.position = p;
     }
 
     /// Steps the world once per period from the episode's start and records

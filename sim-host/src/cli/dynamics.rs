@@ -1,0 +1,346 @@
+//! The vehicle's dynamics: `identify` flies a real autopilot through a
+//! seeded setpoint walk (or reads such a recording) and compares the model
+//! with it; `dynamics-report` measures what the dynamics and the setpoint
+//! shaping do to tracking, in the simulator and over MAVLink.
+
+use anyhow::{anyhow, bail, Context, Result};
+use mavlink_bridge::autopilot::Flavour;
+use mavlink_bridge::endpoint::Endpoint;
+use mavlink_bridge::link::Link;
+use mavlink_bridge::session::{Progress, Session, SessionConfig};
+use mavlink_bridge::setpoint::Shaping;
+use sim_host::eval::evaluate::run_episode;
+use sim_host::eval::metrics::episode_metrics;
+use sim_host::output::write_text;
+use sim_host::policy::quantized::QuantizedPolicy;
+use sim_host::report::figures::{render_lines, Series};
+use sim_host::sitl::fly::{fly, BridgeOptions, Vehicle};
+use sim_host::sitl::identify::{
+    best_response, ks_distance, record, replay, Covered, Recording, Spread,
+};
+use sim_host::sitl::vehicle::SitlOptions;
+use sim_host::world::dynamics::PositionController;
+use sim_host::world::dynamics::VehicleModel;
+use sim_host::world::settings::{SimConfig, ValidSettings};
+use std::path::Path;
+
+/// What `identify` was asked to do.
+pub(crate) struct IdentifyArgs<'a> {
+    pub(crate) connect: Option<&'a str>,
+    pub(crate) recordings: &'a [std::path::PathBuf],
+    pub(crate) autopilot: &'a str,
+    pub(crate) steps: u32,
+    pub(crate) seed: u64,
+    pub(crate) out: &'a Path,
+}
+
+pub(crate) fn identify(args: &IdentifyArgs<'_>) -> Result<()> {
+    let recordings: Vec<(String, Recording)> = match (args.connect, args.recordings) {
+        (Some(address), []) => {
+            let r = fly_recording(address, args)?;
+            let json = serde_json::to_string(&r)?;
+            write_text(&args.out.join("recording.json"), &json)?;
+            vec![("recording.json".to_string(), r)]
+        }
+        (None, paths) if !paths.is_empty() => paths
+            .iter()
+            .map(|path| {
+                let text = std::fs::read_to_string(path)
+                    .with_context(|| format!("cannot read {}", path.display()))?;
+                let r: Recording = serde_json::from_str(&text)
+                    .with_context(|| format!("{}: not an identify recording", path.display()))?;
+                let name = path.file_name().map_or_else(
+                    || path.display().to_string(),
+                    |n| n.to_string_lossy().into_owned(),
+                );
+                Ok((name, r))
+            })
+            .collect::<Result<_>>()?,
+        _ => bail!("identify: give --connect ADDRESS (fly and record) or --recording FILE[,FILE]"),
+    };
+    let preset = PositionController::px4();
+    let mut md = String::new();
+    for (i, (name, recording)) in recordings.iter().enumerate() {
+        if recording.decisions.len() < 4 {
+            bail!(
+                "{name}: {} decisions: too few to compare",
+                recording.decisions.len()
+            );
+        }
+        let covered = replay(recording, preset);
+        let (best_s, best_rms) = best_response(recording, preset);
+        md.push_str(&format!("### `{name}`\n\n"));
+        md.push_str(&markdown(
+            recording,
+            &covered,
+            preset.response_s,
+            best_s,
+            best_rms,
+        ));
+        md.push('\n');
+        let png = if i == 0 {
+            "identify.png".to_string()
+        } else {
+            format!("identify-{}.png", i + 1)
+        };
+        plot(&args.out.join(png), &covered)?;
+    }
+    write_text(&args.out.join("identify.md"), &md)?;
+    print!("{md}");
+    eprintln!("wrote {}", args.out.display());
+    Ok(())
+}
+
+fn fly_recording(address: &str, args: &IdentifyArgs<'_>) -> Result<Recording> {
+    let settings = SimConfig::default().validate()?;
+    let core = settings.core();
+    let link = Link::open(address).with_context(|| format!("cannot open {address}"))?;
+    let config = SessionConfig::default();
+    let endpoint = Endpoint::new(link, config.system_id, config.component_id);
+    let progress = Progress::new(|line| eprintln!("{line}"));
+    let mut session = Session::connect_with_progress(endpoint, config, Some(progress))?;
+    let altitude = core.levels().height(settings.raw().run.start_level);
+    let start = session.take_control(altitude)?;
+    eprintln!("holding {start:?}; flying {} decisions", args.steps);
+    let mut r = record(
+        &mut session,
+        start,
+        core.levels(),
+        core.motion().step_m(),
+        args.steps,
+        args.seed,
+        |k| {
+            if k % 20 == 0 {
+                eprintln!("{k} decisions");
+            }
+        },
+    )
+    .map_err(|e| anyhow!("identification flight: {e:#}"))?;
+    r.autopilot = args.autopilot.to_string();
+    Ok(r)
+}
+
+fn of(covered: &[Covered], shaping: Shaping, vertical: bool, real: bool) -> Vec<f32> {
+    covered
+        .iter()
+        .filter(|c| c.shaping == shaping && c.vertical == vertical)
+        .map(|c| if real { c.real_m } else { c.model_m })
+        .collect()
+}
+
+/// The identification's verdict per cell: the worst relative error of the
+/// model's median, mean, p10, p90, and the two distributions' KS distance.
+fn markdown(
+    recording: &Recording,
+    covered: &[Covered],
+    preset_s: f32,
+    best_s: f32,
+    best_rms: f32,
+) -> String {
+    let mut md = format!(
+        "{}: {} decisions of {} ms (seed {}), the first half position-only, the second with \
+         velocity feed-forward; the PX4 model (`world::dynamics`, response {preset_s} s) replays \
+         the same setpoints at the same times. Distance covered per decision period along the \
+         commanded axis, metres:\n\n\
+         | setpoints | moves | decisions | | median | mean | p10 | p90 | worst error | KS distance |\n\
+         |---|---|---|---|---|---|---|---|---|---|\n",
+        recording.autopilot,
+        recording.decisions.len(),
+        recording.step_ms,
+        recording.seed,
+    );
+    for (shaping, name) in [
+        (Shaping::PositionOnly, "position only"),
+        (Shaping::FeedForward, "feed-forward"),
+    ] {
+        for (vertical, moves) in [(false, "horizontal"), (true, "up/down")] {
+            let (real, model) = (
+                of(covered, shaping, vertical, true),
+                of(covered, shaping, vertical, false),
+            );
+            let (r, m) = (Spread::of(&real), Spread::of(&model));
+            let row = |who: &str, s: &Spread, tail: String| {
+                format!(
+                    "| {name} | {moves} | {} | {who} | {:.2} | {:.2} | {:.2} | {:.2} | {tail} |\n",
+                    real.len(),
+                    s.median,
+                    s.mean,
+                    s.p10,
+                    s.p90
+                )
+            };
+            md.push_str(&row("autopilot", &r, " |".to_string()));
+            md.push_str(&row(
+                "model",
+                &m,
+                format!(
+                    "{:.1} % | {:.3}",
+                    r.worst_error_pct(&m),
+                    ks_distance(&real, &model)
+                ),
+            ));
+        }
+    }
+    md.push_str(&format!(
+        "\nWorst error: the largest relative difference of the model's median, mean, p10 or p90 \
+         from the autopilot's; KS distance: the largest gap between the two cumulative \
+         distributions. The response-time scan's best fit is {best_s} s (RMS error per decision \
+         {best_rms:.2} m).\n"
+    ));
+    md
+}
+
+fn cdf(values: &[f32]) -> Vec<(f64, f64)> {
+    let mut v: Vec<f64> = values.iter().map(|&x| f64::from(x)).collect();
+    v.sort_by(f64::total_cmp);
+    let n = v.len().max(1) as f64;
+    v.iter()
+        .enumerate()
+        .map(|(i, &x)| (x, (i + 1) as f64 / n))
+        .collect()
+}
+
+fn plot(path: &Path, covered: &[Covered]) -> Result<()> {
+    let panel = |shaping: Shaping, title: &str| -> (String, Vec<Series>) {
+        (
+            format!("{title}: fraction of decisions"),
+            vec![
+                (
+                    "autopilot".to_string(),
+                    cdf(&of(covered, shaping, false, true)),
+                ),
+                (
+                    "model".to_string(),
+                    cdf(&of(covered, shaping, false, false)),
+                ),
+            ],
+        )
+    };
+    render_lines(
+        path,
+        "Distance per 1 s decision (north/south/east/west): real PX4 SITL against the model",
+        "metres covered in the decision period",
+        &[
+            panel(Shaping::PositionOnly, "position only"),
+            panel(Shaping::FeedForward, "feed-forward"),
+        ],
+    )
+}
+
+/// `dynamics-report`'s table of levers and its SITL flights.
+pub(crate) fn dynamics_report(model: &Path, episodes: u64, out: &Path) -> Result<()> {
+    let bytes = std::fs::read(model).with_context(|| format!("cannot read {}", model.display()))?;
+    let bytes = sim_host::policy::model_bytes::ModelBytes::new(&bytes).leak();
+    let world =
+        |n: u8, steps: u32, model: VehicleModel, shaping: Shaping| -> Result<ValidSettings> {
+            let mut c = SimConfig::default();
+            c.world.obstacle_count = n;
+            c.episode.max_steps = steps;
+            c.roads.target_speed_m = TARGET_SPEED_M;
+            c.dynamics.model = model;
+            c.dynamics.shaping = shaping;
+            Ok(c.validate()?)
+        };
+    let mut md = format!(
+        "The shipped int8 model (with recovery), target {TARGET_SPEED_M} m/s on the roads, wind 2, \
+         seed {SEED}. `sim-host dynamics-report` ({episodes} simulator episodes a cell, 500 steps).\n\n\
+         **In the simulator**: TIME % (collision steps per episode), and the median distance the \
+         UAV covers per decision.\n\n\
+         | vehicle | setpoints | TIME n = 0 | TIME n = 3 | collision steps n = 3 | median m per step |\n\
+         |---|---|---|---|---|---|\n"
+    );
+    let models = [
+        (VehicleModel::Ideal, "ideal (the paper's)"),
+        (VehicleModel::Px4, "PX4"),
+        (VehicleModel::Ardupilot, "ArduPilot"),
+    ];
+    let shapings = [
+        (Shaping::PositionOnly, "position only"),
+        (Shaping::FeedForward, "feed-forward"),
+    ];
+    let bar = super::progress((models.len() * shapings.len() * 2) as u64 * episodes);
+    for (model, model_name) in models {
+        for (shaping, shaping_name) in shapings {
+            let mut cells = Vec::new();
+            for n in [0u8, 3] {
+                let settings = world(n, 500, model, shaping)?;
+                let mut policy =
+                    QuantizedPolicy::new("TF-DDQN int8", bytes.to_vec(), settings.core(), None)
+                        .map_err(|e| anyhow!("invalid model: {e:?}"))?;
+                let (mut time, mut collisions, mut moved) = (0.0, 0.0, Vec::new());
+                for episode in 0..episodes {
+                    let t = run_episode(&settings, &mut policy, SEED, episode)?;
+                    let m = episode_metrics(&t, &settings.raw().evaluation);
+                    time += m.time_pct;
+                    collisions += f64::from(m.collisions);
+                    moved.extend(
+                        t.steps
+                            .windows(2)
+                            .map(|w| (w[1].uav_x - w[0].uav_x).hypot(w[1].uav_y - w[0].uav_y)),
+                    );
+                    bar.inc(1);
+                }
+                let e = episodes.max(1) as f64;
+                cells.push((time / e, collisions / e, Spread::of(&moved).median));
+            }
+            md.push_str(&format!(
+                "| {model_name} | {shaping_name} | {:.1} | {:.1} | {:.1} | {:.2} |\n",
+                cells[0].0, cells[1].0, cells[1].1, cells[1].2
+            ));
+        }
+    }
+    bar.finish_and_clear();
+    md.push_str(
+        "\n**Over MAVLink**: the built-in SITL vehicle with the flavour's position controller, \
+         position-only setpoints, at 20×; the simulator with the same dynamics, and with the \
+         ideal vehicle, on the same seed and episode 0.\n\n\
+         | flavour | n | steps | TIME flight | TIME simulator, same dynamics | TIME simulator, ideal |\n\
+         |---|---|---|---|---|---|\n",
+    );
+    for (flavour, model, name) in [
+        (Flavour::Px4, VehicleModel::Px4, "PX4"),
+        (Flavour::ArduPilot, VehicleModel::Ardupilot, "ArduPilot"),
+    ] {
+        for n in [0u8, 3] {
+            for steps in [150u32, 500] {
+                eprintln!("flying {name}, n = {n}, {steps} steps");
+                let settings = world(n, steps, model, Shaping::PositionOnly)?;
+                let vehicle = Vehicle::sitl_over_udp(SitlOptions {
+                    speedup: 20.0,
+                    flavour,
+                    ..SitlOptions::default()
+                })?;
+                let report = fly(
+                    &settings,
+                    bytes,
+                    SEED,
+                    0,
+                    vehicle,
+                    &BridgeOptions::default(),
+                )?;
+                let direct = report
+                    .direct
+                    .ok_or_else(|| anyhow!("a SITL flight has its simulator run"))?;
+                let ideal = world(n, steps, VehicleModel::Ideal, Shaping::PositionOnly)?;
+                let mut policy =
+                    QuantizedPolicy::new("TF-DDQN int8", bytes.to_vec(), ideal.core(), None)
+                        .map_err(|e| anyhow!("invalid model: {e:?}"))?;
+                let t = run_episode(&ideal, &mut policy, SEED, 0)?;
+                let i = episode_metrics(&t, &ideal.raw().evaluation);
+                md.push_str(&format!(
+                    "| {name} | {n} | {steps} | {:.1} | {:.1} | {:.1} |\n",
+                    report.metrics.time_pct, direct.time_pct, i.time_pct
+                ));
+            }
+        }
+    }
+    write_text(&out.join("dynamics.md"), &md)?;
+    print!("{md}");
+    eprintln!("wrote {}", out.join("dynamics.md").display());
+    Ok(())
+}
+
+/// The target's speed of the report, m/s (metres per 1 s step).
+const TARGET_SPEED_M: f32 = 2.5;
+/// The report's seed.
+const SEED: u64 = 7;

@@ -1,0 +1,412 @@
+//! The vehicle model identified against a real autopilot.
+//!
+//! [`record`] flies a real autopilot (PX4 SITL, in practice) through the
+//! bridge's own session: after the take-off, one decision per period, each a
+//! setpoint computed exactly as the controller computes it (the measured
+//! position, the nearest altitude level, one action's step) and streamed as
+//! the bridge streams it, the first half position-only and the second half
+//! with velocity feed-forward. The actions are a seeded walk that keeps its
+//! direction half the time, as a follower does, inside a box around the
+//! start. Every decision and every position report goes into a
+//! [`Recording`].
+//!
+//! [`compare`] replays the recorded setpoint stream, at the recorded times,
+//! through [`crate::world::dynamics`]'s model from the first decision's
+//! position, and compares the distance covered in each decision period:
+//! the model's against the autopilot's, per shaping. It also scans the
+//! model's one free constant, the airframe's response time.
+
+use crate::seeds::{stream, Purpose};
+use crate::world::dynamics::{PositionController, Vehicle};
+use crate::world::env::{SETPOINT_PERIOD_MS, STEP_MS, TICK_MS};
+use anyhow::{bail, Result};
+use firmware_core::action::{Action, Motion, UavState};
+use firmware_core::geometry::AltitudeLevels;
+use mavlink_bridge::autopilot::EndAction;
+use mavlink_bridge::session::Session;
+use mavlink_bridge::setpoint::{Shaping, Stream};
+use rand::Rng;
+use serde::{Deserialize, Serialize};
+use std::time::Duration;
+
+/// Half-width of the box the walk stays in, around the start, metres.
+pub const BOX_HALF_M: f32 = 30.0;
+
+/// One decision as flown.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RecordedDecision {
+    /// The position report it was taken on: vehicle ms.
+    pub time_ms: u64,
+    /// The measured position, ENU metres.
+    pub from: [f32; 3],
+    /// The setpoint the action names.
+    pub to: [f32; 3],
+    /// The action's index (`Action::index`).
+    pub action: u8,
+    /// How it was streamed.
+    pub shaping: Shaping,
+}
+
+/// A flight against a real autopilot, for [`compare`].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Recording {
+    /// What was flown, in words (autopilot, build, model).
+    pub autopilot: String,
+    /// The walk's seed.
+    pub seed: u64,
+    /// The decision period, ms.
+    pub step_ms: u64,
+    /// The decisions, in order.
+    pub decisions: Vec<RecordedDecision>,
+    /// Every position report: vehicle ms, ENU metres.
+    pub fixes: Vec<(u64, [f32; 3])>,
+}
+
+/// Flies `steps` decisions (half of them position-only, half with feed-
+/// forward) with `session`, which holds the vehicle at `start`; then holds.
+pub fn record(
+    session: &mut Session,
+    start: [f32; 3],
+    levels: &AltitudeLevels,
+    step_m: f32,
+    steps: u32,
+    seed: u64,
+    mut progress: impl FnMut(u32),
+) -> Result<Recording> {
+    let motion = Motion::new(step_m, *levels).map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let mut rng = stream(seed, Purpose::Identify);
+    session.stream_setpoint(Some(Stream::Hold(start)))?;
+    let mut decisions = Vec::with_capacity(steps as usize);
+    let mut fixes = Vec::new();
+    let mut last_fix = None;
+    let mut next_ms = None;
+    let mut action = Action::North;
+    while decisions.len() < steps as usize {
+        session.pump(Duration::from_millis(5))?;
+        if session.heartbeat_lost() {
+            bail!(
+                "the vehicle went silent after {} decisions",
+                decisions.len()
+            );
+        }
+        if let Some(v) = session.vehicle() {
+            if !v.armed || !v.flavour.is_guided(v.custom_mode) {
+                bail!(
+                    "the vehicle left the guided mode or disarmed after {} decisions",
+                    decisions.len()
+                );
+            }
+        }
+        let Some(fix) = session.telemetry.position else {
+            continue;
+        };
+        if last_fix == Some(fix.time_ms) {
+            continue;
+        }
+        last_fix = Some(fix.time_ms);
+        fixes.push((fix.time_ms, fix.enu));
+        let due = *next_ms.get_or_insert(fix.time_ms + 2000);
+        if fix.time_ms < due {
+            continue;
+        }
+        next_ms = Some(due + STEP_MS);
+        let level = levels.nearest_level(fix.enu[2]);
+        let here = UavState::new(fix.enu[0], fix.enu[1], level, levels)
+            .map_err(|e| anyhow::anyhow!("the vehicle's position {:?}: {e:?}", fix.enu))?;
+        action = next_action(&mut rng, action, &here, &motion, start);
+        let goal = motion.apply(&here, action).position();
+        let to = [goal.horizontal().x, goal.horizontal().y, goal.z()];
+        let shaping = if decisions.len() < steps as usize / 2 {
+            Shaping::PositionOnly
+        } else {
+            Shaping::FeedForward
+        };
+        session.stream_setpoint(Some(shaping.step(fix.enu, to, fix.time_ms, STEP_MS)))?;
+        decisions.push(RecordedDecision {
+            time_ms: fix.time_ms,
+            from: fix.enu,
+            to,
+            action: action.index() as u8,
+            shaping,
+        });
+        progress(decisions.len() as u32);
+    }
+    // One more period, so the last decision's end is recorded.
+    let end = next_ms.unwrap_or(0);
+    while fixes.last().is_none_or(|f| f.0 < end) {
+        session.pump(Duration::from_millis(5))?;
+        if session.heartbeat_lost() {
+            break;
+        }
+        if let Some(fix) = session.telemetry.position {
+            if fixes.last().is_none_or(|f| f.0 < fix.time_ms) {
+                fixes.push((fix.time_ms, fix.enu));
+            }
+        }
+    }
+    session.hand_over(EndAction::Hold)?;
+    Ok(Recording {
+        autopilot: String::new(),
+        seed,
+        step_ms: STEP_MS,
+        decisions,
+        fixes,
+    })
+}
+
+/// The walk: the same action half the time, else any; never out of the
+/// box around `start` or the altitude band.
+fn next_action(
+    rng: &mut impl Rng,
+    last: Action,
+    here: &UavState,
+    motion: &Motion,
+    start: [f32; 3],
+) -> Action {
+    let inside = |a: Action| {
+        let p = motion.apply(here, a).position().horizontal();
+        !motion.leaves_band(here, a)
+            && (p.x - start[0]).abs() <= BOX_HALF_M
+            && (p.y - start[1]).abs() <= BOX_HALF_M
+    };
+    for _ in 0..32 {
+        let a = if rng.random_bool(0.5) {
+            last
+        } else {
+            Action::ALL[rng.random_range(0..Action::ALL.len())]
+        };
+        if inside(a) {
+            return a;
+        }
+    }
+    // Towards the start: always inside.
+    if here.position().horizontal().x > start[0] {
+        Action::West
+    } else {
+        Action::East
+    }
+}
+
+/// One decision period's distance along the commanded axis (horizontal
+/// for north/south/east/west, vertical for up/down), real and modelled.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Covered {
+    /// How it was streamed.
+    pub shaping: Shaping,
+    /// Up or down: the distance is vertical.
+    pub vertical: bool,
+    /// The autopilot's distance in the period, metres.
+    pub real_m: f32,
+    /// The model's.
+    pub model_m: f32,
+}
+
+/// Replays `recording`'s setpoint stream through `controller`; the distance
+/// covered in each decision period but the last.
+pub fn replay(recording: &Recording, controller: PositionController) -> Vec<Covered> {
+    let Some(first) = recording.decisions.first() else {
+        return Vec::new();
+    };
+    let mut vehicle = Vehicle::at_rest(controller, first.from);
+    let mut t = first.time_ms;
+    let mut out = Vec::new();
+    for pair in recording.decisions.windows(2) {
+        let [d, next] = [pair[0], pair[1]];
+        let stream = d.shaping.step(d.from, d.to, d.time_ms, recording.step_ms);
+        let before = vehicle.position();
+        while t < next.time_ms {
+            let sent = d.time_ms + (t - d.time_ms) / SETPOINT_PERIOD_MS * SETPOINT_PERIOD_MS;
+            vehicle.tick(&stream.reference(sent), [0.0; 2], TICK_MS as f32 / 1000.0);
+            t += TICK_MS;
+        }
+        let after = vehicle.position();
+        let vertical = matches!(
+            Action::from_index(d.action.into()),
+            Some(Action::Up | Action::Down)
+        );
+        let along = |a: [f32; 3], b: [f32; 3]| {
+            if vertical {
+                (b[2] - a[2]).abs()
+            } else {
+                horizontal(a, b)
+            }
+        };
+        out.push(Covered {
+            shaping: d.shaping,
+            vertical,
+            real_m: along(d.from, next.from),
+            model_m: along(before, after),
+        });
+    }
+    out
+}
+
+fn horizontal(a: [f32; 3], b: [f32; 3]) -> f32 {
+    ((b[0] - a[0]).powi(2) + (b[1] - a[1]).powi(2)).sqrt()
+}
+
+/// Median, mean, 10th and 90th percentile.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Spread {
+    /// Median.
+    pub median: f32,
+    /// Mean.
+    pub mean: f32,
+    /// 10th percentile.
+    pub p10: f32,
+    /// 90th percentile.
+    pub p90: f32,
+}
+
+impl Spread {
+    /// Of `values` (NaN if empty).
+    pub fn of(values: &[f32]) -> Self {
+        let mut v: Vec<f32> = values.to_vec();
+        v.sort_by(f32::total_cmp);
+        let at = |q: f32| {
+            if v.is_empty() {
+                f32::NAN
+            } else {
+                v[((v.len() - 1) as f32 * q).round() as usize]
+            }
+        };
+        let mean = v.iter().sum::<f32>() / v.len() as f32;
+        Self {
+            median: at(0.5),
+            mean,
+            p10: at(0.1),
+            p90: at(0.9),
+        }
+    }
+
+    /// The largest relative difference of `model`'s four figures from
+    /// these, in per cent.
+    pub fn worst_error_pct(&self, model: &Spread) -> f32 {
+        [
+            (self.median, model.median),
+            (self.mean, model.mean),
+            (self.p10, model.p10),
+            (self.p90, model.p90),
+        ]
+        .iter()
+        .map(|(r, m)| ((m - r) / r).abs() * 100.0)
+        .fold(0.0, f32::max)
+    }
+}
+
+/// The Kolmogorov–Smirnov distance of two samples: the largest gap between
+/// their cumulative distributions (0: the same, 1: disjoint).
+pub fn ks_distance(a: &[f32], b: &[f32]) -> f32 {
+    let cdf =
+        |v: &[f32], x: f32| v.iter().filter(|&&y| y <= x).count() as f32 / v.len().max(1) as f32;
+    a.iter()
+        .chain(b)
+        .map(|&x| (cdf(a, x) - cdf(b, x)).abs())
+        .fold(0.0, f32::max)
+}
+
+/// The airframe response times scanned, seconds.
+pub const RESPONSE_SCAN_S: [f32; 10] = [0.02, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5, 0.7];
+
+/// The response time in [`RESPONSE_SCAN_S`] whose replay of `recording`
+/// is closest, decision by decision (least squared horizontal error), to
+/// the autopilot; with that error's RMS, metres.
+pub fn best_response(recording: &Recording, base: PositionController) -> (f32, f32) {
+    RESPONSE_SCAN_S
+        .iter()
+        .map(|&s| {
+            let covered = replay(
+                recording,
+                PositionController {
+                    response_s: s,
+                    ..base
+                },
+            );
+            let sq: f32 = covered.iter().map(|c| (c.model_m - c.real_m).powi(2)).sum();
+            (s, (sq / covered.len().max(1) as f32).sqrt())
+        })
+        .min_by(|a, b| a.1.total_cmp(&b.1))
+        .unwrap_or((base.response_s, f32::NAN))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A recording made by the model itself.
+    fn recorded_by(controller: PositionController) -> Recording {
+        let mut v = Vehicle::at_rest(controller, [0.0, 0.0, 15.0]);
+        let mut decisions = Vec::new();
+        let mut t = 10_000;
+        for k in 0..40u64 {
+            let from = v.position();
+            let to = [from[0] + if k % 4 < 2 { 5.0 } else { -5.0 }, from[1], 15.0];
+            let shaping = if k < 20 {
+                Shaping::PositionOnly
+            } else {
+                Shaping::FeedForward
+            };
+            decisions.push(RecordedDecision {
+                time_ms: t,
+                from,
+                to,
+                action: 0,
+                shaping,
+            });
+            let stream = shaping.step(from, to, t, STEP_MS);
+            for j in 0..STEP_MS / TICK_MS {
+                let sent = t + j * TICK_MS / SETPOINT_PERIOD_MS * SETPOINT_PERIOD_MS;
+                v.tick(&stream.reference(sent), [0.0; 2], TICK_MS as f32 / 1000.0);
+            }
+            t += STEP_MS;
+        }
+        Recording {
+            autopilot: "the model".into(),
+            seed: 0,
+            step_ms: STEP_MS,
+            decisions,
+            fixes: Vec::new(),
+        }
+    }
+
+    #[test]
+    fn the_model_replays_itself_exactly_and_the_scan_finds_its_response() {
+        let truth = PositionController {
+            response_s: 0.3,
+            ..PositionController::px4()
+        };
+        let r = recorded_by(truth);
+        for c in replay(&r, truth) {
+            assert!((c.model_m - c.real_m).abs() < 1e-3, "{c:?}");
+        }
+        let (best, rms) = best_response(&r, PositionController::px4());
+        assert_eq!(best, 0.3);
+        assert!(rms < 1e-3);
+    }
+
+    #[test]
+    fn spreads_and_their_errors() {
+        let s = Spread::of(&[1.0, 2.0, 3.0, 4.0, 5.0]);
+        assert_eq!((s.median, s.mean), (3.0, 3.0));
+        let m = Spread { median: 3.3, ..s };
+        assert!((s.worst_error_pct(&m) - 10.0).abs() < 1e-3);
+    }
+
+    #[test]
+    fn the_walk_stays_in_its_box() {
+        let levels = *firmware_core::config::Config::default()
+            .validate()
+            .unwrap()
+            .levels();
+        let motion = Motion::new(5.0, levels).unwrap();
+        let mut rng = stream(3, Purpose::Identify);
+        let mut here = UavState::new(0.0, 0.0, 1, &levels).unwrap();
+        let mut a = Action::North;
+        for _ in 0..2000 {
+            a = next_action(&mut rng, a, &here, &motion, [0.0, 0.0, 15.0]);
+            here = motion.apply(&here, a);
+            let p = here.position().horizontal();
+            assert!(p.x.abs() <= BOX_HALF_M && p.y.abs() <= BOX_HALF_M);
+        }
+    }
+}

@@ -21,7 +21,7 @@ use sim_host::sitl::identify::{
 use sim_host::sitl::vehicle::SitlOptions;
 use sim_host::world::dynamics::PositionController;
 use sim_host::world::dynamics::VehicleModel;
-use sim_host::world::settings::{SimConfig, ValidSettings};
+use sim_host::world::settings::SimConfig;
 use std::path::Path;
 
 /// What `identify` was asked to do.
@@ -231,16 +231,18 @@ fn plot(path: &Path, covered: &[Covered]) -> Result<()> {
 pub(crate) fn dynamics_report(model: &Path, episodes: u64, out: &Path) -> Result<()> {
     let bytes = std::fs::read(model).with_context(|| format!("cannot read {}", model.display()))?;
     let bytes = sim_host::policy::model_bytes::ModelBytes::new(&bytes).leak();
-    let world =
-        |n: u8, steps: u32, model: VehicleModel, shaping: Shaping| -> Result<ValidSettings> {
-            let mut c = SimConfig::default();
-            c.world.obstacle_count = n;
-            c.episode.max_steps = steps;
-            c.roads.target_speed_m = TARGET_SPEED_M;
-            c.dynamics.model = model;
-            c.dynamics.shaping = shaping;
-            Ok(c.validate()?)
-        };
+    let world_at = |speed: f32, n: u8, steps: u32, model: VehicleModel, shaping: Shaping| {
+        let mut c = SimConfig::default();
+        c.world.obstacle_count = n;
+        c.episode.max_steps = steps;
+        c.roads.target_speed_m = speed;
+        c.dynamics.model = model;
+        c.dynamics.shaping = shaping;
+        c.validate()
+    };
+    let world = |n: u8, steps: u32, model: VehicleModel, shaping: Shaping| {
+        world_at(TARGET_SPEED_M, n, steps, model, shaping)
+    };
     let mut md = format!(
         "The shipped int8 model (with recovery), target {TARGET_SPEED_M} m/s on the roads, wind 2, \
          seed {SEED}. `sim-host dynamics-report` ({episodes} simulator episodes a cell, 500 steps).\n\n\
@@ -258,7 +260,7 @@ pub(crate) fn dynamics_report(model: &Path, episodes: u64, out: &Path) -> Result
         (Shaping::PositionOnly, "position only"),
         (Shaping::FeedForward, "feed-forward"),
     ];
-    let bar = super::progress((models.len() * shapings.len() * 2) as u64 * episodes);
+    let bar = super::progress((models.len() * shapings.len() * 3) as u64 * episodes);
     for (model, model_name) in models {
         for (shaping, shaping_name) in shapings {
             let mut cells = Vec::new();
@@ -288,6 +290,32 @@ pub(crate) fn dynamics_report(model: &Path, episodes: u64, out: &Path) -> Result
                 cells[0].0, cells[1].0, cells[1].1, cells[1].2
             ));
         }
+    }
+    md.push_str(&format!(
+        "\nAt the paper's target speed ({PAPER_SPEED_M} m per step, the default of `fly`), n = 3: \
+         TIME % (collision steps per episode).\n\n\
+         | vehicle | position only | feed-forward |\n|---|---|---|\n"
+    ));
+    for (model, model_name) in models {
+        let mut row = format!("| {model_name} |");
+        for (shaping, _) in shapings {
+            let settings = world_at(PAPER_SPEED_M, 3, 500, model, shaping)?;
+            let mut policy =
+                QuantizedPolicy::new("TF-DDQN int8", bytes.to_vec(), settings.core(), None)
+                    .map_err(|e| anyhow!("invalid model: {e:?}"))?;
+            let (mut time, mut collisions) = (0.0, 0.0);
+            for episode in 0..episodes {
+                let t = run_episode(&settings, &mut policy, SEED, episode)?;
+                let m = episode_metrics(&t, &settings.raw().evaluation);
+                time += m.time_pct;
+                collisions += f64::from(m.collisions);
+                bar.inc(1);
+            }
+            let e = episodes.max(1) as f64;
+            row.push_str(&format!(" {:.1} ({:.1}) |", time / e, collisions / e));
+        }
+        md.push_str(&row);
+        md.push('\n');
     }
     bar.finish_and_clear();
     md.push_str(
@@ -342,5 +370,7 @@ pub(crate) fn dynamics_report(model: &Path, episodes: u64, out: &Path) -> Result
 
 /// The target's speed of the report, m/s (metres per 1 s step).
 const TARGET_SPEED_M: f32 = 2.5;
+/// The paper's target speed (the configuration's default), m per step.
+const PAPER_SPEED_M: f32 = 4.0;
 /// The report's seed.
 const SEED: u64 = 7;

@@ -220,9 +220,23 @@ pub(crate) fn flight_markdown(
 ) -> String {
     let log = &report.log;
     let raw = s.settings.raw();
-    let vehicle = match connect {
-        Some(a) => format!("the autopilot on `{a}`"),
-        None => format!("the SITL vehicle at {speedup}× over loopback UDP"),
+    let shaping = match raw.dynamics.shaping {
+        Shaping::PositionOnly => "position-only",
+        Shaping::FeedForward => "feed-forward",
+    };
+    let vehicle = match (connect, raw.dynamics.model) {
+        (Some(a), _) => format!("the autopilot on `{a}`, {shaping} setpoints"),
+        (None, VehicleModel::Ideal) => {
+            format!("the SITL vehicle at {speedup}× over loopback UDP, the paper's ideal vehicle")
+        }
+        (None, model) => format!(
+            "the SITL vehicle at {speedup}× over loopback UDP, flying {}'s position controller, \
+             {shaping} setpoints",
+            match model {
+                VehicleModel::Ardupilot => "ArduPilot",
+                _ => "PX4",
+            }
+        ),
     };
     let mut md = format!(
         "Seed {seed}, episode {episode}, n = {}, wind {}, {} steps, the shipped int8 model in the \

@@ -18,7 +18,7 @@
 
 use crate::seeds::{stream, Purpose};
 use crate::world::dynamics::{PositionController, Vehicle};
-use crate::world::env::{SETPOINT_PERIOD_MS, STEP_MS, TICK_MS};
+use crate::world::env::{fly_stream, STEP_MS};
 use anyhow::{bail, Result};
 use firmware_core::action::{Action, Motion, UavState};
 use firmware_core::geometry::AltitudeLevels;
@@ -208,17 +208,13 @@ pub fn replay(recording: &Recording, controller: PositionController) -> Vec<Cove
         return Vec::new();
     };
     let mut vehicle = Vehicle::at_rest(controller, first.from);
-    let mut t = first.time_ms;
     let mut out = Vec::new();
     for pair in recording.decisions.windows(2) {
         let [d, next] = [pair[0], pair[1]];
         let stream = d.shaping.step(d.from, d.to, d.time_ms, recording.step_ms);
         let before = vehicle.position();
-        while t < next.time_ms {
-            let sent = d.time_ms + (t - d.time_ms) / SETPOINT_PERIOD_MS * SETPOINT_PERIOD_MS;
-            vehicle.tick(&stream.reference(sent), [0.0; 2], TICK_MS as f32 / 1000.0);
-            t += TICK_MS;
-        }
+        let period = next.time_ms.saturating_sub(d.time_ms);
+        fly_stream(&mut vehicle, &stream, d.time_ms, period, [0.0; 2]);
         let after = vehicle.position();
         let vertical = matches!(
             Action::from_index(d.action.into()),
@@ -354,10 +350,7 @@ mod tests {
                 shaping,
             });
             let stream = shaping.step(from, to, t, STEP_MS);
-            for j in 0..STEP_MS / TICK_MS {
-                let sent = t + j * TICK_MS / SETPOINT_PERIOD_MS * SETPOINT_PERIOD_MS;
-                v.tick(&stream.reference(sent), [0.0; 2], TICK_MS as f32 / 1000.0);
-            }
+            fly_stream(&mut v, &stream, t, STEP_MS, [0.0; 2]);
             t += STEP_MS;
         }
         Recording {

@@ -143,8 +143,9 @@ impl PositionController {
     /// 2.5 m/s², `PSC_JERK_XY` 5 m/s³, `PSC_POSXY_P` 1, `PSC_VELXY_P/I/D`
     /// 2 / 1 / 0.5; `WPNAV_SPEED_UP/DN` 2.5 / 1.5 m/s, `WPNAV_ACCEL_Z`
     /// 1 m/s², `PSC_JERK_Z` 5 m/s³, `PSC_POSZ_P` 1, `PSC_VELZ_P` 5. Not
-    /// identified against a real ArduPilot here (its SITL takes an hour to
-    /// build); its response time is PX4's.
+    /// identified decision by decision against a real ArduPilot (its SITL
+    /// takes an hour to build): its response time is PX4's and its drag is
+    /// calibrated to one measured figure ([`ARDUPILOT_DRAG_PER_S`]).
     pub fn ardupilot() -> Self {
         Self {
             law: PositionLaw::SquareRoot,
@@ -165,13 +166,20 @@ impl PositionController {
                 jerk_mps3: 5.0,
             },
             response_s: PX4_RESPONSE_S,
-            drag_per_s: SIH_DRAG_PER_S,
+            drag_per_s: ARDUPILOT_DRAG_PER_S,
         }
     }
 }
 
 /// PX4 SIH's airframe drag, `SIH_KDV` / `SIH_MASS` (defaults 1 and 1 kg).
 pub const SIH_DRAG_PER_S: f32 = 1.0;
+
+/// The ArduPilot model's drag: calibrated, not identified. With it the
+/// shipped policy covers a median 2.37 m per decision in the simulator
+/// (target 2.5 m/s, no obstacles), where a flight on ArduPilot copter SITL
+/// with its defaults covered a median 2.40 m (max 2.97 m); TIME over 500
+/// steps is then 57 % in the simulator against the 61 % measured there.
+pub const ARDUPILOT_DRAG_PER_S: f32 = 0.4;
 
 /// The airframe's response time under PX4 SIH, identified with
 /// `sim-host identify` against a real PX4 SITL flight.
@@ -272,8 +280,8 @@ impl Vehicle {
         limit_norm2(&mut step, c.horizontal.jerk_mps3 * dt_s);
         let jz = c.vertical.jerk_mps3 * dt_s;
         step[2] = step[2].clamp(-jz, jz);
-        for i in 0..3 {
-            self.command[i] += step[i];
+        for (command, step) in self.command.iter_mut().zip(step) {
+            *command += step;
         }
         // 3. The airframe follows with a first-order lag.
         let follow = 1.0 - (-dt_s / c.response_s.max(1e-3)).exp();

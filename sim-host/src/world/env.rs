@@ -34,7 +34,7 @@ use firmware_core::geometry::{
 };
 use firmware_core::safety::Command;
 use firmware_core::track::TargetTrack;
-use mavlink_bridge::setpoint::Shaping;
+use mavlink_bridge::setpoint::{Shaping, Stream};
 use rand_chacha::ChaCha8Rng;
 
 /// What happened in one step.
@@ -115,10 +115,28 @@ pub fn transition(motion: &Motion, uav: &UavState, command: Command, drift: Vec2
 pub fn fly_step(vehicle: &mut Vehicle, shaping: Shaping, goal: [f32; 3], drift: Vec2) {
     let stream = shaping.step(vehicle.position(), goal, 0, STEP_MS);
     let step_s = STEP_MS as f32 / 1000.0;
-    let wind = [drift.x / step_s, drift.y / step_s];
+    fly_stream(
+        vehicle,
+        &stream,
+        0,
+        STEP_MS,
+        [drift.x / step_s, drift.y / step_s],
+    );
+}
+
+/// Flies `stream` from vehicle time `start_ms` for `duration_ms`, as the
+/// bridge sends it (sampled every [`SETPOINT_PERIOD_MS`] from the start),
+/// the physics at [`TICK_MS`], in `wind` (east, north; m/s).
+pub fn fly_stream(
+    vehicle: &mut Vehicle,
+    stream: &Stream,
+    start_ms: u64,
+    duration_ms: u64,
+    wind: [f32; 2],
+) {
     let mut t = 0;
-    while t < STEP_MS {
-        let sent = t / SETPOINT_PERIOD_MS * SETPOINT_PERIOD_MS;
+    while t < duration_ms {
+        let sent = start_ms + t / SETPOINT_PERIOD_MS * SETPOINT_PERIOD_MS;
         vehicle.tick(&stream.reference(sent), wind, TICK_MS as f32 / 1000.0);
         t += TICK_MS;
     }

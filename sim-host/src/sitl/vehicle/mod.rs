@@ -81,6 +81,10 @@ const LANDED_M: f32 = 0.05;
 const TAKEOFF_GROUND_M: f32 = 0.5;
 /// The RTL altitude, m.
 const RTL_ALTITUDE_M: f32 = 15.0;
+/// An autopilot-flown vehicle this close to the start while it holds it is
+/// placed on it at rest, m (the bridge decides once the take-off is within
+/// half a metre of its altitude).
+const START_SNAP_M: f32 = 0.5;
 
 /// Wall-clock lag behind schedule after which vehicle time slows instead.
 const MAX_LAG: Duration = Duration::from_millis(2);
@@ -441,6 +445,9 @@ impl Sitl {
     /// Steps the world once per period from the episode's start and records
     /// the truth at each boundary.
     fn episode_clock(&mut self) {
+        if self.ready_since.is_none() {
+            self.settle_at_start();
+        }
         if self.ready_since.is_none() && self.holding_start() {
             self.ready_since = Some(self.t_ms);
         }
@@ -451,6 +458,25 @@ impl Sitl {
         if since > 0 && since.is_multiple_of(self.options.period_ms) {
             let junction = self.env.advance_target();
             self.begin_step(junction.map(|j| j.pass));
+        }
+    }
+
+    /// An autopilot-flown vehicle holding the start within [`START_SNAP_M`]
+    /// is placed on it at rest: the simulator's episodes start there so.
+    fn settle_at_start(&mut self) {
+        let holding = self.armed && self.guided() && self.takeoff_to.is_none();
+        let Some(vehicle) = self.dynamics.as_mut() else {
+            return;
+        };
+        let d = [
+            self.position[0] - self.start[0],
+            self.position[1] - self.start[1],
+            self.position[2] - self.start[2],
+        ];
+        let near = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt() < START_SNAP_M;
+        if holding && near && self.goal == self.start && self.goal_velocity.is_none() {
+            vehicle.rest_at(self.start);
+            self.position = self.start;
         }
     }
 

@@ -92,8 +92,7 @@ impl Sitl {
                 // ArduCopter: a position target ends the take-off sub-mode;
                 // position control on the ground does not lift off.
                 self.takeoff_to = None;
-                self.goal = self.position;
-                self.goal_velocity = None;
+                self.aim_at(self.position);
                 self.requested = Some(enu);
                 self.event("take-off cancelled: position target received on the ground");
                 return;
@@ -163,8 +162,7 @@ impl Sitl {
                 if !self.armed || !c.param7.is_finite() || c.param7 <= 0.0 {
                     return MavResult::MAV_RESULT_DENIED;
                 }
-                self.goal = [self.position[0], self.position[1], c.param7];
-                self.goal_velocity = None;
+                self.aim_at([self.position[0], self.position[1], c.param7]);
                 match self.options.flavour {
                     Flavour::Px4 => {
                         self.set_mode(px4_custom_mode(PX4_MAIN_MODE_AUTO, PX4_SUB_MODE_TAKEOFF))
@@ -217,8 +215,7 @@ impl Sitl {
                             return MavResult::MAV_RESULT_TEMPORARILY_REJECTED;
                         }
                         if let Some(r) = self.requested {
-                            self.goal = r;
-                            self.goal_velocity = None;
+                            self.aim_at(r);
                         }
                         self.landing = false;
                     }
@@ -249,12 +246,11 @@ impl Sitl {
 
     pub(super) fn return_to_launch(&mut self) {
         // Straight home at the RTL altitude, then down.
-        self.goal_velocity = None;
-        self.goal = [
+        self.aim_at([
             self.home[0],
             self.home[1],
             self.position[2].max(RTL_ALTITUDE_M),
-        ];
+        ]);
         self.takeoff_to = None;
         self.landing = false;
         self.returning = true;

@@ -43,7 +43,7 @@
 //! wall clock.
 
 use crate::world::dynamics::{Vehicle, VehicleModel};
-use crate::world::env::{Env, STEP_MS};
+use crate::world::env::Env;
 use crate::world::target::JunctionPass;
 use firmware_core::geometry::Vec2;
 use mavlink_bridge::autopilot::{
@@ -333,17 +333,21 @@ impl Sitl {
         self.report.events.push((self.t_ms, what));
     }
 
-    fn hold_here(&mut self) {
-        self.goal = self.position;
+    /// A position target with no velocity: holds, take-offs, landings.
+    fn aim_at(&mut self, position: [f32; 3]) {
+        self.goal = position;
         self.goal_velocity = None;
+    }
+
+    fn hold_here(&mut self) {
+        self.aim_at(self.position);
         self.takeoff_to = None;
         self.landing = false;
         self.returning = false;
     }
 
     fn land(&mut self) {
-        self.goal = [self.position[0], self.position[1], 0.0];
-        self.goal_velocity = None;
+        self.aim_at([self.position[0], self.position[1], 0.0]);
         self.takeoff_to = None;
         self.landing = true;
         self.returning = false;
@@ -418,7 +422,8 @@ impl Sitl {
             }
             return;
         };
-        let step_s = STEP_MS as f32 / 1000.0;
+        // The drift of one simulator step, spread over its period.
+        let step_s = self.options.period_ms.max(1) as f32 / 1000.0;
         let wind = if self.report.episode_start_ms.is_some() {
             [self.drift.x / step_s, self.drift.y / step_s]
         } else {

@@ -4,12 +4,14 @@
 use end_to_end::{
     fly_sitl, fly_sitl_with, settings, shipped_model, sitl_with_gcs_port, test_options,
 };
+use firmware_core::controller::HoldReason;
+use firmware_core::safety::Command;
 use mavlink::dialects::common::{
     MavAutopilot, MavCmd, MavModeFlag, MavState, MavType, HEARTBEAT_DATA,
 };
 use mavlink_bridge::autopilot::{command, Target, PX4_MAIN_MODE_OFFBOARD};
 use mavlink_bridge::endpoint::Endpoint;
-use mavlink_bridge::flight::{FlightEnd, Hold};
+use mavlink_bridge::flight::{FlightEnd, Hold, StepLog};
 use mavlink_bridge::link::Link;
 use mavlink_bridge::MavMessage;
 use sim_host::sitl::fly::{fly, BridgeOptions};
@@ -93,6 +95,61 @@ fn a_target_that_falls_silent_ends_in_hold_after_the_timeout() {
         .map(|s| s.uav)
         .collect();
     assert!(at[1..].windows(2).all(|w| w[0] == w[1]), "{at:?}");
+}
+
+#[test]
+fn a_target_that_leaves_the_world_holds_the_uav_at_the_edge_with_a_line() {
+    let _one = end_to_end::one_flight_at_a_time();
+    // From 6 s to 13 s the target reports itself 300 m east: beyond the
+    // geofence ([-10, 110]² m), where the UAV may not follow.
+    let options = SitlOptions {
+        target_away_ms: Some((6_000, 13_000, [300.0, 0.0])),
+        ..test_options()
+    };
+    let report = fly_sitl(20, options);
+    assert_eq!(report.log.end, FlightEnd::Completed);
+    let outside = Some(Hold::Controller(HoldReason::TargetOutsideWorld));
+    let held: Vec<&StepLog> = report
+        .log
+        .steps
+        .iter()
+        .filter(|s| s.hold == outside)
+        .collect();
+    let steps: Vec<u32> = held.iter().map(|s| s.step).collect();
+    // Boundaries 6 to 12 see the moved reports (give or take the phase).
+    assert!((6..=8).contains(&steps.len()), "{steps:?}");
+    assert!(steps.iter().all(|s| (5..=13).contains(s)), "{steps:?}");
+    assert_eq!(
+        steps.len(),
+        (steps[steps.len() - 1] - steps[0] + 1) as usize
+    );
+    assert!(held.iter().all(|s| s.command == Some(Command::Hold)));
+    // It held where it was, inside the fence: after the step it was flying
+    // when the target left, the wind alone moves it.
+    for pair in held.windows(2) {
+        let moved = ((pair[1].uav[0] - pair[0].uav[0]).powi(2)
+            + (pair[1].uav[1] - pair[0].uav[1]).powi(2))
+        .sqrt();
+        assert!(moved < 2.5, "{pair:?}");
+    }
+    // Then it follows again.
+    let after = steps[steps.len() - 1] + 1;
+    assert!(report.log.steps[after as usize..19]
+        .iter()
+        .all(|s| s.hold.is_none()));
+    // One line when it began, one when it ended.
+    let notices = &report.log.notices;
+    assert_eq!(notices.len(), 2, "{notices:?}");
+    assert!(
+        notices[0].starts_with(&format!("step {}: the target (", steps[0]))
+            && notices[0]
+                .contains("is outside the world's extent [-10, 110] × [-10, 110] m; holding at"),
+        "{notices:?}"
+    );
+    assert_eq!(
+        notices[1],
+        format!("step {after}: the target is back; following it")
+    );
 }
 
 #[test]

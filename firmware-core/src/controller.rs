@@ -65,6 +65,11 @@ pub enum HoldReason {
     /// A Q-value is NaN or infinite (a parsed model cannot produce one; the
     /// check is the last line of defence, not the first).
     NonFiniteQ,
+    /// The target report lies outside the geofence (the world's square
+    /// grown by its margin): the UAV cannot follow it there, and the
+    /// world's roads and obstacles say nothing about it. The UAV holds at
+    /// the edge until a report comes back inside.
+    TargetOutsideWorld,
 }
 
 /// One decision.
@@ -306,6 +311,12 @@ impl<'a, A: BorrowMut<Arena>> Controller<'a, A> {
         self.belief_step = Some(self.step);
     }
 
+    /// The geofence the UAV flies in, and the world's extent for a target
+    /// report (see [`HoldReason::TargetOutsideWorld`]).
+    pub fn geofence(&self) -> &crate::geometry::Geofence {
+        self.config.geofence()
+    }
+
     /// One decision at time `now_ms`.
     #[inline(never)]
     pub fn step(&mut self, now_ms: u64, observation: &Observation) -> Decision {
@@ -337,6 +348,9 @@ impl<'a, A: BorrowMut<Arena>> Controller<'a, A> {
         let report = observation
             .target
             .and_then(|[tx, ty]| TargetPosition::new(tx, ty).ok());
+        if report.is_some_and(|t| !self.config.geofence().contains(t.horizontal())) {
+            return self.hold_outside_world(&state);
+        }
         let seen = report.filter(|t| {
             Sighting::assess(&position, t, &self.obstacles, self.config.fov()).visible()
         });
@@ -389,6 +403,23 @@ impl<'a, A: BorrowMut<Arena>> Controller<'a, A> {
             safety.fallback(&state, obstacles)
         });
         self.decide(&state, choice, q, mask, seen.is_some(), false)
+    }
+
+    /// The target is outside the world: no sighting for the track or the
+    /// belief, and the safety filter's fallback (Hold, or its escape move
+    /// where a drift could reach an obstacle's margin).
+    fn hold_outside_world(&mut self, state: &UavState) -> Decision {
+        self.track.update(self.step, None);
+        self.belief_step = None;
+        let mask = self.config.safety().mask(state, &self.obstacles);
+        let command = self.config.safety().fallback(state, &self.obstacles);
+        let choice = Choice {
+            command,
+            exploring: false,
+            escaping: command != Command::Hold,
+            hold_reason: (command == Command::Hold).then_some(HoldReason::TargetOutsideWorld),
+        };
+        self.decide(state, choice, [f32::NAN; ACTION_COUNT], mask, false, false)
     }
 
     /// Step 7: the decision for `choice`, and the next step's index.

@@ -177,6 +177,41 @@ fn a_clock_that_steps_back_holds_for_that_call_only() {
 }
 
 #[test]
+fn a_target_outside_the_geofence_holds_at_the_edge_until_it_comes_back() {
+    use firmware_core::controller::HoldReason;
+    use firmware_core::safety::Command;
+    let config = Config::default().validate().unwrap();
+    let mut c = Controller::new(MODEL, &config, ObstacleMap::new()).unwrap();
+    // The default world: the square [0, 100]² grown by a 10 m margin.
+    let edge = [109.0, 50.0, 10.0];
+    for (t, target) in [[111.0, 50.0], [300.0, -40.0], [50.0, -10.5]]
+        .into_iter()
+        .enumerate()
+    {
+        let d = c.step(
+            1_000 * t as u64,
+            &Observation {
+                uav: edge,
+                target: Some(target),
+            },
+        );
+        assert_eq!(d.command, Command::Hold, "{target:?}");
+        assert_eq!(d.hold_reason, Some(HoldReason::TargetOutsideWorld));
+        let held = d.setpoint.unwrap();
+        assert_eq!([held.horizontal().x, held.horizontal().y, held.z()], edge);
+        assert!(!d.target_visible);
+    }
+    // On the fence is inside: the controller flies again.
+    let back = Observation {
+        uav: edge,
+        target: Some([110.0, 50.0]),
+    };
+    let d = c.step(4_000, &back);
+    assert_eq!(d.hold_reason, None);
+    assert!(matches!(d.command, Command::Move(_)));
+}
+
+#[test]
 fn every_single_byte_flip_of_header_and_tables_is_an_error() {
     // Header and the start of the first self-test; every flip elsewhere is
     // caught the same way by the CRC.

@@ -11,7 +11,7 @@
 
 use crate::MavMessage;
 use firmware_core::action::ACTION_COUNT;
-use firmware_core::controller::{Decision, Observation};
+use firmware_core::controller::{Decision, HoldReason, Observation};
 use firmware_core::safety::Command;
 use mavlink::dialects::common::MEMORY_VECT_DATA;
 
@@ -21,6 +21,8 @@ pub const RECORD_VERSION: u8 = 1;
 pub const RECORD_WORDS: usize = 16;
 /// Words per `MEMORY_VECT`.
 const PART_WORDS: usize = 8;
+/// The flag of a hold for a target outside the world.
+pub const OUTSIDE_WORLD_FLAG: u8 = 1 << 4;
 /// The command word of a Hold.
 const HOLD_CODE: u32 = 6;
 
@@ -64,7 +66,8 @@ pub struct DecisionRecord {
     pub q: [f32; ACTION_COUNT],
     /// Action index, or 6 for Hold (`None`: nothing commanded).
     pub command: Option<u8>,
-    /// Bit 0 target visible, bit 1 exploring, bit 2 escaping, bit 3 recovering.
+    /// Bit 0 target visible, bit 1 exploring, bit 2 escaping, bit 3
+    /// recovering, bit 4 held for a target outside the world.
     pub flags: u8,
     /// The safety filter's mask.
     pub mask: u8,
@@ -91,7 +94,12 @@ impl DecisionRecord {
             flags: u8::from(d.target_visible)
                 | u8::from(d.exploring) << 1
                 | u8::from(d.escaping) << 2
-                | u8::from(d.recovering) << 3,
+                | u8::from(d.recovering) << 3
+                | if d.hold_reason == Some(HoldReason::TargetOutsideWorld) {
+                    OUTSIDE_WORLD_FLAG
+                } else {
+                    0
+                },
             mask: d.mask.bits(),
             cost,
         }

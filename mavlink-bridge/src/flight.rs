@@ -8,6 +8,10 @@
 //! - no target report for `target_lost_ms` → Hold at the last reported
 //!   position until one comes (the search-space exploration runs only
 //!   inside that window, as ArduPilot's `FOLL_TIMEOUT` bounds Follow);
+//! - a target report outside the geofence → the controller holds at the
+//!   edge until one comes back inside ([`HoldReason::TargetOutsideWorld`]);
+//! - each change into or out of a hold for the target is a notice: said as
+//!   progress and kept in the log;
 //! - nothing valid from the vehicle for the heartbeat-loss time → stop
 //!   commanding (the autopilot's own failsafe takes over);
 //! - the vehicle rebooted (its clock went back, confirmed) → stop;
@@ -115,6 +119,8 @@ pub struct FlightLog {
     /// How the vehicle was handed over after a completed flight: the mode,
     /// or why it was not confirmed.
     pub hand_over: Option<Result<&'static str, String>>,
+    /// One line per change into or out of a hold for the target.
+    pub notices: Vec<String>,
 }
 
 impl FlightLog {
@@ -151,6 +157,8 @@ pub fn fly(
     let mut steps = Vec::with_capacity(config.steps as usize + 1);
     let mut first_ms = None::<u64>;
     let mut lost_hold = None::<[f32; 3]>;
+    let mut notices = Vec::new();
+    let mut target_hold = None::<Hold>;
     let end = loop {
         session.pump(Duration::from_millis(5))?;
         if session.heartbeat_lost() {
@@ -261,6 +269,10 @@ pub fn fly(
         } else {
             continue;
         };
+        if let Some(line) = notice(&entry, &mut target_hold, controller, &config) {
+            session.say(&line);
+            notices.push(line);
+        }
         steps.push(entry);
         boundary = Some(next + config.period_ms);
         if step >= config.steps {
@@ -285,5 +297,46 @@ pub fn fly(
         link: session.endpoint().stats(),
         telemetry: session.telemetry.stats,
         hand_over,
+        notices,
+    })
+}
+
+/// The notice for `entry` when it changes whether the flight holds for the
+/// target (`held`: the hold it was in).
+fn notice(
+    entry: &StepLog,
+    held: &mut Option<Hold>,
+    controller: &Controller<'_>,
+    config: &FlightConfig,
+) -> Option<String> {
+    let now = match entry.hold {
+        Some(h @ (Hold::TargetLost | Hold::Controller(HoldReason::TargetOutsideWorld))) => Some(h),
+        // A decision: the target is followed again. Other holds (stale
+        // telemetry, a masked step) say nothing of the target.
+        None if entry.command.is_some() => None,
+        _ => return None,
+    };
+    if now == *held {
+        return None;
+    }
+    *held = now;
+    let [x, y, z] = entry.uav;
+    let step = entry.step;
+    Some(match now {
+        Some(Hold::TargetLost) => format!(
+            "step {step}: no target report for {:.1} s; holding at ({x:.1}, {y:.1}, {z:.1}) until one comes",
+            config.target_lost_ms as f64 / 1000.0
+        ),
+        Some(_) => {
+            let fence = controller.geofence();
+            let (lo, hi) = (fence.min(), fence.max());
+            let [tx, ty] = entry.target.unwrap_or([f32::NAN; 2]);
+            format!(
+                "step {step}: the target ({tx:.1}, {ty:.1}) is outside the world's extent \
+                 [{:.0}, {:.0}] × [{:.0}, {:.0}] m; holding at ({x:.1}, {y:.1}, {z:.1}) until it comes back",
+                lo.x, hi.x, lo.y, hi.y
+            )
+        }
+        None => format!("step {step}: the target is back; following it"),
     })
 }

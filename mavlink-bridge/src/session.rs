@@ -313,7 +313,8 @@ impl Session {
         }
     }
 
-    fn say(&mut self, line: &str) {
+    /// A progress line (nothing without a progress sink).
+    pub(crate) fn say(&mut self, line: &str) {
         if let Some(p) = &mut self.progress {
             (p.0)(line);
         }

@@ -17,12 +17,12 @@ use crate::world::env::Env;
 use crate::world::settings::ValidSettings;
 use anyhow::{anyhow, bail, Result};
 use firmware_core::action::Action;
-use firmware_core::controller::Controller;
+use firmware_core::controller::{Controller, HoldReason};
 use firmware_core::mission::{CheckedMission, Mission, MAX_MISSION_BYTES};
 use firmware_core::safety::Command;
 use mavlink_bridge::companion::{Companion, CompanionConfig, CompanionEnd};
 use mavlink_bridge::decision_record::{
-    command_code, BoundaryKind, DecisionRecord, RecordAssembler, RECORD_WORDS,
+    command_code, BoundaryKind, DecisionRecord, RecordAssembler, OUTSIDE_WORLD_FLAG, RECORD_WORDS,
 };
 use mavlink_bridge::endpoint::Endpoint;
 use mavlink_bridge::flight::{Hold, StepLog};
@@ -197,6 +197,9 @@ pub fn step_logs(records: &[DecisionRecord]) -> Vec<StepLog> {
             hold: match r.kind {
                 BoundaryKind::StaleTelemetry => Some(Hold::StaleTelemetry),
                 BoundaryKind::TargetLost => Some(Hold::TargetLost),
+                _ if r.flags & OUTSIDE_WORLD_FLAG != 0 => {
+                    Some(Hold::Controller(HoldReason::TargetOutsideWorld))
+                }
                 _ => None,
             },
             q: r.q,

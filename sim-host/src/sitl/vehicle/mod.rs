@@ -129,6 +129,10 @@ pub struct SitlOptions {
     /// Fault injection: the target stops reporting this many ms after the
     /// episode start.
     pub target_silent_after_ms: Option<u64>,
+    /// Fault injection: from `.0` to `.1` ms after the episode start the
+    /// target reports itself `.2` metres (east, north) from where it is, as
+    /// a target that drove off the map and came back.
+    pub target_away_ms: Option<(u64, u64, [f32; 2])>,
     /// Fault injection: refuse every `DO_SET_MODE` into the guided mode.
     pub refuse_guided_mode: bool,
     /// Stop after this much vehicle time whatever happens.
@@ -158,6 +162,7 @@ impl Default for SitlOptions {
             noise_every_ms: None,
             silent_after_ms: None,
             target_silent_after_ms: None,
+            target_away_ms: None,
             refuse_guided_mode: false,
             max_vehicle_ms: 3_600_000,
         }

@@ -64,7 +64,11 @@ impl Sitl {
             && !self.since_episode(self.options.target_silent_after_ms)
         {
             let target = self.env.target_position().horizontal();
-            let message = self.target_message(t, [target.x, target.y, 0.0]);
+            let [dx, dy] = match (self.options.target_away_ms, self.report.episode_start_ms) {
+                (Some((from, to, away)), Some(s)) if (s + from..s + to).contains(&t) => away,
+                _ => [0.0; 2],
+            };
+            let message = self.target_message(t, [target.x + dx, target.y + dy, 0.0]);
             self.broadcast(self.options.target_system, &message);
         }
         if let Some(every) = self.options.noise_every_ms {

@@ -183,25 +183,37 @@ fn the_ardupilot_sitl_cancels_a_take_off_interrupted_on_the_ground() {
 
 /// With the autopilots' position controllers in the SITL vehicle and in the
 /// simulator, the vehicle covers what a real autopilot covers in a step, not
-/// the ideal vehicle's 5 m; on PX4's the flight still tracks as the
-/// simulator with the same dynamics does. (ArduPilot's falls behind a
-/// 2.5 m/s target: the dynamics report measures it, with its lever.)
+/// the ideal vehicle's 5 m; on PX4's the flight tracks as the simulator with
+/// the same dynamics does, and so does ArduPilot's when flown as
+/// `configs/ardupilot.toml` says (feed-forward setpoints, a 5 m margin).
+/// (With position-only setpoints ArduPilot falls behind a 2.5 m/s target:
+/// the dynamics report measures it.)
 #[test]
-fn flights_with_autopilot_dynamics_cover_a_real_step_and_px4_tracks_like_the_simulator() {
+fn flights_with_autopilot_dynamics_cover_a_real_step_and_track_like_the_simulator() {
+    use mavlink_bridge::setpoint::Shaping;
     use sim_host::world::dynamics::VehicleModel;
     use sim_host::world::settings::SimConfig;
     let _one = end_to_end::one_flight_at_a_time();
+    let path = end_to_end::root().join("configs/ardupilot.toml");
+    let text = std::fs::read_to_string(&path).unwrap();
+    let ardupilot = SimConfig::from_toml(&text, "configs/ardupilot.toml").unwrap();
+    assert_eq!(ardupilot.dynamics.shaping, Shaping::FeedForward);
     // Per flavour: the range of the median distance per decision (the
     // real PX4 flew 2.5-2.6 m with position-only setpoints, a real
-    // ArduPilot 2.4 m).
-    for (flavour, model, median_range) in [
-        (Flavour::Px4, VehicleModel::Px4, 2.0..3.5),
-        (Flavour::ArduPilot, VehicleModel::Ardupilot, 1.5..3.2),
+    // ArduPilot 2.4 m), and whether it must track as the simulator does.
+    for (flavour, config, median_range, tracks) in [
+        (Flavour::Px4, SimConfig::default(), 2.0..3.5, true),
+        (Flavour::ArduPilot, SimConfig::default(), 1.5..3.2, false),
+        (Flavour::ArduPilot, ardupilot, 2.5..4.0, true),
     ] {
-        let mut c = SimConfig::default();
+        let mut c = config;
         c.episode.max_steps = 100;
         c.roads.target_speed_m = 2.5;
-        c.dynamics.model = model;
+        c.dynamics.model = match flavour {
+            Flavour::Px4 => VehicleModel::Px4,
+            Flavour::ArduPilot => VehicleModel::Ardupilot,
+        };
+        let shaping = c.dynamics.shaping;
         let settings = c.validate().unwrap();
         let vehicle = Vehicle::sitl_over_udp(SitlOptions {
             flavour,
@@ -228,11 +240,12 @@ fn flights_with_autopilot_dynamics_cover_a_real_step_and_px4_tracks_like_the_sim
         let median = moved[moved.len() / 2];
         assert!(
             median_range.contains(&median),
-            "{flavour:?}: median {median} m per step"
+            "{flavour:?}, {shaping:?}: median {median} m per step"
         );
-        if flavour == Flavour::Px4 {
+        if tracks {
             let (m, direct) = (&report.metrics, report.direct.unwrap());
-            assert!(m.time_pct >= 80.0, "TIME {:.1} %", m.time_pct);
+            assert!(m.time_pct >= 80.0, "{flavour:?}: TIME {:.1} %", m.time_pct);
+            assert_eq!(m.collisions, 0, "{flavour:?}");
             assert!(
                 (m.time_pct - direct.time_pct).abs() <= 10.0,
                 "{m:?} vs {direct:?}"

@@ -124,9 +124,17 @@ fn run() -> Result<()> {
         }),
         Command::DynamicsReport {
             model,
+            specialist,
+            retrained,
             episodes,
             out,
-        } => cli::dynamics::dynamics_report(&model, episodes, &out),
+        } => cli::dynamics::dynamics_report(&cli::dynamics::DynamicsReportArgs {
+            model: &model,
+            specialist: &specialist,
+            retrained: &retrained,
+            episodes,
+            out: &out,
+        }),
         Command::Readme => readme(),
         Command::FilterCheck {
             config,

@@ -13,15 +13,16 @@ use sim_host::eval::evaluate::run_episode;
 use sim_host::eval::metrics::episode_metrics;
 use sim_host::output::write_text;
 use sim_host::policy::quantized::QuantizedPolicy;
+use sim_host::policy::{by_name, Policy};
 use sim_host::report::figures::{render_lines, Series};
 use sim_host::sitl::fly::{fly, BridgeOptions, Vehicle};
 use sim_host::sitl::identify::{
-    best_response, ks_distance, record, replay, Covered, Recording, Spread,
+    best_response, excursions, ks_distance, record, replay, Covered, Recording, Spread,
 };
 use sim_host::sitl::vehicle::SitlOptions;
 use sim_host::world::dynamics::PositionController;
 use sim_host::world::dynamics::VehicleModel;
-use sim_host::world::settings::SimConfig;
+use sim_host::world::settings::{SimConfig, ValidSettings};
 use std::path::Path;
 
 /// What `identify` was asked to do.
@@ -228,29 +229,92 @@ fn plot(path: &Path, covered: &[Covered]) -> Result<()> {
 }
 
 /// `dynamics-report`'s table of levers and its SITL flights.
-pub(crate) fn dynamics_report(model: &Path, episodes: u64, out: &Path) -> Result<()> {
-    let bytes = std::fs::read(model).with_context(|| format!("cannot read {}", model.display()))?;
-    let bytes = sim_host::policy::model_bytes::ModelBytes::new(&bytes).leak();
-    let world_at = |speed: f32, n: u8, steps: u32, model: VehicleModel, shaping: Shaping| {
+/// What `dynamics-report` compares.
+pub(crate) struct DynamicsReportArgs<'a> {
+    /// The shipped int8 model.
+    pub(crate) model: &'a Path,
+    /// The f32 policy the re-trained columns compare: the specialist the
+    /// int8 model was exported from.
+    pub(crate) specialist: &'a Path,
+    /// The same recipe re-trained on a vehicle model (f32).
+    pub(crate) retrained: &'a Path,
+    pub(crate) episodes: u64,
+    pub(crate) out: &'a Path,
+}
+
+/// One simulator cell: mean TIME %, mean collision steps per episode and
+/// the distance covered per decision, over `episodes` episodes.
+fn sim_cell(
+    settings: &ValidSettings,
+    policy: &mut dyn Policy,
+    episodes: u64,
+    bar: &indicatif::ProgressBar,
+) -> Result<(f64, f64, Vec<f32>)> {
+    let (mut time, mut collisions, mut moved) = (0.0, 0.0, Vec::new());
+    for episode in 0..episodes {
+        let t = run_episode(settings, policy, SEED, episode)?;
+        let m = episode_metrics(&t, &settings.raw().evaluation);
+        time += m.time_pct;
+        collisions += f64::from(m.collisions);
+        moved.extend(
+            t.steps
+                .windows(2)
+                .map(|w| (w[1].uav_x - w[0].uav_x).hypot(w[1].uav_y - w[0].uav_y)),
+        );
+        bar.inc(1);
+    }
+    let e = episodes.max(1) as f64;
+    Ok((time / e, collisions / e, moved))
+}
+
+/// A world of the report.
+#[derive(Clone, Copy)]
+struct World {
+    speed: f32,
+    n: u8,
+    steps: u32,
+    model: VehicleModel,
+    shaping: Shaping,
+    margin_m: f32,
+}
+
+impl World {
+    fn at(n: u8, steps: u32, model: VehicleModel, shaping: Shaping) -> Self {
+        Self {
+            speed: TARGET_SPEED_M,
+            n,
+            steps,
+            model,
+            shaping,
+            margin_m: DEFAULT_MARGIN_M,
+        }
+    }
+
+    fn settings(self) -> Result<ValidSettings> {
         let mut c = SimConfig::default();
-        c.world.obstacle_count = n;
-        c.episode.max_steps = steps;
-        c.roads.target_speed_m = speed;
-        c.dynamics.model = model;
-        c.dynamics.shaping = shaping;
-        c.validate()
+        c.world.obstacle_count = self.n;
+        c.episode.max_steps = self.steps;
+        c.roads.target_speed_m = self.speed;
+        c.dynamics.model = self.model;
+        c.dynamics.shaping = self.shaping;
+        c.vehicle.safety_margin_m = self.margin_m;
+        Ok(c.validate()?)
+    }
+}
+
+pub(crate) fn dynamics_report(args: &DynamicsReportArgs<'_>) -> Result<()> {
+    let (episodes, out) = (args.episodes, args.out);
+    let read = |p: &Path| std::fs::read(p).with_context(|| format!("cannot read {}", p.display()));
+    let bytes = sim_host::policy::model_bytes::ModelBytes::new(&read(args.model)?).leak();
+    for p in [args.specialist, args.retrained] {
+        if !p.is_file() {
+            bail!("cannot read {}", p.display());
+        }
+    }
+    let int8 = |settings: &ValidSettings| {
+        QuantizedPolicy::new("TF-DDQN int8", bytes.to_vec(), settings.core(), None)
+            .map_err(|e| anyhow!("invalid model: {e:?}"))
     };
-    let world = |n: u8, steps: u32, model: VehicleModel, shaping: Shaping| {
-        world_at(TARGET_SPEED_M, n, steps, model, shaping)
-    };
-    let mut md = format!(
-        "The shipped int8 model (with recovery), target {TARGET_SPEED_M} m/s on the roads, wind 2, \
-         seed {SEED}. `sim-host dynamics-report` ({episodes} simulator episodes a cell, 500 steps).\n\n\
-         **In the simulator**: TIME % (collision steps per episode), and the median distance the \
-         UAV covers per decision.\n\n\
-         | vehicle | setpoints | TIME n = 0 | TIME n = 3 | collision steps n = 3 | median m per step |\n\
-         |---|---|---|---|---|---|\n"
-    );
     let models = [
         (VehicleModel::Ideal, "ideal (the paper's)"),
         (VehicleModel::Px4, "PX4"),
@@ -260,34 +324,35 @@ pub(crate) fn dynamics_report(model: &Path, episodes: u64, out: &Path) -> Result
         (Shaping::PositionOnly, "position only"),
         (Shaping::FeedForward, "feed-forward"),
     ];
-    let bar = super::progress((models.len() * shapings.len() * 3) as u64 * episodes);
+    let margins = [DEFAULT_MARGIN_M, 3.0, 5.0];
+    let cells = models.len() * shapings.len() * 3
+        + models.len() * shapings.len()
+        + 2 * margins.len() * 2
+        + models.len() * shapings.len() * 2 * 2;
+    let bar = super::progress(cells as u64 * episodes);
+    let mut md = format!(
+        "The shipped int8 model (with recovery), target {TARGET_SPEED_M} m/s on the roads, wind 2, \
+         seed {SEED}. `sim-host dynamics-report` ({episodes} simulator episodes a cell, 500 steps). \
+         A collision is judged along the path the vehicle flew, tick by tick, not only at the step's \
+         end.\n\n\
+         **In the simulator**: TIME % (collision steps per episode), and the median distance the \
+         UAV covers per decision.\n\n\
+         | vehicle | setpoints | TIME n = 0 | TIME n = 3 | collision steps n = 3 | median m per step |\n\
+         |---|---|---|---|---|---|\n"
+    );
     for (model, model_name) in models {
         for (shaping, shaping_name) in shapings {
-            let mut cells = Vec::new();
+            let mut row = Vec::new();
             for n in [0u8, 3] {
-                let settings = world(n, 500, model, shaping)?;
-                let mut policy =
-                    QuantizedPolicy::new("TF-DDQN int8", bytes.to_vec(), settings.core(), None)
-                        .map_err(|e| anyhow!("invalid model: {e:?}"))?;
-                let (mut time, mut collisions, mut moved) = (0.0, 0.0, Vec::new());
-                for episode in 0..episodes {
-                    let t = run_episode(&settings, &mut policy, SEED, episode)?;
-                    let m = episode_metrics(&t, &settings.raw().evaluation);
-                    time += m.time_pct;
-                    collisions += f64::from(m.collisions);
-                    moved.extend(
-                        t.steps
-                            .windows(2)
-                            .map(|w| (w[1].uav_x - w[0].uav_x).hypot(w[1].uav_y - w[0].uav_y)),
-                    );
-                    bar.inc(1);
-                }
-                let e = episodes.max(1) as f64;
-                cells.push((time / e, collisions / e, Spread::of(&moved).median));
+                let settings = World::at(n, 500, model, shaping).settings()?;
+                row.push(sim_cell(&settings, &mut int8(&settings)?, episodes, &bar)?);
             }
             md.push_str(&format!(
                 "| {model_name} | {shaping_name} | {:.1} | {:.1} | {:.1} | {:.2} |\n",
-                cells[0].0, cells[1].0, cells[1].1, cells[1].2
+                row[0].0,
+                row[1].0,
+                row[1].1,
+                Spread::of(&row[1].2).median
             ));
         }
     }
@@ -299,40 +364,143 @@ pub(crate) fn dynamics_report(model: &Path, episodes: u64, out: &Path) -> Result
     for (model, model_name) in models {
         let mut row = format!("| {model_name} |");
         for (shaping, _) in shapings {
-            let settings = world_at(PAPER_SPEED_M, 3, 500, model, shaping)?;
-            let mut policy =
-                QuantizedPolicy::new("TF-DDQN int8", bytes.to_vec(), settings.core(), None)
-                    .map_err(|e| anyhow!("invalid model: {e:?}"))?;
-            let (mut time, mut collisions) = (0.0, 0.0);
-            for episode in 0..episodes {
-                let t = run_episode(&settings, &mut policy, SEED, episode)?;
-                let m = episode_metrics(&t, &settings.raw().evaluation);
-                time += m.time_pct;
-                collisions += f64::from(m.collisions);
-                bar.inc(1);
-            }
-            let e = episodes.max(1) as f64;
-            row.push_str(&format!(" {:.1} ({:.1}) |", time / e, collisions / e));
+            let world = World {
+                speed: PAPER_SPEED_M,
+                ..World::at(3, 500, model, shaping)
+            };
+            let settings = world.settings()?;
+            let (time, collisions, _) = sim_cell(&settings, &mut int8(&settings)?, episodes, &bar)?;
+            row.push_str(&format!(" {time:.1} ({collisions:.1}) |"));
         }
         md.push_str(&row);
         md.push('\n');
     }
-    bar.finish_and_clear();
+
+    // How far each model strays from the segment the filter checks.
+    let levels = *SimConfig::default().validate()?.core().levels();
+    md.push_str(&format!(
+        "\n**How far the flown path strays from the step the safety filter checked** (the straight \
+         segment from where the vehicle was to the step's end; the filter keeps that segment \
+         `vehicle.safety_margin_m` from every obstacle, {DEFAULT_MARGIN_M} m by default), over \
+         {EXCURSION_DECISIONS} decisions of the identification's walk, no wind: metres.\n\n\
+         | vehicle | setpoints | median | p99 | largest |\n|---|---|---|---|---|\n"
+    ));
+    for (model, model_name) in &models[1..] {
+        for (shaping, shaping_name) in shapings {
+            let controller = model
+                .controller()
+                .ok_or_else(|| anyhow!("{model_name} has a controller"))?;
+            let e = excursions(controller, shaping, &levels, 5.0, EXCURSION_DECISIONS, SEED)?;
+            let s = Spread::of(&e);
+            let largest = e.iter().copied().fold(0.0f32, f32::max);
+            md.push_str(&format!(
+                "| {model_name} | {shaping_name} | {:.2} | {:.2} | {largest:.2} |\n",
+                s.median,
+                percentile(&e, 0.99)
+            ));
+        }
+    }
     md.push_str(
-        "\n**Over MAVLink**: the built-in SITL vehicle with the flavour's position controller, \
-         position-only setpoints, at 20×; the simulator with the same dynamics, and with the \
-         ideal vehicle, on the same seed and episode 0.\n\n\
-         | flavour | n | steps | TIME flight | TIME simulator, same dynamics | TIME simulator, ideal |\n\
-         |---|---|---|---|---|---|\n",
+        "\nSo the margin is a lever: feed-forward, n = 3, TIME % (collision steps per episode) by \
+         `vehicle.safety_margin_m`.\n\n\
+         | vehicle | target | margin 1 m | margin 3 m | margin 5 m |\n|---|---|---|---|---|\n",
     );
-    for (flavour, model, name) in [
-        (Flavour::Px4, VehicleModel::Px4, "PX4"),
-        (Flavour::ArduPilot, VehicleModel::Ardupilot, "ArduPilot"),
-    ] {
+    for (model, model_name) in &models[1..] {
+        for speed in [TARGET_SPEED_M, PAPER_SPEED_M] {
+            let mut row = format!("| {model_name} | {speed} m/s |");
+            for margin_m in margins {
+                let world = World {
+                    speed,
+                    margin_m,
+                    ..World::at(3, 500, *model, Shaping::FeedForward)
+                };
+                let settings = world.settings()?;
+                let (time, collisions, _) =
+                    sim_cell(&settings, &mut int8(&settings)?, episodes, &bar)?;
+                row.push_str(&format!(" {time:.1} ({collisions:.2}) |"));
+            }
+            md.push_str(&row);
+            md.push('\n');
+        }
+    }
+
+    md.push_str(&format!(
+        "\n**Re-training as a lever**: the shipped recipe (`{}`) against the same recipe trained \
+         on PX4's dynamics with position-only setpoints (`{}`); f32 networks without the \
+         recovery plan, n = 3: TIME % (collision steps per episode).\n\n\
+         | vehicle | setpoints | specialist, target {TARGET_SPEED_M} m/s | re-trained, {TARGET_SPEED_M} m/s \
+         | specialist, {PAPER_SPEED_M} m/s | re-trained, {PAPER_SPEED_M} m/s |\n|---|---|---|---|---|---|\n",
+        args.specialist.display(),
+        args.retrained.display(),
+    ));
+    for (model, model_name) in models {
+        for (shaping, shaping_name) in shapings {
+            let mut row = format!("| {model_name} | {shaping_name} |");
+            for speed in [TARGET_SPEED_M, PAPER_SPEED_M] {
+                for path in [args.specialist, args.retrained] {
+                    let world = World {
+                        speed,
+                        ..World::at(3, 500, model, shaping)
+                    };
+                    let settings = world.settings()?;
+                    let mut policy = by_name(&path.to_string_lossy(), &settings)?;
+                    let (time, collisions, _) =
+                        sim_cell(&settings, policy.as_mut(), episodes, &bar)?;
+                    row.push_str(&format!(" {time:.1} ({collisions:.1}) |"));
+                }
+            }
+            md.push_str(&row);
+            md.push('\n');
+        }
+    }
+    bar.finish_and_clear();
+
+    md.push_str(
+        "\n**Over MAVLink**: the built-in SITL vehicle with the flavour's position controller, at \
+         20×; the simulator with the same dynamics, and with the ideal vehicle, on the same seed \
+         and episode 0.\n\n\
+         | flavour | setpoints, margin | n | steps | TIME flight | TIME simulator, same dynamics | TIME simulator, ideal |\n\
+         |---|---|---|---|---|---|---|\n",
+    );
+    let flights = [
+        (
+            Flavour::Px4,
+            VehicleModel::Px4,
+            Shaping::PositionOnly,
+            DEFAULT_MARGIN_M,
+        ),
+        (
+            Flavour::ArduPilot,
+            VehicleModel::Ardupilot,
+            Shaping::PositionOnly,
+            DEFAULT_MARGIN_M,
+        ),
+        (
+            Flavour::ArduPilot,
+            VehicleModel::Ardupilot,
+            Shaping::FeedForward,
+            ARDUPILOT_FF_MARGIN_M,
+        ),
+    ];
+    for (flavour, model, shaping, margin_m) in flights {
+        let name = match flavour {
+            Flavour::Px4 => "PX4",
+            Flavour::ArduPilot => "ArduPilot",
+        };
+        let shaping_name = match shaping {
+            Shaping::PositionOnly => "position only",
+            Shaping::FeedForward => "feed-forward",
+        };
         for n in [0u8, 3] {
             for steps in [150u32, 500] {
-                eprintln!("flying {name}, n = {n}, {steps} steps");
-                let settings = world(n, steps, model, Shaping::PositionOnly)?;
+                eprintln!(
+                    "flying {name}, {shaping_name}, margin {margin_m} m, n = {n}, {steps} steps"
+                );
+                let world = World {
+                    margin_m,
+                    ..World::at(n, steps, model, shaping)
+                };
+                let settings = world.settings()?;
                 let vehicle = Vehicle::sitl_over_udp(SitlOptions {
                     speedup: 20.0,
                     flavour,
@@ -349,14 +517,15 @@ pub(crate) fn dynamics_report(model: &Path, episodes: u64, out: &Path) -> Result
                 let direct = report
                     .direct
                     .ok_or_else(|| anyhow!("a SITL flight has its simulator run"))?;
-                let ideal = world(n, steps, VehicleModel::Ideal, Shaping::PositionOnly)?;
-                let mut policy =
-                    QuantizedPolicy::new("TF-DDQN int8", bytes.to_vec(), ideal.core(), None)
-                        .map_err(|e| anyhow!("invalid model: {e:?}"))?;
-                let t = run_episode(&ideal, &mut policy, SEED, 0)?;
+                let ideal = World {
+                    model: VehicleModel::Ideal,
+                    ..world
+                }
+                .settings()?;
+                let t = run_episode(&ideal, &mut int8(&ideal)?, SEED, 0)?;
                 let i = episode_metrics(&t, &ideal.raw().evaluation);
                 md.push_str(&format!(
-                    "| {name} | {n} | {steps} | {:.1} | {:.1} | {:.1} |\n",
+                    "| {name} | {shaping_name}, {margin_m} m | {n} | {steps} | {:.1} | {:.1} | {:.1} |\n",
                     report.metrics.time_pct, direct.time_pct, i.time_pct
                 ));
             }
@@ -367,6 +536,22 @@ pub(crate) fn dynamics_report(model: &Path, episodes: u64, out: &Path) -> Result
     eprintln!("wrote {}", out.join("dynamics.md").display());
     Ok(())
 }
+
+/// The `q` quantile of `values` (nearest rank; NaN when empty).
+fn percentile(values: &[f32], q: f64) -> f32 {
+    let mut v = values.to_vec();
+    v.sort_by(f32::total_cmp);
+    let rank = ((v.len() as f64 * q).ceil() as usize).saturating_sub(1);
+    v.get(rank).copied().unwrap_or(f32::NAN)
+}
+
+/// Decisions of the excursion walk.
+const EXCURSION_DECISIONS: usize = 2000;
+/// The configuration's default safety margin, m.
+const DEFAULT_MARGIN_M: f32 = 1.0;
+/// The margin `configs/ardupilot.toml` flies feed-forward setpoints with
+/// on ArduPilot, m.
+const ARDUPILOT_FF_MARGIN_M: f32 = 5.0;
 
 /// The target's speed of the report, m/s (metres per 1 s step).
 const TARGET_SPEED_M: f32 = 2.5;

@@ -216,6 +216,19 @@ pub(crate) enum Command {
         /// The int8 model.
         #[arg(long, default_value = "models/tfddqn.tfdq")]
         model: PathBuf,
+        /// The f32 network the int8 model was exported from (the re-training
+        /// table's specialist).
+        #[arg(
+            long,
+            default_value = "reports/training/randomized_dr/best.safetensors"
+        )]
+        specialist: PathBuf,
+        /// The same recipe re-trained on PX4's dynamics (f32).
+        #[arg(
+            long,
+            default_value = "reports/training/randomized_px4/best.safetensors"
+        )]
+        retrained: PathBuf,
         /// Simulator episodes per cell.
         #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u64).range(1..=10000))]
         episodes: u64,

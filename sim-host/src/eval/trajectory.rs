@@ -81,6 +81,9 @@ pub struct ObservedStep {
     pub action: i8,
     /// Junction the target passed: "", "straight" or "turn".
     pub junction: &'static str,
+    /// The UAV's path here went through an obstacle (known from the SITL
+    /// vehicle's truth; a real flight's reports say nothing of it).
+    pub passed_through: bool,
 }
 
 /// A whole episode.
@@ -143,9 +146,10 @@ impl Trajectory {
                 let j = match s.target {
                     Some([x, y]) => {
                         let target = TargetPosition::saturating(Vec2::new(x, y));
-                        judge(settings, obstacles, &uav, &target, &mut track, t)
+                        let through = s.passed_through;
+                        judge(settings, obstacles, &uav, &target, &mut track, t, through)
                     }
-                    None => unseen(settings, obstacles, &uav, &mut track, t),
+                    None => unseen(settings, obstacles, &uav, &mut track, t, s.passed_through),
                 };
                 let [target_x, target_y] = s.target.unwrap_or([f32::NAN; 2]);
                 StepRecord {
@@ -195,8 +199,9 @@ fn unseen(
     uav: &UavPosition,
     track: &mut TargetTrack,
     t: u32,
+    passed_through: bool,
 ) -> Judgement {
-    let collision = collides_with_any(uav, obstacles, 0.0);
+    let collision = passed_through || collides_with_any(uav, obstacles, 0.0);
     let kind = classify(collision, true, false);
     track.update(t, None);
     Judgement {
@@ -268,6 +273,7 @@ mod tests {
                 target: target(i),
                 action: -1,
                 junction: "",
+                passed_through: false,
             })
             .collect();
         Trajectory::from_samples(&settings, &ObstacleMap::new(), 1, 0, &samples)

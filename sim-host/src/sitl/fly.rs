@@ -328,6 +328,7 @@ pub fn judge(
                 },
                 action,
                 junction: known.map_or("", |t| t.junction),
+                passed_through: known.is_some_and(|t| t.passed_through),
             }
         })
         .collect();

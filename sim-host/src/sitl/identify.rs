@@ -154,6 +154,62 @@ pub fn record(
     })
 }
 
+/// How far a vehicle model's path strays from each decision's straight
+/// segment (from where the vehicle was to the step's end), metres: the
+/// safety filter checks that segment grown by its margin, so the margin
+/// must cover this. `decisions` of the identification's walk from rest at
+/// `start`, each decided on the vehicle's position as the controller
+/// decides, without wind (the filter's drift bound covers the wind).
+pub fn excursions(
+    controller: PositionController,
+    shaping: Shaping,
+    levels: &AltitudeLevels,
+    step_m: f32,
+    decisions: usize,
+    seed: u64,
+) -> Result<Vec<f32>> {
+    let motion = Motion::new(step_m, *levels).map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let start = [0.0, 0.0, levels.height(1)];
+    let mut vehicle = Vehicle::at_rest(controller, start);
+    let mut rng = stream(seed, Purpose::Identify);
+    let mut action = Action::North;
+    let mut out = Vec::with_capacity(decisions);
+    for k in 0..decisions as u64 {
+        let from = vehicle.position();
+        let here = UavState::new(from[0], from[1], levels.nearest_level(from[2]), levels)
+            .map_err(|e| anyhow::anyhow!("the walk left the world: {e:?}"))?;
+        action = next_action(&mut rng, action, &here, &motion, start);
+        let end = motion.apply(&here, action).position();
+        let to = [end.horizontal().x, end.horizontal().y, end.z()];
+        let t = k * STEP_MS;
+        let stream = shaping.step(from, to, t, STEP_MS);
+        let mut farthest = 0.0f32;
+        fly_stream(&mut vehicle, &stream, t, STEP_MS, [0.0; 2], &mut |v| {
+            farthest = farthest.max(distance_to_segment(v.position(), from, to));
+        });
+        out.push(farthest);
+    }
+    Ok(out)
+}
+
+/// The distance from `p` to the segment from `a` to `b` (3-D).
+fn distance_to_segment(p: [f32; 3], a: [f32; 3], b: [f32; 3]) -> f32 {
+    let ab = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
+    let ap = [p[0] - a[0], p[1] - a[1], p[2] - a[2]];
+    let len2 = ab[0] * ab[0] + ab[1] * ab[1] + ab[2] * ab[2];
+    let along = if len2 > 0.0 {
+        ((ap[0] * ab[0] + ap[1] * ab[1] + ap[2] * ab[2]) / len2).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    let d = [
+        ap[0] - ab[0] * along,
+        ap[1] - ab[1] * along,
+        ap[2] - ab[2] * along,
+    ];
+    (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt()
+}
+
 /// The walk: the same action half the time, else any; never out of the
 /// box around `start` or the altitude band.
 fn next_action(
@@ -214,7 +270,14 @@ pub fn replay(recording: &Recording, controller: PositionController) -> Vec<Cove
         let stream = d.shaping.step(d.from, d.to, d.time_ms, recording.step_ms);
         let before = vehicle.position();
         let period = next.time_ms.saturating_sub(d.time_ms);
-        fly_stream(&mut vehicle, &stream, d.time_ms, period, [0.0; 2]);
+        fly_stream(
+            &mut vehicle,
+            &stream,
+            d.time_ms,
+            period,
+            [0.0; 2],
+            &mut |_| {},
+        );
         let after = vehicle.position();
         let vertical = matches!(
             Action::from_index(d.action.into()),
@@ -350,7 +413,7 @@ mod tests {
                 shaping,
             });
             let stream = shaping.step(from, to, t, STEP_MS);
-            fly_stream(&mut v, &stream, t, STEP_MS, [0.0; 2]);
+            fly_stream(&mut v, &stream, t, STEP_MS, [0.0; 2], &mut |_| {});
             t += STEP_MS;
         }
         Recording {
@@ -360,6 +423,39 @@ mod tests {
             decisions,
             fixes: Vec::new(),
         }
+    }
+
+    #[test]
+    fn excursions_measure_the_path_against_its_segment() {
+        assert_eq!(
+            distance_to_segment([1.0, 2.0, 0.0], [0.0; 3], [5.0, 0.0, 0.0]),
+            2.0
+        );
+        assert_eq!(
+            distance_to_segment([7.0, 0.0, 0.0], [0.0; 3], [5.0, 0.0, 0.0]),
+            2.0
+        );
+        assert_eq!(
+            distance_to_segment([-3.0, 4.0, 0.0], [0.0; 3], [5.0, 0.0, 0.0]),
+            5.0
+        );
+        let levels = AltitudeLevels::new(5.0, 30.0, 6).unwrap();
+        let of = |c, shaping| excursions(c, shaping, &levels, 5.0, 400, 1).unwrap();
+        let max = |v: Vec<f32>| v.into_iter().fold(0.0f32, f32::max);
+        // ArduPilot's acceleration limit carries a feed-forward step's
+        // speed past its end and round its corners: metres, where PX4's
+        // stiffer loop stays closer.
+        let ardupilot_ff = max(of(PositionController::ardupilot(), Shaping::FeedForward));
+        let px4_ff = max(of(PositionController::px4(), Shaping::FeedForward));
+        assert!(
+            ardupilot_ff > 2.0 && px4_ff < ardupilot_ff,
+            "{ardupilot_ff} {px4_ff}"
+        );
+        // The same walk, the same figures.
+        assert_eq!(
+            of(PositionController::px4(), Shaping::PositionOnly),
+            of(PositionController::px4(), Shaping::PositionOnly)
+        );
     }
 
     #[test]

@@ -67,9 +67,10 @@ pub struct Judgement {
     pub collision: bool,
 }
 
-/// Judges the state after step `step` (UAV at `uav`, target at `target`):
-/// collision, sighting, Algorithm 1's branch and reward; updates `track`
-/// (`t_nv`). The simulator and the SITL flight's record both use it.
+/// Judges the state after step `step` (UAV at `uav`, target at `target`;
+/// `passed_through`: its path here went through an obstacle): collision,
+/// sighting, Algorithm 1's branch and reward; updates `track` (`t_nv`). The
+/// simulator and the SITL flight's record both use it.
 pub fn judge(
     settings: &ValidSettings,
     obstacles: &ObstacleMap,
@@ -77,8 +78,9 @@ pub fn judge(
     target: &TargetPosition,
     track: &mut TargetTrack,
     step: u32,
+    passed_through: bool,
 ) -> Judgement {
-    let collision = collides_with_any(uav, obstacles, 0.0);
+    let collision = passed_through || collides_with_any(uav, obstacles, 0.0);
     let sighting = Sighting::assess(uav, target, obstacles, settings.core().fov());
     let kind = classify(collision, sighting.line_of_sight_clear, sighting.in_fov);
     track.update(step, kind.sees_target().then_some(*target));
@@ -112,7 +114,13 @@ pub fn transition(motion: &Motion, uav: &UavState, command: Command, drift: Vec2
 /// `goal`, streamed as the bridge streams it (a setpoint every
 /// [`SETPOINT_PERIOD_MS`]), the physics at [`TICK_MS`], in the wind that
 /// drifts an ideal UAV by `drift` in a step.
-pub fn fly_step(vehicle: &mut Vehicle, shaping: Shaping, goal: [f32; 3], drift: Vec2) {
+pub fn fly_step(
+    vehicle: &mut Vehicle,
+    shaping: Shaping,
+    goal: [f32; 3],
+    drift: Vec2,
+    visit: &mut impl FnMut(&Vehicle),
+) {
     let stream = shaping.step(vehicle.position(), goal, 0, STEP_MS);
     let step_s = STEP_MS as f32 / 1000.0;
     fly_stream(
@@ -121,25 +129,36 @@ pub fn fly_step(vehicle: &mut Vehicle, shaping: Shaping, goal: [f32; 3], drift: 
         0,
         STEP_MS,
         [drift.x / step_s, drift.y / step_s],
+        visit,
     );
 }
 
 /// Flies `stream` from vehicle time `start_ms` for `duration_ms`, as the
 /// bridge sends it (sampled every [`SETPOINT_PERIOD_MS`] from the start),
-/// the physics at [`TICK_MS`], in `wind` (east, north; m/s).
+/// the physics at [`TICK_MS`], in `wind` (east, north; m/s); `visit` sees
+/// the vehicle after each tick.
 pub fn fly_stream(
     vehicle: &mut Vehicle,
     stream: &Stream,
     start_ms: u64,
     duration_ms: u64,
     wind: [f32; 2],
+    visit: &mut impl FnMut(&Vehicle),
 ) {
     let mut t = 0;
     while t < duration_ms {
         let sent = start_ms + t / SETPOINT_PERIOD_MS * SETPOINT_PERIOD_MS;
         vehicle.tick(&stream.reference(sent), wind, TICK_MS as f32 / 1000.0);
+        visit(vehicle);
         t += TICK_MS;
     }
+}
+
+/// The UAV at `position` (ENU) is inside an obstacle: the judge's
+/// collision, at a point of the path between boundaries.
+pub fn inside_an_obstacle(position: [f32; 3], obstacles: &ObstacleMap) -> bool {
+    let [x, y, z] = position;
+    collides_with_any(&UavPosition::saturating(Vec2::new(x, y), z), obstacles, 0.0)
 }
 
 /// One decision period, vehicle ms (the bridge's default `period_ms`).
@@ -287,6 +306,11 @@ impl Env {
     /// Flies `command` for one step.
     pub fn step(&mut self, command: Command) -> StepOutcome {
         let drift = self.draw_drift();
+        // A vehicle model's path between boundaries can pass through an
+        // obstacle its ends clear (an overshoot, a cut corner): that is a
+        // collision too. The ideal UAV flies the segment the safety filter
+        // checked, judged at its end as in the paper.
+        let mut passed_through = false;
         match self.vehicle.as_mut() {
             None => {
                 self.uav = transition(self.settings.core().motion(), &self.uav, command, drift);
@@ -299,7 +323,10 @@ impl Env {
                 };
                 let goal = [goal.horizontal().x, goal.horizontal().y, goal.z()];
                 let shaping = self.settings.raw().dynamics.shaping;
-                fly_step(vehicle, shaping, goal, drift);
+                let obstacles = &self.obstacles;
+                fly_step(vehicle, shaping, goal, drift, &mut |v| {
+                    passed_through |= inside_an_obstacle(v.position(), obstacles);
+                });
                 let [x, y, z] = vehicle.position();
                 let level = core.levels().nearest_level(z);
                 self.uav = UavState::new(x, y, level, core.levels())
@@ -316,6 +343,7 @@ impl Env {
             &target,
             &mut self.track,
             self.step,
+            passed_through,
         );
         self.sighting = judged.sighting;
         let raw = self.settings.raw();

@@ -43,7 +43,7 @@
 //! wall clock.
 
 use crate::world::dynamics::{Vehicle, VehicleModel};
-use crate::world::env::Env;
+use crate::world::env::{inside_an_obstacle, Env};
 use crate::world::target::JunctionPass;
 use firmware_core::geometry::Vec2;
 use mavlink_bridge::autopilot::{
@@ -180,6 +180,8 @@ pub struct TruthSample {
     pub target: [f32; 2],
     /// Junction the target passed on the way here.
     pub junction: &'static str,
+    /// The vehicle's path here went through an obstacle.
+    pub passed_through: bool,
 }
 
 /// What the SITL vehicle saw and did.
@@ -242,6 +244,8 @@ pub struct Sitl {
     start: [f32; 3],
     home: [f32; 3],
     drift: Vec2,
+    /// The vehicle went through an obstacle since the last boundary.
+    passed_through: bool,
     report: SitlReport,
 }
 
@@ -284,6 +288,7 @@ impl Sitl {
             start,
             home: ground,
             drift: Vec2::new(0.0, 0.0),
+            passed_through: false,
             report: SitlReport::default(),
         }
     }
@@ -381,6 +386,9 @@ impl Sitl {
             return;
         }
         self.fly(tick_ms);
+        if self.report.episode_start_ms.is_some() {
+            self.passed_through |= inside_an_obstacle(self.position, self.env.obstacles());
+        }
         if let Some(altitude) = self.takeoff_to {
             if self.position == self.goal {
                 // Take-off done: it holds there as if asked to.
@@ -528,6 +536,7 @@ impl Sitl {
                 Some(JunctionPass::Straight) => "straight",
                 Some(JunctionPass::Turn) => "turn",
             },
+            passed_through: std::mem::take(&mut self.passed_through),
         });
     }
 }

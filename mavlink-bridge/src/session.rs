@@ -251,15 +251,31 @@ impl Session {
                     None => format!("{}:{}", r.system, r.component),
                 })
                 .collect();
+            let mut heard = if heard.is_empty() {
+                String::new()
+            } else {
+                format!(" (heard {})", heard.join(", "))
+            };
+            // Signing refuses frames before anyone is heard: say so, or the
+            // line reads as silence.
+            let stats = s.endpoint.stats();
+            if stats.unsigned > 0 {
+                heard.push_str(&format!(
+                    "; {} unsigned frames were refused: is signing set up on the autopilot?",
+                    stats.unsigned
+                ));
+            }
+            if stats.bad_signature > 0 {
+                heard.push_str(&format!(
+                    "; {} frames signed with another key were refused: does the autopilot use the same key?",
+                    stats.bad_signature
+                ));
+            }
             return Err(SessionError::NoHeartbeat {
                 system: vehicle.0,
                 component: vehicle.1,
                 waited: config.heartbeat_wait,
-                heard: if heard.is_empty() {
-                    String::new()
-                } else {
-                    format!(" (heard {})", heard.join(", "))
-                },
+                heard,
             });
         }
         Ok(s)

@@ -433,6 +433,40 @@ fn with_the_wrong_key_nothing_is_accepted() {
 }
 
 #[test]
+fn a_signing_bridge_facing_an_autopilot_that_does_not_sign_says_why_it_heard_nothing() {
+    let (session, _, _) = connect(
+        Script::default(),
+        Some(Signer::new(SigningKey::new([4; 32]), 0)),
+    );
+    let e = session.err().unwrap().to_string();
+    // 10 s of heartbeats and positions, every one refused.
+    let refused: u64 = e
+        .split("; ")
+        .nth(1)
+        .and_then(|s| s.split(' ').next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or(0);
+    assert!(refused >= 200, "{e}");
+    assert!(
+        e.starts_with("no PX4 or ArduPilot heartbeat from system 1 component 1 within 10s; ")
+            && e.ends_with(" unsigned frames were refused: is signing set up on the autopilot?"),
+        "{e}"
+    );
+    let script = Script {
+        signer: Some(Signer::new(SigningKey::new([1; 32]), 0)),
+        ..Script::default()
+    };
+    let (session, _, _) = connect(script, Some(Signer::new(SigningKey::new([2; 32]), 0)));
+    let e = session.err().unwrap().to_string();
+    assert!(
+        e.ends_with(
+            " frames signed with another key were refused: does the autopilot use the same key?"
+        ),
+        "{e}"
+    );
+}
+
+#[test]
 fn with_the_right_key_signed_frames_are_accepted_and_unsigned_ones_refused() {
     let key = SigningKey::new([3; 32]);
     let mut unsigned = [0; MAX_FRAME_LEN];

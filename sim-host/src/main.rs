@@ -30,10 +30,33 @@ fn main() -> std::process::ExitCode {
     match run() {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            eprintln!("error: {}", one_line(&e));
             std::process::ExitCode::FAILURE
         }
     }
+}
+
+/// The error's chain joined by `: `, each cause once: a context that
+/// already quotes its source (`{e}` in a message) does not repeat it.
+fn one_line(e: &anyhow::Error) -> String {
+    let mut line = String::new();
+    for cause in e.chain() {
+        let text = cause.to_string();
+        if !line.ends_with(&text) {
+            if !line.is_empty() {
+                line.push_str(": ");
+            }
+            line.push_str(&text);
+        }
+    }
+    line
+}
+
+/// Negative numbers are values in every subcommand (`--wind -3`), not flags.
+fn negative_numbers(command: clap::Command) -> clap::Command {
+    command
+        .allow_negative_numbers(true)
+        .mut_subcommands(negative_numbers)
 }
 
 fn run() -> Result<()> {
@@ -41,7 +64,7 @@ fn run() -> Result<()> {
         // Before any thread exists, so no other thread reads the environment.
         std::env::set_var("RAYON_NUM_THREADS", DEFAULT_KERNEL_THREADS);
     }
-    let matches = Cli::command().get_matches();
+    let matches = negative_numbers(Cli::command()).get_matches();
     let cli = match Cli::from_arg_matches(&matches) {
         Ok(cli) => cli,
         Err(e) => e.exit(),

@@ -199,6 +199,55 @@ fn fly_refuses_bad_input_in_one_line_before_flying() {
     std::fs::remove_dir_all(&out).unwrap();
 }
 
+/// A link that cannot open leaves nothing behind, and its error says each
+/// cause once; negative numbers are values, so a bad one is refused by the
+/// range check, in one line.
+#[test]
+fn a_link_that_cannot_open_leaves_nothing_and_negative_numbers_parse() {
+    let out = scratch("busy");
+    let busy = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    let port = busy.local_addr().unwrap().port();
+    let model = concat!(env!("CARGO_MANIFEST_DIR"), "/../models/tfddqn.tfdq");
+    let result = sim_host()
+        .args(["fly", "--no-map", "--model", model, "--connect"])
+        .arg(format!("udpin:127.0.0.1:{port}"))
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&result.stderr);
+    assert_eq!(result.status.code(), Some(1), "{stderr}");
+    let error = stderr.lines().last().unwrap_or_default();
+    assert!(
+        error.starts_with(&format!("error: cannot open udpin:127.0.0.1:{port}: ")),
+        "{stderr}"
+    );
+    let cause = error.rsplit(": ").next().unwrap_or_default();
+    assert_eq!(error.matches(cause).count(), 1, "{stderr}");
+    assert!(!out.exists(), "{} was left behind", out.display());
+    drop(busy);
+
+    for args in [
+        vec!["eval", "--wind", "-3", "--episodes", "1"],
+        vec!["fly", "--wind", "-3"],
+    ] {
+        let result = sim_host()
+            .args(&args)
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&result.stderr);
+        assert_eq!(result.status.code(), Some(1), "{args:?}: {stderr}");
+        assert_eq!(
+            stderr.trim(),
+            "error: wind.strength = -3 is out of range: allowed [0, 100]",
+            "{args:?}"
+        );
+        assert!(!out.exists(), "{args:?}");
+    }
+}
+
 /// `train --resume` continues with what the run saved and refuses flags
 /// that would change it.
 #[test]

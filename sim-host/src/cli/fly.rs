@@ -279,19 +279,28 @@ pub(crate) fn flight_markdown(
 pub(crate) struct Staging {
     pub(crate) dir: PathBuf,
     pub(crate) out: PathBuf,
+    /// `out` did not exist before: an abandoned flight removes it.
+    created_out: bool,
 }
 
 impl Staging {
     /// Creates `out` and the staging directory, proving `out` writable.
     pub(crate) fn new(out: &Path) -> Result<Self> {
+        let created_out = !out.exists();
         std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
         let dir = out.join(format!(".flight-{}.partial", std::process::id()));
-        std::fs::create_dir_all(&dir)
-            .with_context(|| format!("{} is not writable", out.display()))?;
-        Ok(Self {
+        let staging = Self {
             dir,
             out: out.to_path_buf(),
-        })
+            created_out,
+        };
+        if let Err(e) = std::fs::create_dir_all(&staging.dir) {
+            staging.abandon(None);
+            return Err(
+                anyhow::Error::from(e).context(format!("{} is not writable", out.display()))
+            );
+        }
+        Ok(staging)
     }
 
     pub(crate) fn path(&self, name: &str) -> PathBuf {
@@ -337,6 +346,10 @@ impl Staging {
             std::fs::rename(&from, &to).ok().map(|()| to)
         });
         let _ = std::fs::remove_dir_all(&self.dir);
+        if kept.is_none() && self.created_out {
+            // Only if empty: nothing but what this flight made goes.
+            let _ = std::fs::remove_dir(&self.out);
+        }
         kept
     }
 }
@@ -382,7 +395,9 @@ pub(crate) fn fly_one(
         (None, false) => Some(staging.path(tlog_name)),
     };
     let vehicle = match &link.connect {
-        Some(address) => Vehicle::Autopilot(Link::open(address)?),
+        Some(address) => Link::open(address)
+            .map(Vehicle::Autopilot)
+            .map_err(anyhow::Error::from),
         None => Vehicle::sitl_over_udp(SitlOptions {
             speedup,
             flavour: match link.flavour {
@@ -390,7 +405,15 @@ pub(crate) fn fly_one(
                 FlavourArg::Ardupilot => Flavour::ArduPilot,
             },
             ..SitlOptions::default()
-        })?,
+        }),
+    };
+    let vehicle = match vehicle {
+        Ok(v) => v,
+        Err(e) => {
+            // Nothing flew: leave nothing behind.
+            staging.abandon(None);
+            return Err(e);
+        }
     };
     let raw = s.settings.raw();
     eprintln!(
@@ -463,13 +486,17 @@ fn flown_setting(s: &Setting, link: &FlyArgs) -> Result<Setting> {
     if link.connect.is_some() && config.obstacles.is_empty() {
         if !link.no_map {
             bail!(
-                "fly --connect: no map of the area: give --config with the area's [[obstacles]]                  (x, y, radius, height in the autopilot's local frame, east/north metres from its                  origin; the world is [0, world.side_m]² from that origin), or --no-map to fly                  knowing no obstacles"
+                "fly --connect: no map of the area: give --config with the area's [[obstacles]] \
+                 (x, y, radius, height in the autopilot's local frame, east/north metres from its \
+                 origin; the world is [0, world.side_m]² from that origin), or --no-map to fly \
+                 knowing no obstacles"
             );
         }
         config.world.obstacle_count = 0;
         obstacles = 0;
         eprintln!(
-            "flying without a map: no obstacles known; the safety filter keeps only the altitude              band and the world [0, {}]² m east/north of the autopilot's origin",
+            "flying without a map: no obstacles known; the safety filter keeps only the altitude \
+             band and the world [0, {}]² m east/north of the autopilot's origin",
             config.world.side_m
         );
     }

@@ -32,6 +32,8 @@ use std::path::Path;
 pub const KEY_LEN: usize = 32;
 /// Signed streams remembered for the replay check.
 pub const MAX_STREAMS: usize = 64;
+/// The longest key file read: 64 hex digits with room for whitespace.
+pub const MAX_KEY_FILE_BYTES: u64 = 256;
 /// 2015-01-01 00:00:00 UTC, Unix microseconds.
 const SIGNING_EPOCH_UNIX_US: u64 = 1_420_070_400_000_000;
 /// A new stream may start this far behind the newest timestamp (1 min in 10 µs).
@@ -64,6 +66,9 @@ pub enum KeyError {
     /// Neither 32 raw bytes nor 64 hex digits.
     #[error("a signing key is 32 raw bytes or 64 hex digits, not {0} bytes")]
     Length(usize),
+    /// The file is longer than any key file.
+    #[error("a signing key file is 32 raw bytes or 64 hex digits, and this one is longer than {MAX_KEY_FILE_BYTES} bytes")]
+    TooLong,
     /// 64 characters, but not all hex digits.
     #[error("a 64-character signing key must be hex digits")]
     NotHex,
@@ -93,12 +98,22 @@ impl SigningKey {
         Ok(Self(key))
     }
 
-    /// The key in `path`.
+    /// The key in `path`, read no further than [`MAX_KEY_FILE_BYTES`] (a
+    /// key file that is `/dev/zero` is refused, not read until memory runs
+    /// out).
     pub fn from_file(path: &Path) -> Result<Self, KeyError> {
-        let bytes = std::fs::read(path).map_err(|source| KeyError::Io {
+        use std::io::Read;
+        let io = |source| KeyError::Io {
             path: path.display().to_string(),
             source,
-        })?;
+        };
+        let mut bytes = Vec::new();
+        std::fs::File::open(path)
+            .and_then(|f| f.take(MAX_KEY_FILE_BYTES + 1).read_to_end(&mut bytes))
+            .map_err(io)?;
+        if bytes.len() as u64 > MAX_KEY_FILE_BYTES {
+            return Err(KeyError::TooLong);
+        }
         Self::parse(&bytes)
     }
 }

@@ -186,6 +186,20 @@ fn fly_refuses_bad_input_in_one_line_before_flying() {
             ],
             "fly --connect: no map of the area",
         ),
+        // Read with a bound, not until memory runs out.
+        (
+            vec!["--model".into(), "/dev/zero".into()],
+            "/dev/zero: longer than the largest model the device takes (131072 bytes)",
+        ),
+        (
+            vec![
+                "--model".into(),
+                model.into(),
+                "--signing-key".into(),
+                "/dev/zero".into(),
+            ],
+            "this one is longer than 256 bytes",
+        ),
     ];
     for (args, expected) in cases {
         let result = sim_host().arg("fly").args(&args).output().unwrap();
@@ -196,7 +210,45 @@ fn fly_refuses_bad_input_in_one_line_before_flying() {
         assert!(stderr.starts_with("error: "), "{stderr}");
         assert!(!stderr.contains("flying"), "{stderr}");
     }
+    // Outside the repository the default model is not there: the line says
+    // where it looked and what to pass.
+    let result = sim_host().arg("fly").current_dir(&out).output().unwrap();
+    let stderr = String::from_utf8_lossy(&result.stderr);
+    assert_eq!(result.status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.starts_with(&format!(
+            "error: cannot read models/tfddqn.tfdq (looked in {}: run from the repository's root, or give --model PATH)",
+            out.display()
+        )),
+        "{stderr}"
+    );
     std::fs::remove_dir_all(&out).unwrap();
+}
+
+/// A newcomer running a report command at the repository's root does not
+/// overwrite the committed reports: every one writes into `runs/` unless
+/// told `--out reports/...`.
+#[test]
+fn report_commands_write_into_runs_by_default() {
+    for (command, default) in [
+        ("probe", "runs/probe"),
+        ("bound", "runs/bound"),
+        ("paper", "runs/paper"),
+        ("link-faults", "runs/link-faults"),
+        ("filter-check", "runs/filter-check"),
+        ("device-report", "runs/device"),
+        ("dynamics-report", "runs/dynamics"),
+        ("identify", "runs/identify"),
+    ] {
+        let help = sim_host().args([command, "--help"]).output().unwrap();
+        let text = String::from_utf8_lossy(&help.stdout);
+        let out = text
+            .split("--out <OUT>")
+            .nth(1)
+            .and_then(|rest| rest.split("[default: ").nth(1))
+            .and_then(|rest| rest.split(']').next());
+        assert_eq!(out, Some(default), "{command}: {text}");
+    }
 }
 
 /// A link that cannot open leaves nothing behind, and its error says each

@@ -304,8 +304,8 @@ impl World {
 
 pub(crate) fn dynamics_report(args: &DynamicsReportArgs<'_>) -> Result<()> {
     let (episodes, out) = (args.episodes, args.out);
-    let read = |p: &Path| std::fs::read(p).with_context(|| format!("cannot read {}", p.display()));
-    let bytes = sim_host::policy::model_bytes::ModelBytes::new(&read(args.model)?).leak();
+    let bytes = sim_host::policy::model_bytes::read_model(args.model, "--model")?;
+    let bytes = sim_host::policy::model_bytes::ModelBytes::new(&bytes).leak();
     for p in [args.specialist, args.retrained] {
         if !p.is_file() {
             bail!("cannot read {}", p.display());

@@ -238,12 +238,21 @@ pub(crate) fn flight_markdown(
             }
         ),
     };
+    let world = match connect {
+        Some(_) => format!(
+            "The configuration's map ({} obstacles)",
+            raw.obstacles.len()
+        ),
+        None => format!(
+            "Seed {seed}, episode {episode}, n = {}, wind {}",
+            s.obstacles, s.wind
+        ),
+    };
     let mut md = format!(
-        "Seed {seed}, episode {episode}, n = {}, wind {}, {} steps, the shipped int8 model in the \
-         bridge, {vehicle}.\n\n\
+        "{world}, {} steps, the shipped int8 model in the bridge, {vehicle}.\n\n\
          | run | TIME % | DIS m | REW | collisions | RMSE m | tracking success % |\n\
          |---|---|---|---|---|---|---|\n",
-        s.obstacles, s.wind, raw.episode.max_steps
+        raw.episode.max_steps
     );
     let mut row = |name: &str, m: &sim_host::eval::metrics::EpisodeMetrics| {
         md.push_str(&format!(
@@ -383,7 +392,7 @@ pub(crate) fn fly_one(
     }
     let mut bridge = bridge_options(link)?;
     // The model is loaded and checked before anything connects or flies.
-    let bytes = std::fs::read(model).with_context(|| format!("cannot read {}", model.display()))?;
+    let bytes = sim_host::policy::model_bytes::read_model(model, "--model")?;
     let bytes = sim_host::policy::model_bytes::ModelBytes::new(&bytes).leak();
     firmware_core::controller::Controller::new(bytes, s.settings.core(), Default::default())
         .map_err(|e| anyhow::anyhow!("{}: invalid model: {e}", model.display()))?;
@@ -416,19 +425,19 @@ pub(crate) fn fly_one(
         }
     };
     let raw = s.settings.raw();
-    eprintln!(
-        "flying {} steps (seed {seed}, episode {episode}, n = {}, wind {}) {}",
-        raw.episode.max_steps,
-        s.obstacles,
-        s.wind,
-        match &link.connect {
-            Some(a) => format!("on {a}"),
-            None => format!(
-                "on the SITL vehicle ({:?}) over loopback UDP at {speedup}x",
-                link.flavour
-            ),
-        }
-    );
+    match &link.connect {
+        // The map is the configuration's and the wind is the weather's.
+        Some(a) => eprintln!(
+            "flying {} steps on {a}, with the configuration's map ({} obstacles)",
+            raw.episode.max_steps,
+            raw.obstacles.len()
+        ),
+        None => eprintln!(
+            "flying {} steps (seed {seed}, episode {episode}, n = {}, wind {}) on the SITL \
+             vehicle ({:?}) over loopback UDP at {speedup}x",
+            raw.episode.max_steps, s.obstacles, s.wind, link.flavour
+        ),
+    }
     let report = match fly(&s.settings, bytes, seed, episode, vehicle, &bridge) {
         Ok(r) => r,
         Err(e) => {
@@ -563,8 +572,9 @@ fn flight_json(
         "seed": seed,
         "episode": episode,
         "connect": link.connect,
-        "flavour": format!("{:?}", link.flavour),
-        "speedup": link.speedup,
+        // Ours only when the vehicle is: a real autopilot is what it says.
+        "flavour": link.connect.is_none().then(|| format!("{:?}", link.flavour)),
+        "speedup": link.connect.is_none().then_some(link.speedup),
         "end": format!("{:?}", log.end),
         "hand_over": log.hand_over.as_ref().map(|h| match h {
             Ok(mode) => (*mode).to_string(),
@@ -609,7 +619,7 @@ pub(crate) fn link_faults(
     let mut config = SimConfig::default();
     config.episode.max_steps = steps;
     let settings = config.validate()?;
-    let bytes = std::fs::read(model).with_context(|| format!("cannot read {}", model.display()))?;
+    let bytes = sim_host::policy::model_bytes::read_model(model, "--model")?;
     let bytes = sim_host::policy::model_bytes::ModelBytes::new(&bytes).leak();
     firmware_core::controller::Controller::new(bytes, settings.core(), Default::default())
         .map_err(|e| anyhow::anyhow!("{}: invalid model: {e}", model.display()))?;

@@ -182,7 +182,7 @@ pub(crate) enum Command {
         #[arg(long, default_value = "models/tfddqn.tfdq")]
         model: PathBuf,
         /// Output directory: link-faults.md, link-faults.json.
-        #[arg(long, default_value = "reports/link-faults")]
+        #[arg(long, default_value = "runs/link-faults")]
         out: PathBuf,
     },
     /// Fly a real autopilot (PX4 SITL) through a seeded walk of decisions,
@@ -237,17 +237,20 @@ pub(crate) enum Command {
         #[arg(long, default_value = "runs/dynamics")]
         out: PathBuf,
     },
-    /// Put the committed reports' tables (reports/flight/flight.md,
-    /// reports/link-faults/link-faults.md) into README.md's report
-    /// sections; `cargo test` checks that they match. Run from the
+    /// Paste every committed report README.md names (each
+    /// `<!-- report: PATH -->` section) into it; `cargo test` checks that
+    /// they match. The commands that write reports write into
+    /// `runs/<command>` by default; a committed report is regenerated with
+    /// the `--out reports/...` its section's heading shows. Run from the
     /// repository's root.
     Readme,
     /// Build the Cortex-M4 decision-loop image, run it under QEMU with
     /// `-icount shift=0`, and write the flash/RAM and latency reports
     /// (markdown and JSON). Run from the repository's root.
     DeviceReport {
-        /// Output directory: size.md, size.json, latency.md, latency.json, device.md (the README section).
-        #[arg(long, default_value = "reports")]
+        /// Output directory: size.md, size.json, latency.md, latency.json,
+        /// device.md (the committed report is `--out reports`).
+        #[arg(long, default_value = "runs/device")]
         out: PathBuf,
     },
     /// Reproduce the paper's evaluation at this machine's scale: its tables
@@ -266,7 +269,7 @@ pub(crate) enum Command {
         #[arg(long, default_value_t = 1001)]
         seed: u64,
         /// Output directory: paper.md and the PNGs.
-        #[arg(long, default_value = "reports/paper")]
+        #[arg(long, default_value = "runs/paper")]
         out: PathBuf,
     },
     /// The safety filter at scale: the random policy in crowded, windy
@@ -291,7 +294,7 @@ pub(crate) enum Command {
         #[arg(long, default_value_t = 2)]
         threads: usize,
         /// Output directory: filter-check.md and .json.
-        #[arg(long, default_value = "reports/filter-check")]
+        #[arg(long, default_value = "runs/filter-check")]
         out: PathBuf,
     },
     /// The clairvoyant bound over the probe grid: the most TIME any policy
@@ -311,7 +314,7 @@ pub(crate) enum Command {
         #[arg(long)]
         threads: Option<usize>,
         /// Output directory.
-        #[arg(long, default_value = "reports/generalization")]
+        #[arg(long, default_value = "runs/bound")]
         out: PathBuf,
     },
     /// Policies over the probe grid: the trained world and one change at a
@@ -338,7 +341,7 @@ pub(crate) enum Command {
         #[arg(long, default_value_t = 90_001)]
         seed: u64,
         /// Output directory.
-        #[arg(long, default_value = "reports/generalization")]
+        #[arg(long, default_value = "runs/probe")]
         out: PathBuf,
     },
     /// Sweeps of training cells that any batch engine can run (plan, run

@@ -3,7 +3,7 @@
 
 use super::fly::{bridge_options, FlavourArg, FlyArgs, Staging};
 use super::*;
-use anyhow::{anyhow, Context, Result};
+use anyhow::{anyhow, Result};
 use mavlink_bridge::autopilot::Flavour;
 use serde::Serialize;
 use sim_host::eval::metrics::EpisodeMetrics;
@@ -70,7 +70,7 @@ pub(crate) fn fly_pil(
     episode: u64,
     out: &Path,
 ) -> Result<()> {
-    let bytes = std::fs::read(model).with_context(|| format!("cannot read {}", model.display()))?;
+    let bytes = sim_host::policy::model_bytes::read_model(model, "--model")?;
     let root = std::env::current_dir()?;
     let linked = root.join(LINKED_MODEL);
     if std::fs::read(&linked).ok().as_deref() != Some(bytes.as_slice()) {

@@ -2,11 +2,41 @@
 //! reads them (the kernels load weights as words; a flash image is aligned
 //! by its linker script, a `Vec<u8>` is not guaranteed to be).
 
+use std::path::Path;
+
 /// The bytes of a model file, 4-byte aligned.
 #[derive(Clone, Debug)]
 pub struct ModelBytes {
     words: Vec<u32>,
     len: usize,
+}
+
+/// Reads the model file `path`, no further than the largest model the
+/// device takes (`/dev/zero` is refused, not read until memory runs out).
+/// A relative path that is not there is named with the directory it was
+/// looked for in and the flag to pass.
+pub fn read_model(path: &Path, flag: &str) -> anyhow::Result<Vec<u8>> {
+    use std::io::Read;
+    let limit = firmware_core::model::MAX_MODEL_BYTES as u64;
+    let mut bytes = Vec::new();
+    let read = std::fs::File::open(path).and_then(|f| f.take(limit + 1).read_to_end(&mut bytes));
+    if let Err(e) = read {
+        let hint = match std::env::current_dir() {
+            Ok(here) if path.is_relative() && e.kind() == std::io::ErrorKind::NotFound => format!(
+                " (looked in {}: run from the repository's root, or give {flag} PATH)",
+                here.display()
+            ),
+            _ => String::new(),
+        };
+        anyhow::bail!("cannot read {}{hint}: {e}", path.display());
+    }
+    if bytes.len() as u64 > limit {
+        anyhow::bail!(
+            "{}: longer than the largest model the device takes ({limit} bytes)",
+            path.display()
+        );
+    }
+    Ok(bytes)
 }
 
 impl ModelBytes {

@@ -8,7 +8,7 @@
 
 mod cli;
 
-use anyhow::Result;
+use anyhow::{bail, Result};
 use clap::{CommandFactory, FromArgMatches};
 use cli::eval::*;
 use cli::export::*;
@@ -52,6 +52,13 @@ fn one_line(e: &anyhow::Error) -> String {
     line
 }
 
+/// clap's message without its usage lines and `--help` advice.
+fn usage_error(e: &clap::Error) -> String {
+    let text = e.render().to_string();
+    let first = text.lines().next().unwrap_or_default();
+    first.strip_prefix("error: ").unwrap_or(first).to_string()
+}
+
 /// Negative numbers are values in every subcommand (`--wind -3`), not flags.
 fn negative_numbers(command: clap::Command) -> clap::Command {
     command
@@ -64,9 +71,16 @@ fn run() -> Result<()> {
         // Before any thread exists, so no other thread reads the environment.
         std::env::set_var("RAYON_NUM_THREADS", DEFAULT_KERNEL_THREADS);
     }
-    let matches = negative_numbers(Cli::command()).get_matches();
+    let matches = match negative_numbers(Cli::command()).try_get_matches() {
+        Ok(m) => m,
+        // A bad flag or value is an error like any other: one line, exit 1.
+        Err(e) if e.use_stderr() => bail!("{}", usage_error(&e)),
+        // --help, --version.
+        Err(e) => e.exit(),
+    };
     let cli = match Cli::from_arg_matches(&matches) {
         Ok(cli) => cli,
+        Err(e) if e.use_stderr() => bail!("{}", usage_error(&e)),
         Err(e) => e.exit(),
     };
     match cli.command {

@@ -251,6 +251,47 @@ fn report_commands_write_into_runs_by_default() {
     }
 }
 
+/// A value clap refuses is an error like any other: one `error:` line
+/// without the usage text, exit 1; `--help` still prints and exits 0.
+#[test]
+fn refused_flags_and_values_are_one_line_and_exit_1() {
+    for (args, expected) in [
+        (
+            vec!["dynamics-report", "--episodes", "0"],
+            "error: invalid value '0' for '--episodes <EPISODES>'",
+        ),
+        (
+            vec!["fly", "--pil", "--connect", "udpin:0.0.0.0:14540"],
+            "error: the argument '--pil' cannot be used with '--connect <CONNECT>'",
+        ),
+        (
+            vec!["fly", "--target-sysid", "256"],
+            "error: invalid value '256' for '--target-sysid",
+        ),
+        (
+            vec!["fly", "--on-end", "bogus"],
+            "error: invalid value 'bogus' for '--on-end",
+        ),
+        (
+            vec!["fly", "--bogus"],
+            "error: unexpected argument '--bogus' found",
+        ),
+        (
+            vec!["no-such-command"],
+            "error: unrecognized subcommand 'no-such-command'",
+        ),
+    ] {
+        let r = sim_host().args(&args).output().unwrap();
+        let stderr = String::from_utf8_lossy(&r.stderr);
+        assert_eq!(r.status.code(), Some(1), "{args:?}: {stderr}");
+        assert_eq!(stderr.trim().lines().count(), 1, "{args:?}: {stderr}");
+        assert!(stderr.starts_with(expected), "{args:?}: {stderr}");
+    }
+    let help = sim_host().args(["fly", "--help"]).output().unwrap();
+    assert_eq!(help.status.code(), Some(0));
+    assert!(String::from_utf8_lossy(&help.stdout).contains("--connect"));
+}
+
 /// A link that cannot open leaves nothing behind, and its error says each
 /// cause once; negative numbers are values, so a bad one is refused by the
 /// range check, in one line.
@@ -663,14 +704,15 @@ fn fly_pil_refuses_what_the_image_cannot_fly() {
         .args(["fly", "--pil", "--connect", "udpin:0.0.0.0:14540"])
         .output()
         .unwrap();
-    assert_eq!(conflict.status.code(), Some(2));
+    assert_eq!(conflict.status.code(), Some(1));
     let stderr = String::from_utf8_lossy(&conflict.stderr);
     assert!(stderr.contains("--connect"), "{stderr}");
+    assert_eq!(stderr.trim().lines().count(), 1, "{stderr}");
     let speedup = sim_host()
         .args(["fly", "--pil", "--speedup", "5"])
         .output()
         .unwrap();
-    assert_eq!(speedup.status.code(), Some(2));
+    assert_eq!(speedup.status.code(), Some(1));
 
     let out = scratch("pil-model");
     let other = out.join("other.tfdq");

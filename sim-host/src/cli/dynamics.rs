@@ -228,7 +228,6 @@ fn plot(path: &Path, covered: &[Covered]) -> Result<()> {
     )
 }
 
-/// `dynamics-report`'s table of levers and its SITL flights.
 /// What `dynamics-report` compares.
 pub(crate) struct DynamicsReportArgs<'a> {
     /// The shipped int8 model.
@@ -286,7 +285,7 @@ impl World {
             steps,
             model,
             shaping,
-            margin_m: DEFAULT_MARGIN_M,
+            margin_m: SimConfig::default().vehicle.safety_margin_m,
         }
     }
 
@@ -302,6 +301,7 @@ impl World {
     }
 }
 
+/// `dynamics-report`'s tables of levers and its SITL flights.
 pub(crate) fn dynamics_report(args: &DynamicsReportArgs<'_>) -> Result<()> {
     let (episodes, out) = (args.episodes, args.out);
     let bytes = sim_host::policy::model_bytes::read_model(args.model, "--model")?;
@@ -324,7 +324,15 @@ pub(crate) fn dynamics_report(args: &DynamicsReportArgs<'_>) -> Result<()> {
         (Shaping::PositionOnly, "position only"),
         (Shaping::FeedForward, "feed-forward"),
     ];
-    let margins = [DEFAULT_MARGIN_M, 3.0, 5.0];
+    // The ArduPilot flights fly the shipped configuration, as a user would.
+    let ardupilot = SimConfig::from_toml(
+        &std::fs::read_to_string(ARDUPILOT_CONFIG).with_context(|| {
+            format!("cannot read {ARDUPILOT_CONFIG} (run from the repository's root)")
+        })?,
+        ARDUPILOT_CONFIG,
+    )?;
+    let default_margin_m = SimConfig::default().vehicle.safety_margin_m;
+    let margins = [default_margin_m, 3.0, 5.0];
     let cells = models.len() * shapings.len() * 3
         + models.len() * shapings.len()
         + 2 * margins.len() * 2
@@ -381,7 +389,7 @@ pub(crate) fn dynamics_report(args: &DynamicsReportArgs<'_>) -> Result<()> {
     md.push_str(&format!(
         "\n**How far the flown path strays from the step the safety filter checked** (the straight \
          segment from where the vehicle was to the step's end; the filter keeps that segment \
-         `vehicle.safety_margin_m` from every obstacle, {DEFAULT_MARGIN_M} m by default), over \
+         `vehicle.safety_margin_m` from every obstacle, {default_margin_m} m by default), over \
          {EXCURSION_DECISIONS} decisions of the identification's walk, no wind: metres.\n\n\
          | vehicle | setpoints | median | p99 | largest |\n|---|---|---|---|---|\n"
     ));
@@ -467,19 +475,19 @@ pub(crate) fn dynamics_report(args: &DynamicsReportArgs<'_>) -> Result<()> {
             Flavour::Px4,
             VehicleModel::Px4,
             Shaping::PositionOnly,
-            DEFAULT_MARGIN_M,
+            default_margin_m,
         ),
         (
             Flavour::ArduPilot,
             VehicleModel::Ardupilot,
             Shaping::PositionOnly,
-            DEFAULT_MARGIN_M,
+            default_margin_m,
         ),
         (
             Flavour::ArduPilot,
             VehicleModel::Ardupilot,
-            Shaping::FeedForward,
-            ARDUPILOT_FF_MARGIN_M,
+            ardupilot.dynamics.shaping,
+            ardupilot.vehicle.safety_margin_m,
         ),
     ];
     for (flavour, model, shaping, margin_m) in flights {
@@ -547,11 +555,8 @@ fn percentile(values: &[f32], q: f64) -> f32 {
 
 /// Decisions of the excursion walk.
 const EXCURSION_DECISIONS: usize = 2000;
-/// The configuration's default safety margin, m.
-const DEFAULT_MARGIN_M: f32 = 1.0;
-/// The margin `configs/ardupilot.toml` flies feed-forward setpoints with
-/// on ArduPilot, m.
-const ARDUPILOT_FF_MARGIN_M: f32 = 5.0;
+/// The configuration the ArduPilot flights fly (its shaping and margin).
+const ARDUPILOT_CONFIG: &str = "configs/ardupilot.toml";
 
 /// The target's speed of the report, m/s (metres per 1 s step).
 const TARGET_SPEED_M: f32 = 2.5;

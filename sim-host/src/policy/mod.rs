@@ -21,7 +21,7 @@ pub mod vision;
 
 use crate::world::percept::Percept;
 use crate::world::settings::ValidSettings;
-use anyhow::{bail, Context, Result};
+use anyhow::{bail, Result};
 use firmware_core::safety::{ActionMask, Command};
 use rand::Rng;
 use std::path::Path;
@@ -87,7 +87,7 @@ pub fn by_name(name: &str, settings: &ValidSettings) -> Result<Box<dyn Policy>> 
         "belief" => Box::new(BeliefTracker::new(settings)?),
         path if path.ends_with(".safetensors") => Box::new(LearnedPolicy::load(Path::new(path), settings)?),
         path if path.ends_with(".tfdq") => {
-            let bytes = std::fs::read(path).with_context(|| format!("cannot read {path}"))?;
+            let bytes = model_bytes::read_model(Path::new(path), "--policy")?;
             Box::new(
                 QuantizedPolicy::new("TF-DDQN int8", bytes, settings.core(), None)
                     .map_err(|e| anyhow::anyhow!("{path}: invalid model: {e}"))?,

@@ -4,7 +4,7 @@
 //! it reports is the host controller's, bit for bit.
 
 use end_to_end::{root, settings, shipped_model, test_options};
-use mavlink_bridge::companion::CompanionEnd;
+use mavlink_bridge::companion::FlightEnd;
 use mavlink_bridge::decision_record::BoundaryKind;
 use sim_host::sitl::companion::{fly_companion, CompanionReport, Side};
 use sim_host::sitl::pil::PilOptions;
@@ -14,10 +14,7 @@ use sim_host::sitl::vehicle::SitlOptions;
 const STEPS: u32 = 30;
 
 fn check(report: &CompanionReport) {
-    assert_eq!(
-        report.run.end,
-        CompanionEnd::Completed { handed_over: true }
-    );
+    assert_eq!(report.run.end, FlightEnd::Completed { handed_over: true });
     // One record per boundary, the last one included.
     assert_eq!(report.run.records.len(), STEPS as usize + 1);
     for (i, r) in report.run.records.iter().enumerate() {

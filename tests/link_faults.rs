@@ -16,8 +16,8 @@ fn relayed_options() -> SitlOptions {
         ..test_options()
     }
 }
-use mavlink_bridge::flight::{FlightEnd, Hold};
-use mavlink_bridge::session::SessionConfig;
+use mavlink_bridge::companion::CompanionConfig;
+use mavlink_bridge::flight_log::{FlightEnd, Hold};
 use sim_host::sitl::fly::{fly, BridgeOptions, Vehicle};
 use sim_host::sitl::relay::{Cut, Direction, Impairment};
 
@@ -27,9 +27,9 @@ use sim_host::sitl::relay::{Cut, Direction, Impairment};
 /// operator on a link this bad raises the tries; 20 lose one in ~700 000.
 fn lossy_link_options() -> BridgeOptions {
     BridgeOptions {
-        session: SessionConfig {
+        config: CompanionConfig {
             command_tries: 20,
-            ..SessionConfig::default()
+            ..CompanionConfig::default()
         },
         ..BridgeOptions::default()
     }
@@ -53,7 +53,11 @@ fn flights_through_30_percent_loss_both_ways_complete() {
             &lossy_link_options(),
         )
         .unwrap_or_else(|e| panic!("seed {seed}: {e:#}"));
-        assert_eq!(report.log.end, FlightEnd::Completed, "seed {seed}");
+        assert_eq!(
+            report.log.end,
+            FlightEnd::Completed { handed_over: true },
+            "seed {seed}"
+        );
         let relay = report.relay.unwrap();
         assert!(relay.lost[0] > 100 && relay.lost[1] > 100, "{relay:?}");
         assert_eq!(report.metrics.collisions, 0);
@@ -83,7 +87,7 @@ fn a_cut_of_the_vehicle_to_bridge_link_for_1_8_s_is_held_through_and_recovered()
         &BridgeOptions::default(),
     )
     .unwrap();
-    assert_eq!(report.log.end, FlightEnd::Completed);
+    assert_eq!(report.log.end, FlightEnd::Completed { handed_over: true });
     assert!(report.relay.unwrap().cut[0] > 10);
     let stale = report
         .log

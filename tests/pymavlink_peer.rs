@@ -4,7 +4,7 @@
 //! the bridge must yield to.
 
 use end_to_end::{root, settings, shipped_model, sitl_with_gcs_port};
-use mavlink_bridge::flight::FlightEnd;
+use mavlink_bridge::companion::FlightEnd;
 use mavlink_bridge::signing::SigningKey;
 use sim_host::sitl::fly::{fly, BridgeOptions};
 use std::path::PathBuf;

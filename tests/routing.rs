@@ -3,14 +3,13 @@
 //! a peer that speaks first as another autopilot. Neither may change what
 //! the bridge flies, nor draw a setpoint or command to itself.
 
-use end_to_end::{bridge_link, hostile_peer, settings, shipped_model, sitl_to_link, test_options};
+use end_to_end::{bridge_link, fly_vehicle, hostile_peer, sitl_to_link, test_options};
 use mavlink::dialects::common::{
     MavAutopilot, MavModeFlag, MavState, MavType, GLOBAL_POSITION_INT_DATA, HEARTBEAT_DATA,
     LOCAL_POSITION_NED_DATA,
 };
-use mavlink_bridge::flight::FlightEnd;
+use mavlink_bridge::companion::FlightEnd;
 use mavlink_bridge::MavMessage;
-use sim_host::sitl::fly::{fly, BridgeOptions};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
@@ -59,18 +58,10 @@ fn a_peer_spoofing_the_vehicle_and_the_target_from_another_port_changes_nothing(
         },
     );
     let vehicle = sitl_to_link(link, port, test_options());
-    let report = fly(
-        &settings(60),
-        shipped_model(),
-        7,
-        0,
-        vehicle,
-        &BridgeOptions::default(),
-    )
-    .unwrap();
+    let report = fly_vehicle(60, vehicle);
     stop.store(true, Ordering::Relaxed);
     let (v, t) = (vehicle_spoof.join().unwrap(), target_spoof.join().unwrap());
-    assert_eq!(report.log.end, FlightEnd::Completed);
+    assert_eq!(report.log.end, FlightEnd::Completed { handed_over: true });
     let direct = report.direct.unwrap();
     assert!(
         (report.metrics.time_pct - direct.time_pct).abs() <= 5.0,
@@ -112,18 +103,10 @@ fn a_peer_that_speaks_first_as_another_autopilot_is_never_flown() {
     // It has the port to itself for a while before the vehicle speaks.
     std::thread::sleep(Duration::from_millis(300));
     let vehicle = sitl_to_link(link, port, test_options());
-    let report = fly(
-        &settings(30),
-        shipped_model(),
-        7,
-        0,
-        vehicle,
-        &BridgeOptions::default(),
-    )
-    .unwrap();
+    let report = fly_vehicle(30, vehicle);
     stop.store(true, Ordering::Relaxed);
     let thief = thief.join().unwrap();
-    assert_eq!(report.log.end, FlightEnd::Completed);
+    assert_eq!(report.log.end, FlightEnd::Completed { handed_over: true });
     assert!(thief.sent > 20, "{thief:?}");
     // Not a setpoint, not a command, not even our heartbeat went to it.
     assert_eq!(thief.frames, 0, "{thief:?}");

@@ -2,7 +2,7 @@
 //! bridge opening the slave side by its `serial:PATH:BAUD` string.
 
 use end_to_end::{settings, shipped_model};
-use mavlink_bridge::flight::FlightEnd;
+use mavlink_bridge::companion::FlightEnd;
 use mavlink_bridge::link::Link;
 use serialport::{SerialPort, TTYPort};
 use sim_host::sitl::fly::{fly, BridgeOptions, Vehicle};
@@ -37,7 +37,7 @@ fn a_flight_over_a_serial_line_matches_the_simulator() {
         &BridgeOptions::default(),
     )
     .unwrap();
-    assert_eq!(report.log.end, FlightEnd::Completed);
+    assert_eq!(report.log.end, FlightEnd::Completed { handed_over: true });
     assert_eq!(
         report.log.link.wire.dropped(),
         0,

@@ -7,8 +7,8 @@ use mavlink_bridge::autopilot::{
     self, px4_custom_mode, Flavour, Target, ARDUPILOT_MODE_GUIDED, LOCAL_POSITION_NED_ID,
     PX4_MAIN_MODE_AUTO, PX4_SUB_MODE_LOITER,
 };
+use mavlink_bridge::companion::FlightEnd;
 use mavlink_bridge::endpoint::Endpoint;
-use mavlink_bridge::flight::FlightEnd;
 use mavlink_bridge::link::Link;
 use mavlink_bridge::setpoint::position_target;
 use mavlink_bridge::MavMessage;
@@ -33,7 +33,7 @@ fn a_flight_over_udp_follows_the_target_like_the_simulator() {
         &BridgeOptions::default(),
     )
     .unwrap();
-    assert_eq!(report.log.end, FlightEnd::Completed);
+    assert_eq!(report.log.end, FlightEnd::Completed { handed_over: true });
     assert_eq!(report.log.steps.len(), 201);
     let m = &report.metrics;
     let direct = report.direct.unwrap();
@@ -88,7 +88,7 @@ fn an_ardupilot_flavoured_flight_takes_off_by_command_and_completes() {
         &BridgeOptions::default(),
     )
     .unwrap();
-    assert_eq!(report.log.end, FlightEnd::Completed);
+    assert_eq!(report.log.end, FlightEnd::Completed { handed_over: true });
     let sitl = report.sitl.unwrap();
     // No early position target cancelled the take-off, nothing disarmed.
     assert!(sitl.events.is_empty(), "{:?}", sitl.events);
@@ -229,7 +229,11 @@ fn flights_with_autopilot_dynamics_cover_a_real_step_and_track_like_the_simulato
             &BridgeOptions::default(),
         )
         .unwrap();
-        assert_eq!(report.log.end, FlightEnd::Completed, "{flavour:?}");
+        assert_eq!(
+            report.log.end,
+            FlightEnd::Completed { handed_over: true },
+            "{flavour:?}"
+        );
         let mut moved: Vec<f32> = report
             .log
             .steps

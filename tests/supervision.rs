@@ -11,7 +11,7 @@ use mavlink::dialects::common::{
 };
 use mavlink_bridge::autopilot::{command, Target, PX4_MAIN_MODE_OFFBOARD};
 use mavlink_bridge::endpoint::Endpoint;
-use mavlink_bridge::flight::{FlightEnd, Hold, StepLog};
+use mavlink_bridge::flight_log::{FlightEnd, Hold, StepLog};
 use mavlink_bridge::link::Link;
 use mavlink_bridge::MavMessage;
 use sim_host::sitl::fly::{fly, BridgeOptions};
@@ -28,7 +28,7 @@ fn stale_telemetry_makes_the_bridge_hold() {
         ..test_options()
     };
     let report = fly_sitl(30, options);
-    assert_eq!(report.log.end, FlightEnd::Completed);
+    assert_eq!(report.log.end, FlightEnd::Completed { handed_over: true });
     let stale: Vec<u32> = report
         .log
         .steps
@@ -65,12 +65,10 @@ fn a_target_that_falls_silent_ends_in_hold_after_the_timeout() {
         target_silent_after_ms: Some(5_000),
         ..test_options()
     };
-    let bridge = BridgeOptions {
-        target_lost_ms: 4_000,
-        ..BridgeOptions::default()
-    };
+    let mut bridge = BridgeOptions::default();
+    bridge.config.flight.target_lost_ms = 4_000;
     let report = fly_sitl_with(20, options, &bridge);
-    assert_eq!(report.log.end, FlightEnd::Completed);
+    assert_eq!(report.log.end, FlightEnd::Completed { handed_over: true });
     let lost: Vec<u32> = report
         .log
         .steps
@@ -107,7 +105,7 @@ fn a_target_that_leaves_the_world_holds_the_uav_at_the_edge_with_a_line() {
         ..test_options()
     };
     let report = fly_sitl(20, options);
-    assert_eq!(report.log.end, FlightEnd::Completed);
+    assert_eq!(report.log.end, FlightEnd::Completed { handed_over: true });
     let outside = Some(Hold::Controller(HoldReason::TargetOutsideWorld));
     let held: Vec<&StepLog> = report
         .log
@@ -160,7 +158,7 @@ fn garbage_and_bad_crc_datagrams_are_dropped_and_counted() {
         ..test_options()
     };
     let report = fly_sitl(30, options);
-    assert_eq!(report.log.end, FlightEnd::Completed);
+    assert_eq!(report.log.end, FlightEnd::Completed { handed_over: true });
     let w = report.log.link.wire;
     assert!(w.bad_crc >= 30, "{w:?}");
     assert!(w.malformed >= 30, "{w:?}");

@@ -68,6 +68,20 @@ pub fn fly_sitl_with(steps: u32, options: SitlOptions, bridge: &BridgeOptions) -
         .unwrap_or_else(|e| panic!("{e:#}"))
 }
 
+/// Flies episode 0 of seed 7 for `steps` steps against `vehicle`, the
+/// bridge as it ships.
+pub fn fly_vehicle(steps: u32, vehicle: Vehicle) -> FlightReport {
+    fly(
+        &settings(steps),
+        shipped_model(),
+        7,
+        0,
+        vehicle,
+        &BridgeOptions::default(),
+    )
+    .unwrap_or_else(|e| panic!("{e:#}"))
+}
+
 /// The SITL vehicle with a second link for a ground station: the vehicle,
 /// and the UDP port the ground station sends to.
 pub fn sitl_with_gcs_port() -> (Vehicle, u16) {

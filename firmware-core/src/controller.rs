@@ -100,6 +100,30 @@ pub struct Decision {
     pub step: u32,
 }
 
+impl Decision {
+    /// A decision no network took (a hold, or a test pattern flown through
+    /// the bridge): Q-values NaN, nothing allowed or seen.
+    pub const fn without_inference(
+        command: Command,
+        hold_reason: Option<HoldReason>,
+        setpoint: Option<UavPosition>,
+        step: u32,
+    ) -> Self {
+        Self {
+            command,
+            hold_reason,
+            setpoint,
+            q: [f32::NAN; ACTION_COUNT],
+            target_visible: false,
+            exploring: false,
+            escaping: false,
+            recovering: false,
+            mask: ActionMask::NONE,
+            step,
+        }
+    }
+}
+
 /// The TF-DDQN controller over a model in `&'a [u8]`, with its activation
 /// arena `A` (owned by default, or `&mut Arena`).
 #[derive(Clone, Debug)]
@@ -280,18 +304,7 @@ impl<'a, A: BorrowMut<Arena>> Controller<'a, A> {
     }
 
     fn hold(&self, reason: HoldReason, setpoint: Option<UavPosition>) -> Decision {
-        Decision {
-            command: Command::Hold,
-            hold_reason: Some(reason),
-            setpoint,
-            q: [f32::NAN; ACTION_COUNT],
-            target_visible: false,
-            exploring: false,
-            escaping: false,
-            recovering: false,
-            mask: ActionMask::NONE,
-            step: self.step,
-        }
+        Decision::without_inference(Command::Hold, Some(reason), setpoint, self.step)
     }
 
     /// Step 3 with roads: the belief after this step's camera (`seen`),

@@ -54,6 +54,17 @@ pub enum EndAction {
 }
 
 impl EndAction {
+    /// The action in words.
+    pub fn words(self) -> &'static str {
+        match self {
+            Self::Hold => "hold",
+            Self::Land => "land",
+            Self::Rtl => "return to launch",
+        }
+    }
+}
+
+impl EndAction {
     /// `hold`, `land` or `rtl`.
     pub fn parse(text: &str) -> Option<Self> {
         match text {
@@ -101,6 +112,14 @@ impl Flavour {
         match self {
             Self::Px4 => (custom_mode >> 16) & 0xFF == PX4_MAIN_MODE_OFFBOARD,
             Self::ArduPilot => custom_mode == ARDUPILOT_MODE_GUIDED,
+        }
+    }
+
+    /// What `action` hands the vehicle over to, in words.
+    pub fn end_words(self, action: EndAction) -> &'static str {
+        match self.end_custom_mode(action) {
+            Some(_) => action.words(),
+            None => "GUIDED (holding the last reported position)",
         }
     }
 

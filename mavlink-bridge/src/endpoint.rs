@@ -87,41 +87,73 @@ struct Router {
 }
 
 impl Router {
-    fn accept(&mut self, frame: Frame, raw: &[u8], from: Option<SocketAddr>, unix_us: u64) {
+    /// Whether a frame whose checksum holds may be decoded, from its
+    /// header and bytes alone: logged, its signature checked, its route
+    /// looked up (and made, for a new sender). Every refusal is counted.
+    fn admit(
+        &mut self,
+        header: &MavHeader,
+        raw: &[u8],
+        from: Option<SocketAddr>,
+        unix_us: u64,
+    ) -> bool {
         if let Some(log) = &mut self.tlog {
             log.record(unix_us, raw);
         }
+        let count = |n: &mut u64| {
+            *n += 1;
+            false
+        };
         if let Some(signer) = &mut self.signer {
             match signer.verify(raw) {
                 Verdict::Accepted => {}
-                Verdict::Unsigned => return self.stats.unsigned += 1,
-                Verdict::BadSignature => return self.stats.bad_signature += 1,
-                Verdict::Replayed | Verdict::TooManyStreams => return self.stats.replayed += 1,
+                Verdict::Unsigned => return count(&mut self.stats.unsigned),
+                Verdict::BadSignature => return count(&mut self.stats.bad_signature),
+                Verdict::Replayed | Verdict::TooManyStreams => {
+                    return count(&mut self.stats.replayed)
+                }
             }
         }
-        let Ok(system) = u8::try_from(frame.header.system_id) else {
-            return self.stats.unrouted += 1;
+        let Ok(system) = u8::try_from(header.system_id) else {
+            return count(&mut self.stats.unrouted);
         };
-        let component = frame.header.component_id;
+        let component = header.component_id;
         if (system, component) == self.own {
-            return self.stats.spoofed += 1;
+            return count(&mut self.stats.spoofed);
         }
-        let gcs = matches!(&frame.message, MavMessage::HEARTBEAT(h) if h.mavtype == MavType::MAV_TYPE_GCS);
         let known = self
             .routes
             .iter()
-            .position(|r| (r.system, r.component) == (system, component));
-        let full = self.routes.len() >= MAX_ROUTES;
-        match known.and_then(|i| self.routes.get_mut(i)) {
-            Some(route) if route.address != from => return self.stats.spoofed += 1,
-            Some(route) => route.gcs |= gcs,
-            None if full => return self.stats.unrouted += 1,
-            None => self.routes.push(Route {
-                system,
-                component,
-                address: from,
-                gcs,
-            }),
+            .find(|r| (r.system, r.component) == (system, component));
+        match known {
+            Some(route) if route.address != from => count(&mut self.stats.spoofed),
+            Some(_) => true,
+            None if self.routes.len() >= MAX_ROUTES => count(&mut self.stats.unrouted),
+            None => {
+                self.routes.push(Route {
+                    system,
+                    component,
+                    address: from,
+                    gcs: false,
+                });
+                true
+            }
+        }
+    }
+
+    /// A decoded frame that [`Router::admit`] let through: a ground
+    /// station's heartbeat marks its route; one addressed to another
+    /// system is dropped; the rest goes to the inbox.
+    fn deliver(&mut self, frame: Frame) {
+        if let MavMessage::HEARTBEAT(h) = &frame.message {
+            let id = (frame.header.system_id, frame.header.component_id);
+            if let Some(route) = self
+                .routes
+                .iter_mut()
+                .find(|r| (u32::from(r.system), r.component) == id)
+            {
+                route.gcs |= h.mavtype == MavType::MAV_TYPE_GCS;
+            }
         }
         let addressed = frame.message.target_system_id();
         if addressed.is_some_and(|t| t != 0 && t != self.own.0) {
@@ -235,6 +267,40 @@ impl Endpoint {
         self.send_frame(s, c, message, &[to])
     }
 
+    /// Who this link heard and what it refused, in words (for an error
+    /// that says nobody answered).
+    pub fn heard(&self) -> String {
+        let heard: Vec<String> = self
+            .routes()
+            .iter()
+            .map(|r| match r.address {
+                Some(a) => format!("{}:{} from {a}", r.system, r.component),
+                None => format!("{}:{}", r.system, r.component),
+            })
+            .collect();
+        let mut text = if heard.is_empty() {
+            String::new()
+        } else {
+            format!(" (heard {})", heard.join(", "))
+        };
+        // Signing refuses frames before anyone is heard: say so, or the
+        // line reads as silence.
+        let stats = self.stats();
+        if stats.unsigned > 0 {
+            text.push_str(&format!(
+                "; {} unsigned frames were refused: is signing set up on the autopilot?",
+                stats.unsigned
+            ));
+        }
+        if stats.bad_signature > 0 {
+            text.push_str(&format!(
+                "; {} frames signed with another key were refused: does the autopilot use the same key?",
+                stats.bad_signature
+            ));
+        }
+        text
+    }
+
     /// Sends `message` as us to every route `wanted` picks (one frame per
     /// address), or to the link's one peer; how many went out.
     pub fn send_where(
@@ -335,26 +401,27 @@ impl Endpoint {
             let left = deadline.saturating_duration_since(self.clock.now());
             let unix_us = self.clock.unix_micros();
             let received = self.link.recv(left)?;
-            let (from, empty) = (received.from, received.bytes.is_empty());
+            let from = received.from;
+            let router = &mut self.router;
+            let mut admit = |h: &MavHeader, raw: &[u8]| router.admit(h, raw, from, unix_us);
+            let mut decoded = Vec::new();
             for &b in received.bytes {
-                let mut result = self.deframer.push(b);
-                while let Some(r) = result {
-                    if let Ok(frame) = r {
-                        self.router
-                            .accept(frame, self.deframer.last_frame(), from, unix_us);
-                    }
-                    result = self.deframer.next();
+                self.deframer.feed(b);
+                while let Some(r) = self.deframer.next_admitted(&mut admit) {
+                    decoded.extend(r.ok());
                 }
             }
             if received.datagram {
-                while let Some(r) = self.deframer.end_of_datagram() {
-                    if let Ok(frame) = r {
-                        self.router
-                            .accept(frame, self.deframer.last_frame(), from, unix_us);
-                    }
+                while let Some(r) = self.deframer.end_of_datagram(&mut admit) {
+                    decoded.extend(r.ok());
                 }
             }
-            if empty && self.clock.now() >= deadline {
+            for frame in decoded {
+                self.router.deliver(frame);
+            }
+            // A flood that never pauses must not hold the caller past its
+            // deadline: it has setpoints to send.
+            if self.clock.now() >= deadline {
                 return Ok(self.router.inbox.pop_front());
             }
         }

@@ -12,13 +12,15 @@
 //!   after corruption), [`address`] (connection strings), [`autopilot`] (PX4
 //!   and ArduPilot flavours, their modes and commands), [`setpoint`] (a
 //!   decision as `SET_POSITION_TARGET_LOCAL_NED`);
+//!   [`telemetry`] (the vehicle's clock), [`companion`] (the one session
+//!   and flight machine: heartbeat, take-off per flavour, the decision loop
+//!   and its supervision, the hand-over);
 //! - with `std`: [`clock`] (injectable time), [`link`] (UDP, TCP, serial and
 //!   in-memory transports with timeouts), [`signing`] (MAVLink 2 signatures
 //!   and the replay check), [`tlog`] (telemetry logs), [`endpoint`] (a
 //!   participant on a link: routing table, signature check, counts),
-//!   [`telemetry`] (what the vehicle and the target report, the vehicle's
-//!   clock), [`session`] (heartbeat, take-off per flavour, hand-over),
-//!   [`flight`] (the decision loop and its supervision).
+//!   [`driver`] (the machine on a host link), [`flight_log`] (the host's
+//!   record of a flight).
 
 #![cfg_attr(not(feature = "std"), no_std)]
 #![deny(missing_docs)]
@@ -41,22 +43,21 @@ pub mod geodesy;
 pub mod schedule;
 pub mod setpoint;
 pub mod target;
+pub mod telemetry;
 pub mod wire;
 
 #[cfg(feature = "std")]
 pub mod clock;
 #[cfg(feature = "std")]
+pub mod driver;
+#[cfg(feature = "std")]
 pub mod endpoint;
 #[cfg(feature = "std")]
-pub mod flight;
+pub mod flight_log;
 #[cfg(feature = "std")]
 pub mod link;
 #[cfg(feature = "std")]
-pub mod session;
-#[cfg(feature = "std")]
 pub mod signing;
-#[cfg(feature = "std")]
-pub mod telemetry;
 #[cfg(feature = "std")]
 pub mod tlog;
 

@@ -176,6 +176,9 @@ pub enum WireError {
         /// Message id from the header.
         message_id: u32,
     },
+    /// The caller refused the frame from its header and bytes (route,
+    /// signature) before its payload was decoded; the caller counts it.
+    Refused,
 }
 
 /// What the deframer has seen.
@@ -269,6 +272,13 @@ impl Deframer {
     /// Feeds one byte; returns the first frame (or why one was dropped) it
     /// completes. More may be waiting: take them with [`Deframer::next`].
     pub fn push(&mut self, byte: u8) -> Option<Result<Frame, WireError>> {
+        self.feed(byte);
+        self.next()
+    }
+
+    /// Feeds one byte without looking for a frame: take them with
+    /// [`Deframer::next`] or [`Deframer::next_admitted`].
+    pub fn feed(&mut self, byte: u8) {
         if self.len == self.buf.len() {
             // The caller did not drain: the oldest byte cannot start a frame
             // any more (every frame fits the buffer).
@@ -279,12 +289,22 @@ impl Deframer {
             *slot = byte;
             self.len += 1;
         }
-        self.next()
     }
 
     /// The next frame (or drop) that the bytes fed so far complete.
     #[allow(clippy::should_implement_trait)]
     pub fn next(&mut self) -> Option<Result<Frame, WireError>> {
+        self.next_admitted(&mut |_, _| true)
+    }
+
+    /// As [`Deframer::next`], but a frame whose checksum holds is decoded
+    /// only if `admit` accepts its header and its bytes (as on the wire,
+    /// signature included): a flood of refused frames costs a checksum
+    /// each, never a payload decode.
+    pub fn next_admitted(
+        &mut self,
+        admit: &mut impl FnMut(&MavHeader, &[u8]) -> bool,
+    ) -> Option<Result<Frame, WireError>> {
         self.skip_to_start_marker();
         if self.len == 0 {
             return None;
@@ -296,14 +316,23 @@ impl Deframer {
                 Some(self.count(Err(WireError::Malformed)))
             }
             Front::Complete(total) => {
-                let result = self.decode();
+                let result = self.check().and_then(|intact| {
+                    if admit(&intact.header, self.buf.get(..total).unwrap_or_default()) {
+                        self.decode(&intact)
+                    } else {
+                        Err(WireError::Refused)
+                    }
+                });
                 // A frame whose CRC holds leaves whole (read, unparsable or
                 // not read: its length was right); a bad one gives up its
                 // start marker only, and the scan resumes from the byte
                 // after it.
                 let whole = matches!(
                     result,
-                    Ok(_) | Err(WireError::Unparsable { .. } | WireError::NotRead { .. })
+                    Ok(_)
+                        | Err(WireError::Unparsable { .. }
+                            | WireError::NotRead { .. }
+                            | WireError::Refused)
                 );
                 if whole {
                     self.last.copy_from_slice(&self.buf);
@@ -320,8 +349,11 @@ impl Deframer {
     /// Ends a datagram: bytes left over cannot complete a frame. A frame cut
     /// short is dropped as malformed and the scan resumes after its start
     /// marker; call until `None`, like [`Deframer::next`].
-    pub fn end_of_datagram(&mut self) -> Option<Result<Frame, WireError>> {
-        if let Some(result) = self.next() {
+    pub fn end_of_datagram(
+        &mut self,
+        admit: &mut impl FnMut(&MavHeader, &[u8]) -> bool,
+    ) -> Option<Result<Frame, WireError>> {
+        if let Some(result) = self.next_admitted(admit) {
             return Some(result);
         }
         if self.len == 0 {
@@ -346,7 +378,15 @@ impl Deframer {
     fn discard(&mut self, n: usize) {
         let len = self.len.min(self.buf.len());
         let n = n.min(len);
-        self.buf.copy_within(n..len, 0);
+        // Byte by byte through `get`: a `copy_within` range check here
+        // survived the optimiser in one inlining and broke the companion
+        // image's no-panic proof (at most 280 bytes either way).
+        for i in 0..len - n {
+            let b = self.buf.get(i + n).copied().unwrap_or(0);
+            if let Some(slot) = self.buf.get_mut(i) {
+                *slot = b;
+            }
+        }
         self.len = len - n;
     }
 
@@ -357,6 +397,7 @@ impl Deframer {
             Err(WireError::Unparsable { .. }) => self.stats.unparsable += 1,
             Err(WireError::Malformed) => self.stats.malformed += 1,
             Err(WireError::NotRead { .. }) => self.stats.not_read += 1,
+            Err(WireError::Refused) => {}
         }
         result
     }
@@ -391,7 +432,8 @@ impl Deframer {
         }
     }
 
-    fn decode(&self) -> Result<Frame, WireError> {
+    /// The front frame's header, once its checksum holds.
+    fn check(&self) -> Result<Intact, WireError> {
         let v2 = self.byte(0) == STX_V2;
         let (header_len, version) = if v2 {
             (HEADER_V2, MavlinkVersion::V2)
@@ -416,22 +458,41 @@ impl Deframer {
         if calculate_crc(covered, MavMessage::extra_crc(message_id)) != sent {
             return Err(WireError::BadCrc { message_id });
         }
-        let payload = self
-            .buf
-            .get(header_len..crc_at)
-            .ok_or(WireError::Malformed)?;
-        let message = read(version, message_id, payload)
-            .map_err(|_| WireError::Unparsable { message_id })?
-            .ok_or(WireError::NotRead { message_id })?;
-        Ok(Frame {
+        Ok(Intact {
             header: MavHeader {
                 system_id: u32::from(system),
                 component_id: component,
                 sequence,
             },
+            version,
+            message_id,
+            payload: header_len..crc_at,
+        })
+    }
+
+    /// The front frame's message.
+    fn decode(&self, intact: &Intact) -> Result<Frame, WireError> {
+        let message_id = intact.message_id;
+        let payload = self
+            .buf
+            .get(intact.payload.clone())
+            .ok_or(WireError::Malformed)?;
+        let message = read(intact.version, message_id, payload)
+            .map_err(|_| WireError::Unparsable { message_id })?
+            .ok_or(WireError::NotRead { message_id })?;
+        Ok(Frame {
+            header: intact.header,
             message,
         })
     }
+}
+
+/// A frame whose checksum holds, before its payload is decoded.
+struct Intact {
+    header: MavHeader,
+    version: MavlinkVersion,
+    message_id: u32,
+    payload: core::ops::Range<usize>,
 }
 
 #[cfg(test)]
@@ -595,7 +656,7 @@ mod tests {
     }
 
     fn finish(d: &mut Deframer) -> Vec<Result<Frame, WireError>> {
-        std::iter::from_fn(|| d.end_of_datagram()).collect()
+        std::iter::from_fn(|| d.end_of_datagram(&mut |_, _| true)).collect()
     }
 
     /// `count` heartbeats with sequence numbers 0, 1, …, back to back.

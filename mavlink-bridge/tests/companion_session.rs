@@ -15,8 +15,8 @@ use mavlink::dialects::common::{
 use mavlink::MavHeader;
 use mavlink_bridge::autopilot::{px4_custom_mode, Flavour, ARDUPILOT_MODE_GUIDED};
 use mavlink_bridge::autopilot::{PX4_MAIN_MODE_AUTO, PX4_MAIN_MODE_OFFBOARD, PX4_SUB_MODE_LOITER};
-use mavlink_bridge::companion::{Companion, CompanionConfig, CompanionEnd, CompanionError};
-use mavlink_bridge::decision_record::{BoundaryKind, DecisionRecord, RecordAssembler};
+use mavlink_bridge::companion::{Companion, CompanionConfig, CompanionError, FlightEnd, Output};
+use mavlink_bridge::decision_record::{BoundaryKind, DecisionRecord};
 use mavlink_bridge::target::TargetSource;
 use mavlink_bridge::wire::Frame;
 use mavlink_bridge::MavMessage;
@@ -55,7 +55,6 @@ struct Bench {
     altitude: f32,
     sent: Vec<(u64, MavMessage)>,
     records: Vec<DecisionRecord>,
-    assembler: RecordAssembler,
     decided_at: Vec<u64>,
 }
 
@@ -115,7 +114,6 @@ impl Bench {
             altitude: 0.0,
             sent: Vec::new(),
             records: Vec::new(),
-            assembler: RecordAssembler::default(),
             decided_at: Vec::new(),
         }
     }
@@ -179,12 +177,12 @@ impl Bench {
             };
             (d, 1234)
         };
-        self.companion
-            .poll(t, &mut pilot, &mut |m| out.push(m.clone()));
+        let records = &mut self.records;
+        self.companion.poll(t, &mut pilot, &mut |o| match o {
+            Output::Send(m) => out.push(m.clone()),
+            Output::Record(r) => records.push(*r),
+        });
         for m in out {
-            if let Some(r) = self.assembler.push(&m) {
-                self.records.push(r);
-            }
             if !silent {
                 self.answer(&m);
             }
@@ -233,7 +231,7 @@ impl Bench {
     }
 
     /// Ticks until the companion ends or `limit_ms` passes.
-    fn run(&mut self, limit_ms: u64) -> Option<CompanionEnd> {
+    fn run(&mut self, limit_ms: u64) -> Option<FlightEnd> {
         while self.now < limit_ms {
             self.tick();
             if let Some(end) = self.companion.end() {
@@ -265,7 +263,7 @@ impl Bench {
 fn a_px4_flight_streams_arms_enters_offboard_decides_each_second_and_hands_over() {
     let mut b = Bench::new(Script::default());
     let end = b.run(60_000);
-    assert_eq!(end, Some(CompanionEnd::Completed { handed_over: true }));
+    assert_eq!(end, Some(FlightEnd::Completed { handed_over: true }));
     let commands = b.commands();
     let first = |c| commands.iter().position(|x| *x == c).unwrap();
     assert!(
@@ -318,7 +316,7 @@ fn an_ardupilot_flight_enters_guided_arms_takes_off_and_sets_no_target_on_the_gr
         ..Script::default()
     });
     let end = b.run(60_000);
-    assert_eq!(end, Some(CompanionEnd::Completed { handed_over: true }));
+    assert_eq!(end, Some(FlightEnd::Completed { handed_over: true }));
     let commands = b.commands();
     let guided = commands
         .iter()
@@ -409,7 +407,7 @@ fn a_stamp_from_the_far_future_is_dropped_and_a_reboot_stops_the_flight() {
     };
     b.script.reboot_at = Some(flying_from + 3000);
     let end = b.run(60_000);
-    assert_eq!(end, Some(CompanionEnd::VehicleRebooted));
+    assert_eq!(end, Some(FlightEnd::VehicleRebooted));
     assert!(b.now <= flying_from + 3000 + 200, "stopped at {}", b.now);
 }
 
@@ -427,7 +425,7 @@ fn a_gcs_taking_over_makes_the_companion_yield_and_stop_streaming() {
     let end = b.run(60_000);
     assert_eq!(
         end,
-        Some(CompanionEnd::Yielded {
+        Some(FlightEnd::Yielded {
             custom_mode: px4_custom_mode(1, 0)
         })
     );
@@ -451,7 +449,7 @@ fn silence_ends_the_flight_within_the_loss_time_and_a_gap_holds_at_the_last_repo
         ..Script::default()
     });
     let end = b.run(60_000);
-    assert_eq!(end, Some(CompanionEnd::HeartbeatLost));
+    assert_eq!(end, Some(FlightEnd::HeartbeatLost));
     let lost = b.now;
     assert!(lost <= flying + 2000 + 3000 + 2 * TICK_MS, "lost at {lost}");
     b.run(lost + 2000);
@@ -464,7 +462,7 @@ fn silence_ends_the_flight_within_the_loss_time_and_a_gap_holds_at_the_last_repo
     });
     assert_eq!(
         b.run(60_000),
-        Some(CompanionEnd::Completed { handed_over: true })
+        Some(FlightEnd::Completed { handed_over: true })
     );
     let stale: Vec<_> = b
         .records
@@ -492,7 +490,7 @@ fn a_target_report_from_an_earlier_period_is_no_report() {
     });
     assert_eq!(
         b.run(60_000),
-        Some(CompanionEnd::Completed { handed_over: true })
+        Some(FlightEnd::Completed { handed_over: true })
     );
     let in_gap = |r: &DecisionRecord| (gap.0 + 50..gap.1).contains(&u64::from(r.time_ms));
     let (inside, outside): (Vec<&DecisionRecord>, Vec<&DecisionRecord>) = b
@@ -515,7 +513,7 @@ fn commands_never_acked_or_refused_end_the_set_up_with_a_reason() {
     });
     assert_eq!(
         b.run(60_000),
-        Some(CompanionEnd::Failed(CompanionError::NoAck(
+        Some(FlightEnd::Failed(CompanionError::NoAck(
             MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL
         )))
     );
@@ -529,7 +527,7 @@ fn commands_never_acked_or_refused_end_the_set_up_with_a_reason() {
     });
     assert_eq!(
         b.run(60_000),
-        Some(CompanionEnd::Failed(CompanionError::Refused(
+        Some(FlightEnd::Failed(CompanionError::Refused(
             MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
             MavResult::MAV_RESULT_TEMPORARILY_REJECTED
         )))

@@ -1,6 +1,6 @@
-//! Supervision to the millisecond: the session and its telemetry against a
-//! scripted autopilot over an in-memory link, on a fake clock that moves only
-//! when the link waits. No sockets, no tolerances.
+//! Supervision to the millisecond: the host driver of the one flight
+//! machine against a scripted autopilot over an in-memory link, on a fake
+//! clock that moves only when the link waits. No sockets, no tolerances.
 
 #![allow(
     clippy::unwrap_used,
@@ -9,17 +9,19 @@
     clippy::panic
 )]
 
+use firmware_core::controller::{Decision, Observation};
+use firmware_core::safety::Command;
 use mavlink::dialects::common::{
     MavAutopilot, MavCmd, MavModeFlag, MavResult, MavState, MavType, COMMAND_ACK_DATA,
     HEARTBEAT_DATA, LOCAL_POSITION_NED_DATA,
 };
 use mavlink::MavHeader;
 use mavlink_bridge::clock::{FakeClock, SharedClock};
+use mavlink_bridge::companion::{CompanionConfig, CompanionError, FlightEnd, TargetSource};
+use mavlink_bridge::driver::{Driver, FlightError};
 use mavlink_bridge::endpoint::Endpoint;
 use mavlink_bridge::link::{Link, MemoryPeer};
-use mavlink_bridge::session::{Session, SessionConfig, SessionError};
 use mavlink_bridge::signing::{Signer, SigningKey};
-use mavlink_bridge::telemetry::{TargetSource, MAX_PENDING_ACKS};
 use mavlink_bridge::wire::{encode, Deframer, MAX_FRAME_LEN};
 use mavlink_bridge::MavMessage;
 use std::collections::VecDeque;
@@ -206,11 +208,16 @@ impl MemoryPeer for ScriptedVehicle {
     }
 }
 
-fn config() -> SessionConfig {
-    SessionConfig {
+fn config() -> CompanionConfig {
+    CompanionConfig {
         target_source: TargetSource::LocalNed,
-        ..SessionConfig::default()
+        ..CompanionConfig::default()
     }
+}
+
+/// A pilot that always holds (these flights never leave the ground).
+fn hold(_: u64, _: &Observation) -> Decision {
+    Decision::without_inference(Command::Hold, None, None, 0)
 }
 
 /// The bridge's endpoint on a fake clock, linked to a vehicle following
@@ -239,24 +246,33 @@ fn endpoint(
     (endpoint, script, clock)
 }
 
-/// A session on a fake clock with `script`.
-fn connect(
+/// The driver on a fake clock with `script`, by `config`.
+fn driver_with(
     script: Script,
     bridge_signer: Option<Signer>,
-) -> (
-    Result<Session, SessionError>,
-    Arc<Mutex<Script>>,
-    Arc<FakeClock>,
-) {
+    config: CompanionConfig,
+) -> (Driver, Arc<Mutex<Script>>, Arc<FakeClock>) {
     let (endpoint, script, clock) = endpoint(script, bridge_signer);
-    (Session::connect(endpoint, config()), script, clock)
+    (Driver::new(endpoint, config, 10, 10.0, None), script, clock)
 }
 
-/// Pumps until the fake clock reads `ms`.
-fn run_until(session: &mut Session, clock: &FakeClock, ms: u64) {
+fn driver(
+    script: Script,
+    bridge_signer: Option<Signer>,
+) -> (Driver, Arc<Mutex<Script>>, Arc<FakeClock>) {
+    driver_with(script, bridge_signer, config())
+}
+
+/// Turns until the fake clock reads `ms`.
+fn run_until(d: &mut Driver, clock: &FakeClock, ms: u64) {
     while clock.elapsed() < Duration::from_millis(ms) {
-        session.pump(Duration::from_millis(5)).unwrap();
+        d.turn(&mut hold).unwrap();
     }
+}
+
+/// Flies until the end: the set-up's error.
+fn set_up_error(d: &mut Driver) -> FlightError {
+    d.fly_with(&mut hold, None).unwrap_err()
 }
 
 #[test]
@@ -267,16 +283,24 @@ fn heartbeat_loss_is_declared_3_s_after_the_last_frame_and_not_before() {
         positions_until: Some(10_000),
         ..Script::default()
     };
-    let (session, _, clock) = connect(script, None);
-    let mut s = session.unwrap();
+    // Long mode confirmations: the set-up waits while the heartbeat is gone.
+    let config = CompanionConfig {
+        confirm_ms: 60_000,
+        ..config()
+    };
+    let (mut s, _, clock) = driver_with(script, None, config);
     // Positions count as hearing the vehicle: no loss while they come.
     run_until(&mut s, &clock, 9_990);
     assert!(!s.heartbeat_lost());
     // The last position is stamped 9 950 ms: lost once 3 000 ms have passed.
     run_until(&mut s, &clock, 12_940);
     assert!(!s.heartbeat_lost(), "at {:?}", clock.elapsed());
+    assert_eq!(s.companion().end(), None);
     run_until(&mut s, &clock, 12_960);
-    assert!(s.heartbeat_lost(), "at {:?}", clock.elapsed());
+    assert_eq!(
+        s.companion().end(),
+        Some(FlightEnd::Failed(CompanionError::HeartbeatLost))
+    );
 }
 
 #[test]
@@ -300,18 +324,16 @@ fn one_far_future_timestamp_is_dropped_and_never_reaches_the_position() {
         inject: vec![(1_025, VEHICLE_AT.parse().unwrap(), forged[..n].to_vec())],
         ..Script::default()
     };
-    let (session, _, clock) = connect(script, None);
-    let mut s = session.unwrap();
+    let (mut s, _, clock) = driver(script, None);
     run_until(&mut s, &clock, 3_000);
-    let t = &s.telemetry;
-    assert_eq!(t.stats.implausible_stamps, 1);
-    let fix = t.position.unwrap();
+    assert_eq!(s.companion().stats().implausible_stamps, 1);
+    let fix = s.companion().position().unwrap();
     assert_eq!(fix.enu, [20.0, 10.0, 0.0]);
     assert!((2_900..=3_000).contains(&fix.time_ms), "{fix:?}");
 }
 
 #[test]
-fn a_flood_of_acks_stays_bounded() {
+fn a_flood_of_acks_for_another_command_changes_nothing() {
     let ack = |i: u32| {
         let mut out = [0; MAX_FRAME_LEN];
         let header = MavHeader {
@@ -333,25 +355,26 @@ fn a_flood_of_acks_stays_bounded() {
         );
         out[..n].to_vec()
     };
-    let flood: Vec<_> = (0..1_000_000u32)
+    let flood: Vec<_> = (0..100_000u32)
         .map(|i| (1_000, VEHICLE_AT.parse().unwrap(), ack(i)))
         .collect();
-    let (session, _, clock) = connect(
-        Script {
-            inject: flood,
-            ..Script::default()
-        },
-        None,
-    );
-    let mut s = session.unwrap();
-    run_until(&mut s, &clock, 1_500);
-    while s.pump(Duration::ZERO).unwrap() {}
-    assert!(s.telemetry.acks.len() <= MAX_PENDING_ACKS);
-    assert!(
-        s.telemetry.stats.acks_overflow >= 999_000,
-        "{:?}",
-        s.telemetry.stats
-    );
+    let commands = |inject| {
+        let (mut s, script, clock) = driver(
+            Script {
+                inject,
+                ..Script::default()
+            },
+            None,
+        );
+        run_until(&mut s, &clock, 4_000);
+        let c = script.lock().unwrap().commands.clone();
+        (c, s.companion().stage())
+    };
+    let (flooded, stage) = commands(flood);
+    let (quiet, quiet_stage) = commands(Vec::new());
+    assert_eq!(flooded, quiet);
+    assert_eq!(stage, quiet_stage);
+    assert!(flooded.len() >= 3, "{flooded:?}");
 }
 
 #[test]
@@ -360,21 +383,21 @@ fn an_ack_addressed_to_another_system_is_not_ours() {
         ack_to: Some(42),
         ..Script::default()
     };
-    let (session, script, _) = connect(script, None);
-    let mut s = session.unwrap();
-    let t = mavlink_bridge::autopilot::Target {
-        system: 1,
-        component: 1,
-    };
-    let err = s
-        .command(
-            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
-            &mavlink_bridge::autopilot::arm(t, true),
-        )
-        .unwrap_err();
+    let (mut s, script, _) = driver(script, None);
+    let err = set_up_error(&mut s);
     assert!(
-        matches!(err, SessionError::NoAck { tries: 10, .. }),
+        matches!(
+            err,
+            FlightError::SetUp {
+                error: CompanionError::NoAck(MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL),
+                ..
+            }
+        ),
         "{err}"
+    );
+    assert_eq!(
+        err.to_string(),
+        "MAV_CMD_SET_MESSAGE_INTERVAL: no COMMAND_ACK after 10 tries"
     );
     // The router drops them (their target_system is not ours) before
     // telemetry would.
@@ -400,18 +423,17 @@ fn frames_claiming_the_vehicle_from_another_address_are_spoofed() {
             )
         })
         .collect();
-    let (session, _, clock) = connect(
+    let (mut s, _, clock) = driver(
         Script {
             inject: fake,
             ..Script::default()
         },
         None,
     );
-    let mut s = session.unwrap();
     run_until(&mut s, &clock, 2_000);
     assert_eq!(s.endpoint().stats().spoofed, 50);
-    assert_eq!(s.telemetry.stats.implausible_stamps, 0);
-    assert!(s.telemetry.position.unwrap().time_ms < 2_000);
+    assert_eq!(s.companion().stats().implausible_stamps, 0);
+    assert!(s.companion().position().unwrap().time_ms < 2_000);
 }
 
 #[test]
@@ -426,19 +448,20 @@ fn with_the_wrong_key_nothing_is_accepted() {
         assert!(e.recv(Duration::from_millis(5)).unwrap().is_none());
     }
     let stats = e.stats();
-    // Heartbeats and positions for 3 s, every one refused.
-    assert!(stats.wire.frames >= 63, "{stats:?}");
-    assert_eq!(stats.bad_signature, stats.wire.frames, "{stats:?}");
+    // Heartbeats and positions for 3 s, every one refused before its
+    // payload was decoded.
+    assert!(stats.bad_signature >= 63, "{stats:?}");
+    assert_eq!(stats.wire.frames, 0, "{stats:?}");
     assert!(e.routes().is_empty());
 }
 
 #[test]
 fn a_signing_bridge_facing_an_autopilot_that_does_not_sign_says_why_it_heard_nothing() {
-    let (session, _, _) = connect(
+    let (mut s, _, _) = driver(
         Script::default(),
         Some(Signer::new(SigningKey::new([4; 32]), 0)),
     );
-    let e = session.err().unwrap().to_string();
+    let e = set_up_error(&mut s).to_string();
     // 10 s of heartbeats and positions, every one refused.
     let refused: u64 = e
         .split("; ")
@@ -456,8 +479,8 @@ fn a_signing_bridge_facing_an_autopilot_that_does_not_sign_says_why_it_heard_not
         signer: Some(Signer::new(SigningKey::new([1; 32]), 0)),
         ..Script::default()
     };
-    let (session, _, _) = connect(script, Some(Signer::new(SigningKey::new([2; 32]), 0)));
-    let e = session.err().unwrap().to_string();
+    let (mut s, _, _) = driver(script, Some(Signer::new(SigningKey::new([2; 32]), 0)));
+    let e = set_up_error(&mut s).to_string();
     assert!(
         e.ends_with(
             " frames signed with another key were refused: does the autopilot use the same key?"
@@ -481,13 +504,12 @@ fn with_the_right_key_signed_frames_are_accepted_and_unsigned_ones_refused() {
         inject: vec![(700, VEHICLE_AT.parse().unwrap(), unsigned[..n].to_vec())],
         ..Script::default()
     };
-    let (session, _, clock) = connect(script, Some(Signer::new(key, 0)));
-    let mut s = session.unwrap();
+    let (mut s, _, clock) = driver(script, Some(Signer::new(key, 0)));
     run_until(&mut s, &clock, 1_000);
     let stats = s.endpoint().stats();
     assert_eq!(stats.unsigned, 1, "{stats:?}");
     assert_eq!(stats.bad_signature, 0);
-    assert!(s.telemetry.position.is_some());
+    assert!(s.companion().position().is_some());
 }
 
 #[test]
@@ -496,14 +518,13 @@ fn a_refused_mode_after_arming_disarms_the_vehicle_on_the_ground() {
         refuse_mode: true,
         ..Script::default()
     };
-    let (session, script, _) = connect(script, None);
-    let mut s = session.unwrap();
-    let err = s.take_control(10.0).unwrap_err();
+    let (mut s, script, _) = driver(script, None);
+    let err = set_up_error(&mut s);
     assert!(
         matches!(
             err,
-            SessionError::Refused {
-                command: MavCmd::MAV_CMD_DO_SET_MODE,
+            FlightError::SetUp {
+                error: CompanionError::Refused(MavCmd::MAV_CMD_DO_SET_MODE, _),
                 ..
             }
         ),

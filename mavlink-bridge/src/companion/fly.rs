@@ -10,22 +10,22 @@ impl Companion {
         now: u64,
         vehicle: VehicleState,
         pilot: &mut impl FnMut(u64, &Observation) -> (Decision, u32),
-        out: &mut impl FnMut(&MavMessage),
+        out: &mut impl FnMut(Output<'_>),
     ) -> Phase {
         let flight = self.config.flight;
         if self.heartbeat_lost(now) {
-            return Phase::Finished(CompanionEnd::HeartbeatLost);
+            return Phase::Finished(FlightEnd::HeartbeatLost);
         }
         if self.rebooted {
-            return Phase::Finished(CompanionEnd::VehicleRebooted);
+            return Phase::Finished(FlightEnd::VehicleRebooted);
         }
         if !vehicle.flavour.is_guided(vehicle.custom_mode) {
-            return Phase::Finished(CompanionEnd::Yielded {
+            return Phase::Finished(FlightEnd::Yielded {
                 custom_mode: vehicle.custom_mode,
             });
         }
         if !vehicle.armed {
-            return Phase::Finished(CompanionEnd::Disarmed);
+            return Phase::Finished(FlightEnd::Disarmed);
         }
         let clock_ms = self.vehicle_now_ms(now);
         let l = &mut self.flight;
@@ -113,9 +113,7 @@ impl Companion {
         } else {
             return Phase::Flying;
         }
-        for m in record.messages() {
-            out(&m);
-        }
+        out(Output::Record(&record));
         let l = &mut self.flight;
         l.boundary = Some(next + flight.period_ms);
         l.step += 1;
@@ -133,7 +131,8 @@ impl Companion {
                 let here = self.fix.map_or(self.start, |f| f.enu);
                 self.stream_setpoint(Some(Stream::Hold(here)), now, out);
                 Phase::HoldingLast {
-                    until_vehicle_ms: self.vehicle_now_ms(now) + 4 * self.config.setpoint_period_ms,
+                    until_vehicle_ms: self.vehicle_now_ms(now)
+                        + END_HOLD_PERIODS * self.config.setpoint_period_ms,
                 }
             }
         }

@@ -23,20 +23,29 @@
 //!   confirms it.
 //! - Heartbeat loss → stop commanding; the mode leaves OFFBOARD/GUIDED or
 //!   the vehicle disarms → yield at once, never switch back.
-//! - Without `std` the `mavlink` crate has no MAVLink 2 extension fields,
-//!   so a `COMMAND_ACK`'s addressee cannot be read: on the point-to-point
-//!   wire a companion sits on, every ack is ours.
+//! - An ack addressed to another system or component is not ours. (Without
+//!   `std` the `mavlink` crate has no MAVLink 2 extension fields, so the
+//!   addressee cannot be read: on the point-to-point wire a companion MCU
+//!   sits on, every ack is ours.)
 //!
 //! The set-up phases are in `setup`, the decision loop in
 //! `fly` (private); this file holds the state, the clocks and `poll`.
 //!
 //! Time: `now` is the companion's own clock in ms. The vehicle's clock is
-//! its last position stamp plus the companion time since, i.e. taken to run
-//! at the companion's rate (a real autopilot does; the host bridge measures
-//! the rate because its SITL may run faster).
+//! its last position stamp plus the companion time since, at the rate it
+//! has been seen to run ([`VehicleClock`]). Waits the autopilot paces (an
+//! ack, a mode change, the heartbeat, a retry) are vehicle time; waits for
+//! the world (the first heartbeat, a position, the climb) companion time.
+//!
+//! This is the only session and flight machine: the Cortex-M4 image runs
+//! it over its USART, the host over UDP, TCP or serial through
+//! [`crate::driver`].
 
 mod fly;
 mod setup;
+mod words;
+
+pub use words::ErrorWords;
 
 use crate::autopilot::{self, Flavour, Target, LOCAL_POSITION_NED_ID};
 use crate::autopilot::{GPS_GLOBAL_ORIGIN_ID, HOME_POSITION_ID};
@@ -45,7 +54,9 @@ use crate::frame::enu_from_ned;
 use crate::geodesy::LocalTangentPlane;
 use crate::schedule::FlightConfig;
 use crate::setpoint::{setpoint_message, SendSchedule, Stream};
-use crate::target::{read_report, update_origin, TargetReport, TargetSource};
+pub use crate::target::TargetSource;
+use crate::target::{read_report, update_origin, TargetReport};
+use crate::telemetry::{Stamp, TelemetryStats, VehicleClock};
 use crate::wire::Frame;
 use crate::MavMessage;
 use firmware_core::action::ACTION_COUNT;
@@ -57,22 +68,23 @@ use mavlink::dialects::common::{MavCmd, MavResult};
 const ON_GROUND_M: f32 = 0.5;
 /// The take-off is done within this of the start altitude, m.
 const TAKEOFF_TOLERANCE_M: f32 = 0.5;
-/// A stamp this far (ms) behind the last is a reboot, not reordering.
-const REBOOT_BACKSTEP_MS: u64 = 1000;
-/// A stamp this far (ms) ahead of the clock is a jump to be confirmed.
-const JUMP_MS: u64 = 1000;
-/// Between two tries of a refused arm or take-off, ms.
+/// Between two tries of a refused arm or take-off, vehicle ms.
 const REFUSED_RETRY_MS: u64 = 1000;
-/// How long a refused arm or take-off is retried, ms.
+/// How long a refused arm or take-off is retried, companion ms.
 const REFUSED_RETRY_FOR_MS: u64 = 10_000;
-/// Between two origin requests, ms.
+/// Between two origin requests, companion ms.
 const ORIGIN_REQUEST_MS: u64 = 2000;
+/// The longest wait for the origin, companion ms.
+const ORIGIN_WAIT_MS: u64 = 30_000;
 /// PX4 wants a setpoint stream before OFFBOARD: this long, vehicle ms.
 const PRESTREAM_MS: u64 = 1000;
-/// Heartbeat period, ms.
+/// Heartbeat period, vehicle ms.
 const HEARTBEAT_MS: u64 = 1000;
+/// ArduPilot's hold at the end: this many setpoint periods at the last
+/// report, then silence (GUIDED holds it).
+const END_HOLD_PERIODS: u64 = 4;
 
-/// Identity, timing and limits (the host session's defaults).
+/// Identity, timing and limits.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct CompanionConfig {
     /// Our system id (a companion shares its vehicle's).
@@ -87,23 +99,26 @@ pub struct CompanionConfig {
     pub target_source: TargetSource,
     /// The decision loop's timing.
     pub flight: FlightConfig,
-    /// Setpoint re-send period, vehicle ms.
+    /// Setpoint re-send period, vehicle ms (PX4 leaves OFFBOARD below 2 Hz).
     pub setpoint_period_ms: u64,
     /// Requested `LOCAL_POSITION_NED` rate, Hz.
     pub position_rate_hz: u32,
-    /// Nothing valid from the vehicle for this long → lost, ms.
+    /// Nothing valid from the vehicle for this long → lost, vehicle ms
+    /// (also as companion time, for a vehicle whose clock stopped).
     pub heartbeat_loss_ms: u64,
-    /// Wait for each `COMMAND_ACK`, ms.
+    /// Wait for each `COMMAND_ACK`, vehicle ms.
     pub ack_timeout_ms: u64,
     /// Tries per command.
     pub command_tries: u32,
-    /// Wait for a mode or arming change to show in the heartbeat, ms.
+    /// Wait for a mode or arming change to show in the heartbeat (five
+    /// heartbeats at 1 Hz, for a lossy link), vehicle ms.
     pub confirm_ms: u64,
-    /// Wait for the first heartbeat, ms.
+    /// Wait for the first heartbeat, companion ms.
     pub heartbeat_wait_ms: u64,
-    /// Wait for a position (and the origin), ms.
+    /// Wait for a position (and the origin), companion ms (an ArduPilot
+    /// EKF needs tens of seconds after boot).
     pub position_wait_ms: u64,
-    /// Wait for the climb to the start altitude, ms.
+    /// Wait for the climb to the start altitude, companion ms.
     pub takeoff_wait_ms: u64,
 }
 
@@ -122,6 +137,8 @@ impl Default for CompanionConfig {
             setpoint_period_ms: 50,
             position_rate_hz: 20,
             heartbeat_loss_ms: 3000,
+            // MAVSDK's timeout; enough tries that a link losing 30 % each
+            // way loses a command once in a thousand (0.51¹⁰).
             ack_timeout_ms: 500,
             command_tries: 10,
             confirm_ms: 5000,
@@ -150,18 +167,26 @@ pub enum CompanionError {
     /// The heartbeat never showed the vehicle armed.
     ArmNotConfirmed,
     /// The heartbeat never showed the mode asked for.
-    ModeNotConfirmed,
+    ModeNotConfirmed {
+        /// What the heartbeat showed.
+        custom_mode: u32,
+    },
     /// The vehicle disarmed during the take-off.
     DisarmedDuringTakeoff,
     /// Someone changed the mode during the take-off.
     ModeChangedDuringTakeoff(u32),
     /// The climb did not reach the start altitude in time.
-    TakeoffTimeout,
+    TakeoffTimeout {
+        /// The start altitude, m.
+        wanted_m: f32,
+        /// The last altitude reported, m (NaN: none).
+        at_m: f32,
+    },
 }
 
-/// How a companion's flight ended.
+/// How a flight ended.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub enum CompanionEnd {
+pub enum FlightEnd {
     /// Every step flown; whether the hand-over was confirmed.
     Completed {
         /// The end mode showed in the heartbeat.
@@ -182,17 +207,62 @@ pub enum CompanionEnd {
     Failed(CompanionError),
 }
 
+/// A position report: the vehicle's time and ENU metres.
 #[derive(Clone, Copy, Debug, PartialEq)]
-struct Fix {
-    time_ms: u64,
-    enu: [f32; 3],
+pub struct Fix {
+    /// The vehicle's clock when it was taken (a target's: when received), ms.
+    pub time_ms: u64,
+    /// ENU metres.
+    pub enu: [f32; 3],
 }
 
-#[derive(Clone, Copy, Debug, PartialEq)]
-struct VehicleState {
-    flavour: Flavour,
-    custom_mode: u32,
-    armed: bool,
+/// The autopilot as its heartbeat describes it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct VehicleState {
+    /// PX4 or ArduPilot.
+    pub flavour: Flavour,
+    /// `custom_mode`.
+    pub custom_mode: u32,
+    /// `MAV_MODE_FLAG_SAFETY_ARMED`.
+    pub armed: bool,
+}
+
+/// What [`Companion::poll`] hands the caller.
+#[derive(Clone, Copy, Debug)]
+pub enum Output<'a> {
+    /// A message for the vehicle (a heartbeat: for the vehicle and any
+    /// ground station).
+    Send(&'a MavMessage),
+    /// The report of one step boundary (the MCU sends it on its link as
+    /// two `MEMORY_VECT`; the host keeps it in the flight log).
+    Record(&'a DecisionRecord),
+}
+
+/// Where the flight is, for progress lines.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Stage {
+    /// Waiting for the vehicle's heartbeat.
+    Connecting,
+    /// Asking for the position stream.
+    RequestingStream,
+    /// Waiting for a local position.
+    AwaitingPosition,
+    /// Waiting for the local frame's origin.
+    AwaitingOrigin,
+    /// Streaming the start setpoint before OFFBOARD.
+    Prestreaming,
+    /// Arming and waiting for the heartbeat to show it.
+    Arming,
+    /// Entering the guided mode and waiting for the heartbeat to show it.
+    EnteringGuided,
+    /// Taking off and climbing to the start altitude.
+    TakingOff,
+    /// The decision loop.
+    Flying,
+    /// Handing the vehicle over.
+    HandingOver,
+    /// Over.
+    Finished,
 }
 
 /// A command waiting for its ack.
@@ -249,7 +319,7 @@ enum Phase {
     HoldingLast {
         until_vehicle_ms: u64,
     },
-    Finished(CompanionEnd),
+    Finished(FlightEnd),
 }
 
 /// The decision loop's state.
@@ -272,14 +342,13 @@ pub struct Companion {
     phase: Phase,
     vehicle: Option<VehicleState>,
     fix: Option<Fix>,
-    /// Companion time of the last accepted position stamp.
-    fix_local_ms: u64,
-    jump: Option<(u64, u64)>,
-    backsteps: u8,
+    clock: VehicleClock,
     rebooted: bool,
+    stats: TelemetryStats,
     target: Option<Fix>,
     origin: Option<LocalTangentPlane>,
-    last_heard: Option<u64>,
+    /// Companion and vehicle time anything valid was last heard from the vehicle.
+    last_heard: Option<(u64, Option<u64>)>,
     ack: Option<(MavCmd, MavResult)>,
     pending: Option<Pending>,
     armed_by_us: bool,
@@ -304,10 +373,9 @@ impl Companion {
             },
             vehicle: None,
             fix: None,
-            fix_local_ms: now,
-            jump: None,
-            backsteps: 0,
+            clock: VehicleClock::new(),
             rebooted: false,
+            stats: TelemetryStats::default(),
             target: None,
             origin: None,
             last_heard: None,
@@ -324,7 +392,7 @@ impl Companion {
     }
 
     /// How the flight ended (`None` while it goes on).
-    pub fn end(&self) -> Option<CompanionEnd> {
+    pub fn end(&self) -> Option<FlightEnd> {
         match self.phase {
             Phase::Finished(end) => Some(end),
             _ => None,
@@ -336,15 +404,85 @@ impl Companion {
         self.phase == Phase::Flying
     }
 
+    /// Where the flight is.
+    pub fn stage(&self) -> Stage {
+        match self.phase {
+            Phase::AwaitHeartbeat { .. } => Stage::Connecting,
+            Phase::RequestStream => Stage::RequestingStream,
+            Phase::AwaitPosition { .. } => Stage::AwaitingPosition,
+            Phase::AwaitOrigin { .. } => Stage::AwaitingOrigin,
+            Phase::Prestream { .. } => Stage::Prestreaming,
+            Phase::Arming | Phase::ConfirmArmed { .. } => Stage::Arming,
+            Phase::Guiding | Phase::ConfirmGuided { .. } => Stage::EnteringGuided,
+            Phase::TakingOff | Phase::Climbing { .. } => Stage::TakingOff,
+            Phase::Flying => Stage::Flying,
+            Phase::HandingOver { .. }
+            | Phase::ConfirmHandOver { .. }
+            | Phase::HoldingLast { .. } => Stage::HandingOver,
+            Phase::Finished(_) => Stage::Finished,
+        }
+    }
+
+    /// The configuration flown.
+    pub fn config(&self) -> &CompanionConfig {
+        &self.config
+    }
+
+    /// From now on, each decision's step is streamed this way.
+    pub fn set_shaping(&mut self, shaping: crate::setpoint::Shaping) {
+        self.config.flight.shaping = shaping;
+    }
+
     /// Setpoints sent so far.
     pub fn setpoints_sent(&self) -> u32 {
         self.setpoints_sent
     }
 
+    /// What telemetry refused.
+    pub fn stats(&self) -> TelemetryStats {
+        self.stats
+    }
+
+    /// The autopilot, once its heartbeat came.
+    pub fn vehicle(&self) -> Option<VehicleState> {
+        self.vehicle
+    }
+
+    /// The point the flight starts from and holds before the first
+    /// decision (known once a position came), ENU.
+    pub fn start(&self) -> [f32; 3] {
+        self.start
+    }
+
+    /// The vehicle's last position report.
+    pub fn position(&self) -> Option<Fix> {
+        self.fix
+    }
+
     /// The vehicle's time now, ms (0 before its first position).
     pub fn vehicle_now_ms(&self, now: u64) -> u64 {
-        self.fix
-            .map_or(0, |f| f.time_ms + now.saturating_sub(self.fix_local_ms))
+        self.clock.now_ms(now).unwrap_or(0)
+    }
+
+    /// When [`Companion::poll`] next has something to send (companion
+    /// ms): the caller may wait for frames until then.
+    pub fn next_due(&self, now: u64) -> u64 {
+        let setpoint = self.stream.map_or(u64::MAX, |_| {
+            let wait = self
+                .schedule
+                .next_ms()
+                .saturating_sub(self.vehicle_now_ms(now));
+            now.saturating_add(self.local_ms(wait))
+        });
+        match self.end() {
+            Some(_) => setpoint,
+            None => setpoint.min(self.next_heartbeat),
+        }
+    }
+
+    /// `vehicle_ms` of vehicle time as companion time.
+    fn local_ms(&self, vehicle_ms: u64) -> u64 {
+        self.clock.local_ms(vehicle_ms)
     }
 
     /// Takes one decoded frame.
@@ -359,11 +497,16 @@ impl Companion {
                 &frame.message,
                 self.origin.as_ref(),
             );
-            if let TargetReport::At(enu) = report {
-                if self.fix.is_some() {
+            match report {
+                TargetReport::At(enu) if self.fix.is_some() => {
                     let time_ms = self.vehicle_now_ms(now);
                     self.target = Some(Fix { time_ms, enu });
                 }
+                TargetReport::WithoutOrigin => {
+                    self.stats.target_without_origin =
+                        self.stats.target_without_origin.saturating_add(1)
+                }
+                _ => {}
             }
         }
     }
@@ -382,57 +525,66 @@ impl Companion {
                 });
             }
             MavMessage::LOCAL_POSITION_NED(p) => {
-                if !self.accept_stamp(u64::from(p.time_boot_ms), now) {
-                    return;
-                }
                 let enu = enu_from_ned([p.x, p.y, p.z]);
                 if !enu.iter().all(|v| v.is_finite()) {
                     return;
+                }
+                let count = |n: &mut u32| *n = n.saturating_add(1);
+                match self.clock.observe(p.time_boot_ms, now) {
+                    Stamp::Late => return count(&mut self.stats.late_stamps),
+                    Stamp::Implausible => return count(&mut self.stats.implausible_stamps),
+                    Stamp::Rebooted => {
+                        count(&mut self.stats.reboots);
+                        self.rebooted = true;
+                    }
+                    Stamp::Accepted | Stamp::Resynced => {}
                 }
                 self.fix = Some(Fix {
                     time_ms: u64::from(p.time_boot_ms),
                     enu,
                 });
-                self.fix_local_ms = now;
             }
-            MavMessage::COMMAND_ACK(a) => self.ack = Some((a.command, a.result)),
+            MavMessage::COMMAND_ACK(a) => {
+                if !self.ack_is_ours(a) {
+                    self.stats.acks_not_for_us = self.stats.acks_not_for_us.saturating_add(1);
+                    return;
+                }
+                self.ack = Some((a.command, a.result))
+            }
             MavMessage::GPS_GLOBAL_ORIGIN(_) | MavMessage::HOME_POSITION(_) => {
                 update_origin(&mut self.origin, message)
             }
             _ => {}
         }
-        self.last_heard = Some(now);
+        self.last_heard = Some((now, self.clock.now_ms(now)));
     }
 
-    /// Whether a position stamp fits the vehicle's clock (see the notes).
-    fn accept_stamp(&mut self, stamp: u64, now: u64) -> bool {
-        let Some(last) = self.fix.map(|f| f.time_ms) else {
-            return true;
-        };
-        if stamp + REBOOT_BACKSTEP_MS <= last {
-            self.backsteps = self.backsteps.saturating_add(1);
-            self.rebooted |= self.backsteps >= 2;
-            return false;
-        }
-        self.backsteps = 0;
-        if stamp < last {
-            return false;
-        }
-        if stamp > self.vehicle_now_ms(now) + JUMP_MS {
-            // A jump: taken only when the next stamp continues from it.
-            let confirmed = self
-                .jump
-                .is_some_and(|(s, at)| stamp >= s && stamp <= s + now.saturating_sub(at) + JUMP_MS);
-            self.jump = (!confirmed).then_some((stamp, now));
-            return confirmed;
-        }
-        self.jump = None;
+    /// Whether an ack answers us: addressed to us, or to nobody (MAVLink 1
+    /// autopilots send them so).
+    #[cfg(feature = "std")]
+    fn ack_is_ours(&self, a: &mavlink::dialects::common::COMMAND_ACK_DATA) -> bool {
+        (a.target_system == 0 || a.target_system == self.config.system_id)
+            && (a.target_component == 0 || a.target_component == self.config.component_id)
+    }
+
+    /// Without `std` the addressee cannot be read (see the notes).
+    #[cfg(not(feature = "std"))]
+    fn ack_is_ours(&self, _: &mavlink::dialects::common::COMMAND_ACK_DATA) -> bool {
         true
     }
 
-    fn heartbeat_lost(&self, now: u64) -> bool {
-        self.last_heard
-            .is_none_or(|t| now.saturating_sub(t) > self.config.heartbeat_loss_ms)
+    /// Nothing valid from the vehicle for `heartbeat_loss_ms` of vehicle
+    /// time, or that long of companion time (the machine then stops
+    /// commanding).
+    pub fn heartbeat_lost(&self, now: u64) -> bool {
+        let limit = self.config.heartbeat_loss_ms;
+        self.last_heard.is_none_or(|(local, vehicle)| {
+            let vehicle_silent = match (self.clock.now_ms(now), vehicle) {
+                (Some(t), Some(heard)) => t.saturating_sub(heard) > limit,
+                _ => false,
+            };
+            now.saturating_sub(local) > limit || vehicle_silent
+        })
     }
 
     /// Sends what is due and moves the flight on; `pilot` decides (it
@@ -441,11 +593,11 @@ impl Companion {
         &mut self,
         now: u64,
         pilot: &mut impl FnMut(u64, &Observation) -> (Decision, u32),
-        out: &mut impl FnMut(&MavMessage),
+        out: &mut impl FnMut(Output<'_>),
     ) {
         if self.end().is_none() && now >= self.next_heartbeat {
-            self.next_heartbeat = now + HEARTBEAT_MS;
-            out(&autopilot::companion_heartbeat());
+            self.next_heartbeat = now + self.local_ms(HEARTBEAT_MS);
+            out(Output::Send(&autopilot::companion_heartbeat()));
         }
         // The phase first: a decision's new setpoint goes out at once and
         // restarts the schedule, rather than after a last copy of the old one.
@@ -455,11 +607,11 @@ impl Companion {
             self.stream = None;
         }
         self.send_due_setpoint(now, out);
-        if let (Phase::Finished(CompanionEnd::Failed(_)), true) = (self.phase, self.armed_by_us) {
+        if let (Phase::Finished(FlightEnd::Failed(_)), true) = (self.phase, self.armed_by_us) {
             // Gave up: a vehicle still on the ground is disarmed (best effort, once).
             self.armed_by_us = false;
             if self.fix.is_none_or(|f| f.enu[2] < ON_GROUND_M) {
-                out(&autopilot::arm(self.config.vehicle, false));
+                out(Output::Send(&autopilot::arm(self.config.vehicle, false)));
             }
         }
     }
@@ -468,7 +620,7 @@ impl Companion {
         &mut self,
         setpoint: Option<Stream>,
         now: u64,
-        out: &mut impl FnMut(&MavMessage),
+        out: &mut impl FnMut(Output<'_>),
     ) {
         if setpoint != self.stream {
             self.stream = setpoint;
@@ -477,7 +629,7 @@ impl Companion {
         }
     }
 
-    fn send_due_setpoint(&mut self, now: u64, out: &mut impl FnMut(&MavMessage)) {
+    fn send_due_setpoint(&mut self, now: u64, out: &mut impl FnMut(Output<'_>)) {
         let Some(stream) = self.stream else {
             return;
         };
@@ -485,11 +637,11 @@ impl Companion {
         let Some(stamp) = self.schedule.due(t, self.config.setpoint_period_ms) else {
             return;
         };
-        out(&setpoint_message(
+        out(Output::Send(&setpoint_message(
             self.config.vehicle,
             stamp,
             stream.reference(t),
-        ));
+        )));
         self.setpoints_sent = self.setpoints_sent.wrapping_add(1);
     }
 }

@@ -10,7 +10,7 @@ impl Companion {
         message: MavMessage,
         retry_refused: bool,
         now: u64,
-        out: &mut impl FnMut(&MavMessage),
+        out: &mut impl FnMut(Output<'_>),
     ) {
         let MavMessage::COMMAND_LONG(c) = &message else {
             return;
@@ -24,22 +24,24 @@ impl Companion {
             retry_refused_until: retry_refused.then_some(now + REFUSED_RETRY_FOR_MS),
             resend_at: None,
         });
-        out(&message);
+        out(Output::Send(&message));
     }
 
     /// The pending command's fate: `None` while it waits.
     pub(super) fn command_result(
         &mut self,
         now: u64,
-        out: &mut impl FnMut(&MavMessage),
+        out: &mut impl FnMut(Output<'_>),
     ) -> Option<Result<(), CompanionError>> {
+        let ack_timeout = self.local_ms(self.config.ack_timeout_ms);
+        let retry_pause = self.local_ms(REFUSED_RETRY_MS);
         let p = self.pending.as_mut()?;
         let mut send = |p: &mut Pending| {
             if let MavMessage::COMMAND_LONG(c) = &mut p.message {
                 c.confirmation = u8::try_from(p.attempt).unwrap_or(u8::MAX);
             }
             p.sent_at = now;
-            out(&p.message);
+            out(Output::Send(&p.message));
         };
         if let Some(at) = p.resend_at {
             if now >= at {
@@ -56,7 +58,7 @@ impl Companion {
                     Some(Ok(()))
                 }
                 _ if p.retry_refused_until.is_some_and(|until| now < until) => {
-                    p.resend_at = Some(now + REFUSED_RETRY_MS);
+                    p.resend_at = Some(now + retry_pause);
                     None
                 }
                 result => {
@@ -65,7 +67,7 @@ impl Companion {
                     Some(Err(CompanionError::Refused(command, result)))
                 }
             },
-            _ if now >= p.sent_at + self.config.ack_timeout_ms => {
+            _ if now >= p.sent_at + ack_timeout => {
                 p.attempt += 1;
                 if p.attempt >= self.config.command_tries.max(1) {
                     let command = p.command;
@@ -81,7 +83,7 @@ impl Companion {
 
     /// The phase after the set-up step `done`, in the flavour's order.
     pub(super) fn after(&self, done: Phase, flavour: Flavour, now: u64) -> Phase {
-        let confirm = now + self.config.confirm_ms;
+        let confirm = now + self.local_ms(self.config.confirm_ms);
         let climb = Phase::Climbing {
             deadline: now + self.config.takeoff_wait_ms,
         };
@@ -110,10 +112,10 @@ impl Companion {
         &mut self,
         now: u64,
         pilot: &mut impl FnMut(u64, &Observation) -> (Decision, u32),
-        out: &mut impl FnMut(&MavMessage),
+        out: &mut impl FnMut(Output<'_>),
     ) -> Phase {
         let phase = self.phase;
-        let fail = |e| Phase::Finished(CompanionEnd::Failed(e));
+        let fail = |e| Phase::Finished(FlightEnd::Failed(e));
         let Some(vehicle) = self.vehicle else {
             return match phase {
                 Phase::AwaitHeartbeat { deadline } if now >= deadline => {
@@ -153,7 +155,7 @@ impl Companion {
                     self.start = [f.enu[0], f.enu[1], self.altitude_m];
                     if self.config.target_source == TargetSource::Global {
                         Phase::AwaitOrigin {
-                            deadline: now + self.config.position_wait_ms.min(30_000),
+                            deadline: now + self.config.position_wait_ms.min(ORIGIN_WAIT_MS),
                             next_request: now,
                             ask_home: false,
                         }
@@ -186,7 +188,7 @@ impl Companion {
                 } else {
                     GPS_GLOBAL_ORIGIN_ID
                 };
-                out(&autopilot::request_message(target, id));
+                out(Output::Send(&autopilot::request_message(target, id)));
                 Phase::AwaitOrigin {
                     deadline,
                     next_request: now + ORIGIN_REQUEST_MS,
@@ -224,7 +226,9 @@ impl Companion {
                 if flavour.is_guided(vehicle.custom_mode) {
                     self.advance(phase, flavour, now, out)
                 } else if now >= deadline {
-                    fail(CompanionError::ModeNotConfirmed)
+                    fail(CompanionError::ModeNotConfirmed {
+                        custom_mode: vehicle.custom_mode,
+                    })
                 } else {
                     phase
                 }
@@ -248,7 +252,10 @@ impl Companion {
                     };
                     Phase::Flying
                 } else if now >= deadline {
-                    fail(CompanionError::TakeoffTimeout)
+                    fail(CompanionError::TakeoffTimeout {
+                        wanted_m: self.altitude_m,
+                        at_m: self.fix.map_or(f32::NAN, |f| f.enu[2]),
+                    })
                 } else {
                     phase
                 }
@@ -256,24 +263,24 @@ impl Companion {
             Phase::Flying => self.fly(now, vehicle, pilot, out),
             Phase::HandingOver { mode } => match self.command_result(now, out) {
                 None => phase,
-                Some(Err(_)) => Phase::Finished(CompanionEnd::Completed { handed_over: false }),
+                Some(Err(_)) => Phase::Finished(FlightEnd::Completed { handed_over: false }),
                 Some(Ok(())) => Phase::ConfirmHandOver {
-                    deadline: now + self.config.confirm_ms,
+                    deadline: now + self.local_ms(self.config.confirm_ms),
                     mode,
                 },
             },
             Phase::ConfirmHandOver { deadline, mode } => {
                 if flavour.is_mode(vehicle.custom_mode, mode) {
-                    Phase::Finished(CompanionEnd::Completed { handed_over: true })
+                    Phase::Finished(FlightEnd::Completed { handed_over: true })
                 } else if now >= deadline {
-                    Phase::Finished(CompanionEnd::Completed { handed_over: false })
+                    Phase::Finished(FlightEnd::Completed { handed_over: false })
                 } else {
                     phase
                 }
             }
             Phase::HoldingLast { until_vehicle_ms } => {
                 if self.vehicle_now_ms(now) >= until_vehicle_ms {
-                    Phase::Finished(CompanionEnd::Completed { handed_over: true })
+                    Phase::Finished(FlightEnd::Completed { handed_over: true })
                 } else {
                     phase
                 }
@@ -288,7 +295,7 @@ impl Companion {
         done: Phase,
         flavour: Flavour,
         now: u64,
-        out: &mut impl FnMut(&MavMessage),
+        out: &mut impl FnMut(Output<'_>),
     ) -> Phase {
         let next = self.after(done, flavour, now);
         self.begin(next, flavour, now, out);
@@ -301,7 +308,7 @@ impl Companion {
         phase: Phase,
         flavour: Flavour,
         now: u64,
-        out: &mut impl FnMut(&MavMessage),
+        out: &mut impl FnMut(Output<'_>),
     ) {
         let target = self.config.vehicle;
         match phase {

@@ -5,9 +5,10 @@
 
 use anyhow::{anyhow, bail, Context, Result};
 use mavlink_bridge::autopilot::Flavour;
+use mavlink_bridge::companion::CompanionConfig;
+use mavlink_bridge::driver::{Driver, Progress};
 use mavlink_bridge::endpoint::Endpoint;
 use mavlink_bridge::link::Link;
-use mavlink_bridge::session::{Progress, Session, SessionConfig};
 use mavlink_bridge::setpoint::Shaping;
 use sim_host::eval::evaluate::run_episode;
 use sim_host::eval::metrics::episode_metrics;
@@ -17,7 +18,7 @@ use sim_host::policy::{by_name, Policy};
 use sim_host::report::figures::{render_lines, Series};
 use sim_host::sitl::fly::{fly, BridgeOptions, Vehicle};
 use sim_host::sitl::identify::{
-    best_response, excursions, ks_distance, record, replay, Covered, Recording, Spread,
+    self, best_response, excursions, ks_distance, record, replay, Covered, Recording, Spread,
 };
 use sim_host::sitl::vehicle::SitlOptions;
 use sim_host::world::dynamics::PositionController;
@@ -96,16 +97,18 @@ fn fly_recording(address: &str, args: &IdentifyArgs<'_>) -> Result<Recording> {
     let settings = SimConfig::default().validate()?;
     let core = settings.core();
     let link = Link::open(address).with_context(|| format!("cannot open {address}"))?;
-    let config = SessionConfig::default();
+    let mut config = CompanionConfig::default();
+    config.flight.steps = args.steps;
+    // No target: the walk flies on without one, from 2 s after the climb.
+    config.flight.target_lost_ms = identify::NO_TARGET_MS;
+    config.flight.settle_ms = identify::SETTLE_MS;
     let endpoint = Endpoint::new(link, config.system_id, config.component_id);
     let progress = Progress::new(|line| eprintln!("{line}"));
-    let mut session = Session::connect_with_progress(endpoint, config, Some(progress))?;
     let altitude = core.levels().height(settings.raw().run.start_level);
-    let start = session.take_control(altitude)?;
-    eprintln!("holding {start:?}; flying {} decisions", args.steps);
+    let mut driver = Driver::new(endpoint, config, args.steps, altitude, Some(progress));
+    eprintln!("flying {} decisions after the take-off", args.steps);
     let mut r = record(
-        &mut session,
-        start,
+        &mut driver,
         core.levels(),
         core.motion().step_m(),
         args.steps,

@@ -3,12 +3,14 @@
 use super::*;
 use anyhow::{bail, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
+use mavlink_bridge::autopilot::Target;
 use mavlink_bridge::autopilot::{EndAction, Flavour};
+use mavlink_bridge::companion::CompanionConfig;
 use mavlink_bridge::link::Link;
-use mavlink_bridge::session::SessionConfig;
+use mavlink_bridge::schedule::FlightConfig;
 use mavlink_bridge::setpoint::Shaping;
 use mavlink_bridge::signing::SigningKey;
-use mavlink_bridge::telemetry::TargetSource;
+use mavlink_bridge::target::TargetSource;
 use sim_host::eval::trajectory::Trajectory;
 use sim_host::output::{write_atomic, write_text};
 use sim_host::report::render::render_episode;
@@ -185,24 +187,29 @@ pub(crate) fn bridge_options(link: &FlyArgs) -> Result<BridgeOptions> {
         None => None,
     };
     Ok(BridgeOptions {
-        session: SessionConfig {
-            vehicle_system,
-            vehicle_component,
+        config: CompanionConfig {
+            vehicle: Target {
+                system: vehicle_system,
+                component: vehicle_component,
+            },
             target_system: link.target_sysid,
             target_source: match link.target_frame {
                 TargetFrameArg::Global => TargetSource::Global,
                 TargetFrameArg::LocalNed => TargetSource::LocalNed,
             },
             heartbeat_loss_ms: (heartbeat_loss * 1000.0) as u64,
-            position_wait: std::time::Duration::from_secs_f64(position_wait),
-            ..SessionConfig::default()
+            position_wait_ms: (position_wait * 1000.0) as u64,
+            flight: FlightConfig {
+                on_end: match link.on_end {
+                    OnEndArg::Hold => EndAction::Hold,
+                    OnEndArg::Land => EndAction::Land,
+                    OnEndArg::Rtl => EndAction::Rtl,
+                },
+                target_lost_ms: (target_lost * 1000.0) as u64,
+                ..FlightConfig::default()
+            },
+            ..CompanionConfig::default()
         },
-        on_end: match link.on_end {
-            OnEndArg::Hold => EndAction::Hold,
-            OnEndArg::Land => EndAction::Land,
-            OnEndArg::Rtl => EndAction::Rtl,
-        },
-        target_lost_ms: (target_lost * 1000.0) as u64,
         signing_key,
         tlog: None,
         progress: true,

@@ -16,16 +16,12 @@ use crate::sitl::vehicle::{Sitl, SitlOptions, SitlReport};
 use crate::world::env::Env;
 use crate::world::settings::ValidSettings;
 use anyhow::{anyhow, bail, Result};
-use firmware_core::action::Action;
-use firmware_core::controller::{Controller, HoldReason};
+use firmware_core::controller::Controller;
 use firmware_core::mission::{CheckedMission, Mission, MAX_MISSION_BYTES};
-use firmware_core::safety::Command;
-use mavlink_bridge::companion::{Companion, CompanionConfig, CompanionEnd};
-use mavlink_bridge::decision_record::{
-    command_code, BoundaryKind, DecisionRecord, RecordAssembler, OUTSIDE_WORLD_FLAG, RECORD_WORDS,
-};
+use mavlink_bridge::companion::{Companion, CompanionConfig, FlightEnd, Output};
+use mavlink_bridge::decision_record::{command_code, BoundaryKind, DecisionRecord, RECORD_WORDS};
 use mavlink_bridge::endpoint::Endpoint;
-use mavlink_bridge::flight::{Hold, StepLog};
+use mavlink_bridge::flight_log::{Hold, StepLog};
 use mavlink_bridge::link::Link;
 use mavlink_bridge::setpoint::Shaping;
 use mavlink_bridge::MavMessage;
@@ -77,7 +73,7 @@ pub struct CompanionRun {
     /// One record per step boundary.
     pub records: Vec<DecisionRecord>,
     /// How it ended.
-    pub end: CompanionEnd,
+    pub end: FlightEnd,
     /// Setpoints it sent.
     pub setpoints: u32,
     /// Of those, between the first boundary and the last (the decision
@@ -110,7 +106,6 @@ pub fn run(
         now(),
     );
     let mut records = Vec::new();
-    let mut assembler = RecordAssembler::default();
     let mut flight_setpoints = 0;
     let mut send_error = None;
     while companion.end().is_none() {
@@ -121,10 +116,13 @@ pub fn run(
             companion.on_frame(&frame, now());
         }
         let mut pilot = |t, o: &_| (controller.step(t, o), 0);
-        companion.poll(now(), &mut pilot, &mut |m| {
+        companion.poll(now(), &mut pilot, &mut |o| {
+            let m = match o {
+                Output::Record(r) => return records.push(*r),
+                Output::Send(m) => m,
+            };
             let setpoint = matches!(m, MavMessage::SET_POSITION_TARGET_LOCAL_NED(_));
             flight_setpoints += u32::from(setpoint && in_flight(&records));
-            records.extend(assembler.push(m));
             if let Err(e) = endpoint.send(m) {
                 send_error.get_or_insert(e);
             }
@@ -135,7 +133,7 @@ pub fn run(
     }
     Ok(CompanionRun {
         records,
-        end: companion.end().unwrap_or(CompanionEnd::HeartbeatLost),
+        end: companion.end().unwrap_or(FlightEnd::HeartbeatLost),
         setpoints: companion.setpoints_sent(),
         flight_setpoints,
     })
@@ -183,29 +181,7 @@ pub fn replay(
 /// The records as the host bridge's step log (to judge the flight the
 /// same way).
 pub fn step_logs(records: &[DecisionRecord]) -> Vec<StepLog> {
-    records
-        .iter()
-        .map(|r| StepLog {
-            step: r.step,
-            time_ms: u64::from(r.time_ms),
-            uav: r.observation.uav,
-            target: r.observation.target,
-            command: r.command.map(|c| match Action::from_index(usize::from(c)) {
-                Some(a) => Command::Move(a),
-                None => Command::Hold,
-            }),
-            hold: match r.kind {
-                BoundaryKind::StaleTelemetry => Some(Hold::StaleTelemetry),
-                BoundaryKind::TargetLost => Some(Hold::TargetLost),
-                _ if r.flags & OUTSIDE_WORLD_FLAG != 0 => {
-                    Some(Hold::Controller(HoldReason::TargetOutsideWorld))
-                }
-                _ => None,
-            },
-            q: r.q,
-            target_visible: r.flags & 1 != 0,
-        })
-        .collect()
+    records.iter().map(|r| StepLog::of(r, None)).collect()
 }
 
 /// Where the companion runs.

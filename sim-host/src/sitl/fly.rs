@@ -15,11 +15,11 @@ use anyhow::{anyhow, Context, Result};
 use firmware_core::controller::Controller;
 use firmware_core::geometry::ObstacleMap;
 use firmware_core::safety::Command;
-use mavlink_bridge::autopilot::EndAction;
+use mavlink_bridge::companion::CompanionConfig;
+use mavlink_bridge::driver::{Driver, Progress};
 use mavlink_bridge::endpoint::Endpoint;
-use mavlink_bridge::flight::{fly as fly_steps, FlightConfig, FlightLog, StepLog};
+use mavlink_bridge::flight_log::{FlightLog, StepLog};
 use mavlink_bridge::link::Link;
-use mavlink_bridge::session::{Progress, Session, SessionConfig};
 use mavlink_bridge::signing::{Signer, SigningKey};
 use mavlink_bridge::tlog::Tlog;
 use std::path::PathBuf;
@@ -33,14 +33,11 @@ pub const AFTERMATH_MS: u64 = 2000;
 
 /// How the bridge flies: identity, target input, supervision limits,
 /// signing and logging.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Default)]
 pub struct BridgeOptions {
-    /// Identity, target input, waits and limits of the session.
-    pub session: SessionConfig,
-    /// What the vehicle is handed over to after the last step.
-    pub on_end: EndAction,
-    /// No target report for this long → Hold, vehicle ms.
-    pub target_lost_ms: u64,
+    /// Identity, target input, waits and limits of the flight machine (its
+    /// steps, period and shaping come from the simulator's settings).
+    pub config: CompanionConfig,
     /// Sign everything and accept only frames signed with this key (the
     /// SITL vehicle gets the same key).
     pub signing_key: Option<SigningKey>,
@@ -48,20 +45,6 @@ pub struct BridgeOptions {
     pub tlog: Option<PathBuf>,
     /// Print progress lines for long waits on stderr.
     pub progress: bool,
-}
-
-impl Default for BridgeOptions {
-    fn default() -> Self {
-        let flight = FlightConfig::default();
-        Self {
-            session: SessionConfig::default(),
-            on_end: flight.on_end,
-            target_lost_ms: flight.target_lost_ms,
-            signing_key: None,
-            tlog: None,
-            progress: false,
-        }
-    }
 }
 
 /// The other end of the bridge's link (built once per flight: the size of
@@ -164,15 +147,10 @@ pub fn fly(
     controller.set_roads(settings.recovery_roads());
     controller.reset(exploration_seed(seed, episode));
     let altitude = core.levels().height(raw.run.start_level);
-    let flight = FlightConfig {
-        steps: raw.episode.max_steps,
-        period_ms: STEP_MS,
-        on_end: bridge.on_end,
-        target_lost_ms: bridge.target_lost_ms,
-        shaping: raw.dynamics.shaping,
-        ..FlightConfig::default()
-    };
-    let session = bridge.session;
+    let mut config = bridge.config;
+    config.flight.steps = raw.episode.max_steps;
+    config.flight.period_ms = STEP_MS;
+    config.flight.shaping = raw.dynamics.shaping;
     let signer = |link_id| bridge.signing_key.clone().map(|k| Signer::new(k, link_id));
 
     let mut options_speedup = 1.0;
@@ -200,9 +178,9 @@ pub fn fly(
                 links,
                 SitlOptions {
                     period_ms: STEP_MS,
-                    target_frame: session.target_source,
-                    vehicle_system: session.vehicle_system,
-                    target_system: session.target_system,
+                    target_frame: config.target_source,
+                    vehicle_system: config.vehicle.system,
+                    target_system: config.target_system,
                     dynamics: raw.dynamics.model,
                     ..options
                 },
@@ -216,10 +194,10 @@ pub fn fly(
         Vehicle::Autopilot(link) => (link, None),
     };
 
-    // The session (and its link) lives until the SITL vehicle has stopped.
-    let mut live_session = None;
+    // The driver (and its link) lives until the SITL vehicle has stopped.
+    let mut live_driver = None;
     let flown = (|| -> Result<FlightLog> {
-        let mut endpoint = Endpoint::new(bridge_link, session.system_id, session.component_id);
+        let mut endpoint = Endpoint::new(bridge_link, config.system_id, config.component_id);
         if let Some(s) = signer(0) {
             endpoint = endpoint.with_signing(s);
         }
@@ -231,9 +209,9 @@ pub fn fly(
         let progress = bridge
             .progress
             .then(|| Progress::new(|line| eprintln!("{line}")));
-        let s = live_session.insert(Session::connect_with_progress(endpoint, session, progress)?);
-        let start = s.take_control(altitude)?;
-        Ok(fly_steps(s, &mut controller, start, flight)?)
+        let steps = config.flight.steps;
+        let driver = live_driver.insert(Driver::new(endpoint, config, steps, altitude, progress));
+        Ok(driver.fly(&mut controller)?)
     })();
     let (sitl_report, relay_stats) = match sitl {
         Some((stop, handle, relay)) => {
@@ -252,10 +230,10 @@ pub fn fly(
         }
         None => (None, None),
     };
-    let tlog = live_session
+    let tlog = live_driver
         .as_mut()
-        .and_then(|s| s.endpoint_mut().finish_tlog());
-    drop(live_session);
+        .and_then(|d| d.endpoint_mut().finish_tlog());
+    drop(live_driver);
     let log = flown?;
     let tlog_frames = match tlog {
         Some(Ok(n)) => Some(n),

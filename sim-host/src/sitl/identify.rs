@@ -1,7 +1,7 @@
 //! The vehicle model identified against a real autopilot.
 //!
 //! [`record`] flies a real autopilot (PX4 SITL, in practice) through the
-//! bridge's own session: after the take-off, one decision per period, each a
+//! bridge's own flight machine: after the take-off, one decision per period, each a
 //! setpoint computed exactly as the controller computes it (the measured
 //! position, the nearest altitude level, one action's step) and streamed as
 //! the bridge streams it, the first half position-only and the second half
@@ -21,16 +21,21 @@ use crate::world::dynamics::{PositionController, Vehicle};
 use crate::world::env::{fly_stream, STEP_MS};
 use anyhow::{bail, Result};
 use firmware_core::action::{Action, Motion, UavState};
+use firmware_core::controller::{Decision, Observation};
 use firmware_core::geometry::AltitudeLevels;
-use mavlink_bridge::autopilot::EndAction;
-use mavlink_bridge::session::Session;
-use mavlink_bridge::setpoint::{Shaping, Stream};
+use firmware_core::safety::Command;
+use mavlink_bridge::companion::FlightEnd;
+use mavlink_bridge::driver::Driver;
+use mavlink_bridge::setpoint::Shaping;
 use rand::Rng;
 use serde::{Deserialize, Serialize};
-use std::time::Duration;
 
 /// Half-width of the box the walk stays in, around the start, metres.
 pub const BOX_HALF_M: f32 = 30.0;
+/// The walk has no target: target-loss supervision set beyond any flight, ms.
+pub const NO_TARGET_MS: u64 = 1 << 40;
+/// The walk's first decision comes this long after the climb, vehicle ms.
+pub const SETTLE_MS: u64 = 2000;
 
 /// One decision as flown.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -63,10 +68,10 @@ pub struct Recording {
 }
 
 /// Flies `steps` decisions (half of them position-only, half with feed-
-/// forward) with `session`, which holds the vehicle at `start`; then holds.
+/// forward) with `driver`, whose machine flies `steps` decisions with
+/// target supervision off; then it hands the vehicle over (Hold).
 pub fn record(
-    session: &mut Session,
-    start: [f32; 3],
+    driver: &mut Driver,
     levels: &AltitudeLevels,
     step_m: f32,
     steps: u32,
@@ -75,76 +80,64 @@ pub fn record(
 ) -> Result<Recording> {
     let motion = Motion::new(step_m, *levels).map_err(|e| anyhow::anyhow!("{e:?}"))?;
     let mut rng = stream(seed, Purpose::Identify);
-    session.stream_setpoint(Some(Stream::Hold(start)))?;
     let mut decisions = Vec::with_capacity(steps as usize);
-    let mut fixes = Vec::new();
-    let mut last_fix = None;
-    let mut next_ms = None;
+    let mut fixes: Vec<(u64, [f32; 3])> = Vec::new();
     let mut action = Action::North;
-    while decisions.len() < steps as usize {
-        session.pump(Duration::from_millis(5))?;
-        if session.heartbeat_lost() {
-            bail!(
-                "the vehicle went silent after {} decisions",
-                decisions.len()
-            );
-        }
-        if let Some(v) = session.vehicle() {
-            if !v.armed || !v.flavour.is_guided(v.custom_mode) {
-                bail!(
-                    "the vehicle left the guided mode or disarmed after {} decisions",
-                    decisions.len()
-                );
+    let mut failed = None;
+    let mut reported = 0;
+    driver.companion_mut().set_shaping(Shaping::PositionOnly);
+    while driver.companion().end().is_none() {
+        let shaping = driver.companion().config().flight.shaping;
+        let start = driver.companion().start();
+        let mut pilot = |time_ms: u64, o: &Observation| {
+            let level = levels.nearest_level(o.uav[2]);
+            let walk = UavState::new(o.uav[0], o.uav[1], level, levels).map(|here| {
+                action = next_action(&mut rng, action, &here, &motion, start);
+                (here, motion.apply(&here, action))
+            });
+            let (command, setpoint) = match walk {
+                Ok((_, goal)) => (Command::Move(action), Some(goal.position())),
+                Err(e) => {
+                    failed.get_or_insert(format!("the vehicle's position {:?}: {e:?}", o.uav));
+                    (Command::Hold, None)
+                }
+            };
+            if let Some(goal) = setpoint {
+                decisions.push(RecordedDecision {
+                    time_ms,
+                    from: o.uav,
+                    to: [goal.horizontal().x, goal.horizontal().y, goal.z()],
+                    action: action.index() as u8,
+                    shaping,
+                });
             }
-        }
-        let Some(fix) = session.telemetry.position else {
-            continue;
+            Decision::without_inference(command, None, setpoint, decisions.len() as u32)
         };
-        if last_fix == Some(fix.time_ms) {
-            continue;
+        driver.turn(&mut pilot)?;
+        if let Some(e) = failed.take() {
+            bail!("{e}");
         }
-        last_fix = Some(fix.time_ms);
-        fixes.push((fix.time_ms, fix.enu));
-        let due = *next_ms.get_or_insert(fix.time_ms + 2000);
-        if fix.time_ms < due {
-            continue;
-        }
-        next_ms = Some(due + STEP_MS);
-        let level = levels.nearest_level(fix.enu[2]);
-        let here = UavState::new(fix.enu[0], fix.enu[1], level, levels)
-            .map_err(|e| anyhow::anyhow!("the vehicle's position {:?}: {e:?}", fix.enu))?;
-        action = next_action(&mut rng, action, &here, &motion, start);
-        let goal = motion.apply(&here, action).position();
-        let to = [goal.horizontal().x, goal.horizontal().y, goal.z()];
-        let shaping = if decisions.len() < steps as usize / 2 {
-            Shaping::PositionOnly
-        } else {
-            Shaping::FeedForward
-        };
-        session.stream_setpoint(Some(shaping.step(fix.enu, to, fix.time_ms, STEP_MS)))?;
-        decisions.push(RecordedDecision {
-            time_ms: fix.time_ms,
-            from: fix.enu,
-            to,
-            action: action.index() as u8,
-            shaping,
-        });
-        progress(decisions.len() as u32);
-    }
-    // One more period, so the last decision's end is recorded.
-    let end = next_ms.unwrap_or(0);
-    while fixes.last().is_none_or(|f| f.0 < end) {
-        session.pump(Duration::from_millis(5))?;
-        if session.heartbeat_lost() {
-            break;
-        }
-        if let Some(fix) = session.telemetry.position {
+        if let Some(fix) = driver.companion().position() {
             if fixes.last().is_none_or(|f| f.0 < fix.time_ms) {
                 fixes.push((fix.time_ms, fix.enu));
             }
         }
+        let n = decisions.len() as u32;
+        if n >= steps / 2 && shaping == Shaping::PositionOnly {
+            driver.companion_mut().set_shaping(Shaping::FeedForward);
+        }
+        if n > reported {
+            reported = n;
+            progress(n);
+        }
     }
-    session.hand_over(EndAction::Hold)?;
+    match driver.companion().end() {
+        Some(FlightEnd::Completed { .. }) => {}
+        end => bail!(
+            "the identification flight ended after {} decisions: {end:?}",
+            decisions.len()
+        ),
+    }
     Ok(Recording {
         autopilot: String::new(),
         seed,

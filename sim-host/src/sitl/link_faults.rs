@@ -13,7 +13,7 @@ use mavlink::dialects::common::{
     MavAutopilot, MavModeFlag, MavState, MavType, HEARTBEAT_DATA, LOCAL_POSITION_NED_DATA,
 };
 use mavlink_bridge::endpoint::Endpoint;
-use mavlink_bridge::flight::{FlightEnd, Hold};
+use mavlink_bridge::flight_log::{FlightEnd, Hold};
 use mavlink_bridge::link::Link;
 use mavlink_bridge::signing::{Signer, SigningKey};
 use mavlink_bridge::MavMessage;
@@ -223,7 +223,7 @@ fn outcome(name: &str, seed: u64, flown: Result<FlightReport>, peer_received: u6
                 scenario: name.into(),
                 seed,
                 end: match r.log.end {
-                    FlightEnd::Completed => "completed".into(),
+                    FlightEnd::Completed { .. } => "completed".into(),
                     other => format!("{other:?}"),
                 },
                 steps: r.log.steps.len().saturating_sub(1),

@@ -16,7 +16,7 @@
 use crate::report::device_report::{build_image, footprint, parse_output};
 use crate::sitl::companion::{in_flight, CompanionRun};
 use anyhow::{anyhow, bail, Context, Result};
-use mavlink_bridge::companion::CompanionEnd;
+use mavlink_bridge::companion::FlightEnd;
 use mavlink_bridge::decision_record::{DecisionRecord, RecordAssembler};
 use mavlink_bridge::tlog::Tlog;
 use mavlink_bridge::wire::Deframer;
@@ -337,7 +337,7 @@ impl Pil {
             CompanionRun {
                 records: tapped.records,
                 end: if completed {
-                    CompanionEnd::Completed {
+                    FlightEnd::Completed {
                         handed_over: end == "Completed(handed_over)",
                     }
                 } else {

@@ -49,7 +49,9 @@ mod target {
     use firmware_core::qnet::Arena;
     use heapless::spsc::{Consumer, Producer, Queue};
     use mavlink::MavHeader;
-    use mavlink_bridge::companion::{Companion, CompanionConfig, CompanionEnd, CompanionError};
+    use mavlink_bridge::companion::{
+        Companion, CompanionConfig, CompanionError, FlightEnd, Output,
+    };
     use mavlink_bridge::wire::{encode, Deframer, WireError, MAX_FRAME_LEN};
     use mavlink_bridge::MavMessage;
 
@@ -290,7 +292,7 @@ mod target {
         let mut sequence = 0u8;
         let mut frame = [0u8; MAX_FRAME_LEN];
         let config = CompanionConfig::default();
-        let mut send = |m: &MavMessage| {
+        let mut send_message = |m: &MavMessage| {
             let header = MavHeader {
                 system_id: u32::from(config.system_id),
                 component_id: config.component_id,
@@ -327,7 +329,11 @@ mod target {
                 decisions += 1;
                 (d, u32::try_from(to_instructions(ticks)).unwrap_or(u32::MAX))
             };
-            companion.poll(now_ms(), &mut pilot, &mut send);
+            // A boundary's record goes on the link as two MEMORY_VECT.
+            companion.poll(now_ms(), &mut pilot, &mut |o| match o {
+                Output::Send(m) => send_message(m),
+                Output::Record(r) => r.messages().iter().for_each(&mut send_message),
+            });
             busy_ticks += now_ticks().saturating_sub(woke);
             if let Some(end) = companion.end() {
                 break end;
@@ -361,7 +367,7 @@ mod target {
         number("last_unparsable_id", u64::from(last_unparsable));
         number("rx_dropped", u64::from(RX_DROPPED.load(Ordering::Relaxed)));
         number("stack_peak_bytes", stack_peak as u64);
-        matches!(end, CompanionEnd::Completed { .. })
+        matches!(end, FlightEnd::Completed { .. })
     }
 
     /// One `key: value` line on the semihosting console — without
@@ -391,15 +397,15 @@ mod target {
     }
 
     /// The end as the host reads it.
-    fn end_name(end: &CompanionEnd) -> &'static str {
+    fn end_name(end: &FlightEnd) -> &'static str {
         match end {
-            CompanionEnd::Completed { handed_over: true } => "Completed(handed_over)",
-            CompanionEnd::Completed { handed_over: false } => "Completed(not_handed_over)",
-            CompanionEnd::Yielded { .. } => "Yielded",
-            CompanionEnd::Disarmed => "Disarmed",
-            CompanionEnd::HeartbeatLost => "HeartbeatLost",
-            CompanionEnd::VehicleRebooted => "VehicleRebooted",
-            CompanionEnd::Failed(e) => match e {
+            FlightEnd::Completed { handed_over: true } => "Completed(handed_over)",
+            FlightEnd::Completed { handed_over: false } => "Completed(not_handed_over)",
+            FlightEnd::Yielded { .. } => "Yielded",
+            FlightEnd::Disarmed => "Disarmed",
+            FlightEnd::HeartbeatLost => "HeartbeatLost",
+            FlightEnd::VehicleRebooted => "VehicleRebooted",
+            FlightEnd::Failed(e) => match e {
                 CompanionError::NoHeartbeat => "Failed(NoHeartbeat)",
                 CompanionError::HeartbeatLost => "Failed(HeartbeatLost)",
                 CompanionError::NoAck(_) => "Failed(NoAck)",
@@ -407,10 +413,10 @@ mod target {
                 CompanionError::NoPosition => "Failed(NoPosition)",
                 CompanionError::NoOrigin => "Failed(NoOrigin)",
                 CompanionError::ArmNotConfirmed => "Failed(ArmNotConfirmed)",
-                CompanionError::ModeNotConfirmed => "Failed(ModeNotConfirmed)",
+                CompanionError::ModeNotConfirmed { .. } => "Failed(ModeNotConfirmed)",
                 CompanionError::DisarmedDuringTakeoff => "Failed(DisarmedDuringTakeoff)",
                 CompanionError::ModeChangedDuringTakeoff(_) => "Failed(ModeChangedDuringTakeoff)",
-                CompanionError::TakeoffTimeout => "Failed(TakeoffTimeout)",
+                CompanionError::TakeoffTimeout { .. } => "Failed(TakeoffTimeout)",
             },
         }
     }

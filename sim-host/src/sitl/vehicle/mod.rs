@@ -53,7 +53,7 @@ use mavlink_bridge::autopilot::{
 use mavlink_bridge::endpoint::{Endpoint, LinkStats};
 use mavlink_bridge::geodesy::{GeoPoint, LocalTangentPlane};
 use mavlink_bridge::setpoint::Reference;
-use mavlink_bridge::telemetry::TargetSource;
+use mavlink_bridge::target::TargetSource;
 use std::io;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};

@@ -10,7 +10,7 @@ use mavlink::MavHeader;
 use mavlink_bridge::autopilot::Flavour;
 use mavlink_bridge::frame::ned_from_enu;
 use mavlink_bridge::geodesy::GeoPoint;
-use mavlink_bridge::telemetry::TargetSource;
+use mavlink_bridge::target::TargetSource;
 use mavlink_bridge::MavMessage;
 use std::io;
 

@@ -1,0 +1,154 @@
+//! The host's record of a flight, built from what the one flight machine
+//! ([`crate::companion`]) reports at each step boundary: the boundaries as
+//! [`StepLog`]s, how it ended, the link's counts, and one notice line for
+//! each change into or out of a hold for the target.
+
+pub use crate::companion::FlightEnd;
+use crate::decision_record::{BoundaryKind, DecisionRecord, OUTSIDE_WORLD_FLAG};
+use crate::endpoint::LinkStats;
+use crate::telemetry::TelemetryStats;
+use firmware_core::action::{Action, ACTION_COUNT};
+use firmware_core::controller::{Decision, HoldReason};
+use firmware_core::geometry::Geofence;
+use firmware_core::safety::Command;
+use std::time::Duration;
+
+/// Why the flight held.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Hold {
+    /// No fresh position report at the boundary.
+    StaleTelemetry,
+    /// No target report for `target_lost_ms`.
+    TargetLost,
+    /// The controller held.
+    Controller(HoldReason),
+}
+
+/// One step boundary.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StepLog {
+    /// Step index (0: the start).
+    pub step: u32,
+    /// Vehicle time, ms.
+    pub time_ms: u64,
+    /// The vehicle's position (ENU), from its report.
+    pub uav: [f32; 3],
+    /// The target report passed to the controller.
+    pub target: Option<[f32; 2]>,
+    /// What was commanded (`None` at the last boundary: nothing more to fly).
+    pub command: Option<Command>,
+    /// Why it held, when it did.
+    pub hold: Option<Hold>,
+    /// The controller's Q-values (NaN when none ran).
+    pub q: [f32; ACTION_COUNT],
+    /// The controller saw the target.
+    pub target_visible: bool,
+}
+
+impl StepLog {
+    /// The boundary `record` reports; `decision` is the controller's answer
+    /// at it, when the host has it (a companion's record carries only the
+    /// outside-the-world hold among the controller's reasons).
+    pub fn of(record: &DecisionRecord, decision: Option<&Decision>) -> Self {
+        let hold = match record.kind {
+            BoundaryKind::StaleTelemetry => Some(Hold::StaleTelemetry),
+            BoundaryKind::TargetLost => Some(Hold::TargetLost),
+            BoundaryKind::Decided => match decision {
+                Some(d) => d.hold_reason.map(Hold::Controller),
+                None if record.flags & OUTSIDE_WORLD_FLAG != 0 => {
+                    Some(Hold::Controller(HoldReason::TargetOutsideWorld))
+                }
+                None => None,
+            },
+            BoundaryKind::Last => None,
+        };
+        Self {
+            step: record.step,
+            time_ms: u64::from(record.time_ms),
+            uav: record.observation.uav,
+            target: record.observation.target,
+            command: record
+                .command
+                .map(|c| Action::from_index(usize::from(c)).map_or(Command::Hold, Command::Move)),
+            hold,
+            q: record.q,
+            target_visible: record.flags & 1 != 0,
+        }
+    }
+}
+
+/// The record of a flight.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FlightLog {
+    /// One entry per step boundary.
+    pub steps: Vec<StepLog>,
+    /// How it ended.
+    pub end: FlightEnd,
+    /// Setpoints sent between the first boundary and the last.
+    pub setpoints_sent: u64,
+    /// Vehicle time flown, ms.
+    pub vehicle_ms: u64,
+    /// Wall time flown.
+    pub wall: Duration,
+    /// Frames decoded, refused and sent on the link.
+    pub link: LinkStats,
+    /// What telemetry refused.
+    pub telemetry: TelemetryStats,
+    /// How the vehicle was handed over after a completed flight: the mode,
+    /// or why it was not confirmed.
+    pub hand_over: Option<Result<&'static str, String>>,
+    /// One line per change into or out of a hold for the target.
+    pub notices: Vec<String>,
+}
+
+impl FlightLog {
+    /// Setpoints per second of vehicle time.
+    pub fn setpoint_rate_hz(&self) -> f64 {
+        if self.vehicle_ms == 0 {
+            0.0
+        } else {
+            self.setpoints_sent as f64 * 1000.0 / self.vehicle_ms as f64
+        }
+    }
+}
+
+/// The notice for `entry` when it changes whether the flight holds for the
+/// target (`held`: the hold it was in); `fence` is the world's extent.
+pub fn notice(
+    entry: &StepLog,
+    held: &mut Option<Hold>,
+    fence: Option<&Geofence>,
+    target_lost_ms: u64,
+) -> Option<String> {
+    let now = match entry.hold {
+        Some(h @ (Hold::TargetLost | Hold::Controller(HoldReason::TargetOutsideWorld))) => Some(h),
+        // A decision: the target is followed again. Other holds (stale
+        // telemetry, a masked step) say nothing of the target.
+        None if entry.command.is_some() => None,
+        _ => return None,
+    };
+    if now == *held {
+        return None;
+    }
+    *held = now;
+    let [x, y, z] = entry.uav;
+    let step = entry.step;
+    Some(match now {
+        Some(Hold::TargetLost) => format!(
+            "step {step}: no target report for {:.1} s; holding at ({x:.1}, {y:.1}, {z:.1}) until one comes",
+            target_lost_ms as f64 / 1000.0
+        ),
+        Some(_) => {
+            let [tx, ty] = entry.target.unwrap_or([f32::NAN; 2]);
+            let extent = fence.map_or(String::new(), |f| {
+                let (lo, hi) = (f.min(), f.max());
+                format!(" [{:.0}, {:.0}] × [{:.0}, {:.0}] m", lo.x, hi.x, lo.y, hi.y)
+            });
+            format!(
+                "step {step}: the target ({tx:.1}, {ty:.1}) is outside the world's extent{extent}; \
+                 holding at ({x:.1}, {y:.1}, {z:.1}) until it comes back"
+            )
+        }
+        None => format!("step {step}: the target is back; following it"),
+    })
+}

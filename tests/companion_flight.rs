@@ -4,8 +4,8 @@
 //! it reports is the host controller's, bit for bit.
 
 use end_to_end::{root, settings, shipped_model, test_options};
-use mavlink_bridge::companion::FlightEnd;
-use mavlink_bridge::decision_record::BoundaryKind;
+use mavlink_bridge::behaviour::companion::FlightEnd;
+use mavlink_bridge::behaviour::decision_record::BoundaryKind;
 use sim_host::sitl::companion::{fly_companion, CompanionReport, Side};
 use sim_host::sitl::pil::PilOptions;
 use sim_host::sitl::vehicle::SitlOptions;

@@ -8,8 +8,8 @@
 use end_to_end::{bridge_link, fly_vehicle, sitl_to_link, test_options};
 use mavlink::dialects::common::{MavCmd, MavResult, COMMAND_ACK_DATA};
 use mavlink::MavHeader;
-use mavlink_bridge::companion::FlightEnd;
-use mavlink_bridge::wire::{encode, MAX_FRAME_LEN};
+use mavlink_bridge::behaviour::companion::FlightEnd;
+use mavlink_bridge::link::wire::{encode, MAX_FRAME_LEN};
 use mavlink_bridge::MavMessage;
 use std::net::UdpSocket;
 use std::sync::atomic::{AtomicBool, Ordering};

@@ -16,8 +16,8 @@ fn relayed_options() -> SitlOptions {
         ..test_options()
     }
 }
-use mavlink_bridge::companion::CompanionConfig;
-use mavlink_bridge::flight_log::{FlightEnd, Hold};
+use mavlink_bridge::behaviour::companion::CompanionConfig;
+use mavlink_bridge::behaviour::flight_log::{FlightEnd, Hold};
 use sim_host::sitl::fly::{fly, BridgeOptions, Vehicle};
 use sim_host::sitl::relay::{Cut, Direction, Impairment};
 

@@ -4,8 +4,8 @@
 //! the bridge must yield to.
 
 use end_to_end::{root, settings, shipped_model, sitl_with_gcs_port};
-use mavlink_bridge::companion::FlightEnd;
-use mavlink_bridge::signing::SigningKey;
+use mavlink_bridge::behaviour::companion::FlightEnd;
+use mavlink_bridge::link::signing::SigningKey;
 use sim_host::sitl::fly::{fly, BridgeOptions};
 use std::path::PathBuf;
 use std::process::Command;

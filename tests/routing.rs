@@ -8,7 +8,7 @@ use mavlink::dialects::common::{
     MavAutopilot, MavModeFlag, MavState, MavType, GLOBAL_POSITION_INT_DATA, HEARTBEAT_DATA,
     LOCAL_POSITION_NED_DATA,
 };
-use mavlink_bridge::companion::FlightEnd;
+use mavlink_bridge::behaviour::companion::FlightEnd;
 use mavlink_bridge::MavMessage;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;

@@ -2,7 +2,7 @@
 //! bridge opening the slave side by its `serial:PATH:BAUD` string.
 
 use end_to_end::{settings, shipped_model};
-use mavlink_bridge::companion::FlightEnd;
+use mavlink_bridge::behaviour::companion::FlightEnd;
 use mavlink_bridge::link::Link;
 use serialport::{SerialPort, TTYPort};
 use sim_host::sitl::fly::{fly, BridgeOptions, Vehicle};

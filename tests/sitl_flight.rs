@@ -3,14 +3,14 @@
 
 use end_to_end::{bridge_link, settings, shipped_model, test_options};
 use mavlink::dialects::common::MavModeFlag;
-use mavlink_bridge::autopilot::{
+use mavlink_bridge::behaviour::companion::FlightEnd;
+use mavlink_bridge::link::endpoint::Endpoint;
+use mavlink_bridge::link::Link;
+use mavlink_bridge::protocol::autopilot::{
     self, px4_custom_mode, Flavour, Target, ARDUPILOT_MODE_GUIDED, LOCAL_POSITION_NED_ID,
     PX4_MAIN_MODE_AUTO, PX4_SUB_MODE_LOITER,
 };
-use mavlink_bridge::companion::FlightEnd;
-use mavlink_bridge::endpoint::Endpoint;
-use mavlink_bridge::link::Link;
-use mavlink_bridge::setpoint::position_target;
+use mavlink_bridge::protocol::setpoint::position_target;
 use mavlink_bridge::MavMessage;
 use sim_host::sitl::fly::{fly, BridgeOptions, Vehicle};
 use sim_host::sitl::vehicle::{Sitl, SitlOptions};
@@ -190,7 +190,7 @@ fn the_ardupilot_sitl_cancels_a_take_off_interrupted_on_the_ground() {
 /// the dynamics report measures it.)
 #[test]
 fn flights_with_autopilot_dynamics_cover_a_real_step_and_track_like_the_simulator() {
-    use mavlink_bridge::setpoint::Shaping;
+    use mavlink_bridge::protocol::setpoint::Shaping;
     use sim_host::world::dynamics::VehicleModel;
     use sim_host::world::settings::SimConfig;
     let _one = end_to_end::one_flight_at_a_time();

@@ -9,10 +9,10 @@ use firmware_core::safety::Command;
 use mavlink::dialects::common::{
     MavAutopilot, MavCmd, MavModeFlag, MavState, MavType, HEARTBEAT_DATA,
 };
-use mavlink_bridge::autopilot::{command, Target, PX4_MAIN_MODE_OFFBOARD};
-use mavlink_bridge::endpoint::Endpoint;
-use mavlink_bridge::flight_log::{FlightEnd, Hold, StepLog};
+use mavlink_bridge::behaviour::flight_log::{FlightEnd, Hold, StepLog};
+use mavlink_bridge::link::endpoint::Endpoint;
 use mavlink_bridge::link::Link;
+use mavlink_bridge::protocol::autopilot::{command, Target, PX4_MAIN_MODE_OFFBOARD};
 use mavlink_bridge::MavMessage;
 use sim_host::sitl::fly::{fly, BridgeOptions};
 use sim_host::sitl::vehicle::SitlOptions;

@@ -148,7 +148,7 @@ pub fn hostile_peer(
     stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
     make: impl Fn(u64) -> mavlink_bridge::MavMessage + Send + 'static,
 ) -> std::thread::JoinHandle<PeerReport> {
-    use mavlink_bridge::endpoint::Endpoint;
+    use mavlink_bridge::link::endpoint::Endpoint;
     use mavlink_bridge::MavMessage;
     use std::sync::atomic::Ordering;
     std::thread::spawn(move || {

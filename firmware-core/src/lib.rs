@@ -29,7 +29,7 @@
 //! - Every capacity is a named constant ([`geometry::MAX_OBSTACLES`],
 //!   [`geometry::MAX_ALTITUDE_LEVELS`], ...).
 //! - Same inputs, same bits: `f32` arithmetic in a fixed order, transcendental
-//!   functions from `libm`; the QEMU harness in `cortex-m4/` checks the
+//!   functions from `libm`; the QEMU harness in `firmware-m4/` checks the
 //!   Cortex-M4's results against the host's bit for bit.
 //! - The crate owns no clock and no randomness source: callers pass them in.
 

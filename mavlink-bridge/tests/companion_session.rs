@@ -13,12 +13,16 @@ use mavlink::dialects::common::{
     HEARTBEAT_DATA, LOCAL_POSITION_NED_DATA,
 };
 use mavlink::MavHeader;
-use mavlink_bridge::autopilot::{px4_custom_mode, Flavour, ARDUPILOT_MODE_GUIDED};
-use mavlink_bridge::autopilot::{PX4_MAIN_MODE_AUTO, PX4_MAIN_MODE_OFFBOARD, PX4_SUB_MODE_LOITER};
-use mavlink_bridge::companion::{Companion, CompanionConfig, CompanionError, FlightEnd, Output};
-use mavlink_bridge::decision_record::{BoundaryKind, DecisionRecord};
-use mavlink_bridge::target::TargetSource;
-use mavlink_bridge::wire::Frame;
+use mavlink_bridge::behaviour::companion::{
+    Companion, CompanionConfig, CompanionError, FlightEnd, Output,
+};
+use mavlink_bridge::behaviour::decision_record::{BoundaryKind, DecisionRecord};
+use mavlink_bridge::link::wire::Frame;
+use mavlink_bridge::protocol::autopilot::{px4_custom_mode, Flavour, ARDUPILOT_MODE_GUIDED};
+use mavlink_bridge::protocol::autopilot::{
+    PX4_MAIN_MODE_AUTO, PX4_MAIN_MODE_OFFBOARD, PX4_SUB_MODE_LOITER,
+};
+use mavlink_bridge::protocol::target::TargetSource;
 use mavlink_bridge::MavMessage;
 
 const STEPS: u32 = 8;

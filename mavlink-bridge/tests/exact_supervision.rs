@@ -16,13 +16,15 @@ use mavlink::dialects::common::{
     HEARTBEAT_DATA, LOCAL_POSITION_NED_DATA,
 };
 use mavlink::MavHeader;
-use mavlink_bridge::clock::{FakeClock, SharedClock};
-use mavlink_bridge::companion::{CompanionConfig, CompanionError, FlightEnd, TargetSource};
-use mavlink_bridge::driver::{Driver, FlightError};
-use mavlink_bridge::endpoint::Endpoint;
+use mavlink_bridge::behaviour::companion::{
+    CompanionConfig, CompanionError, FlightEnd, TargetSource,
+};
+use mavlink_bridge::behaviour::driver::{Driver, FlightError};
+use mavlink_bridge::link::clock::{FakeClock, SharedClock};
+use mavlink_bridge::link::endpoint::Endpoint;
+use mavlink_bridge::link::signing::{Signer, SigningKey};
+use mavlink_bridge::link::wire::{encode, Deframer, MAX_FRAME_LEN};
 use mavlink_bridge::link::{Link, MemoryPeer};
-use mavlink_bridge::signing::{Signer, SigningKey};
-use mavlink_bridge::wire::{encode, Deframer, MAX_FRAME_LEN};
 use mavlink_bridge::MavMessage;
 use std::collections::VecDeque;
 use std::net::SocketAddr;

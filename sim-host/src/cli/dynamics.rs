@@ -4,12 +4,12 @@
 //! shaping do to tracking, in the simulator and over MAVLink.
 
 use anyhow::{anyhow, bail, Context, Result};
-use mavlink_bridge::autopilot::Flavour;
-use mavlink_bridge::companion::CompanionConfig;
-use mavlink_bridge::driver::{Driver, Progress};
-use mavlink_bridge::endpoint::Endpoint;
+use mavlink_bridge::behaviour::companion::CompanionConfig;
+use mavlink_bridge::behaviour::driver::{Driver, Progress};
+use mavlink_bridge::link::endpoint::Endpoint;
 use mavlink_bridge::link::Link;
-use mavlink_bridge::setpoint::Shaping;
+use mavlink_bridge::protocol::autopilot::Flavour;
+use mavlink_bridge::protocol::setpoint::Shaping;
 use sim_host::eval::evaluate::run_episode;
 use sim_host::eval::metrics::episode_metrics;
 use sim_host::output::write_text;

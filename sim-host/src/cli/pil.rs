@@ -4,7 +4,7 @@
 use super::fly::{bridge_options, FlavourArg, FlyArgs, Staging};
 use super::*;
 use anyhow::{anyhow, Result};
-use mavlink_bridge::autopilot::Flavour;
+use mavlink_bridge::protocol::autopilot::Flavour;
 use serde::Serialize;
 use sim_host::eval::metrics::EpisodeMetrics;
 use sim_host::output::write_text;

@@ -63,7 +63,7 @@ pub(crate) fn device_report(out: &Path) -> Result<()> {
         build_and_run, host_step_us, latency_report, markdown, parse_output, size_report, summary,
     };
     let root = std::env::current_dir()?;
-    if !root.join("firmware-core/cortex-m4/Cargo.toml").exists() {
+    if !root.join("firmware-m4/Cargo.toml").exists() {
         bail!("run device-report from the repository's root");
     }
     let (elf, output) = build_and_run(&root)?;

@@ -23,7 +23,7 @@ pub fn markdown(size: &SizeReport, latency: &LatencyReport) -> (String, String) 
     let kib = |b: u64| b as f64 / 1024.0;
     let mut s = String::from(
         "# Cortex-M4 image: flash and RAM\n\n\
-         The decision-loop image (`firmware-core/cortex-m4`, bin `decision-loop`): \
+         The decision-loop image (`firmware-m4`, bin `decision-loop`): \
          firmware-core's controller and its arena in statics, the shipped model and the recorded trace, \
          linked with cortex-m-rt and rust-lld for an STM32F405 (QEMU `netduinoplus2`), \
          profile `firmware` (release, LTO, `-Os`). Regenerate: `cargo run --release -p sim-host -- device-report`.\n\n\

@@ -18,12 +18,14 @@ use crate::world::settings::ValidSettings;
 use anyhow::{anyhow, bail, Result};
 use firmware_core::controller::Controller;
 use firmware_core::mission::{CheckedMission, Mission, MAX_MISSION_BYTES};
-use mavlink_bridge::companion::{Companion, CompanionConfig, FlightEnd, Output};
-use mavlink_bridge::decision_record::{command_code, BoundaryKind, DecisionRecord, RECORD_WORDS};
-use mavlink_bridge::endpoint::Endpoint;
-use mavlink_bridge::flight_log::{Hold, StepLog};
+use mavlink_bridge::behaviour::companion::{Companion, CompanionConfig, FlightEnd, Output};
+use mavlink_bridge::behaviour::decision_record::{
+    command_code, BoundaryKind, DecisionRecord, RECORD_WORDS,
+};
+use mavlink_bridge::behaviour::flight_log::{Hold, StepLog};
+use mavlink_bridge::link::endpoint::Endpoint;
 use mavlink_bridge::link::Link;
-use mavlink_bridge::setpoint::Shaping;
+use mavlink_bridge::protocol::setpoint::Shaping;
 use mavlink_bridge::MavMessage;
 use serde::Serialize;
 use std::sync::atomic::{AtomicBool, Ordering};

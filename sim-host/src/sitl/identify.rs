@@ -24,9 +24,9 @@ use firmware_core::action::{Action, Motion, UavState};
 use firmware_core::controller::{Decision, Observation};
 use firmware_core::geometry::AltitudeLevels;
 use firmware_core::safety::Command;
-use mavlink_bridge::companion::FlightEnd;
-use mavlink_bridge::driver::Driver;
-use mavlink_bridge::setpoint::Shaping;
+use mavlink_bridge::behaviour::companion::FlightEnd;
+use mavlink_bridge::behaviour::driver::Driver;
+use mavlink_bridge::protocol::setpoint::Shaping;
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 

@@ -12,10 +12,10 @@ use anyhow::Result;
 use mavlink::dialects::common::{
     MavAutopilot, MavModeFlag, MavState, MavType, HEARTBEAT_DATA, LOCAL_POSITION_NED_DATA,
 };
-use mavlink_bridge::endpoint::Endpoint;
-use mavlink_bridge::flight_log::{FlightEnd, Hold};
+use mavlink_bridge::behaviour::flight_log::{FlightEnd, Hold};
+use mavlink_bridge::link::endpoint::Endpoint;
+use mavlink_bridge::link::signing::{Signer, SigningKey};
 use mavlink_bridge::link::Link;
-use mavlink_bridge::signing::{Signer, SigningKey};
 use mavlink_bridge::MavMessage;
 use serde::Serialize;
 use std::net::SocketAddr;

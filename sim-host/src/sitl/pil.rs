@@ -16,10 +16,10 @@
 use crate::report::device_report::{build_image, footprint, parse_output};
 use crate::sitl::companion::{in_flight, CompanionRun};
 use anyhow::{anyhow, bail, Context, Result};
-use mavlink_bridge::companion::FlightEnd;
-use mavlink_bridge::decision_record::{DecisionRecord, RecordAssembler};
-use mavlink_bridge::tlog::Tlog;
-use mavlink_bridge::wire::Deframer;
+use mavlink_bridge::behaviour::companion::FlightEnd;
+use mavlink_bridge::behaviour::decision_record::{DecisionRecord, RecordAssembler};
+use mavlink_bridge::link::tlog::Tlog;
+use mavlink_bridge::link::wire::Deframer;
 use mavlink_bridge::MavMessage;
 use serde::Serialize;
 use std::collections::BTreeMap;

@@ -31,7 +31,7 @@
 //! Guarantees: the model allocates nothing, reads no clock and draws no
 //! random number; the same setpoints and wind give the same trajectory.
 
-use mavlink_bridge::setpoint::Reference;
+use mavlink_bridge::protocol::setpoint::Reference;
 use serde::{Deserialize, Serialize};
 
 /// Standard gravity, m/s².
@@ -357,7 +357,7 @@ fn limit_norm2(v: &mut [f32; 3], limit: f32) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use mavlink_bridge::setpoint::Shaping;
+    use mavlink_bridge::protocol::setpoint::Shaping;
 
     /// Flies `shaping`'s step of `step` metres east for `seconds` from rest;
     /// the distance covered after each second.

@@ -8,7 +8,7 @@
 //!
 //! With `[dynamics] model = "px4" | "ardupilot"` the action is not flown
 //! exactly: it becomes the setpoint the bridge would stream
-//! (`mavlink_bridge::setpoint`, shaped as configured), and the autopilot's
+//! (`mavlink_bridge::protocol::setpoint`, shaped as configured), and the autopilot's
 //! position controller ([`crate::world::dynamics`]) flies it for the step,
 //! with the wind acting on that closed loop. The policies then see what the
 //! bridge sees: the vehicle's true position, at the nearest altitude level.
@@ -34,7 +34,7 @@ use firmware_core::geometry::{
 };
 use firmware_core::safety::Command;
 use firmware_core::track::TargetTrack;
-use mavlink_bridge::setpoint::{Shaping, Stream};
+use mavlink_bridge::protocol::setpoint::{Shaping, Stream};
 use rand_chacha::ChaCha8Rng;
 
 /// What happened in one step.

@@ -14,7 +14,7 @@ use firmware_core::config::{
     VehicleConfig, WorldConfig,
 };
 use firmware_core::roads::RoadGrid;
-use mavlink_bridge::setpoint::Shaping;
+use mavlink_bridge::protocol::setpoint::Shaping;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 

@@ -5,12 +5,12 @@ use super::*;
 use firmware_core::geometry::Vec2;
 use mavlink::dialects::common::{MavCmd, MavResult, COMMAND_ACK_DATA, COMMAND_LONG_DATA};
 use mavlink::MavHeader;
-use mavlink_bridge::autopilot::{
+use mavlink_bridge::protocol::autopilot::{
     px4_custom_mode, Flavour, ARDUPILOT_MODE_GUIDED, ARDUPILOT_MODE_LAND, ARDUPILOT_MODE_RTL,
     GPS_GLOBAL_ORIGIN_ID, HOME_POSITION_ID, LOCAL_POSITION_NED_ID, PX4_MAIN_MODE_AUTO,
     PX4_MAIN_MODE_OFFBOARD, PX4_SUB_MODE_LAND, PX4_SUB_MODE_RTL,
 };
-use mavlink_bridge::setpoint::{requested, Reference};
+use mavlink_bridge::protocol::setpoint::{requested, Reference};
 use mavlink_bridge::MavMessage;
 use std::io;
 use std::time::{Duration, Instant};

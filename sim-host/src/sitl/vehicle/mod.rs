@@ -46,14 +46,14 @@ use crate::world::dynamics::{Vehicle, VehicleModel};
 use crate::world::env::{inside_an_obstacle, Env};
 use crate::world::target::JunctionPass;
 use firmware_core::geometry::Vec2;
-use mavlink_bridge::autopilot::{
+use mavlink_bridge::link::endpoint::{Endpoint, LinkStats};
+use mavlink_bridge::protocol::autopilot::{
     px4_custom_mode, Flavour, ARDUPILOT_MODE_GUIDED, PX4_MAIN_MODE_AUTO, PX4_MAIN_MODE_OFFBOARD,
     PX4_SUB_MODE_LOITER,
 };
-use mavlink_bridge::endpoint::{Endpoint, LinkStats};
-use mavlink_bridge::geodesy::{GeoPoint, LocalTangentPlane};
-use mavlink_bridge::setpoint::Reference;
-use mavlink_bridge::target::TargetSource;
+use mavlink_bridge::protocol::geodesy::{GeoPoint, LocalTangentPlane};
+use mavlink_bridge::protocol::setpoint::Reference;
+use mavlink_bridge::protocol::target::TargetSource;
 use std::io;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};

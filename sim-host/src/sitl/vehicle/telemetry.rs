@@ -7,10 +7,10 @@ use mavlink::dialects::common::{
     LOCAL_POSITION_NED_DATA,
 };
 use mavlink::MavHeader;
-use mavlink_bridge::autopilot::Flavour;
-use mavlink_bridge::frame::ned_from_enu;
-use mavlink_bridge::geodesy::GeoPoint;
-use mavlink_bridge::target::TargetSource;
+use mavlink_bridge::protocol::autopilot::Flavour;
+use mavlink_bridge::protocol::frame::ned_from_enu;
+use mavlink_bridge::protocol::geodesy::GeoPoint;
+use mavlink_bridge::protocol::target::TargetSource;
 use mavlink_bridge::MavMessage;
 use std::io;
 
@@ -178,7 +178,7 @@ impl Sitl {
         // Bytes that are no frame, a frame whose payload is corrupted, and a
         // frame cut short.
         let _ = link.send_raw(&[0x00, 0x13, 0x37, 0xFD, 0x09]);
-        let mut frame = [0u8; mavlink_bridge::wire::MAX_FRAME_LEN];
+        let mut frame = [0u8; mavlink_bridge::link::wire::MAX_FRAME_LEN];
         let message = heartbeat(
             MavType::MAV_TYPE_QUADROTOR,
             MavAutopilot::MAV_AUTOPILOT_PX4,
@@ -190,7 +190,7 @@ impl Sitl {
             component_id: 1,
             sequence: 0,
         };
-        let n = mavlink_bridge::wire::encode(header, &message, &mut frame);
+        let n = mavlink_bridge::link::wire::encode(header, &message, &mut frame);
         if let Some(b) = frame.get_mut(12) {
             *b ^= 0x40;
         }

@@ -2,8 +2,8 @@
 //! and how long to wait for telemetry at each boundary. Shared by the
 //! host's flight loop and the companion's.
 
-use crate::autopilot::EndAction;
-use crate::setpoint::Shaping;
+use crate::protocol::autopilot::EndAction;
+use crate::protocol::setpoint::Shaping;
 
 /// The loop's timing.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

@@ -3,7 +3,7 @@
 //! them links none of it).
 
 use super::{CompanionConfig, CompanionError, FlightEnd, Stage, TargetSource};
-use crate::autopilot::Flavour;
+use crate::protocol::autopilot::Flavour;
 use core::fmt::{self, Display, Formatter};
 
 /// Milliseconds as seconds: `10s`, `2.5s`.

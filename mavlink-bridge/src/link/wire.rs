@@ -519,10 +519,17 @@ mod tests {
             let header = MavHeader { system_id: u32::from(sys), component_id: comp, sequence: seq };
             let messages = [
                 heartbeat(),
-                crate::setpoint::position_target(
-                    crate::autopilot::Target { system: 1, component: 1 }, 1234, [x, 0.0, z],
+                MavMessage::SET_POSITION_TARGET_LOCAL_NED(
+                    mavlink::dialects::common::SET_POSITION_TARGET_LOCAL_NED_DATA {
+                        time_boot_ms: 1234, target_system: 1, target_component: 1, x, z,
+                        ..Default::default()
+                    },
                 ),
-                crate::autopilot::arm(crate::autopilot::Target { system: sys, component: 1 }, true),
+                MavMessage::COMMAND_LONG(mavlink::dialects::common::COMMAND_LONG_DATA {
+                    target_system: sys, target_component: 1, param1: 1.0,
+                    command: mavlink::dialects::common::MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+                    ..Default::default()
+                }),
                 MavMessage::MEMORY_VECT(mavlink::dialects::common::MEMORY_VECT_DATA {
                     address: 7, ver: 1, mavtype: 0, value: bytes,
                 }),

@@ -39,7 +39,7 @@
 //!
 //! This is the only session and flight machine: the Cortex-M4 image runs
 //! it over its USART, the host over UDP, TCP or serial through
-//! [`crate::driver`].
+//! [`crate::behaviour::driver`].
 
 mod fly;
 mod setup;
@@ -47,17 +47,17 @@ mod words;
 
 pub use words::ErrorWords;
 
-use crate::autopilot::{self, Flavour, Target, LOCAL_POSITION_NED_ID};
-use crate::autopilot::{GPS_GLOBAL_ORIGIN_ID, HOME_POSITION_ID};
-use crate::decision_record::{command_code, BoundaryKind, DecisionRecord};
-use crate::frame::enu_from_ned;
-use crate::geodesy::LocalTangentPlane;
-use crate::schedule::FlightConfig;
-use crate::setpoint::{setpoint_message, SendSchedule, Stream};
-pub use crate::target::TargetSource;
-use crate::target::{read_report, update_origin, TargetReport};
-use crate::telemetry::{Stamp, TelemetryStats, VehicleClock};
-use crate::wire::Frame;
+use crate::behaviour::decision_record::{command_code, BoundaryKind, DecisionRecord};
+use crate::behaviour::schedule::FlightConfig;
+use crate::link::wire::Frame;
+use crate::protocol::autopilot::{self, Flavour, Target, LOCAL_POSITION_NED_ID};
+use crate::protocol::autopilot::{GPS_GLOBAL_ORIGIN_ID, HOME_POSITION_ID};
+use crate::protocol::frame::enu_from_ned;
+use crate::protocol::geodesy::LocalTangentPlane;
+use crate::protocol::setpoint::{setpoint_message, SendSchedule, Stream};
+pub use crate::protocol::target::TargetSource;
+use crate::protocol::target::{read_report, update_origin, TargetReport};
+use crate::protocol::telemetry::{Stamp, TelemetryStats, VehicleClock};
 use crate::MavMessage;
 use firmware_core::action::ACTION_COUNT;
 use firmware_core::controller::{Decision, Observation};
@@ -429,7 +429,7 @@ impl Companion {
     }
 
     /// From now on, each decision's step is streamed this way.
-    pub fn set_shaping(&mut self, shaping: crate::setpoint::Shaping) {
+    pub fn set_shaping(&mut self, shaping: crate::protocol::setpoint::Shaping) {
         self.config.flight.shaping = shaping;
     }
 

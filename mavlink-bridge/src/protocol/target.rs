@@ -2,8 +2,8 @@
 //! that position in the vehicle's local frame. Shared by the host's
 //! telemetry and the companion, so both read a report the same way.
 
-use crate::frame::enu_from_ned;
-use crate::geodesy::{GeoPoint, LocalTangentPlane};
+use crate::protocol::frame::enu_from_ned;
+use crate::protocol::geodesy::{GeoPoint, LocalTangentPlane};
 use crate::MavMessage;
 
 /// Where the target's position comes from.

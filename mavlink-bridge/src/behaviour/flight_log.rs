@@ -1,12 +1,12 @@
 //! The host's record of a flight, built from what the one flight machine
-//! ([`crate::companion`]) reports at each step boundary: the boundaries as
+//! ([`crate::behaviour::companion`]) reports at each step boundary: the boundaries as
 //! [`StepLog`]s, how it ended, the link's counts, and one notice line for
 //! each change into or out of a hold for the target.
 
-pub use crate::companion::FlightEnd;
-use crate::decision_record::{BoundaryKind, DecisionRecord, OUTSIDE_WORLD_FLAG};
-use crate::endpoint::LinkStats;
-use crate::telemetry::TelemetryStats;
+pub use crate::behaviour::companion::FlightEnd;
+use crate::behaviour::decision_record::{BoundaryKind, DecisionRecord, OUTSIDE_WORLD_FLAG};
+use crate::link::endpoint::LinkStats;
+use crate::protocol::telemetry::TelemetryStats;
 use firmware_core::action::{Action, ACTION_COUNT};
 use firmware_core::controller::{Decision, HoldReason};
 use firmware_core::geometry::Geofence;

@@ -32,7 +32,7 @@ static MODEL: &[u8] = &ALIGNED_MODEL.0;
 static ALIGNED_MODEL: &firmware_core::model::Aligned<[u8]> =
     &firmware_core::model::Aligned(*include_bytes!(concat!(
         env!("CARGO_MANIFEST_DIR"),
-        "/../../models/tfddqn.tfdq"
+        "/../models/tfddqn.tfdq"
     )));
 
 /// Where the report goes: semihosting on the target, stdout on the host.

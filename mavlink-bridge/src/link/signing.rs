@@ -21,7 +21,7 @@
 //! Guarantees: streams are at most [`MAX_STREAMS`]; our own timestamps rise
 //! by at least one per frame even if the wall clock steps back.
 
-use crate::wire::MAX_FRAME_LEN;
+use crate::link::wire::MAX_FRAME_LEN;
 use crate::MavMessage;
 use mavlink::{MAVLinkV2MessageRaw, MavHeader};
 use std::collections::HashMap;
@@ -228,7 +228,7 @@ impl Signer {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::wire::encode;
+    use crate::link::wire::encode;
     use mavlink::dialects::common::{MavAutopilot, MavModeFlag, MavState, MavType, HEARTBEAT_DATA};
 
     const T0: u64 = 1_765_000_000_000_000; // a Unix time in 2025, µs

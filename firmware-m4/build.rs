@@ -303,7 +303,7 @@ fn mission_file(out_dir: &std::path::Path) {
 }
 
 /// The shipped model, relative to this crate.
-const MODEL: &str = "../../models/tfddqn.tfdq";
+const MODEL: &str = "../models/tfddqn.tfdq";
 
 /// Flies the closed-loop trace with the host's controller; returns the Rust
 /// source of its observations and decisions.

@@ -49,10 +49,10 @@ mod target {
     use firmware_core::qnet::Arena;
     use heapless::spsc::{Consumer, Producer, Queue};
     use mavlink::MavHeader;
-    use mavlink_bridge::companion::{
+    use mavlink_bridge::behaviour::companion::{
         Companion, CompanionConfig, CompanionError, FlightEnd, Output,
     };
-    use mavlink_bridge::wire::{encode, Deframer, WireError, MAX_FRAME_LEN};
+    use mavlink_bridge::link::wire::{encode, Deframer, WireError, MAX_FRAME_LEN};
     use mavlink_bridge::MavMessage;
 
     /// SYSCLK of `netduinoplus2` (and of an STM32F405 with its PLL set up).
@@ -94,7 +94,7 @@ mod target {
     static MODEL: &firmware_core::model::Aligned<[u8]> =
         &firmware_core::model::Aligned(*include_bytes!(concat!(
             env!("CARGO_MANIFEST_DIR"),
-            "/../../models/tfddqn.tfdq"
+            "/../models/tfddqn.tfdq"
         )));
     static MISSION: &[u8] = include_bytes!(env!("TFDQ_MISSION_FILE"));
 

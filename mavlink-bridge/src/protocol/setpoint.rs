@@ -19,8 +19,8 @@
 //! Everything here is `no_std`: the host bridge, the companion image and
 //! the simulator's vehicle model use this one definition of a step.
 
-use crate::autopilot::Target;
-use crate::frame::ned_from_enu;
+use crate::protocol::autopilot::Target;
+use crate::protocol::frame::ned_from_enu;
 use crate::MavMessage;
 use mavlink::dialects::common::{
     MavFrame, PositionTargetTypemask, SET_POSITION_TARGET_LOCAL_NED_DATA,
@@ -212,9 +212,9 @@ pub fn requested(m: &SET_POSITION_TARGET_LOCAL_NED_DATA) -> Option<Reference> {
     }
     let velocity_finite = m.vx.is_finite() && m.vy.is_finite() && m.vz.is_finite();
     Some(Reference {
-        position: crate::frame::enu_from_ned([m.x, m.y, m.z]),
+        position: crate::protocol::frame::enu_from_ned([m.x, m.y, m.z]),
         velocity: (!ignores_velocity && velocity_finite)
-            .then(|| crate::frame::enu_from_ned([m.vx, m.vy, m.vz])),
+            .then(|| crate::protocol::frame::enu_from_ned([m.vx, m.vy, m.vz])),
     })
 }
 

@@ -36,7 +36,7 @@ static MODEL: &[u8] = &ALIGNED_MODEL.0;
 static ALIGNED_MODEL: &firmware_core::model::Aligned<[u8]> =
     &firmware_core::model::Aligned(*include_bytes!(concat!(
         env!("CARGO_MANIFEST_DIR"),
-        "/../../models/tfddqn.tfdq"
+        "/../models/tfddqn.tfdq"
     )));
 
 /// One pass of the decision loop over the trace; returns a checksum of the

@@ -6,10 +6,12 @@
 //! the same machine. What the host adds: progress lines for long waits,
 //! the flight log with its notices, and errors in words.
 
-use crate::companion::{Companion, CompanionConfig, CompanionError, FlightEnd, Output, Stage};
-use crate::decision_record::BoundaryKind;
-use crate::endpoint::Endpoint;
-use crate::flight_log::{notice, FlightLog, StepLog};
+use crate::behaviour::companion::{
+    Companion, CompanionConfig, CompanionError, FlightEnd, Output, Stage,
+};
+use crate::behaviour::decision_record::BoundaryKind;
+use crate::behaviour::flight_log::{notice, FlightLog, StepLog};
+use crate::link::endpoint::Endpoint;
 use crate::MavMessage;
 use firmware_core::controller::{Controller, Decision, Observation};
 use firmware_core::geometry::Geofence;

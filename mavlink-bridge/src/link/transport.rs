@@ -1,7 +1,7 @@
 //! Transports: UDP (in and out), TCP client and serial, behind one type that
 //! sends byte frames and receives with a timeout, so nothing blocks forever.
 
-use crate::address::{AddressError, LinkAddress};
+use crate::link::address::{AddressError, LinkAddress};
 use std::io::{self, Read, Write};
 use std::net::{SocketAddr, TcpStream, ToSocketAddrs, UdpSocket};
 use std::time::Duration;
@@ -47,7 +47,7 @@ enum Transport {
 }
 
 /// The other end of an in-memory link: a simulated autopilot or attacker
-/// that runs on a [`FakeClock`](crate::clock::FakeClock) and moves it.
+/// that runs on a [`FakeClock`](crate::link::clock::FakeClock) and moves it.
 pub trait MemoryPeer: Send {
     /// Takes a frame the link sent to `to`.
     fn take(&mut self, bytes: &[u8], to: SocketAddr);

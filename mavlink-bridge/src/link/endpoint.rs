@@ -14,11 +14,11 @@
 //! Guarantees: at most [`MAX_ROUTES`] routes and [`MAX_INBOX`] frames queued
 //! (the oldest goes first); every frame dropped is counted in [`LinkStats`].
 
-use crate::clock::{system_clock, SharedClock};
+use crate::link::clock::{system_clock, SharedClock};
+use crate::link::signing::{Signer, Verdict};
+use crate::link::tlog::Tlog;
+use crate::link::wire::{encode, Deframer, Frame, WireStats, MAX_FRAME_LEN};
 use crate::link::Link;
-use crate::signing::{Signer, Verdict};
-use crate::tlog::Tlog;
-use crate::wire::{encode, Deframer, Frame, WireStats, MAX_FRAME_LEN};
 use crate::MavMessage;
 use mavlink::dialects::common::MavType;
 use mavlink::{MavHeader, Message};

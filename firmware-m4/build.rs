@@ -267,6 +267,29 @@ fn main() {
     std::fs::write(out_dir.join("vectors.rs"), src).expect("write vectors.rs");
     std::fs::write(out_dir.join("trace.rs"), controller_trace()).expect("write trace.rs");
     mission_file(&out_dir);
+    signing_key_file(&out_dir);
+}
+
+/// The companion image's MAVLink 2 signing key: the 32 raw bytes in the
+/// file `TFDQ_SIGNING_KEY` names (what `sim-host fly --pil --signing-key`
+/// writes), else none (the image does not sign).
+fn signing_key_file(out_dir: &std::path::Path) {
+    println!("cargo:rerun-if-env-changed=TFDQ_SIGNING_KEY");
+    let key = std::env::var_os("TFDQ_SIGNING_KEY").map(|p| {
+        let p = PathBuf::from(p);
+        println!("cargo:rerun-if-changed={}", p.display());
+        let bytes = std::fs::read(&p).expect("TFDQ_SIGNING_KEY names a readable file");
+        <[u8; 32]>::try_from(bytes.as_slice()).expect("TFDQ_SIGNING_KEY holds 32 raw bytes")
+    });
+    let source = match key {
+        Some(k) => format!("Some({k:?})"),
+        None => "None".to_string(),
+    };
+    std::fs::write(
+        out_dir.join("signing_key.rs"),
+        format!("/// The signing key built in (`TFDQ_SIGNING_KEY`).\nconst SIGNING_KEY: Option<[u8; 32]> = {source};\n"),
+    )
+    .expect("write signing_key.rs");
 }
 
 /// The companion image's mission: the file `TFDQ_MISSION` names (what

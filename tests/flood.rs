@@ -90,7 +90,7 @@ fn a_flood_from_another_port_neither_slows_the_stream_nor_goes_uncounted() {
     let dropped = receive_buffer_drops() - drops0;
     let log = &report.log;
     let rate = log.setpoint_rate_hz();
-    let spoofed = log.link.spoofed;
+    let spoofed = log.link.routing.spoofed;
     eprintln!(
         "flood: {sent} frames in {flooded:.1?} of a {flown:.1?} flight, {spoofed} refused as \
          spoofed, {dropped} dropped by the kernel; {rate:.1} Hz of setpoints"

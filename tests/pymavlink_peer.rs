@@ -3,49 +3,12 @@
 //! vehicle's second link, decoding our frames and commanding a mode change
 //! the bridge must yield to.
 
-use end_to_end::{root, settings, shipped_model, sitl_with_gcs_port};
+use end_to_end::{pymavlink_python as python, pymavlink_script as script};
+use end_to_end::{settings, shipped_model, sitl_with_gcs_port};
 use mavlink_bridge::behaviour::companion::FlightEnd;
 use mavlink_bridge::link::signing::SigningKey;
 use sim_host::sitl::fly::{fly, BridgeOptions};
 use std::path::PathBuf;
-use std::process::Command;
-
-/// The venv's Python, or `None` when pymavlink is not installed and not
-/// required (`tests/run` requires it).
-fn python() -> Option<PathBuf> {
-    let path = std::env::var_os("PYMAVLINK_PYTHON")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| root().join("target/pymavlink-venv/bin/python"));
-    if path.exists() {
-        return Some(path);
-    }
-    assert!(
-        std::env::var_os("TF_REQUIRE_PYMAVLINK").is_none(),
-        "pymavlink is required but {} does not exist",
-        path.display()
-    );
-    eprintln!(
-        "skipped: no pymavlink venv at {} (bash tests/run installs it)",
-        path.display()
-    );
-    None
-}
-
-/// Runs a pymavlink script, returning its JSON output.
-fn script(python: &std::path::Path, name: &str, args: &[String]) -> serde_json::Value {
-    let out = Command::new(python)
-        .arg(root().join("tests/pymavlink").join(name))
-        .args(args)
-        .output()
-        .unwrap();
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "{name} failed: {stdout}{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_str(stdout.trim()).unwrap_or_else(|e| panic!("{name}: {e}: {stdout}"))
-}
 
 /// Flies the SITL with pymavlink's `gcs.py` on its second link; returns
 /// the flight and what the GCS saw.
@@ -147,7 +110,11 @@ fn a_signed_flight_interoperates_with_pymavlink_signing_both_ways() {
     // The bridge's own link was signed end to end: nothing refused.
     let l = report.log.link;
     assert_eq!(
-        (l.unsigned, l.bad_signature, l.replayed),
+        (
+            l.routing.unsigned,
+            l.routing.bad_signature,
+            l.routing.replayed
+        ),
         (0, 0, 0),
         "{l:?}"
     );

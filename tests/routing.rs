@@ -70,7 +70,11 @@ fn a_peer_spoofing_the_vehicle_and_the_target_from_another_port_changes_nothing(
     );
     assert!((report.metrics.dis - direct.dis).abs() <= 2.0);
     assert!(v.sent > 100 && t.sent > 100, "{v:?} {t:?}");
-    assert!(report.log.link.spoofed >= 100, "{:?}", report.log.link);
+    assert!(
+        report.log.link.routing.spoofed >= 100,
+        "{:?}",
+        report.log.link
+    );
     for peer in [v, t] {
         assert_eq!((peer.setpoints, peer.commands), (0, 0), "{peer:?}");
     }

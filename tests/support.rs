@@ -178,3 +178,44 @@ pub fn hostile_peer(
         report
     })
 }
+
+/// The venv's Python, or `None` when pymavlink is not installed and not
+/// required (`tests/run` requires it).
+pub fn pymavlink_python() -> Option<std::path::PathBuf> {
+    let path = std::env::var_os("PYMAVLINK_PYTHON")
+        .map(std::path::PathBuf::from)
+        .unwrap_or_else(|| root().join("target/pymavlink-venv/bin/python"));
+    if path.exists() {
+        return Some(path);
+    }
+    assert!(
+        std::env::var_os("TF_REQUIRE_PYMAVLINK").is_none(),
+        "pymavlink is required but {} does not exist",
+        path.display()
+    );
+    eprintln!(
+        "skipped: no pymavlink venv at {} (bash tests/run installs it)",
+        path.display()
+    );
+    None
+}
+
+/// Runs a pymavlink script, returning its JSON output.
+pub fn pymavlink_script(
+    python: &std::path::Path,
+    name: &str,
+    args: &[String],
+) -> serde_json::Value {
+    let out = std::process::Command::new(python)
+        .arg(root().join("tests/pymavlink").join(name))
+        .args(args)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{name} failed: {stdout}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_str(stdout.trim()).unwrap_or_else(|e| panic!("{name}: {e}: {stdout}"))
+}

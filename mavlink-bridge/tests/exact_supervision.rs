@@ -22,7 +22,7 @@ use mavlink_bridge::behaviour::companion::{
 use mavlink_bridge::behaviour::driver::{Driver, FlightError};
 use mavlink_bridge::link::clock::{FakeClock, SharedClock};
 use mavlink_bridge::link::endpoint::Endpoint;
-use mavlink_bridge::link::signing::{Signer, SigningKey};
+use mavlink_bridge::link::signing::{signing_timestamp, Signer, SigningKey};
 use mavlink_bridge::link::wire::{encode, Deframer, MAX_FRAME_LEN};
 use mavlink_bridge::link::{Link, MemoryPeer};
 use mavlink_bridge::MavMessage;
@@ -85,7 +85,7 @@ impl ScriptedVehicle {
         let unix = UNIX_T0 + self.clock.elapsed().as_micros() as u64;
         let mut script = self.script.lock().unwrap();
         let n = match &mut script.signer {
-            Some(s) => s.encode(header, message, unix, &mut out),
+            Some(s) => s.encode(header, message, signing_timestamp(unix), &mut out),
             None => encode(header, message, &mut out),
         };
         out[..n].to_vec()
@@ -403,7 +403,7 @@ fn an_ack_addressed_to_another_system_is_not_ours() {
     );
     // The router drops them (their target_system is not ours) before
     // telemetry would.
-    assert_eq!(s.endpoint().stats().not_for_us, 10);
+    assert_eq!(s.endpoint().stats().routing.not_for_us, 10);
     assert_eq!(script.lock().unwrap().commands.len(), 10);
 }
 
@@ -433,7 +433,7 @@ fn frames_claiming_the_vehicle_from_another_address_are_spoofed() {
         None,
     );
     run_until(&mut s, &clock, 2_000);
-    assert_eq!(s.endpoint().stats().spoofed, 50);
+    assert_eq!(s.endpoint().stats().routing.spoofed, 50);
     assert_eq!(s.companion().stats().implausible_stamps, 0);
     assert!(s.companion().position().unwrap().time_ms < 2_000);
 }
@@ -452,7 +452,7 @@ fn with_the_wrong_key_nothing_is_accepted() {
     let stats = e.stats();
     // Heartbeats and positions for 3 s, every one refused before its
     // payload was decoded.
-    assert!(stats.bad_signature >= 63, "{stats:?}");
+    assert!(stats.routing.bad_signature >= 63, "{stats:?}");
     assert_eq!(stats.wire.frames, 0, "{stats:?}");
     assert!(e.routes().is_empty());
 }
@@ -509,8 +509,8 @@ fn with_the_right_key_signed_frames_are_accepted_and_unsigned_ones_refused() {
     let (mut s, _, clock) = driver(script, Some(Signer::new(key, 0)));
     run_until(&mut s, &clock, 1_000);
     let stats = s.endpoint().stats();
-    assert_eq!(stats.unsigned, 1, "{stats:?}");
-    assert_eq!(stats.bad_signature, 0);
+    assert_eq!(stats.routing.unsigned, 1, "{stats:?}");
+    assert_eq!(stats.routing.bad_signature, 0);
     assert!(s.companion().position().is_some());
 }
 

@@ -9,6 +9,13 @@
 //! `MEMORY_VECT`), with the instructions the decision took. At the end the
 //! image prints its figures on the semihosting console and exits.
 //!
+//! Signing: built with `TFDQ_SIGNING_KEY` (32 raw bytes), the image refuses
+//! every frame that does not verify with the key (mavlink-bridge's routing
+//! table and signer, the host's code) and signs everything it sends. It has
+//! no wall clock, so its signing time comes from its peers
+//! ([`PeerClock`]): nothing goes out until a frame from the vehicle has
+//! verified, and what would have is counted (`unsent_unseeded`).
+//!
 //! ## The USART driver
 //!
 //! USART1 at 0x4001_1000 (RM0090 §30.6): `CR1 = UE | TE | RE | RXNEIE`.
@@ -52,6 +59,8 @@ mod target {
     use mavlink_bridge::behaviour::companion::{
         Companion, CompanionConfig, CompanionError, FlightEnd, Output,
     };
+    use mavlink_bridge::link::routing::Router;
+    use mavlink_bridge::link::signing::{PeerClock, Signer, SigningKey};
     use mavlink_bridge::link::wire::{encode, Deframer, WireError, MAX_FRAME_LEN};
     use mavlink_bridge::MavMessage;
 
@@ -89,6 +98,8 @@ mod target {
     /// Entries of the vector table: 16 exceptions and the device's 82 interrupts.
     const VECTORS: usize = 16 + 82;
     const SCB_VTOR: *mut u32 = 0xE000_ED08 as *mut u32;
+
+    include!(concat!(env!("OUT_DIR"), "/signing_key.rs"));
 
     /// The shipped model and the mission, linked into flash.
     static MODEL: &firmware_core::model::Aligned<[u8]> =
@@ -281,43 +292,42 @@ mod target {
         controller.reset(mission.exploration_seed);
         start_usart();
 
-        let mut companion = Companion::new(
-            CompanionConfig::default(),
-            mission.steps,
-            mission.start_altitude_m,
-            now_ms(),
-        );
-        let mut deframer = Deframer::new();
-        let mut last_unparsable = 0u32;
-        let mut sequence = 0u8;
-        let mut frame = [0u8; MAX_FRAME_LEN];
         let config = CompanionConfig::default();
-        let mut send_message = |m: &MavMessage| {
-            let header = MavHeader {
-                system_id: u32::from(config.system_id),
-                component_id: config.component_id,
-                sequence,
-            };
-            sequence = sequence.wrapping_add(1);
-            let n = encode(header, m, &mut frame);
-            for b in frame.iter().take(n) {
-                write_byte(*b);
-            }
-        };
+        let mut companion =
+            Companion::new(config, mission.steps, mission.start_altitude_m, now_ms());
+        let mut deframer = Deframer::new();
+        // A point-to-point wire: one peer, no addresses.
+        let mut router = Router::<()>::new((config.system_id, config.component_id));
+        if let Some(key) = SIGNING_KEY {
+            router.set_signer(Signer::new(SigningKey::new(key), 0));
+        }
+        let mut peer_clock = PeerClock::new();
+        let mut last_unparsable = 0u32;
+        let mut tx = Transmitter::default();
         let (mut busy_ticks, mut decision_ticks, mut decisions) = (0u64, 0u64, 0u64);
         let mut max_decision_ticks = 0u64;
         let to_instructions = |ticks: u64| ticks * milli_instructions_per_tick / 1000;
         let end = loop {
             let woke = now_ticks();
             while let Some(b) = rx.dequeue() {
-                let mut result = deframer.push(b);
-                while let Some(r) = result {
-                    match r {
-                        Ok(f) => companion.on_frame(&f, now_ms()),
-                        Err(WireError::Unparsable { message_id }) => last_unparsable = message_id,
-                        Err(_) => {}
+                deframer.feed(b);
+                // Bounded: each turn takes a frame's bytes out of the
+                // deframer's fixed buffer, or stops.
+                for _ in 0..MAX_FRAME_LEN {
+                    let next = deframer.next_admitted(&mut |h, raw| router.admit(h, raw, ()));
+                    match next {
+                        None => break,
+                        Some(Ok(f)) if router.deliver(&f) => {
+                            if let Some(signer) = router.signer() {
+                                peer_clock.verified(signer, now_ms());
+                            }
+                            companion.on_frame(&f, now_ms());
+                        }
+                        Some(Err(WireError::Unparsable { message_id })) => {
+                            last_unparsable = message_id
+                        }
+                        Some(_) => {}
                     }
-                    result = deframer.next();
                 }
             }
             let mut pilot = |t: u64, o: &_| {
@@ -330,9 +340,14 @@ mod target {
                 (d, u32::try_from(to_instructions(ticks)).unwrap_or(u32::MAX))
             };
             // A boundary's record goes on the link as two MEMORY_VECT.
+            let stamp = peer_clock.now(now_ms());
             companion.poll(now_ms(), &mut pilot, &mut |o| match o {
-                Output::Send(m) => send_message(m),
-                Output::Record(r) => r.messages().iter().for_each(&mut send_message),
+                Output::Send(m) => tx.send(m, &config, &mut router, stamp),
+                Output::Record(r) => {
+                    for m in &r.messages() {
+                        tx.send(m, &config, &mut router, stamp);
+                    }
+                }
             });
             busy_ticks += now_ticks().saturating_sub(woke);
             if let Some(end) = companion.end() {
@@ -366,8 +381,53 @@ mod target {
         number("frames_malformed", wire.malformed);
         number("last_unparsable_id", u64::from(last_unparsable));
         number("rx_dropped", u64::from(RX_DROPPED.load(Ordering::Relaxed)));
+        let refused = router.stats();
+        number("frames_unsigned", refused.unsigned);
+        number("frames_bad_signature", refused.bad_signature);
+        number("frames_replayed", refused.replayed);
+        number("frames_spoofed", refused.spoofed);
+        number("unsent_unseeded", tx.unsent_unseeded);
+        number("signed", u64::from(SIGNING_KEY.is_some()));
         number("stack_peak_bytes", stack_peak as u64);
         matches!(end, FlightEnd::Completed { .. })
+    }
+
+    /// Frames out on USART1: our sequence, signed when the router has a key.
+    #[derive(Default)]
+    struct Transmitter {
+        sequence: u8,
+        /// Frames not sent because no peer frame had verified yet.
+        unsent_unseeded: u64,
+    }
+
+    impl Transmitter {
+        /// Sends `m` as us; `stamp` is the signing time ([`PeerClock`]).
+        fn send(
+            &mut self,
+            m: &MavMessage,
+            config: &CompanionConfig,
+            router: &mut Router<()>,
+            stamp: Option<u64>,
+        ) {
+            let header = MavHeader {
+                system_id: u32::from(config.system_id),
+                component_id: config.component_id,
+                sequence: self.sequence,
+            };
+            let mut frame = [0u8; MAX_FRAME_LEN];
+            let n = match (router.signer_mut(), stamp) {
+                (Some(signer), Some(stamp)) => signer.encode(header, m, stamp, &mut frame),
+                (Some(_), None) => {
+                    self.unsent_unseeded += 1;
+                    return;
+                }
+                (None, _) => encode(header, m, &mut frame),
+            };
+            self.sequence = self.sequence.wrapping_add(1);
+            for b in frame.iter().take(n) {
+                write_byte(*b);
+            }
+        }
     }
 
     /// One `key: value` line on the semihosting console — without

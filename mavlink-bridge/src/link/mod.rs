@@ -4,21 +4,22 @@
 //! before its payload is decoded.
 //!
 //! - no_std: [`wire`] (frames in and out, bad frames counted, resync after
-//!   corruption), [`address`] (connection strings);
+//!   corruption), [`address`] (connection strings), [`signing`] (MAVLink 2
+//!   signatures and the replay check), [`routing`] (who may speak for whom:
+//!   the routing table with its signer);
 //! - with `std`: [`clock`] (injectable time), the transports ([`Link`]: UDP,
 //!   TCP, serial and in memory, with timeouts), [`tlog`] (telemetry logs),
-//!   [`signing`] (MAVLink 2 signatures and the replay check), [`endpoint`]
-//!   (a participant: routing table, signature check, counts).
+//!   [`endpoint`] (a participant: routing table, signature check, counts).
 
 pub mod address;
+pub mod routing;
+pub mod signing;
 pub mod wire;
 
 #[cfg(feature = "std")]
 pub mod clock;
 #[cfg(feature = "std")]
 pub mod endpoint;
-#[cfg(feature = "std")]
-pub mod signing;
 #[cfg(feature = "std")]
 pub mod tlog;
 #[cfg(feature = "std")]

@@ -15,12 +15,12 @@ use mavlink::{calculate_crc, MavHeader, MavlinkVersion, Message};
 /// Largest frame: MAVLink 2 header (10) + payload (255) + CRC (2) + signature (13).
 pub const MAX_FRAME_LEN: usize = 280;
 const STX_V1: u8 = 0xFE;
-const STX_V2: u8 = 0xFD;
+pub(crate) const STX_V2: u8 = 0xFD;
 const HEADER_V1: usize = 6;
-const HEADER_V2: usize = 10;
-const CRC_LEN: usize = 2;
-const SIGNATURE_LEN: usize = 13;
-const IFLAG_SIGNED: u8 = 0x01;
+pub(crate) const HEADER_V2: usize = 10;
+pub(crate) const CRC_LEN: usize = 2;
+pub(crate) const SIGNATURE_LEN: usize = 13;
+pub(crate) const IFLAG_SIGNED: u8 = 0x01;
 
 /// Largest MAVLink payload.
 const MAX_PAYLOAD_LEN: usize = 255;
@@ -105,6 +105,17 @@ fn write(message: &MavMessage, out: &mut [u8; MAX_PAYLOAD_LEN]) -> Option<usize>
 /// whose slicing by the serialised length leaves panic paths in a no_std
 /// image; the bytes are the same (tested).
 pub fn encode(header: MavHeader, message: &MavMessage, out: &mut [u8; MAX_FRAME_LEN]) -> usize {
+    encode_flagged(header, message, 0, out)
+}
+
+/// As [`encode`], with the incompatibility flags `incompat` in the header
+/// (covered by the CRC): `IFLAG_SIGNED` for a frame the signer completes.
+pub(crate) fn encode_flagged(
+    header: MavHeader,
+    message: &MavMessage,
+    incompat: u8,
+    out: &mut [u8; MAX_FRAME_LEN],
+) -> usize {
     let Ok(system) = u8::try_from(header.system_id) else {
         return 0;
     };
@@ -117,7 +128,7 @@ pub fn encode(header: MavHeader, message: &MavMessage, out: &mut [u8; MAX_FRAME_
     let head = [
         STX_V2,
         len as u8,
-        0,
+        incompat,
         0,
         header.sequence,
         system,

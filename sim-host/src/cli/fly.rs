@@ -135,7 +135,9 @@ pub(crate) struct FlyArgs {
     /// Processor in the loop: the Cortex-M4 companion image under QEMU
     /// flies the SITL vehicle over its USART, in real time (1×), next to a
     /// host bridge flight of the same seed; writes pil.json and pil.md too.
-    #[arg(long, conflicts_with_all = ["connect", "signing_key", "speedup"])]
+    /// With --signing-key the image is built with the key and the whole
+    /// flight is signed.
+    #[arg(long, conflicts_with_all = ["connect", "speedup"])]
     pub(crate) pil: bool,
 }
 
@@ -285,7 +287,7 @@ pub(crate) fn flight_markdown(
         log.setpoint_rate_hz(),
         l.wire.frames,
         l.wire.dropped(),
-        l.refused(),
+        l.routing.refused(),
     ));
     md
 }
@@ -547,11 +549,11 @@ fn print_flight(report: &FlightReport) {
         l.wire.bad_crc,
         l.wire.malformed,
         l.wire.unparsable,
-        l.refused(),
-        l.spoofed,
-        l.unsigned,
-        l.bad_signature,
-        l.replayed,
+        l.routing.refused(),
+        l.routing.spoofed,
+        l.routing.unsigned,
+        l.routing.bad_signature,
+        l.routing.replayed,
     );
     println!("\n| run | TIME % | DIS m | REW | collisions | RMSE m | tracking success % |");
     println!("|---|---|---|---|---|---|---|");
@@ -596,10 +598,10 @@ fn flight_json(
             "bad_crc": l.wire.bad_crc,
             "malformed": l.wire.malformed,
             "unparsable": l.wire.unparsable,
-            "spoofed": l.spoofed,
-            "unsigned": l.unsigned,
-            "bad_signature": l.bad_signature,
-            "replayed": l.replayed,
+            "spoofed": l.routing.spoofed,
+            "unsigned": l.routing.unsigned,
+            "bad_signature": l.routing.bad_signature,
+            "replayed": l.routing.replayed,
         },
         "tlog_frames": report.tlog_frames,
         "flight": m,

@@ -95,14 +95,8 @@ pub(crate) fn fly_pil(
         flavour,
         ..SitlOptions::default()
     })?;
-    let host = fly(
-        &s.settings,
-        bytes,
-        seed,
-        episode,
-        host_vehicle,
-        &bridge_options(link)?,
-    )?;
+    let bridge = bridge_options(link)?;
+    let host = fly(&s.settings, bytes, seed, episode, host_vehicle, &bridge)?;
     eprintln!(
         "processor in the loop: building the companion image and flying {steps} steps in real time (~{:.0} min)",
         f64::from(steps) / 60.0 + 0.2
@@ -115,6 +109,7 @@ pub(crate) fn fly_pil(
                 .clone()
                 .unwrap_or_else(|| staging.path("flight.tlog"))
         }),
+        signing_key: bridge.signing_key.clone(),
     });
     let options = SitlOptions {
         speedup: 1.0,

@@ -12,6 +12,7 @@ use crate::eval::metrics::{episode_metrics, EpisodeMetrics};
 use crate::eval::trajectory::Trajectory;
 use crate::policy::quantized::{exploration_seed, QuantizedPolicy, STEP_MS};
 use crate::sitl::fly::{judge, AFTERMATH_MS};
+use crate::sitl::pil::PilOptions;
 use crate::sitl::vehicle::{Sitl, SitlOptions, SitlReport};
 use crate::world::env::Env;
 use crate::world::settings::ValidSettings;
@@ -24,6 +25,7 @@ use mavlink_bridge::behaviour::decision_record::{
 };
 use mavlink_bridge::behaviour::flight_log::{Hold, StepLog};
 use mavlink_bridge::link::endpoint::Endpoint;
+use mavlink_bridge::link::signing::Signer;
 use mavlink_bridge::link::Link;
 use mavlink_bridge::protocol::setpoint::Shaping;
 use mavlink_bridge::MavMessage;
@@ -263,11 +265,15 @@ pub fn fly_companion(
         }
     };
     let stop = Arc::new(AtomicBool::new(false));
-    let sitl = Sitl::new(
-        env,
-        vec![Endpoint::new(sitl_link, sitl_options.vehicle_system, 1)],
-        sitl_options,
-    );
+    let mut sitl_endpoint = Endpoint::new(sitl_link, sitl_options.vehicle_system, 1);
+    if let Side::Pil(PilOptions {
+        signing_key: Some(key),
+        ..
+    }) = side
+    {
+        sitl_endpoint = sitl_endpoint.with_signing(Signer::new(key.clone(), 1));
+    }
+    let sitl = Sitl::new(env, vec![sitl_endpoint], sitl_options);
     let flag = Arc::clone(&stop);
     let handle = thread::Builder::new()
         .name("sitl-vehicle".into())

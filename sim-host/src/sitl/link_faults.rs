@@ -243,7 +243,7 @@ fn outcome(name: &str, seed: u64, flown: Result<FlightReport>, peer_received: u6
                     .filter(|s| s.hold == Some(Hold::StaleTelemetry))
                     .count(),
                 setpoint_hz: r.log.setpoint_rate_hz(),
-                refused: l.refused(),
+                refused: l.routing.refused(),
                 dropped: l.wire.dropped(),
                 peer_received,
             }

@@ -18,6 +18,7 @@ use crate::sitl::companion::{in_flight, CompanionRun};
 use anyhow::{anyhow, bail, Context, Result};
 use mavlink_bridge::behaviour::companion::FlightEnd;
 use mavlink_bridge::behaviour::decision_record::{DecisionRecord, RecordAssembler};
+use mavlink_bridge::link::signing::SigningKey;
 use mavlink_bridge::link::tlog::Tlog;
 use mavlink_bridge::link::wire::Deframer;
 use mavlink_bridge::MavMessage;
@@ -48,6 +49,10 @@ pub struct PilOptions {
     pub build: bool,
     /// Write every frame both ways here.
     pub tlog: Option<PathBuf>,
+    /// Build the image with this MAVLink 2 signing key (it then signs
+    /// everything and accepts only frames signed with it); the SITL
+    /// vehicle gets the same key.
+    pub signing_key: Option<SigningKey>,
 }
 
 /// What the device measured and the image's footprint.
@@ -111,7 +116,7 @@ impl Pil {
     /// Builds the image for `mission` (bytes), starts QEMU and the tap.
     pub fn start(options: &PilOptions, mission: &[u8]) -> Result<Self> {
         if options.build {
-            build_for_mission(&options.root, mission)?;
+            build_for_mission(&options.root, mission, options.signing_key.as_ref())?;
         }
         let elf_path = options.root.join(IMAGE);
         let elf = std::fs::read(&elf_path)
@@ -380,14 +385,28 @@ fn closed(e: &std::io::Error) -> bool {
     )
 }
 
-/// Builds the companion image with `mission` linked in.
-fn build_for_mission(root: &Path, mission: &[u8]) -> Result<()> {
+/// Builds the companion image with `mission` (and `key`, when signing)
+/// linked in.
+fn build_for_mission(root: &Path, mission: &[u8], key: Option<&SigningKey>) -> Result<()> {
     let dir = root.join("target/pil");
     std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
     let path = dir.join("mission.bin");
     std::fs::write(&path, mission).with_context(|| format!("cannot write {}", path.display()))?;
-    build_image(root, "companion", &[("TFDQ_MISSION", &path)])?;
-    Ok(())
+    let Some(key) = key else {
+        return build_image(root, "companion", &[("TFDQ_MISSION", &path)]);
+    };
+    // The key reaches the build as a file, removed once the image holds it.
+    let key_path = dir.join("signing.key");
+    std::fs::write(&key_path, key.as_bytes())
+        .with_context(|| format!("cannot write {}", key_path.display()))?;
+    let built = build_image(
+        root,
+        "companion",
+        &[("TFDQ_MISSION", &path), ("TFDQ_SIGNING_KEY", &key_path)],
+    );
+    std::fs::remove_file(&key_path)
+        .with_context(|| format!("cannot remove {}", key_path.display()))?;
+    built
 }
 
 /// Accepts QEMU's serial connection, unless QEMU exits first or `wait` passes.

@@ -17,7 +17,7 @@ use mavlink::dialects::common::{
 };
 use mavlink::MavHeader;
 use mavlink_bridge::behaviour::companion::{
-    CompanionConfig, CompanionError, FlightEnd, TargetSource,
+    Companion, CompanionConfig, CompanionError, FlightEnd, Output, TargetSource,
 };
 use mavlink_bridge::behaviour::driver::{Driver, FlightError};
 use mavlink_bridge::link::clock::{FakeClock, SharedClock};
@@ -53,6 +53,8 @@ struct Script {
     signer: Option<Signer>,
     /// Commands received.
     commands: Vec<(MavCmd, f32)>,
+    /// Every frame received, as it arrived.
+    received: Vec<Vec<u8>>,
     armed: bool,
     custom_mode: u32,
 }
@@ -150,6 +152,7 @@ fn position(time_boot_ms: u32) -> MavMessage {
 impl MemoryPeer for ScriptedVehicle {
     fn take(&mut self, bytes: &[u8], to: SocketAddr) {
         assert_eq!(to, VEHICLE_AT.parse().unwrap(), "sent to the wrong address");
+        self.script.lock().unwrap().received.push(bytes.to_vec());
         let mut frames = Vec::new();
         for &b in bytes {
             let mut r = self.deframer.push(b);
@@ -541,4 +544,62 @@ fn a_refused_mode_after_arming_disarms_the_vehicle_on_the_ground() {
     assert_eq!(arms.first(), Some(&1.0));
     assert_eq!(arms.last(), Some(&0.0), "{commands:?}");
     assert!(!script.lock().unwrap().armed);
+}
+
+#[test]
+fn the_host_driver_sends_the_machines_frames_byte_for_byte() {
+    // A set-up that streams, arms, enters OFFBOARD, never climbs (the
+    // script stays on the ground), times out and disarms.
+    let config = CompanionConfig {
+        takeoff_wait_ms: 5_000,
+        ..config()
+    };
+    let (mut host, host_script, _) = driver_with(Script::default(), None, config);
+    let err = set_up_error(&mut host);
+    assert!(matches!(
+        err,
+        FlightError::SetUp {
+            error: CompanionError::TakeoffTimeout { .. },
+            ..
+        }
+    ));
+    // The machine alone, on the same cadence (a frame, then a poll, waiting
+    // no longer than it is due), its frames encoded as the companion image
+    // encodes them.
+    let (mut endpoint, bare_script, clock) = endpoint(Script::default(), None);
+    let ms = || clock.elapsed().as_millis() as u64;
+    let mut machine = Companion::new(config, 10, 10.0, 0);
+    let mut sequence = 0u8;
+    while machine.end().is_none() {
+        let now = ms();
+        let wait = Duration::from_millis(machine.next_due(now).saturating_sub(now));
+        if let Some(f) = endpoint.recv(wait.min(Duration::from_millis(5))).unwrap() {
+            machine.on_frame(&f, ms());
+        }
+        let heard = !endpoint.routes().is_empty();
+        machine.poll(ms(), &mut |t, o| (hold(t, o), 0), &mut |o| {
+            // Records are the image's extra frames; on UDP nothing goes out
+            // before the vehicle is heard.
+            let (Output::Send(m), true) = (o, heard) else {
+                return;
+            };
+            let header = MavHeader {
+                system_id: 1,
+                component_id: 191,
+                sequence,
+            };
+            sequence = sequence.wrapping_add(1);
+            let mut out = [0; MAX_FRAME_LEN];
+            let n = encode(header, m, &mut out);
+            endpoint.send_raw(&out[..n]).unwrap();
+        });
+    }
+    assert_eq!(host.companion().end(), machine.end());
+    let host = host_script.lock().unwrap().received.clone();
+    let bare = bare_script.lock().unwrap().received.clone();
+    assert!(host.len() > 100, "{} frames", host.len());
+    assert_eq!(host.len(), bare.len());
+    for (i, (h, b)) in host.iter().zip(&bare).enumerate() {
+        assert_eq!(h, b, "frame {i}");
+    }
 }

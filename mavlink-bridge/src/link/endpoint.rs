@@ -238,12 +238,16 @@ impl Endpoint {
         message: &MavMessage,
         to: &[Option<SocketAddr>],
     ) -> io::Result<bool> {
+        if to.is_empty() {
+            // Nowhere to send: no sequence number spent (a gap would read
+            // as a lost frame at the peer).
+            return Ok(false);
+        }
         let header = MavHeader {
             system_id: u32::from(system_id),
             component_id,
             sequence: self.sequence,
         };
-        self.sequence = self.sequence.wrapping_add(1);
         let mut out = [0; MAX_FRAME_LEN];
         let unix_us = self.clock.unix_micros();
         let n = match self.router.signer_mut() {
@@ -257,6 +261,7 @@ impl Endpoint {
         }
         if sent {
             self.sent += 1;
+            self.sequence = self.sequence.wrapping_add(1);
             if let Some(log) = &mut self.tlog {
                 log.record(unix_us, bytes);
             }

@@ -142,12 +142,13 @@ impl Link {
     /// Whether the link has one peer (`udpout`, TCP, serial): everything
     /// sent goes there. A `udpin` link sends to the address it is given.
     pub fn has_fixed_peer(&self) -> bool {
+        // An in-memory link is addressed like `udpin` (see `Link::memory`).
         !matches!(
             self.transport,
             Transport::Udp {
                 fixed_peer: None,
                 ..
-            }
+            } | Transport::Memory(_)
         )
     }
 

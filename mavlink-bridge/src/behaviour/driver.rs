@@ -9,14 +9,13 @@
 use crate::behaviour::companion::{
     Companion, CompanionConfig, CompanionError, FlightEnd, Output, Stage,
 };
-use crate::behaviour::decision_record::BoundaryKind;
-use crate::behaviour::flight_log::{notice, FlightLog, StepLog};
+pub use crate::behaviour::flight_log::Progress;
+use crate::behaviour::flight_log::{FlightLog, Recorder};
 use crate::link::endpoint::Endpoint;
 use crate::MavMessage;
 use firmware_core::controller::{Controller, Decision, Observation};
 use firmware_core::geometry::Geofence;
 use std::cell::Cell;
-use std::fmt;
 use std::io;
 use std::time::{Duration, Instant};
 
@@ -24,22 +23,6 @@ use std::time::{Duration, Instant};
 const MAX_SLICE: Duration = Duration::from_millis(5);
 /// A progress line every this long in one stage of the set-up.
 const PROGRESS_EVERY: Duration = Duration::from_secs(5);
-
-/// Progress lines for long waits and the flight's notices.
-pub struct Progress(Box<dyn FnMut(&str) + Send>);
-
-impl Progress {
-    /// Calls `f` with each line.
-    pub fn new(f: impl FnMut(&str) + Send + 'static) -> Self {
-        Self(Box::new(f))
-    }
-}
-
-impl fmt::Debug for Progress {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str("Progress(..)")
-    }
-}
 
 /// Why a flight could not be flown.
 #[derive(Debug, thiserror::Error)]
@@ -63,13 +46,12 @@ pub struct Driver {
     endpoint: Endpoint,
     companion: Companion,
     t0: Instant,
-    progress: Option<Progress>,
     stage: (Stage, Instant),
     /// The controller's answer at the boundary being reported.
     decided: Cell<Option<Decision>>,
-    last_kind: Option<BoundaryKind>,
-    steps: Vec<StepLog>,
-    flight_setpoints: u64,
+    recorder: Recorder,
+    /// The world's extent, for the notices.
+    fence: Option<Geofence>,
 }
 
 impl Driver {
@@ -87,12 +69,10 @@ impl Driver {
             companion: Companion::new(config, steps, altitude_m, 0),
             endpoint,
             t0,
-            progress,
             stage: (Stage::Connecting, t0),
             decided: Cell::new(None),
-            last_kind: None,
-            steps: Vec::new(),
-            flight_setpoints: 0,
+            recorder: Recorder::new(progress),
+            fence: None,
         }
     }
 
@@ -116,9 +96,9 @@ impl Driver {
         &mut self.endpoint
     }
 
-    /// The boundaries reported so far.
-    pub fn steps(&self) -> &[StepLog] {
-        &self.steps
+    /// What the flight has recorded so far.
+    pub fn recorder(&self) -> &Recorder {
+        &self.recorder
     }
 
     /// Whether the vehicle is lost now ([`Companion::heartbeat_lost`]).
@@ -134,12 +114,6 @@ impl Driver {
             .now()
             .saturating_duration_since(self.t0);
         u64::try_from(elapsed.as_millis()).unwrap_or(u64::MAX)
-    }
-
-    fn say(&mut self, line: &str) {
-        if let Some(p) = &mut self.progress {
-            (p.0)(line);
-        }
     }
 
     /// One look: a frame in (waiting at most a slice), then a poll, its
@@ -160,18 +134,14 @@ impl Driver {
             decided.set(Some(d));
             (d, 0)
         };
-        let (endpoint, steps, last_kind) =
-            (&mut self.endpoint, &mut self.steps, &mut self.last_kind);
-        let vehicle = self.companion.config().vehicle;
-        let (mut setpoints, mut failed) = (0, None);
+        let (endpoint, recorder) = (&mut self.endpoint, &mut self.recorder);
+        let config = self.companion.config();
+        let (vehicle, lost_ms) = (config.vehicle, config.flight.target_lost_ms);
+        let fence = self.fence.as_ref();
+        let mut failed = None;
         self.companion.poll(now, &mut pilot, &mut |o| {
             let sent = match o {
-                Output::Record(r) => {
-                    let decision = (r.kind == BoundaryKind::Decided).then(|| decided.take());
-                    steps.push(StepLog::of(r, decision.flatten().as_ref()));
-                    *last_kind = Some(r.kind);
-                    return;
-                }
+                Output::Record(r) => return recorder.record(r, decided.take(), fence, lost_ms),
                 // Our heartbeat: for the vehicle and any ground station.
                 Output::Send(m @ MavMessage::HEARTBEAT(_)) => endpoint
                     .send_where(m, |r| {
@@ -179,10 +149,9 @@ impl Driver {
                     })
                     .map(|_| ()),
                 Output::Send(m) => {
-                    // The decision loop's stream: from the first boundary to the last.
-                    let setpoint = matches!(m, MavMessage::SET_POSITION_TARGET_LOCAL_NED(_));
-                    let flying = last_kind.is_some_and(|k| k != BoundaryKind::Last);
-                    setpoints += u64::from(setpoint && flying);
+                    if matches!(m, MavMessage::SET_POSITION_TARGET_LOCAL_NED(_)) {
+                        recorder.setpoint_sent();
+                    }
                     endpoint
                         .send_to(vehicle.system, vehicle.component, m)
                         .map(|_| ())
@@ -192,7 +161,6 @@ impl Driver {
                 failed.get_or_insert(e);
             }
         });
-        self.flight_setpoints += setpoints;
         self.report_waits();
         failed.map_or(Ok(()), Err)
     }
@@ -211,7 +179,7 @@ impl Driver {
         }
         self.stage.1 = now;
         let total = waited.as_secs() / PROGRESS_EVERY.as_secs() * PROGRESS_EVERY.as_secs();
-        self.say(&format!("still {stage} ({total} s)"));
+        self.recorder.say(&format!("still {stage} ({total} s)"));
     }
 
     /// Flies the whole flight with `controller`: set-up, decisions,
@@ -229,56 +197,20 @@ impl Driver {
         fence: Option<&Geofence>,
     ) -> Result<FlightLog, FlightError> {
         let wall0 = self.endpoint.clock().now();
-        let (mut held, mut notices, mut noticed) = (None, Vec::new(), 0);
+        self.fence = fence.copied();
         let end = loop {
             self.turn(pilot)?;
-            let target_lost_ms = self.companion.config().flight.target_lost_ms;
-            while let Some(step) = self.steps.get(noticed) {
-                noticed += 1;
-                if let Some(line) = notice(step, &mut held, fence, target_lost_ms) {
-                    self.say(&line);
-                    notices.push(line);
-                }
-            }
             if let Some(end) = self.companion.end() {
                 break end;
             }
         };
-        let hand_over = match end {
-            FlightEnd::Failed(error) => return Err(self.set_up_error(error)),
-            FlightEnd::Completed { handed_over } => Some(self.hand_over(handed_over)),
-            _ => None,
-        };
-        let first = self.steps.first().map_or(0, |s| s.time_ms);
-        Ok(FlightLog {
-            vehicle_ms: self
-                .steps
-                .last()
-                .map_or(0, |s| s.time_ms.saturating_sub(first)),
-            steps: std::mem::take(&mut self.steps),
-            end,
-            setpoints_sent: self.flight_setpoints,
-            wall: self.endpoint.clock().now().saturating_duration_since(wall0),
-            link: self.endpoint.stats(),
-            telemetry: self.companion.stats(),
-            hand_over,
-            notices,
-        })
-    }
-
-    /// The hand-over's mode in words, or why it was not confirmed.
-    fn hand_over(&self, confirmed: bool) -> Result<&'static str, String> {
-        let c = &self.companion;
-        let vehicle = c.vehicle();
-        let action = c.config().flight.on_end;
-        let name = vehicle.map_or(action.words(), |v| v.flavour.end_words(action));
-        if confirmed {
-            return Ok(name);
+        if let FlightEnd::Failed(error) = end {
+            return Err(self.set_up_error(error));
         }
-        let mode = vehicle.map_or(0, |v| v.custom_mode);
-        Err(format!(
-            "{name} not confirmed by the heartbeat (custom_mode {mode:#x})"
-        ))
+        let wall = self.endpoint.clock().now().saturating_duration_since(wall0);
+        Ok(self
+            .recorder
+            .finish(&self.companion, self.endpoint.stats(), wall))
     }
 
     /// `error` in words, with what the link heard.

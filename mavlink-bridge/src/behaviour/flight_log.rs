@@ -4,13 +4,16 @@
 //! each change into or out of a hold for the target.
 
 pub use crate::behaviour::companion::FlightEnd;
+use crate::behaviour::companion::{Companion, VehicleState};
 use crate::behaviour::decision_record::{BoundaryKind, DecisionRecord, OUTSIDE_WORLD_FLAG};
 use crate::link::endpoint::LinkStats;
+use crate::protocol::autopilot::EndAction;
 use crate::protocol::telemetry::TelemetryStats;
 use firmware_core::action::{Action, ACTION_COUNT};
 use firmware_core::controller::{Decision, HoldReason};
 use firmware_core::geometry::Geofence;
 use firmware_core::safety::Command;
+use std::fmt;
 use std::time::Duration;
 
 /// Why the flight held.
@@ -112,9 +115,142 @@ impl FlightLog {
     }
 }
 
+/// Progress lines for long waits and the flight's notices.
+pub struct Progress(Box<dyn FnMut(&str) + Send>);
+
+impl Progress {
+    /// Calls `f` with each line.
+    pub fn new(f: impl FnMut(&str) + Send + 'static) -> Self {
+        Self(Box::new(f))
+    }
+}
+
+impl fmt::Debug for Progress {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str("Progress(..)")
+    }
+}
+
+/// What the host keeps of a flight as it goes: every record, as a step
+/// log with the controller's answer where the host has it, the decision
+/// loop's setpoints, and the notices (said as progress too).
+#[derive(Debug)]
+pub struct Recorder {
+    progress: Option<Progress>,
+    records: Vec<DecisionRecord>,
+    steps: Vec<StepLog>,
+    flight_setpoints: u64,
+    held: Option<Hold>,
+    notices: Vec<String>,
+}
+
+impl Recorder {
+    /// Nothing recorded yet; lines go to `progress`.
+    pub fn new(progress: Option<Progress>) -> Self {
+        Self {
+            progress,
+            records: Vec::new(),
+            steps: Vec::new(),
+            flight_setpoints: 0,
+            held: None,
+            notices: Vec::new(),
+        }
+    }
+
+    /// One progress line (nothing without a sink).
+    pub fn say(&mut self, line: &str) {
+        if let Some(p) = &mut self.progress {
+            (p.0)(line);
+        }
+    }
+
+    /// The boundary `record` reports; `decision` is the controller's answer
+    /// at it, when it decided. A change of hold for the target is a notice.
+    pub fn record(
+        &mut self,
+        record: &DecisionRecord,
+        decision: Option<Decision>,
+        fence: Option<&Geofence>,
+        target_lost_ms: u64,
+    ) {
+        let decision = decision.filter(|_| record.kind == BoundaryKind::Decided);
+        let step = StepLog::of(record, decision.as_ref());
+        self.records.push(*record);
+        self.steps.push(step);
+        if let Some(line) = notice(&step, &mut self.held, fence, target_lost_ms) {
+            self.say(&line);
+            self.notices.push(line);
+        }
+    }
+
+    /// A setpoint went out; it counts if the decision loop is running
+    /// (from the first boundary to the last).
+    pub fn setpoint_sent(&mut self) {
+        let flying = self
+            .records
+            .last()
+            .is_some_and(|r| r.kind != BoundaryKind::Last);
+        self.flight_setpoints += u64::from(flying);
+    }
+
+    /// The records so far.
+    pub fn records(&self) -> &[DecisionRecord] {
+        &self.records
+    }
+
+    /// The boundaries so far.
+    pub fn steps(&self) -> &[StepLog] {
+        &self.steps
+    }
+
+    /// The log of a flight `companion` ended, over `link`, in `wall`.
+    pub fn finish(&mut self, companion: &Companion, link: LinkStats, wall: Duration) -> FlightLog {
+        let end = companion.end().unwrap_or(FlightEnd::HeartbeatLost);
+        let hand_over = match end {
+            FlightEnd::Completed { handed_over } => Some(hand_over_words(
+                companion.vehicle(),
+                companion.config().flight.on_end,
+                handed_over,
+            )),
+            _ => None,
+        };
+        let first = self.steps.first().map_or(0, |s| s.time_ms);
+        FlightLog {
+            vehicle_ms: self
+                .steps
+                .last()
+                .map_or(0, |s| s.time_ms.saturating_sub(first)),
+            steps: std::mem::take(&mut self.steps),
+            end,
+            setpoints_sent: self.flight_setpoints,
+            wall,
+            link,
+            telemetry: companion.stats(),
+            hand_over,
+            notices: std::mem::take(&mut self.notices),
+        }
+    }
+}
+
+/// The hand-over's mode in words, or why it was not confirmed.
+fn hand_over_words(
+    vehicle: Option<VehicleState>,
+    action: EndAction,
+    confirmed: bool,
+) -> Result<&'static str, String> {
+    let name = vehicle.map_or(action.words(), |v| v.flavour.end_words(action));
+    if confirmed {
+        return Ok(name);
+    }
+    let mode = vehicle.map_or(0, |v| v.custom_mode);
+    Err(format!(
+        "{name} not confirmed by the heartbeat (custom_mode {mode:#x})"
+    ))
+}
+
 /// The notice for `entry` when it changes whether the flight holds for the
 /// target (`held`: the hold it was in); `fence` is the world's extent.
-pub fn notice(
+fn notice(
     entry: &StepLog,
     held: &mut Option<Hold>,
     fence: Option<&Geofence>,

@@ -1,11 +1,9 @@
-//! mavlink-bridge's no_std [`Companion`] — the session a companion MCU
-//! runs — flown on the host against the SITL vehicle, and the check that a
-//! companion's reported decisions are the host controller's, bit for bit.
-//!
-//! The same state machine runs in the Cortex-M4 image (`companion` bin);
-//! here its clock is the wall clock times the SITL's speed-up, so a flight
-//! takes seconds. [`replay`] feeds a companion's reported observations to a
-//! host controller built from the same mission and compares every word.
+//! mavlink-bridge's no_std flight machine (`Companion`) — the session a
+//! companion MCU runs — flown against the SITL vehicle from the host
+//! (through the host driver) or from the Cortex-M4 image under QEMU, and
+//! the check that a companion's reported decisions are the host
+//! controller's, bit for bit: [`replay`] feeds its reported observations to
+//! a host controller built from the same mission and compares every word.
 
 use crate::eval::evaluate::run_episode;
 use crate::eval::metrics::{episode_metrics, EpisodeMetrics};
@@ -19,16 +17,16 @@ use crate::world::settings::ValidSettings;
 use anyhow::{anyhow, bail, Result};
 use firmware_core::controller::Controller;
 use firmware_core::mission::{CheckedMission, Mission, MAX_MISSION_BYTES};
-use mavlink_bridge::behaviour::companion::{Companion, CompanionConfig, FlightEnd, Output};
+use mavlink_bridge::behaviour::companion::{CompanionConfig, FlightEnd};
 use mavlink_bridge::behaviour::decision_record::{
     command_code, BoundaryKind, DecisionRecord, RECORD_WORDS,
 };
+use mavlink_bridge::behaviour::driver::Driver;
 use mavlink_bridge::behaviour::flight_log::{Hold, StepLog};
 use mavlink_bridge::link::endpoint::Endpoint;
 use mavlink_bridge::link::signing::Signer;
 use mavlink_bridge::link::Link;
 use mavlink_bridge::protocol::setpoint::Shaping;
-use mavlink_bridge::MavMessage;
 use serde::Serialize;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -90,56 +88,19 @@ pub fn in_flight(records: &[DecisionRecord]) -> bool {
     records.last().is_some_and(|r| r.kind != BoundaryKind::Last)
 }
 
-/// Flies `mission` with the companion state machine on `endpoint`; its
-/// clock runs `speedup` times the wall clock (the SITL's rate). Gives up
-/// after `limit` of wall time.
-pub fn run(
-    mut endpoint: Endpoint,
-    model: &[u8],
-    mission: &CheckedMission,
-    speedup: f64,
-    limit: Duration,
-) -> Result<CompanionRun> {
+/// Flies `mission` with the companion state machine on `endpoint`, through
+/// the host's driver (the machine the image runs, on a host link).
+pub fn run(endpoint: Endpoint, model: &[u8], mission: &CheckedMission) -> Result<CompanionRun> {
     let mut controller = controller_for(model, mission)?;
-    let wall0 = Instant::now();
-    let now = || (wall0.elapsed().as_secs_f64() * 1000.0 * speedup) as u64;
-    let mut companion = Companion::new(
-        CompanionConfig::default(),
-        mission.steps,
-        mission.start_altitude_m,
-        now(),
-    );
-    let mut records = Vec::new();
-    let mut flight_setpoints = 0;
-    let mut send_error = None;
-    while companion.end().is_none() {
-        if wall0.elapsed() > limit {
-            return Err(anyhow!("the companion did not finish within {limit:?}"));
-        }
-        if let Some(frame) = endpoint.recv(Duration::from_millis(1))? {
-            companion.on_frame(&frame, now());
-        }
-        let mut pilot = |t, o: &_| (controller.step(t, o), 0);
-        companion.poll(now(), &mut pilot, &mut |o| {
-            let m = match o {
-                Output::Record(r) => return records.push(*r),
-                Output::Send(m) => m,
-            };
-            let setpoint = matches!(m, MavMessage::SET_POSITION_TARGET_LOCAL_NED(_));
-            flight_setpoints += u32::from(setpoint && in_flight(&records));
-            if let Err(e) = endpoint.send(m) {
-                send_error.get_or_insert(e);
-            }
-        });
-        if let Some(e) = send_error.take() {
-            return Err(e.into());
-        }
-    }
+    let config = CompanionConfig::default();
+    let altitude = mission.start_altitude_m;
+    let mut driver = Driver::new(endpoint, config, mission.steps, altitude, None);
+    let log = driver.fly(&mut controller)?;
     Ok(CompanionRun {
-        records,
-        end: companion.end().unwrap_or(FlightEnd::HeartbeatLost),
-        setpoints: companion.setpoints_sent(),
-        flight_setpoints,
+        records: driver.recorder().records().to_vec(),
+        end: log.end,
+        setpoints: driver.companion().setpoints_sent(),
+        flight_setpoints: u32::try_from(log.setpoints_sent).unwrap_or(u32::MAX),
     })
 }
 
@@ -282,10 +243,7 @@ pub fn fly_companion(
     let (flown, device) = match (companion_link, pil) {
         (Some(link), _) => {
             let endpoint = Endpoint::new(link, 1, 191);
-            (
-                run(endpoint, model, &checked, sitl_options.speedup, limit),
-                None,
-            )
+            (run(endpoint, model, &checked), None)
         }
         (None, Some(pil)) => match pil.wait(limit, progress) {
             Ok((run, device)) => (Ok(run), Some(device)),

@@ -301,13 +301,31 @@ impl core::fmt::Display for AllowedRange {
     }
 }
 
+/// A rejected field's value, as the file held it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum FieldValue {
+    /// A real (NaN for a non-finite one keeps its NaN).
+    Real(f32),
+    /// A count, exact (an `f32` would print 4294967295 as 4294967300).
+    Count(u32),
+}
+
+impl core::fmt::Display for FieldValue {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            Self::Real(v) => write!(f, "{v}"),
+            Self::Count(n) => write!(f, "{n}"),
+        }
+    }
+}
+
 /// A rejected configuration: which field, what it held, what it accepts.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ConfigError {
     /// The field's TOML path, for example `"vehicle.h_max_m"`.
     pub field: &'static str,
-    /// The rejected value (NaN for a non-finite one keeps its NaN).
-    pub value: f32,
+    /// The rejected value.
+    pub value: FieldValue,
     /// The values the field accepts, given the other fields.
     pub allowed: AllowedRange,
 }
@@ -328,8 +346,22 @@ fn check(field: &'static str, value: f32, allowed: AllowedRange) -> Result<(), C
     } else {
         Err(ConfigError {
             field,
-            value,
+            value: FieldValue::Real(value),
             allowed,
+        })
+    }
+}
+
+/// A count in `lo..=hi`, compared as an integer (bounds small enough to
+/// print exactly as `f32`).
+fn check_count(field: &'static str, value: u32, lo: u32, hi: u32) -> Result<(), ConfigError> {
+    if (lo..=hi).contains(&value) {
+        Ok(())
+    } else {
+        Err(ConfigError {
+            field,
+            value: FieldValue::Count(value),
+            allowed: AllowedRange::closed(lo as f32, hi as f32),
         })
     }
 }
@@ -446,13 +478,11 @@ impl Config {
             v.h_max_m,
             AllowedRange::above(v.h_min_m, MAX_ALTITUDE_M),
         )?;
-        check(
+        check_count(
             "vehicle.altitude_levels",
-            f32::from(v.altitude_levels),
-            AllowedRange::closed(
-                f32::from(MIN_ALTITUDE_LEVELS),
-                f32::from(MAX_ALTITUDE_LEVELS),
-            ),
+            u32::from(v.altitude_levels),
+            u32::from(MIN_ALTITUDE_LEVELS),
+            u32::from(MAX_ALTITUDE_LEVELS),
         )?;
         check(
             "vehicle.step_m",
@@ -501,10 +531,11 @@ impl Config {
         probability("exploration.p_sat", e.p_sat)?;
         probability("exploration.p_search_space", e.p_search_space)?;
 
-        check(
+        check_count(
             "episode.max_steps",
-            self.episode.max_steps as f32,
-            AllowedRange::closed(1.0, MAX_EPISODE_STEPS as f32),
+            self.episode.max_steps,
+            1,
+            MAX_EPISODE_STEPS,
         )?;
 
         self.build_geometry()
@@ -518,7 +549,7 @@ impl Config {
         let w = &self.world;
         let field_error = |field, value, allowed| ConfigError {
             field,
-            value,
+            value: FieldValue::Real(value),
             allowed,
         };
         let levels =
@@ -613,6 +644,14 @@ mod tests {
         assert_eq!(
             e.to_string(),
             "reward.collision = 1000 is out of range: allowed [-1000000, 0]"
+        );
+
+        // A count prints as the file held it, not through an f32.
+        let mut c = Config::default();
+        c.episode.max_steps = u32::MAX;
+        assert_eq!(
+            c.validate().unwrap_err().to_string(),
+            "episode.max_steps = 4294967295 is out of range: allowed [1, 100000]"
         );
     }
 

@@ -16,24 +16,9 @@ fn relayed_options() -> SitlOptions {
         ..test_options()
     }
 }
-use mavlink_bridge::behaviour::companion::CompanionConfig;
 use mavlink_bridge::behaviour::flight_log::{FlightEnd, Hold};
 use sim_host::sitl::fly::{fly, BridgeOptions, Vehicle};
 use sim_host::sitl::relay::{Cut, Direction, Impairment};
-
-/// A try of a command succeeds when neither it nor its ack is lost: 0.49
-/// at 30 % each way, so the default 10 tries lose one command in ~840
-/// (0.51¹⁰) and this test's ~15 commands failed CI in ~2 % of runs. An
-/// operator on a link this bad raises the tries; 20 lose one in ~700 000.
-fn lossy_link_options() -> BridgeOptions {
-    BridgeOptions {
-        config: CompanionConfig {
-            command_tries: 20,
-            ..CompanionConfig::default()
-        },
-        ..BridgeOptions::default()
-    }
-}
 
 #[test]
 fn flights_through_30_percent_loss_both_ways_complete() {
@@ -50,7 +35,7 @@ fn flights_through_30_percent_loss_both_ways_complete() {
             7,
             0,
             vehicle,
-            &lossy_link_options(),
+            &BridgeOptions::default(),
         )
         .unwrap_or_else(|e| panic!("seed {seed}: {e:#}"));
         assert_eq!(

@@ -521,9 +521,9 @@ fn commands_never_acked_or_refused_end_the_set_up_with_a_reason() {
             MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL
         )))
     );
-    // Ten tries, half a second apart.
-    assert_eq!(b.commands().len(), 10);
-    assert!(b.now <= 10 * 500 + 1000 + TICK_MS);
+    // Twenty tries, half a second apart.
+    assert_eq!(b.commands().len(), 20);
+    assert!(b.now <= 20 * 500 + 1000 + TICK_MS);
 
     let mut b = Bench::new(Script {
         refuse_arm: true,

@@ -402,12 +402,12 @@ fn an_ack_addressed_to_another_system_is_not_ours() {
     );
     assert_eq!(
         err.to_string(),
-        "MAV_CMD_SET_MESSAGE_INTERVAL: no COMMAND_ACK after 10 tries"
+        "MAV_CMD_SET_MESSAGE_INTERVAL: no COMMAND_ACK after 20 tries"
     );
     // The router drops them (their target_system is not ours) before
     // telemetry would.
-    assert_eq!(s.endpoint().stats().routing.not_for_us, 10);
-    assert_eq!(script.lock().unwrap().commands.len(), 10);
+    assert_eq!(s.endpoint().stats().routing.not_for_us, 20);
+    assert_eq!(script.lock().unwrap().commands.len(), 20);
 }
 
 #[test]

@@ -110,8 +110,10 @@ pub struct CompanionConfig {
     pub ack_timeout_ms: u64,
     /// Tries per command.
     pub command_tries: u32,
-    /// Wait for a mode or arming change to show in the heartbeat (five
-    /// heartbeats at 1 Hz, for a lossy link), vehicle ms.
+    /// Wait for a mode or arming change to show in the heartbeat, vehicle
+    /// ms: ten heartbeats at 1 Hz. On a link losing 30 % one way, five
+    /// miss a confirmation once in ~400 (0.3⁵; measured: one of 20
+    /// flights of `link-faults`), ten once in ~170 000.
     pub confirm_ms: u64,
     /// Wait for the first heartbeat, companion ms.
     pub heartbeat_wait_ms: u64,
@@ -137,11 +139,14 @@ impl Default for CompanionConfig {
             setpoint_period_ms: 50,
             position_rate_hz: 20,
             heartbeat_loss_ms: 3000,
-            // MAVSDK's timeout; enough tries that a link losing 30 % each
-            // way loses a command once in a thousand (0.51¹⁰).
+            // MAVSDK's timeout. A try succeeds when neither the command nor
+            // its ack is lost: 0.49 on a link losing 30 % each way, so ten
+            // tries lose a command once in ~840 (0.51¹⁰; measured: one of
+            // 20 flights of `link-faults`), twenty once in ~700 000. An
+            // unanswered command is given up after 10 s.
             ack_timeout_ms: 500,
-            command_tries: 10,
-            confirm_ms: 5000,
+            command_tries: 20,
+            confirm_ms: 10_000,
             heartbeat_wait_ms: 10_000,
             position_wait_ms: 180_000,
             takeoff_wait_ms: 60_000,

@@ -237,9 +237,9 @@ pub(crate) enum Command {
         #[arg(long, default_value = "runs/dynamics")]
         out: PathBuf,
     },
-    /// Paste every committed report README.md names (each
-    /// `<!-- report: PATH -->` section) into it; `cargo test` checks that
-    /// they match. The commands that write reports write into
+    /// Paste every committed report README.md and the pages in docs/ name
+    /// (each `<!-- report: PATH -->` section) into them; `cargo test`
+    /// checks that they match. The commands that write reports write into
     /// `runs/<command>` by default; a committed report is regenerated with
     /// the `--out reports/...` its section's heading shows. Run from the
     /// repository's root.

@@ -89,15 +89,17 @@ pub(crate) fn device_report(out: &Path) -> Result<()> {
 }
 
 /// `readme`: the comparison tables from the evaluations, then every report
-/// section of README.md.
+/// section of README.md and of the pages in docs/.
 pub(crate) fn readme() -> Result<()> {
     let tables = sim_host::report::readme_tables::write_all(Path::new("."))?;
     println!(
         "{}: {tables} tables from the evaluations",
         sim_host::report::readme_tables::TABLE_DIR
     );
-    let n = sim_host::report::readme::sync(Path::new("README.md"), Path::new("."))?;
-    println!("README.md: {n} sections from reports/");
+    for page in sim_host::report::readme::pages(Path::new("."))? {
+        let n = sim_host::report::readme::sync(&page, Path::new("."))?;
+        println!("{}: {n} sections from the reports", page.display());
+    }
     Ok(())
 }
 

@@ -5,7 +5,7 @@
 use crate::report::device_report::{LatencyReport, SizeReport, HOST_RUNS, HOST_STEPS};
 
 /// CMSIS-NN's instructions per MAC on this network's layer shapes, as
-/// measured in issue 12 (`arm_convolve_s8`, `arm_fully_connected_per_channel_s8`,
+/// measured once (`arm_convolve_s8`, `arm_fully_connected_per_channel_s8`,
 /// GCC 12 -O3 with DSP, the same QEMU counting): a reference, not re-measured here.
 const CMSIS_NN: [(&str, f64); 5] = [
     ("conv0", 4.94),
@@ -120,12 +120,12 @@ pub fn markdown(size: &SizeReport, latency: &LatencyReport) -> (String, String) 
         );
     }
     t += "\nStages are timed with a probe between them (a SysTick read each, inside the figures). \
-          CMSIS-NN's figures are issue 12's measurement on the same shapes and counting, quoted, \
-          not re-measured here.\n";
+          CMSIS-NN's figures were measured once on the same shapes and counting (GCC 12 -O3 \
+          with DSP), quoted, not re-measured here.\n";
     (s, t)
 }
 
-/// The goals of issue 12, each with its measured figure: the README's
+/// The device goals, each with its measured figure: the README's
 /// Cortex-M4 section (pasted by `sim-host readme`).
 pub fn summary(size: &SizeReport, latency: &LatencyReport) -> String {
     let met = |ok: bool| if ok { "met" } else { "not met" };

@@ -1,6 +1,7 @@
-//! The README's report sections are the committed reports' tables, pasted
-//! by `sim-host readme` and checked by a test, so no figure in the README is
-//! typed by hand or left behind by a newer report.
+//! The report sections of the README and of every page in `docs/` are the
+//! committed reports' tables, pasted by `sim-host readme` and checked by a
+//! test, so no figure on a page is typed by hand or left behind by a newer
+//! report.
 //!
 //! A section is `<!-- report: PATH -->` … `<!-- end of report -->`, where
 //! PATH is the markdown file (relative to the repository) it holds.
@@ -89,6 +90,21 @@ pub fn stale_sections(readme: &str, root: &Path) -> Result<Vec<String>> {
         }
     }
     Ok(stale)
+}
+
+/// The pages that hold report sections: `README.md` and `docs/*.md`
+/// under `root`, in a fixed order.
+pub fn pages(root: &Path) -> Result<Vec<std::path::PathBuf>> {
+    let mut pages = vec![root.join("README.md")];
+    let docs = root.join("docs");
+    let mut found: Vec<_> = std::fs::read_dir(&docs)
+        .with_context(|| format!("cannot read {}", docs.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|e| e == "md"))
+        .collect();
+    found.sort();
+    pages.extend(found);
+    Ok(pages)
 }
 
 /// Rewrites `readme` from the reports under `root`; how many sections.

@@ -186,11 +186,7 @@ impl Recorder {
     /// A setpoint went out; it counts if the decision loop is running
     /// (from the first boundary to the last).
     pub fn setpoint_sent(&mut self) {
-        let flying = self
-            .records
-            .last()
-            .is_some_and(|r| r.kind != BoundaryKind::Last);
-        self.flight_setpoints += u64::from(flying);
+        self.flight_setpoints += u64::from(in_flight(&self.records));
     }
 
     /// The records so far.
@@ -230,6 +226,12 @@ impl Recorder {
             notices: std::mem::take(&mut self.notices),
         }
     }
+}
+
+/// Whether a setpoint sent after `records` belongs to the decision loop's
+/// stream (from the first boundary to the last).
+pub fn in_flight(records: &[DecisionRecord]) -> bool {
+    records.last().is_some_and(|r| r.kind != BoundaryKind::Last)
 }
 
 /// The hand-over's mode in words, or why it was not confirmed.

@@ -83,11 +83,6 @@ pub struct CompanionRun {
     pub flight_setpoints: u32,
 }
 
-/// Whether a setpoint sent now belongs to the decision loop's stream.
-pub fn in_flight(records: &[DecisionRecord]) -> bool {
-    records.last().is_some_and(|r| r.kind != BoundaryKind::Last)
-}
-
 /// Flies `mission` with the companion state machine on `endpoint`, through
 /// the host's driver (the machine the image runs, on a host link).
 pub fn run(endpoint: Endpoint, model: &[u8], mission: &CheckedMission) -> Result<CompanionRun> {

@@ -14,10 +14,11 @@
 //! `TFDQ_MISSION` (see the image's `build.rs`).
 
 use crate::report::device_report::{build_image, footprint, parse_output};
-use crate::sitl::companion::{in_flight, CompanionRun};
+use crate::sitl::companion::CompanionRun;
 use anyhow::{anyhow, bail, Context, Result};
 use mavlink_bridge::behaviour::companion::FlightEnd;
 use mavlink_bridge::behaviour::decision_record::{DecisionRecord, RecordAssembler};
+use mavlink_bridge::behaviour::flight_log::in_flight;
 use mavlink_bridge::link::signing::SigningKey;
 use mavlink_bridge::link::tlog::Tlog;
 use mavlink_bridge::link::wire::Deframer;

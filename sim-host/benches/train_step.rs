@@ -1,14 +1,19 @@
-//! One gradient step of TF-DDQN at the default batch size, and one acting
-//! forward pass: `cargo bench -p sim-host --bench train_step`.
+//! One TF-DDQN gradient step at the default batch size and one acting
+//! forward pass, each on the hand-written network and on the candle
+//! reference, in the same run: `cargo bench -p sim-host --bench train_step`.
 
+use candle_core::{Device, Tensor};
 use clap::Parser;
 use criterion::{criterion_group, criterion_main, Criterion};
 use firmware_core::observe::OBSERVATION_LEN;
 use firmware_core::safety::ActionMask;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use sim_host::learn::replay::ReplayBuffer;
+use sim_host::learn::reference::ReferenceLearner;
+use sim_host::learn::replay::{Batch, ReplayBuffer};
 use sim_host::learn::train::{Learner, TrainArgs};
+use sim_host::net::{Network, Workspace};
+use sim_host::policy::qnet::QNet;
 
 #[derive(Parser)]
 struct Args {
@@ -32,6 +37,11 @@ fn train_step(c: &mut Criterion) {
             false,
         );
     }
+    let weights = learner.online().clone();
+    let mut reference =
+        ReferenceLearner::new(&weights, &weights, args.learning_rate).expect("networks build");
+    let mut batch = Batch::default();
+    buffer.sample(args.batch_size, &mut rng, &mut batch);
     c.bench_function(&format!("gradient_step_batch{}", args.batch_size), |b| {
         b.iter(|| {
             learner
@@ -39,10 +49,30 @@ fn train_step(c: &mut Criterion) {
                 .expect("step")
         })
     });
+    c.bench_function(
+        &format!("reference_gradient_step_batch{}", args.batch_size),
+        |b| {
+            b.iter(|| {
+                reference
+                    .step_on(args.algo, args.gamma, &batch)
+                    .expect("step")
+            })
+        },
+    );
     let obs = [0.5f32; OBSERVATION_LEN];
-    let device = candle_core::Device::Cpu;
+    let net = Network::new();
+    let mut workspace = Workspace::default();
     c.bench_function("act_forward_batch1", |b| {
-        b.iter(|| learner.online.q_values(&obs, &device).expect("forward"))
+        b.iter(|| net.forward_eval(&weights, &obs, &mut workspace)[0])
+    });
+    let vars = candle_nn::VarMap::new();
+    let candle_net = QNet::new(&vars, &Device::Cpu).expect("network builds");
+    weights.write_to(&vars).expect("weights fit");
+    c.bench_function("reference_act_forward_batch1", |b| {
+        b.iter(|| {
+            let input = Tensor::from_slice(&obs, (1, OBSERVATION_LEN), &Device::Cpu)?;
+            candle_net.forward_t(&input, false)
+        })
     });
 }
 

@@ -288,7 +288,7 @@ fn main() -> Result<()> {
         policy.target_estimate,
         WeightRounding::Adaptive,
     )?;
-    let measured = agreement(&policy, &student, &file, &held_out)?;
+    let measured = agreement(&mut policy, &student, &file, &held_out)?;
     println!(
         "fine-tuned {epochs} epochs at lr {lr}: int8 file vs the original f32 network {:.2} % of {} held-out states (the fine-tuned f32 network: {:.2} %; adaptive rounding on calibration {:.2} → {:.2} %)",
         measured.int8_pct, measured.states, measured.folded_pct, rounding.0, rounding.1

@@ -21,6 +21,7 @@
 
 pub mod eval;
 pub mod learn;
+pub mod net;
 pub mod output;
 pub mod policy;
 pub mod report;

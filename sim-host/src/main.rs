@@ -137,6 +137,17 @@ fn run() -> Result<()> {
             out,
         } => fly_one(&world, &link, &model, seed, episode, &out),
         Command::DeviceReport { out } => device_report(&out),
+        Command::TrainingSpeed {
+            criterion,
+            run,
+            out,
+        } => {
+            let md = sim_host::report::training_speed::markdown(&criterion, run.as_deref())?;
+            let path = out.join("training-speed.md");
+            sim_host::output::write_text(&path, &md)?;
+            println!("wrote {}", path.display());
+            Ok(())
+        }
         Command::LinkFaults {
             steps,
             seeds,

@@ -26,9 +26,8 @@ fn folding_calibration_file_and_agreement() {
 
     let calibration = record_states(&settings, &mut policy, 5000, 2).unwrap();
     assert_eq!(calibration.len(), 1000);
-    let device = candle_core::Device::Cpu;
     for (obs, _) in calibration.iter().step_by(25) {
-        let reference = policy.net().q_values(obs, &device).unwrap();
+        let reference = policy.q_values(obs);
         let ours = folded.q_values(obs);
         for (a, b) in reference.iter().zip(&ours) {
             let scale = a.abs().max(1.0);
@@ -50,7 +49,7 @@ fn folding_calibration_file_and_agreement() {
     QuantizedPolicy::new("int8", bytes.clone(), settings.core(), None).unwrap();
 
     let unseen = record_states(&settings, &mut policy, 6000, 1).unwrap();
-    let measured = agreement(&policy, &folded, &bytes, &unseen).unwrap();
+    let measured = agreement(&mut policy, &folded, &bytes, &unseen).unwrap();
     assert_eq!(measured.states, 500);
     assert!(measured.folded_pct >= 99.0, "{measured:?}");
     assert!(measured.int8_pct >= 95.0, "{measured:?}");
@@ -61,8 +60,8 @@ fn folding_calibration_file_and_agreement() {
     broken[at] ^= 0x55;
     assert!(QuantizedPolicy::new("broken", broken, settings.core(), None).is_err());
     let other = run_dir().join("../dqn_n3/model.safetensors");
-    let other_policy = LearnedPolicy::load(&other, &settings).unwrap();
-    let cross = agreement(&other_policy, &folded, &bytes, &unseen).unwrap();
+    let mut other_policy = LearnedPolicy::load(&other, &settings).unwrap();
+    let cross = agreement(&mut other_policy, &folded, &bytes, &unseen).unwrap();
     assert!(
         cross.int8_pct < measured.int8_pct,
         "{cross:?} vs {measured:?}"

@@ -53,7 +53,7 @@ pub(crate) fn export(
 
     println!("comparing int8 and f32 on {agreement} episodes of recorded states");
     let states = record_states(&settings, &mut f32_policy, 6000, agreement)?;
-    let measured = measure_agreement(&f32_policy, &folded, &bytes, &states)?;
+    let measured = measure_agreement(&mut f32_policy, &folded, &bytes, &states)?;
     let (agreement_pct, folded_pct) = (measured.int8_pct, measured.folded_pct);
     println!("argmax agreement int8/f32: {agreement_pct:.2}% of {} states (folded f32: {folded_pct:.2}%)", states.len());
 

@@ -253,6 +253,19 @@ pub(crate) enum Command {
         #[arg(long, default_value = "runs/device")]
         out: PathBuf,
     },
+    /// Write training-speed.md: the `train_step` bench's figures against
+    /// the candle reference and, with `--run`, a training run's wall time.
+    TrainingSpeed {
+        /// criterion's output directory.
+        #[arg(long, default_value = "target/criterion")]
+        criterion: PathBuf,
+        /// A training run's directory (its checkpoint.json).
+        #[arg(long)]
+        run: Option<PathBuf>,
+        /// Output directory (the committed report is `--out reports`).
+        #[arg(long, default_value = "runs/training-speed")]
+        out: PathBuf,
+    },
     /// Reproduce the paper's evaluation at this machine's scale: its tables
     /// (n = 3, 5, 7 at wind 2; curriculum), metrics against wind, 2-D and
     /// 3-D trajectories in settings I and II, the exploration probability.

@@ -1,19 +1,19 @@
-//! Adam (Kingma & Ba 2015) with a state that can be saved and restored, so
-//! that a resumed training run continues the very same optimisation.
+//! Adam (Kingma & Ba 2015) over one flat parameter vector, with a state
+//! that can be saved and restored, so that a resumed training run continues
+//! the very same optimisation.
 //!
-//! candle-nn's `AdamW` keeps its moments private; this is its update with
-//! weight decay 0, term for term (bias-corrected moments, `ε` added to
-//! `√v̂`), over the variables in name order:
+//! It is candle-nn's `AdamW` with weight decay 0, term for term and in the
+//! same precision (bias-corrected moments, `ε` added to `√v̂`, every
+//! constant rounded to f32 as candle's `affine` rounds it):
 //!
 //! ```text
 //! m ← β₁m + (1 − β₁)g      v ← β₂v + (1 − β₂)g²
 //! θ ← θ − lr · (m / (1 − β₁ᵗ)) / (√(v / (1 − β₂ᵗ)) + ε)
 //! ```
 
+use crate::net::layout::Part;
 use anyhow::{bail, Context, Result};
-use candle_core::backprop::GradStore;
-use candle_core::{Tensor, Var};
-use candle_nn::VarMap;
+use candle_core::{Device, Tensor};
 use std::collections::HashMap;
 use std::path::Path;
 
@@ -42,52 +42,24 @@ impl AdamParams {
     }
 }
 
-/// One optimised variable and its moments.
-struct Slot {
-    name: String,
-    var: Var,
-    m: Var,
-    v: Var,
-}
-
-/// The optimiser.
+/// The optimiser of a vector of `len` parameters.
+#[derive(Clone, Debug, PartialEq)]
 pub struct Adam {
-    slots: Vec<Slot>,
+    m: Vec<f32>,
+    v: Vec<f32>,
     steps: u64,
     params: AdamParams,
 }
 
 impl Adam {
-    /// Optimises the variables of `vars` that `trainable` accepts by name,
-    /// with zero moments.
-    pub fn new(
-        vars: &VarMap,
-        trainable: impl Fn(&str) -> bool,
-        params: AdamParams,
-    ) -> Result<Self> {
-        let data = vars
-            .data()
-            .lock()
-            .map_err(|_| anyhow::anyhow!("poisoned var map"))?;
-        let mut names: Vec<&String> = data.keys().filter(|n| trainable(n)).collect();
-        names.sort();
-        let slots = names
-            .into_iter()
-            .map(|name| {
-                let var = data[name].clone();
-                Ok(Slot {
-                    name: name.clone(),
-                    m: Var::zeros(var.shape(), var.dtype(), var.device())?,
-                    v: Var::zeros(var.shape(), var.dtype(), var.device())?,
-                    var,
-                })
-            })
-            .collect::<Result<_>>()?;
-        Ok(Self {
-            slots,
+    /// Zero moments for `len` parameters.
+    pub fn new(len: usize, params: AdamParams) -> Self {
+        Self {
+            m: vec![0.0; len],
+            v: vec![0.0; len],
             steps: 0,
             params,
-        })
+        }
     }
 
     /// Steps taken (`t`).
@@ -95,13 +67,8 @@ impl Adam {
         self.steps
     }
 
-    /// Backpropagates `loss` and takes one step.
-    pub fn backward_step(&mut self, loss: &Tensor) -> Result<()> {
-        let grads = loss.backward()?;
-        self.step(&grads)
-    }
-
-    fn step(&mut self, grads: &GradStore) -> Result<()> {
+    /// One step of `theta` along `grads` (both as long as the moments).
+    pub fn step(&mut self, theta: &mut [f32], grads: &[f32]) {
         self.steps += 1;
         let AdamParams {
             lr,
@@ -110,59 +77,60 @@ impl Adam {
             eps,
         } = self.params;
         let t = i32::try_from(self.steps).unwrap_or(i32::MAX);
-        let scale_m = 1.0 / (1.0 - beta1.powi(t));
-        let scale_v = 1.0 / (1.0 - beta2.powi(t));
-        for slot in &self.slots {
-            let Some(g) = grads.get(&slot.var) else {
-                continue;
-            };
-            let m = ((slot.m.as_tensor() * beta1)? + (g * (1.0 - beta1))?)?;
-            let v = ((slot.v.as_tensor() * beta2)? + (g.sqr()? * (1.0 - beta2))?)?;
-            let step = ((&m * scale_m)? / ((&v * scale_v)?.sqrt()? + eps)?)?;
-            let theta = (slot.var.as_tensor() - (step * lr)?)?;
-            slot.m.set(&m)?;
-            slot.v.set(&v)?;
-            slot.var.set(&theta)?;
+        let scale_m = (1.0 / (1.0 - beta1.powi(t))) as f32;
+        let scale_v = (1.0 / (1.0 - beta2.powi(t))) as f32;
+        let (beta1, keep1) = (beta1 as f32, (1.0 - beta1) as f32);
+        let (beta2, keep2) = (beta2 as f32, (1.0 - beta2) as f32);
+        let (lr, eps) = (lr as f32, eps as f32);
+        for (((theta, &g), m), v) in theta
+            .iter_mut()
+            .zip(grads)
+            .zip(&mut self.m)
+            .zip(&mut self.v)
+        {
+            *m = *m * beta1 + g * keep1;
+            *v = *v * beta2 + g * g * keep2;
+            let step = (*m * scale_m) / ((*v * scale_v).sqrt() + eps);
+            *theta -= step * lr;
         }
-        Ok(())
     }
 
-    /// Writes the moments to `path` (safetensors, `m.<name>` and
+    /// Writes the moments of `parts` to `path` (safetensors, `m.<name>` and
     /// `v.<name>`); the step count goes in the checkpoint.
-    pub fn save(&self, path: &Path) -> Result<()> {
-        let tensors: HashMap<String, Tensor> = self
-            .slots
-            .iter()
-            .flat_map(|s| {
-                [
-                    (format!("m.{}", s.name), s.m.as_tensor().clone()),
-                    (format!("v.{}", s.name), s.v.as_tensor().clone()),
-                ]
-            })
-            .collect();
+    pub fn save(&self, path: &Path, parts: &[Part]) -> Result<()> {
+        let mut tensors = HashMap::new();
+        for part in parts {
+            for (kind, moments) in [("m", &self.m), ("v", &self.v)] {
+                let values = &moments[part.range.clone()];
+                let tensor = Tensor::from_slice(values, part.shape.as_slice(), &Device::Cpu)?;
+                tensors.insert(format!("{kind}.{}", part.name), tensor);
+            }
+        }
         candle_core::safetensors::save(&tensors, path)
             .with_context(|| format!("cannot write {}", path.display()))
     }
 
-    /// Restores the moments saved by [`Adam::save`] after `steps` steps.
-    pub fn load(&mut self, path: &Path, steps: u64) -> Result<()> {
-        let mut tensors = candle_core::safetensors::load(path, &candle_core::Device::Cpu)
+    /// Restores the moments [`Adam::save`] wrote for `parts` after `steps`
+    /// steps.
+    pub fn load(&mut self, path: &Path, steps: u64, parts: &[Part]) -> Result<()> {
+        let mut tensors = candle_core::safetensors::load(path, &Device::Cpu)
             .with_context(|| format!("cannot read optimiser state {}", path.display()))?;
-        for slot in &self.slots {
-            for (kind, var) in [("m", &slot.m), ("v", &slot.v)] {
-                let key = format!("{kind}.{}", slot.name);
+        for part in parts {
+            for (kind, moments) in [("m", &mut self.m), ("v", &mut self.v)] {
+                let key = format!("{kind}.{}", part.name);
                 let Some(saved) = tensors.remove(&key) else {
                     bail!("{}: no {key}", path.display());
                 };
-                if saved.shape() != var.shape() {
+                if saved.dims() != part.shape.as_slice() {
                     bail!(
                         "{}: {key} has shape {:?}, the network {:?}",
                         path.display(),
                         saved.dims(),
-                        var.dims()
+                        part.shape
                     );
                 }
-                var.set(&saved)?;
+                let values: Vec<f32> = saved.flatten_all()?.to_vec1()?;
+                moments[part.range.clone()].copy_from_slice(&values);
             }
         }
         if let Some(extra) = tensors.keys().next() {
@@ -176,11 +144,18 @@ impl Adam {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use candle_core::{DType, Device};
-    use candle_nn::{AdamW, Optimizer, ParamsAdamW};
+    use candle_core::DType;
+    use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarMap};
 
-    /// A quadratic loss on one variable, from the same start in both maps.
-    fn problem() -> (VarMap, Tensor) {
+    const TARGET: [f32; 3] = [1.0, -2.0, 3.0];
+
+    /// ∂/∂x of Σ (x − target)².
+    fn gradient(x: &[f32]) -> Vec<f32> {
+        x.iter().zip(TARGET).map(|(x, t)| 2.0 * (x - t)).collect()
+    }
+
+    #[test]
+    fn matches_candle_adamw_without_weight_decay() {
         let vars = VarMap::new();
         let x = vars
             .get(
@@ -191,21 +166,8 @@ mod tests {
                 &Device::Cpu,
             )
             .unwrap();
-        (vars, x)
-    }
-
-    fn loss(x: &Tensor) -> Tensor {
-        let target = Tensor::new(&[1.0f32, -2.0, 3.0], &Device::Cpu).unwrap();
-        (x - target).unwrap().sqr().unwrap().sum_all().unwrap()
-    }
-
-    #[test]
-    fn matches_candle_adamw_without_weight_decay() {
-        let (ours_vars, ours_x) = problem();
-        let (ref_vars, ref_x) = problem();
-        let mut ours = Adam::new(&ours_vars, |_| true, AdamParams::with_lr(0.1)).unwrap();
         let mut reference = AdamW::new(
-            ref_vars.all_vars(),
+            vars.all_vars(),
             ParamsAdamW {
                 lr: 0.1,
                 weight_decay: 0.0,
@@ -213,13 +175,16 @@ mod tests {
             },
         )
         .unwrap();
+        let target = Tensor::new(&TARGET, &Device::Cpu).unwrap();
+        let mut ours = Adam::new(3, AdamParams::with_lr(0.1));
+        let mut theta = vec![0.5f32; 3];
         for _ in 0..20 {
-            ours.backward_step(&loss(&ours_x)).unwrap();
-            reference.backward_step(&loss(&ref_x)).unwrap();
+            let loss = (&x - &target).unwrap().sqr().unwrap().sum_all().unwrap();
+            reference.backward_step(&loss).unwrap();
+            let g = gradient(&theta);
+            ours.step(&mut theta, &g);
         }
-        let a = ours_x.to_vec1::<f32>().unwrap();
-        let b = ref_x.to_vec1::<f32>().unwrap();
-        assert_eq!(a, b);
+        assert_eq!(theta, x.to_vec1::<f32>().unwrap());
     }
 
     #[test]
@@ -227,33 +192,30 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("adam-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let path = dir.join("adam.safetensors");
-        let (vars, x) = problem();
-        let mut straight = Adam::new(&vars, |_| true, AdamParams::with_lr(0.1)).unwrap();
+        let parts = [Part {
+            name: "x".into(),
+            shape: vec![3],
+            range: 0..3,
+            learned: true,
+        }];
+        let mut straight = Adam::new(3, AdamParams::with_lr(0.1));
+        let mut x = vec![0.5f32; 3];
         for _ in 0..5 {
-            straight.backward_step(&loss(&x)).unwrap();
+            let g = gradient(&x);
+            straight.step(&mut x, &g);
         }
-        straight.save(&path).unwrap();
-        let resumed_vars = VarMap::new();
-        let resumed_x = resumed_vars
-            .get(
-                (3,),
-                "x",
-                candle_nn::Init::Const(0.0),
-                DType::F32,
-                &Device::Cpu,
-            )
-            .unwrap();
-        resumed_vars.data().lock().unwrap()["x"].set(&x).unwrap();
-        let mut resumed = Adam::new(&resumed_vars, |_| true, AdamParams::with_lr(0.1)).unwrap();
-        resumed.load(&path, straight.steps()).unwrap();
+        straight.save(&path, &parts).unwrap();
+        let mut resumed = Adam::new(3, AdamParams::with_lr(0.1));
+        resumed.load(&path, straight.steps(), &parts).unwrap();
+        assert_eq!(resumed, straight);
+        let mut y = x.clone();
         for _ in 0..5 {
-            straight.backward_step(&loss(&x)).unwrap();
-            resumed.backward_step(&loss(&resumed_x)).unwrap();
+            let g = gradient(&x);
+            straight.step(&mut x, &g);
+            let g = gradient(&y);
+            resumed.step(&mut y, &g);
         }
-        assert_eq!(
-            x.to_vec1::<f32>().unwrap(),
-            resumed_x.to_vec1::<f32>().unwrap()
-        );
+        assert_eq!(x, y);
         let _ = std::fs::remove_dir_all(&dir);
     }
 }

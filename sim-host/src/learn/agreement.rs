@@ -7,7 +7,6 @@ use crate::policy::{LearnedPolicy, Policy};
 use crate::world::env::Env;
 use crate::world::settings::ValidSettings;
 use anyhow::{anyhow, Result};
-use candle_core::Device;
 use firmware_core::model::Model;
 use firmware_core::observe::NetworkInput;
 use firmware_core::qnet::{Arena, QNet};
@@ -51,7 +50,7 @@ pub struct Agreement {
 /// The argmax agreement over the allowed actions of `int8` (the exported
 /// file) and `folded` with the f32 `policy`'s network on `states`.
 pub fn agreement(
-    policy: &LearnedPolicy,
+    policy: &mut LearnedPolicy,
     folded: &FoldedNet,
     int8: &[u8],
     states: &[(NetworkInput, ActionMask)],
@@ -61,10 +60,9 @@ pub fn agreement(
         .map_err(|e| anyhow!("the exported model does not parse: {e}"))?;
     let qnet = QNet::new(model);
     let mut arena = Arena::new();
-    let device = Device::Cpu;
     let (mut same, mut folded_same) = (0usize, 0usize);
     for (obs, mask) in states {
-        let q32 = policy.net().q_values(obs, &device)?;
+        let q32 = policy.q_values(obs);
         let q8 = qnet.forward(obs, &mut arena);
         let qf = folded.q_values(obs);
         let pick = |q: &dyn Fn(usize) -> f32| mask.best_by(|a| q(a.index()));

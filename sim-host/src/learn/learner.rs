@@ -1,68 +1,95 @@
 //! The networks and optimiser of a run, and the loss they minimise: the
 //! TF-DQN / TF-DDQN bootstrap target (paper, Eqs. q_learning_target and
 //! target_ddqn) under the safety mask, the Huber loss, one Adam step.
+//!
+//! The arithmetic is [`crate::net`]'s; [`crate::learn::reference`] takes the
+//! same step in candle, and a test holds the two together.
 
 use crate::learn::adam::{Adam, AdamParams};
 use crate::learn::checkpoint::RunFiles;
 use crate::learn::replay::{Batch, ReplayBuffer};
 use crate::learn::train::TrainArgs;
+use crate::net::{Network, Weights, Workspace};
 use crate::policy::learned::Algorithm;
-use crate::policy::qnet::{copy_vars, QNet};
+use crate::policy::qnet::OUTPUTS;
 use crate::seeds::{self, Purpose};
-use anyhow::{Context, Result};
-use candle_core::{DType, Device, Tensor, D};
-use candle_nn::VarMap;
-use firmware_core::observe::OBSERVATION_LEN;
+use anyhow::{bail, Context, Result};
 use rand_chacha::ChaCha8Rng;
 use std::path::Path;
 
-/// Huber loss with threshold 1, averaged.
-pub fn huber(error: &Tensor) -> candle_core::Result<Tensor> {
-    let abs = error.abs()?;
-    let quadratic = abs.clamp(0.0f32, 1.0f32)?;
-    let linear = (&abs - &quadratic)?;
-    ((quadratic.sqr()? * 0.5)? + linear)?.mean_all()
-}
-
-/// Bootstrap targets `y` `(B,)` from the next states' Q-values `(B, 6)` of
-/// the online and the target network; `next_mask` holds 0 for allowed
-/// actions and `MASKED_Q` for masked ones.
+/// Bootstrap targets `y` (one per sample) from the next states' Q-values
+/// (`[sample][6]`) of the online and the target network; `next_mask` holds
+/// 0 for allowed actions and `MASKED_Q` for masked ones, so `max` and
+/// `argmax` run over the actions the safety filter allows at `s'`.
+#[allow(clippy::too_many_arguments)]
 pub fn bootstrap(
     algo: Algorithm,
-    q_online_next: &Tensor,
-    q_target_next: &Tensor,
-    next_mask: &Tensor,
-    rewards: &Tensor,
-    terminal: &Tensor,
+    q_online_next: &[f32],
+    q_target_next: &[f32],
+    next_mask: &[f32],
+    rewards: &[f32],
+    terminal: &[f32],
     gamma: f64,
-) -> candle_core::Result<Tensor> {
-    let q_target = (q_target_next + next_mask)?;
-    let next_value = match algo {
-        Algorithm::Dqn => q_target.max(D::Minus1)?,
-        Algorithm::Ddqn => {
-            let best = (q_online_next + next_mask)?.argmax_keepdim(D::Minus1)?;
-            q_target.gather(&best, D::Minus1)?.squeeze(D::Minus1)?
-        }
-    };
-    let not_done = terminal.affine(-1.0, 1.0)?;
-    Ok((rewards + (next_value * not_done)?.affine(gamma, 0.0)?)?.detach())
+    y: &mut [f32],
+) {
+    let rows = q_target_next
+        .chunks_exact(OUTPUTS)
+        .zip(q_online_next.chunks_exact(OUTPUTS))
+        .zip(next_mask.chunks_exact(OUTPUTS));
+    for (i, ((target, online), mask)) in rows.enumerate() {
+        let masked = |q: &[f32], a: usize| q[a] + mask[a];
+        let next_value = match algo {
+            Algorithm::Dqn => (0..OUTPUTS)
+                .map(|a| masked(target, a))
+                .fold(f32::NEG_INFINITY, f32::max),
+            Algorithm::Ddqn => {
+                // The first of equal maxima, as candle's argmax picks.
+                let best = (0..OUTPUTS).fold(0, |best, a| {
+                    if masked(online, a) > masked(online, best) {
+                        a
+                    } else {
+                        best
+                    }
+                });
+                masked(target, best)
+            }
+        };
+        let not_done = 1.0 - terminal[i];
+        y[i] = rewards[i] + next_value * not_done * gamma as f32;
+    }
 }
 
-/// Whether a variable is learned (batch norm's running statistics are not).
-fn trainable(name: &str) -> bool {
-    !name.contains("running")
+/// Mean Huber loss (threshold 1) of `Q(s, a) − y` over the batch, and its
+/// gradient with respect to every Q-value into `d_q` (zero but at the
+/// action taken).
+pub fn huber(q: &[f32], actions: &[u32], y: &[f32], d_q: &mut [f32]) -> f32 {
+    d_q.fill(0.0);
+    let samples = y.len() as f32;
+    let mut total = 0.0f64;
+    let rows = q.chunks_exact(OUTPUTS).zip(d_q.chunks_exact_mut(OUTPUTS));
+    for ((row, d_row), (&action, &y)) in rows.zip(actions.iter().zip(y)) {
+        let a = action as usize % OUTPUTS;
+        let error = row[a] - y;
+        let quadratic = error.abs().min(1.0);
+        total += f64::from(0.5 * quadratic * quadratic + (error.abs() - quadratic));
+        d_row[a] = error.clamp(-1.0, 1.0) / samples;
+    }
+    (total / f64::from(samples)) as f32
 }
 
 /// The networks and optimiser of a run.
 pub struct Learner {
-    /// Online variables.
-    pub online_vars: VarMap,
-    /// Online network θ.
-    pub online: QNet,
-    target_vars: VarMap,
-    target: QNet,
+    net: Network,
+    online: Weights,
+    target: Weights,
     optimizer: Adam,
-    device: Device,
+    grads: Vec<f32>,
+    /// The training forward at `s` and its backward.
+    learning: Workspace,
+    /// The evaluation forwards at `s'`.
+    bootstrapping: Workspace,
+    q_online_next: Vec<f32>,
+    y: Vec<f32>,
     batch: Batch,
 }
 
@@ -70,46 +97,45 @@ impl Learner {
     /// Fresh networks: θ drawn from the run's weight stream, or the weights
     /// of `init`; θ⁻ = θ; zero Adam moments.
     pub fn new(args: &TrainArgs, init: Option<&Path>) -> Result<Self> {
-        let device = Device::Cpu;
-        let mut online_vars = VarMap::new();
-        let online = QNet::new(&online_vars, &device)?;
-        match init {
-            Some(path) => online_vars
-                .load(path)
-                .with_context(|| format!("cannot load weights from {}", path.display()))?,
-            None => crate::policy::qnet::initialize(
-                &online_vars,
-                &mut seeds::stream(args.seed, Purpose::Weights),
-            )?,
-        }
-        let target_vars = VarMap::new();
-        let target = QNet::new(&target_vars, &device)?;
-        copy_vars(&online_vars, &target_vars)?;
-        let optimizer = Adam::new(
-            &online_vars,
-            trainable,
-            AdamParams::with_lr(args.learning_rate),
-        )?;
-        Ok(Self {
-            online_vars,
+        let online = match init {
+            Some(path) => Weights::load(path)?,
+            None => Weights::initial(&mut seeds::stream(args.seed, Purpose::Weights))?,
+        };
+        Ok(Self::from_weights(online, args.learning_rate))
+    }
+
+    /// A learner starting at θ = θ⁻ = `online`.
+    pub fn from_weights(online: Weights, learning_rate: f64) -> Self {
+        let net = Network::new();
+        let learned = net.layout().learned;
+        Self {
+            target: online.clone(),
             online,
-            target_vars,
-            target,
-            optimizer,
-            device,
+            optimizer: Adam::new(learned, AdamParams::with_lr(learning_rate)),
+            grads: vec![0.0; learned],
+            net,
+            learning: Workspace::default(),
+            bootstrapping: Workspace::default(),
+            q_online_next: Vec::new(),
+            y: Vec::new(),
             batch: Batch::default(),
-        })
+        }
     }
 
     /// The learner a checkpoint saved after `gradient_steps` steps.
     pub(crate) fn restore(args: &TrainArgs, files: &RunFiles, gradient_steps: u64) -> Result<Self> {
         let mut learner = Self::new(args, Some(&files.model))?;
+        learner.target = Weights::load(&files.target)?;
+        let parts = learned_parts(&learner.net);
         learner
-            .target_vars
-            .load(&files.target)
-            .with_context(|| format!("cannot load {}", files.target.display()))?;
-        learner.optimizer.load(&files.optimizer, gradient_steps)?;
+            .optimizer
+            .load(&files.optimizer, gradient_steps, &parts)?;
         Ok(learner)
+    }
+
+    /// θ.
+    pub fn online(&self) -> &Weights {
+        &self.online
     }
 
     /// One Adam step on a batch from `buffer`; returns the loss.
@@ -119,107 +145,151 @@ impl Learner {
         buffer: &ReplayBuffer,
         rng: &mut ChaCha8Rng,
     ) -> Result<f32> {
-        buffer.sample(args.batch_size, rng, &mut self.batch);
-        let b = self.batch.actions.len();
-        let d = &self.device;
-        let obs = Tensor::from_slice(&self.batch.observations, (b, OBSERVATION_LEN), d)?;
-        let next = Tensor::from_slice(&self.batch.next_observations, (b, OBSERVATION_LEN), d)?;
-        let mask = Tensor::from_slice(&self.batch.next_mask, (b, crate::policy::qnet::OUTPUTS), d)?;
-        let rewards = Tensor::from_slice(&self.batch.rewards, b, d)?;
-        let terminal = Tensor::from_slice(&self.batch.terminal, b, d)?;
-        let actions = Tensor::from_slice(&self.batch.actions, (b, 1), d)?;
-        let q_online_next = match args.algo {
-            Algorithm::Ddqn => self.online.forward_t(&next, false)?,
+        let mut batch = std::mem::take(&mut self.batch);
+        buffer.sample(args.batch_size, rng, &mut batch);
+        let loss = self.step_on(args.algo, args.gamma, &batch);
+        self.batch = batch;
+        loss
+    }
+
+    /// One Adam step on `batch`; returns the loss.
+    pub fn step_on(&mut self, algo: Algorithm, gamma: f64, batch: &Batch) -> Result<f32> {
+        let samples = batch.actions.len();
+        if samples == 0 {
+            bail!("a gradient step needs a batch; the replay buffer is empty");
+        }
+        self.q_online_next.resize(samples * OUTPUTS, 0.0);
+        match algo {
+            Algorithm::Ddqn => self.q_online_next.copy_from_slice(self.net.forward_eval(
+                &self.online,
+                &batch.next_observations,
+                &mut self.bootstrapping,
+            )),
             // DQN's target does not use the online network at s'.
-            Algorithm::Dqn => Tensor::zeros((b, crate::policy::qnet::OUTPUTS), DType::F32, d)?,
-        };
-        let q_target_next = self.target.forward_t(&next, false)?;
-        let y = bootstrap(
-            args.algo,
-            &q_online_next,
-            &q_target_next,
-            &mask,
-            &rewards,
-            &terminal,
-            args.gamma,
-        )?;
-        let q = self.online.forward_t(&obs, true)?;
-        let q_taken = q.gather(&actions, D::Minus1)?.squeeze(D::Minus1)?;
-        let loss = huber(&(q_taken - y)?)?;
-        self.optimizer.backward_step(&loss)?;
-        Ok(loss.to_dtype(DType::F32)?.to_scalar::<f32>()?)
+            Algorithm::Dqn => self.q_online_next.fill(0.0),
+        }
+        let q_target_next = self.net.forward_eval(
+            &self.target,
+            &batch.next_observations,
+            &mut self.bootstrapping,
+        );
+        self.y.resize(samples, 0.0);
+        bootstrap(
+            algo,
+            &self.q_online_next,
+            q_target_next,
+            &batch.next_mask,
+            &batch.rewards,
+            &batch.terminal,
+            gamma,
+            &mut self.y,
+        );
+        let q = self
+            .net
+            .forward_train(&mut self.online, &batch.observations, &mut self.learning)
+            .to_vec();
+        let loss = huber(&q, &batch.actions, &self.y, self.learning.d_q_mut());
+        self.net.backward(
+            &self.online,
+            &batch.observations,
+            &mut self.learning,
+            &mut self.grads,
+        );
+        let learned = self.net.layout().learned;
+        self.optimizer
+            .step(&mut self.online.values[..learned], &self.grads);
+        Ok(loss)
     }
 
     /// θ⁻ ← θ.
-    pub fn sync_target(&self) -> Result<()> {
-        Ok(copy_vars(&self.online_vars, &self.target_vars)?)
+    pub fn sync_target(&mut self) {
+        self.target.values.copy_from_slice(&self.online.values);
+    }
+
+    /// Writes θ alone to `path` (the best weights of a validated run).
+    pub(crate) fn save_online(&self, path: &Path) -> Result<()> {
+        atomically(path, |partial| self.online.save(partial))
     }
 
     /// Saves θ, θ⁻ and the optimiser's moments, each atomically.
-    /// Writes θ alone to `path` (the best weights of a validated run).
-    pub(crate) fn save_online(&self, path: &Path) -> Result<()> {
-        save_vars(&self.online_vars, path)
-    }
-
     pub(crate) fn save(&self, files: &RunFiles) -> Result<()> {
-        save_vars(&self.online_vars, &files.model)?;
-        save_vars(&self.target_vars, &files.target)?;
-        let partial = files.optimizer.with_extension("partial.safetensors");
-        self.optimizer.save(&partial)?;
-        rename(&partial, &files.optimizer)
+        atomically(&files.model, |p| self.online.save(p))?;
+        atomically(&files.target, |p| self.target.save(p))?;
+        let parts = learned_parts(&self.net);
+        atomically(&files.optimizer, |p| self.optimizer.save(p, &parts))
     }
 }
 
-fn save_vars(vars: &VarMap, path: &Path) -> Result<()> {
-    let partial = path.with_extension("partial.safetensors");
-    vars.save(&partial)?;
-    rename(&partial, path)
+fn learned_parts(net: &Network) -> Vec<crate::net::layout::Part> {
+    net.layout()
+        .parts()
+        .into_iter()
+        .filter(|p| p.learned)
+        .collect()
 }
 
-fn rename(from: &Path, to: &Path) -> Result<()> {
-    std::fs::rename(from, to).with_context(|| format!("cannot write {}", to.display()))
+/// Writes `path` through a partial file renamed into place.
+fn atomically(path: &Path, write: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
+    let partial = path.with_extension("partial.safetensors");
+    write(&partial)?;
+    std::fs::rename(&partial, path).with_context(|| format!("cannot write {}", path.display()))
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use candle_core::Device;
-    fn t(rows: &[[f32; 6]; 2]) -> Tensor {
-        Tensor::new(rows, &Device::Cpu).unwrap()
-    }
+    use crate::learn::replay::MASKED_Q;
 
     #[test]
     fn dqn_and_ddqn_targets_by_hand() {
         // Two transitions. The online network prefers action 1 in the first
         // next state, the target network action 0; action 2 is masked.
-        let online = t(&[
+        let online = [
             [1.0, 5.0, 9.0, 0.0, 0.0, 0.0],
             [0.0, 0.0, 0.0, 0.0, 0.0, 2.0],
-        ]);
-        let target = t(&[
+        ]
+        .concat();
+        let target = [
             [4.0, 2.0, 8.0, 0.0, 0.0, 0.0],
             [1.0, 1.0, 1.0, 1.0, 1.0, 3.0],
-        ]);
-        let m = crate::learn::replay::MASKED_Q;
-        let mask = t(&[[0.0, 0.0, m, 0.0, 0.0, 0.0], [0.0; 6]]);
-        let rewards = Tensor::new(&[1.0f32, 0.5], &Device::Cpu).unwrap();
-        let terminal = Tensor::new(&[0.0f32, 1.0], &Device::Cpu).unwrap();
+        ]
+        .concat();
+        let m = MASKED_Q;
+        let mask = [[0.0, 0.0, m, 0.0, 0.0, 0.0], [0.0; 6]].concat();
         let y = |algo| {
-            bootstrap(algo, &online, &target, &mask, &rewards, &terminal, 0.5)
-                .unwrap()
-                .to_vec1::<f32>()
-                .unwrap()
+            let mut y = [0.0; 2];
+            bootstrap(
+                algo,
+                &online,
+                &target,
+                &mask,
+                &[1.0, 0.5],
+                &[0.0, 1.0],
+                0.5,
+                &mut y,
+            );
+            y
         };
         // DQN: max over allowed target values = 4 → 1 + 0.5·4; the second is terminal.
-        assert_eq!(y(Algorithm::Dqn), vec![3.0, 0.5]);
+        assert_eq!(y(Algorithm::Dqn), [3.0, 0.5]);
         // DDQN: online argmax over allowed = action 1 → target value 2 → 1 + 0.5·2.
-        assert_eq!(y(Algorithm::Ddqn), vec![2.0, 0.5]);
+        assert_eq!(y(Algorithm::Ddqn), [2.0, 0.5]);
     }
 
     #[test]
-    fn huber_is_quadratic_then_linear() {
-        let e = Tensor::new(&[0.5f32, -2.0, 3.0], &Device::Cpu).unwrap();
-        let l = huber(&e).unwrap().to_scalar::<f32>().unwrap();
-        assert!((l - (0.125 + 1.5 + 2.5) / 3.0).abs() < 1e-6);
+    fn huber_is_quadratic_then_linear_and_so_is_its_gradient() {
+        // Q-values of the taken actions 0.5, −2, 3 above targets of 0.
+        let mut q = [0.0f32; 18];
+        q[0] = 0.5;
+        q[6 + 1] = -2.0;
+        q[12 + 2] = 3.0;
+        let mut d_q = [9.0f32; 18];
+        let loss = huber(&q, &[0, 1, 2], &[0.0; 3], &mut d_q);
+        assert!((loss - (0.125 + 1.5 + 2.5) / 3.0).abs() < 1e-6);
+        let mut want = [0.0f32; 18];
+        want[0] = 0.5 / 3.0;
+        want[7] = -1.0 / 3.0;
+        want[14] = 1.0 / 3.0;
+        assert_eq!(d_q, want);
     }
 }

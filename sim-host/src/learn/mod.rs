@@ -4,6 +4,7 @@
 //! - [`adam`]: the optimiser, with a saveable state;
 //! - [`checkpoint`]: what a run directory holds between sessions;
 //! - [`learner`]: the networks, the bootstrap target, the loss, a step;
+//! - [`reference`]: the same step in candle, the reference;
 //! - [`train`]: the training loop, from scratch or resumed exactly;
 //! - [`rounding`]: adaptive rounding of the int8 weights;
 //! - [`fold`]: batch norm folded, the f32 reference network;
@@ -17,6 +18,7 @@ pub mod checkpoint;
 pub mod export;
 pub mod fold;
 pub mod learner;
+pub mod reference;
 pub mod replay;
 pub mod rounding;
 pub mod sweep;

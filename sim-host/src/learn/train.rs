@@ -168,7 +168,8 @@ fn observing_policy(
     settings: &ValidSettings,
     args: &TrainArgs,
 ) -> LearnedPolicy {
-    let mut policy = LearnedPolicy::new(name, state.learner.online.clone(), settings.core(), None);
+    let mut policy =
+        LearnedPolicy::new(name, state.learner.online().clone(), settings.core(), None);
     policy.ablation = args.ablate;
     policy.target_estimate = args.target_estimate.core();
     policy
@@ -366,9 +367,9 @@ fn run(
                 losses += 1;
                 checkpoint.gradient_steps += 1;
                 if checkpoint.gradient_steps.is_multiple_of(args.target_sync) {
-                    state.learner.sync_target()?;
+                    state.learner.sync_target();
                 }
-                // The acting policy shares θ's storage: it sees every update.
+                policy.set_weights(state.learner.online());
             }
         }
         let seconds = started.elapsed().as_secs_f64();

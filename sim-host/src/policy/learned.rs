@@ -1,5 +1,5 @@
 //! The learned TF-DQN / TF-DDQN policy (paper, Appendices A and C) around
-//! the f32 Q-network.
+//! the f32 Q-network (its forward pass is [`crate::net`]'s).
 //!
 //! Each decision: firmware-core encodes the percept (its target track
 //! included) and computes the safety mask; then
@@ -10,15 +10,13 @@
 //! - the safety filter's fallback when it allows nothing.
 
 use super::Policy;
+use crate::net::{Network, Weights, Workspace};
 use crate::policy::ablation::Ablation;
 use crate::policy::estimate::Estimate;
-use crate::policy::qnet::QNet;
 use crate::seeds::{stream, Purpose};
 use crate::world::percept::Percept;
 use crate::world::settings::ValidSettings;
-use anyhow::{Context, Result};
-use candle_core::Device;
-use candle_nn::VarMap;
+use anyhow::Result;
 use firmware_core::config::ValidConfig;
 use firmware_core::observe::{encode, NetworkInput, TargetEstimate};
 use firmware_core::safety::{ActionMask, Command};
@@ -84,8 +82,9 @@ pub struct Situation {
 #[derive(Debug)]
 pub struct LearnedPolicy {
     name: String,
-    net: QNet,
-    device: Device,
+    weights: Weights,
+    net: Network,
+    workspace: Workspace,
     config: ValidConfig,
     rng: ChaCha8Rng,
     /// Probability of a random action (training only; 0 in evaluation).
@@ -101,10 +100,7 @@ impl LearnedPolicy {
     /// The trained network in `path` (safetensors), named and timed from
     /// its run's `checkpoint.json` when there is one beside it.
     pub fn load(path: &Path, settings: &ValidSettings) -> Result<Self> {
-        let mut vars = VarMap::new();
-        let net = QNet::new(&vars, &Device::Cpu)?;
-        vars.load(path)
-            .with_context(|| format!("cannot load weights from {}", path.display()))?;
+        let weights = Weights::load(path)?;
         let dir = path.parent().unwrap_or(Path::new("."));
         let run: Option<RunRecord> = std::fs::read_to_string(dir.join("checkpoint.json"))
             .ok()
@@ -121,18 +117,24 @@ impl LearnedPolicy {
             .as_ref()
             .map_or(Estimate::LastSighting, |r| r.args.target_estimate);
         let hours = run.map(|r| r.cpu_seconds.unwrap_or(r.training_seconds) / 3600.0);
-        let mut policy = Self::new(&name, net, settings.core(), hours);
+        let mut policy = Self::new(&name, weights, settings.core(), hours);
         policy.ablation = ablation;
         policy.target_estimate = estimate.core();
         Ok(policy)
     }
 
-    /// A policy around `net`.
-    pub fn new(name: &str, net: QNet, config: &ValidConfig, training_hours: Option<f64>) -> Self {
+    /// A policy around `weights`.
+    pub fn new(
+        name: &str,
+        weights: Weights,
+        config: &ValidConfig,
+        training_hours: Option<f64>,
+    ) -> Self {
         Self {
             name: name.into(),
-            net,
-            device: Device::Cpu,
+            weights,
+            net: Network::new(),
+            workspace: Workspace::default(),
             config: *config,
             rng: ChaCha8Rng::seed_from_u64(0),
             epsilon: 0.0,
@@ -142,9 +144,23 @@ impl LearnedPolicy {
         }
     }
 
-    /// The network.
-    pub fn net(&self) -> &QNet {
-        &self.net
+    /// The network's weights.
+    pub fn weights(&self) -> &Weights {
+        &self.weights
+    }
+
+    /// Acts with `weights` from now on (training copies θ in after every
+    /// gradient step).
+    pub fn set_weights(&mut self, weights: &Weights) {
+        self.weights.values.copy_from_slice(&weights.values);
+    }
+
+    /// Q-values of one observation.
+    pub fn q_values(&mut self, input: &NetworkInput) -> [f32; crate::policy::qnet::OUTPUTS] {
+        let q = self
+            .net
+            .forward_eval(&self.weights, input, &mut self.workspace);
+        std::array::from_fn(|a| q.get(a).copied().unwrap_or(f32::NAN))
     }
 
     /// The situation of `percept`: firmware-core's encoding of it (less the
@@ -189,10 +205,7 @@ impl LearnedPolicy {
                 return Command::Move(action);
             }
         }
-        let q = self
-            .net
-            .q_values(&situation.input, &self.device)
-            .unwrap_or([f32::NAN; crate::policy::qnet::OUTPUTS]);
+        let q = self.q_values(&situation.input);
         mask.best_by(|a| q[a.index()])
     }
 }

@@ -1,6 +1,7 @@
 //! The Q-network of the paper (Appendix D, "Implementation Details"): three
 //! convolutions, each followed by batch normalisation and ReLU, then two
-//! fully connected layers with six outputs, in candle.
+//! fully connected layers with six outputs, in candle: the reference that
+//! [`crate::net`]'s hand-written passes (which train and act) are held to.
 //!
 //! ```text
 //! grid 4×12×12 ─conv3×3 s1 p1→ 8×12×12 ─BN─ReLU
@@ -103,9 +104,7 @@ pub fn fc_inputs() -> usize {
 /// and one matrix product, so that candle's autodiff runs through
 /// `index_select` and `matmul`. Its weights have the layout of candle-nn's
 /// `Conv2d` (`[out][in][ky][kx]`) and give the same outputs (a test checks
-/// it); one TF-DDQN gradient step at batch 64 takes 19.7 ms with it and
-/// 39.9 ms with candle's `conv2d` (one thread, `cargo bench --bench
-/// train_step`): candle's convolution backward dominated.
+/// it); candle's own `conv2d` backward took twice as long.
 #[derive(Clone, Debug)]
 pub struct Conv3x3 {
     weight: Tensor,

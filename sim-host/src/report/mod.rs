@@ -6,7 +6,8 @@
 //! - [`device_report`]: the Cortex-M4 image under QEMU;
 //! - [`device_tables`]: its markdown, beside CMSIS-NN;
 //! - [`readme`]: pasting reports into the README;
-//! - [`readme_tables`]: the README's comparison tables from the evaluations.
+//! - [`readme_tables`]: the README's comparison tables from the evaluations;
+//! - [`training_speed`]: the gradient step and training time against their goals.
 
 pub mod device_report;
 pub mod device_tables;
@@ -15,3 +16,4 @@ pub mod paper;
 pub mod readme;
 pub mod readme_tables;
 pub mod render;
+pub mod training_speed;

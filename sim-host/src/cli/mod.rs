@@ -411,6 +411,29 @@ pub(crate) enum SweepAction {
         #[arg(long, default_value = "sweeps/paper/manifest.json")]
         manifest: PathBuf,
     },
+    /// Write the sweep as Slurm job arrays into slurm/ beside the manifest
+    /// (one per level of dependency, each afterok the one before) and print
+    /// how to submit them; `--submit` submits them with sbatch.
+    Submit {
+        /// The manifest.
+        #[arg(long, default_value = "sweeps/paper/manifest.json")]
+        manifest: PathBuf,
+        /// Partition (default: the cluster's).
+        #[arg(long)]
+        partition: Option<String>,
+        /// Time limit of one cell, in Slurm's format.
+        #[arg(long, default_value = "04:00:00")]
+        time: String,
+        /// Cores of one cell; training takes as many threads.
+        #[arg(long, default_value_t = 2)]
+        cpus_per_task: u32,
+        /// Print the scripts and the commands; write and submit nothing.
+        #[arg(long, conflicts_with = "submit")]
+        dry_run: bool,
+        /// Submit the arrays with sbatch.
+        #[arg(long)]
+        submit: bool,
+    },
 }
 
 /// One setting of the sweep: the settings and the values that made them.

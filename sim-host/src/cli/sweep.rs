@@ -58,6 +58,21 @@ pub(crate) fn sweep(action: SweepAction) -> Result<()> {
                 None => sweep_all(&manifest, &plan, jobs.max(1)),
             }
         }
+        SweepAction::Submit {
+            manifest,
+            partition,
+            time,
+            cpus_per_task,
+            dry_run,
+            submit,
+        } => {
+            let resources = sim_host::learn::slurm::Resources {
+                partition,
+                time,
+                cpus_per_task,
+            };
+            sweep_submit(&manifest, &resources, dry_run, submit)
+        }
         SweepAction::Report { manifest } => {
             let plan = sweep::load(&manifest)?;
             let groups = sweep::report(&manifest)?;
@@ -194,6 +209,91 @@ pub(crate) fn sweep_all(
     }
     if !failed.is_empty() {
         bail!("{} cells did not finish: {failed:?}", failed.len());
+    }
+    Ok(())
+}
+
+/// `sweep submit`: the arrays written (or printed), then submitted in
+/// order, each after the one before.
+fn sweep_submit(
+    manifest: &Path,
+    resources: &sim_host::learn::slurm::Resources,
+    dry_run: bool,
+    submit: bool,
+) -> Result<()> {
+    use sim_host::learn::{slurm, sweep};
+    let word_ok = |s: &str| !s.is_empty() && s.chars().all(|c| c.is_ascii_graphic());
+    if !word_ok(&resources.time) {
+        bail!("--time must be one word, e.g. 04:00:00 or 2-00:00:00");
+    }
+    if let Some(p) = &resources.partition {
+        if !word_ok(p) {
+            bail!("--partition must be one word");
+        }
+    }
+    if resources.cpus_per_task == 0 {
+        bail!("--cpus-per-task must be at least 1");
+    }
+    let plan = sweep::load(manifest)?;
+    let manifest = std::path::absolute(manifest)
+        .with_context(|| format!("cannot resolve {}", manifest.display()))?;
+    let exe = std::env::current_exe()?;
+    let scripts = slurm::array_scripts(&manifest, &plan, &exe, resources);
+    let dir = manifest.parent().unwrap_or(Path::new(".")).join("slurm");
+    let path_of = |s: &slurm::ArrayScript| dir.join(format!("level{}.sbatch", s.level));
+    let commands: Vec<String> = scripts
+        .iter()
+        .map(|s| match s.level {
+            0 => format!("job0=$(sbatch --parsable {})", path_of(s).display()),
+            l => format!(
+                "job{l}=$(sbatch --parsable --dependency=afterok:$job{} {})",
+                l - 1,
+                path_of(s).display()
+            ),
+        })
+        .collect();
+    if dry_run {
+        for s in &scripts {
+            println!("# {} (cells {})\n{}", path_of(s).display(), s.array, s.text);
+        }
+        println!("{}", commands.join("\n"));
+        return Ok(());
+    }
+    std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    for s in &scripts {
+        write_text(&path_of(s), &s.text)?;
+        println!("wrote {} (cells {})", path_of(s).display(), s.array);
+    }
+    if !submit {
+        println!("submit with:\n{}", commands.join("\n"));
+        return Ok(());
+    }
+    let mut previous: Option<String> = None;
+    for s in &scripts {
+        let mut sbatch = std::process::Command::new("sbatch");
+        sbatch.arg("--parsable");
+        if let Some(job) = &previous {
+            sbatch.arg(format!("--dependency=afterok:{job}"));
+        }
+        let output = sbatch
+            .arg(path_of(s))
+            .output()
+            .context("cannot run sbatch: is Slurm installed and on PATH?")?;
+        if !output.status.success() {
+            bail!(
+                "sbatch refused {}: {}",
+                path_of(s).display(),
+                String::from_utf8_lossy(&output.stderr).trim()
+            );
+        }
+        let stdout = String::from_utf8_lossy(&output.stdout);
+        // `--parsable` prints `id` or `id;cluster`.
+        let job = stdout.trim().split(';').next().unwrap_or("").to_string();
+        if job.is_empty() {
+            bail!("sbatch printed no job id for {}", path_of(s).display());
+        }
+        println!("level {}: job {job} (cells {})", s.level, s.array);
+        previous = Some(job);
     }
     Ok(())
 }

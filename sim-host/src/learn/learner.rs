@@ -91,6 +91,8 @@ pub struct Learner {
     q_online_next: Vec<f32>,
     y: Vec<f32>,
     batch: Batch,
+    /// The step's threads beyond the caller's (none for one thread).
+    pool: Option<rayon::ThreadPool>,
 }
 
 impl Learner {
@@ -101,14 +103,25 @@ impl Learner {
             Some(path) => Weights::load(path)?,
             None => Weights::initial(&mut seeds::stream(args.seed, Purpose::Weights))?,
         };
-        Ok(Self::from_weights(online, args.learning_rate))
+        Self::from_weights(online, args.learning_rate, args.threads())
     }
 
-    /// A learner starting at θ = θ⁻ = `online`.
-    pub fn from_weights(online: Weights, learning_rate: f64) -> Self {
+    /// A learner starting at θ = θ⁻ = `online`, taking its steps on
+    /// `threads` threads (any number gives the same bits).
+    pub fn from_weights(online: Weights, learning_rate: f64, threads: usize) -> Result<Self> {
+        let pool = match threads {
+            0 | 1 => None,
+            n => Some(
+                rayon::ThreadPoolBuilder::new()
+                    .num_threads(n)
+                    .thread_name(|i| format!("learner-{i}"))
+                    .build()
+                    .context("cannot start the learner's threads")?,
+            ),
+        };
         let net = Network::new();
         let learned = net.layout().learned;
-        Self {
+        Ok(Self {
             target: online.clone(),
             online,
             optimizer: Adam::new(learned, AdamParams::with_lr(learning_rate)),
@@ -119,7 +132,8 @@ impl Learner {
             q_online_next: Vec::new(),
             y: Vec::new(),
             batch: Batch::default(),
-        }
+            pool,
+        })
     }
 
     /// The learner a checkpoint saved after `gradient_steps` steps.
@@ -164,6 +178,7 @@ impl Learner {
                 &self.online,
                 &batch.next_observations,
                 &mut self.bootstrapping,
+                self.pool.as_ref(),
             )),
             // DQN's target does not use the online network at s'.
             Algorithm::Dqn => self.q_online_next.fill(0.0),
@@ -172,6 +187,7 @@ impl Learner {
             &self.target,
             &batch.next_observations,
             &mut self.bootstrapping,
+            self.pool.as_ref(),
         );
         self.y.resize(samples, 0.0);
         bootstrap(
@@ -186,7 +202,12 @@ impl Learner {
         );
         let q = self
             .net
-            .forward_train(&mut self.online, &batch.observations, &mut self.learning)
+            .forward_train(
+                &mut self.online,
+                &batch.observations,
+                &mut self.learning,
+                self.pool.as_ref(),
+            )
             .to_vec();
         let loss = huber(&q, &batch.actions, &self.y, self.learning.d_q_mut());
         self.net.backward(
@@ -194,6 +215,7 @@ impl Learner {
             &batch.observations,
             &mut self.learning,
             &mut self.grads,
+            self.pool.as_ref(),
         );
         let learned = self.net.layout().learned;
         self.optimizer

@@ -10,7 +10,8 @@
 //! - [`fold`]: batch norm folded, the f32 reference network;
 //! - [`export`]: the int8 model file;
 //! - [`agreement`]: what the export measures against f32;
-//! - [`sweep`]: manifests of training cells for any batch engine.
+//! - [`sweep`]: manifests of training cells for any batch engine;
+//! - [`slurm`]: a sweep as Slurm job arrays.
 
 pub mod adam;
 pub mod agreement;
@@ -21,5 +22,6 @@ pub mod learner;
 pub mod reference;
 pub mod replay;
 pub mod rounding;
+pub mod slurm;
 pub mod sweep;
 pub mod train;

@@ -164,7 +164,7 @@ mod tests {
         for algo in [Algorithm::Ddqn, Algorithm::Dqn] {
             for _ in 0..4 {
                 let start = Weights::initial(&mut rng).unwrap();
-                let mut ours = Learner::from_weights(start.clone(), lr);
+                let mut ours = Learner::from_weights(start.clone(), lr, 1).unwrap();
                 let mut theirs = ReferenceLearner::new(&start, &start, lr).unwrap();
                 let b = batch(32, &mut rng);
                 let a = ours.step_on(algo, 0.9, &b).unwrap();

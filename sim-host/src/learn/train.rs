@@ -111,9 +111,30 @@ pub struct TrainArgs {
     #[arg(long, value_enum, default_value = "last-sighting")]
     #[serde(default)]
     pub target_estimate: Estimate,
+    /// Threads of a gradient step; 0: one per core (Slurm's
+    /// `--cpus-per-task` under Slurm). Any number gives the same bytes (the
+    /// batch is cut into fixed chunks whose sums are added in order).
+    #[arg(long, default_value_t = 0)]
+    #[serde(default)]
+    pub threads: usize,
 }
 
 impl TrainArgs {
+    /// The threads a gradient step takes: `--threads`, or the cores Slurm
+    /// gave the job, or one per core.
+    pub fn threads(&self) -> usize {
+        let slurm = std::env::var("SLURM_CPUS_PER_TASK")
+            .ok()
+            .and_then(|n| n.parse::<usize>().ok())
+            .filter(|&n| n > 0);
+        match self.threads {
+            0 => {
+                slurm.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, usize::from))
+            }
+            n => n,
+        }
+    }
+
     /// Refuses values that would divide by zero, allocate without bound or
     /// make the loss meaningless, with the flag to change.
     pub fn check(&self) -> Result<()> {

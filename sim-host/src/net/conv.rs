@@ -119,23 +119,14 @@ impl Geometry {
         self.inputs * TAPS
     }
 
-    /// `out` (`[row][outputs]`) = the convolution of `input` with `weight`
-    /// (`[outputs][in · 9]`) plus `bias`; `transposed` is scratch of the
-    /// weight's size.
-    pub fn forward(
-        &self,
-        input: &[f32],
-        weight: &[f32],
-        bias: &[f32],
-        transposed: &mut [f32],
-        out: &mut [f32],
-    ) {
-        let t = &mut transposed[..weight.len()];
-        transpose(weight, self.outputs, t);
+    /// `out` (`[row][outputs]`) = the convolution of `input` with the
+    /// weight transposed (`w_t`, `[in · 9][outputs]`, see [`transpose`])
+    /// plus `bias`.
+    pub fn forward(&self, input: &[f32], w_t: &[f32], bias: &[f32], out: &mut [f32]) {
         let (o, k, s) = (&self.offsets, self.columns(), self.source.sample);
         match self.outputs {
-            8 => kernels::forward::<8>(o, k, input, s, rows(t), row(bias), rows_mut(out)),
-            _ => kernels::forward::<16>(o, k, input, s, rows(t), row(bias), rows_mut(out)),
+            8 => kernels::forward::<8>(o, k, input, s, rows(w_t), row(bias), rows_mut(out)),
+            _ => kernels::forward::<16>(o, k, input, s, rows(w_t), row(bias), rows_mut(out)),
         }
     }
 
@@ -174,7 +165,7 @@ impl Geometry {
 }
 
 /// `to` = `from` (`rows × (from.len() / rows)`) transposed.
-fn transpose(from: &[f32], rows: usize, to: &mut [f32]) {
+pub fn transpose(from: &[f32], rows: usize, to: &mut [f32]) {
     let cols = from.len() / rows;
     for (r, row) in from.chunks_exact(cols).enumerate() {
         for (c, &x) in row.iter().enumerate() {
@@ -244,8 +235,9 @@ mod tests {
                 random(outputs, &mut rng),
             );
             let mut out = vec![0.0; g.positions() * outputs];
-            let mut scratch = vec![0.0; w.len()];
-            g.forward(&x, &w, &b, &mut scratch, &mut out);
+            let mut w_t = vec![0.0; w.len()];
+            transpose(&w, outputs, &mut w_t);
+            g.forward(&x, &w_t, &b, &mut out);
             for (a, n) in out.iter().zip(naive(&g, stride, &x, &w, &b)) {
                 assert!((a - n).abs() < 1e-5, "{a} vs {n}");
             }
@@ -265,7 +257,8 @@ mod tests {
         let y = random(samples * g.positions() * 16, &mut rng);
         let mut out = vec![0.0; y.len()];
         let mut scratch = vec![0.0; w.len()];
-        g.forward(&x, &w, &[0.0; 16], &mut scratch, &mut out);
+        transpose(&w, 16, &mut scratch);
+        g.forward(&x, &scratch, &[0.0; 16], &mut out);
         let mut d_x = vec![0.0; x.len()];
         g.input_gradient(&y, &w, &mut scratch, &mut d_x);
         let mut d_w = vec![0.0; w.len()];

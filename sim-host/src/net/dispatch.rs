@@ -9,18 +9,18 @@
 /// Defines `pub fn $name` over `$body`, dispatching to an AVX2+FMA build
 /// of the body when the CPU has both.
 macro_rules! dispatched {
-    ($(#[$doc:meta])* pub fn $name:ident<const $o:ident: usize>($($arg:ident: $ty:ty),* $(,)?) $body:block) => {
+    ($(#[$doc:meta])* pub fn $name:ident<const $o:ident: usize>($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)? $body:block) => {
         $(#[$doc])*
         // A kernel takes its operands as flat slices, however many.
         #[allow(clippy::too_many_arguments)]
-        pub fn $name<const $o: usize>($($arg: $ty),*) {
+        pub fn $name<const $o: usize>($($arg: $ty),*) $(-> $ret)? {
             #[inline(always)]
             #[allow(clippy::too_many_arguments)]
-            fn body<const $o: usize>($($arg: $ty),*) $body
+            fn body<const $o: usize>($($arg: $ty),*) $(-> $ret)? $body
             #[cfg(target_arch = "x86_64")]
             #[target_feature(enable = "avx2,fma")]
             #[allow(clippy::too_many_arguments)]
-            fn fast<const $o: usize>($($arg: $ty),*) {
+            fn fast<const $o: usize>($($arg: $ty),*) $(-> $ret)? {
                 body::<$o>($($arg),*)
             }
             #[cfg(target_arch = "x86_64")]

@@ -14,9 +14,14 @@
 /// A tap on the zero padding.
 pub const PADDING: u32 = u32::MAX;
 
+/// Independent sums a row's multiply-adds are spread over (column `k`
+/// into sum `k % LANES`), so that the adds do not wait on each other.
+const LANES: usize = 4;
+
 dispatched! {
     /// `out[sample · P + p] = bias + Σ_k input(sample, p, k) · w_t[k]`,
-    /// `w_t` the weight transposed (`[in · 9][O]`).
+    /// `w_t` the weight transposed (`[in · 9][O]`); column `k` goes into
+    /// partial sum `k % 4`, and the partial sums are added pairwise.
     pub fn forward<const O: usize>(
         offsets: &[u32],
         columns: usize,
@@ -30,16 +35,30 @@ dispatched! {
         for (row, acc) in out.iter_mut().enumerate() {
             let base = (row / positions) * sample_stride;
             let taps = &offsets[(row % positions) * columns..][..columns];
-            let mut sum = *bias;
-            for (&offset, w) in taps.iter().zip(w_t) {
-                if offset != PADDING {
-                    let x = input[base + offset as usize];
-                    for o in 0..O {
-                        sum[o] = x.mul_add(w[o], sum[o]);
+            let mut sums = [[0.0f32; O]; LANES];
+            for (taps, w) in taps.chunks_exact(LANES).zip(w_t.chunks_exact(LANES)) {
+                for lane in 0..LANES {
+                    if taps[lane] != PADDING {
+                        let x = input[base + taps[lane] as usize];
+                        for o in 0..O {
+                            sums[lane][o] = x.mul_add(w[lane][o], sums[lane][o]);
+                        }
                     }
                 }
             }
-            *acc = sum;
+            let rest = taps.chunks_exact(LANES).remainder();
+            let w_rest = &w_t[taps.len() - rest.len()..];
+            for (&offset, w) in rest.iter().zip(w_rest) {
+                if offset != PADDING {
+                    let x = input[base + offset as usize];
+                    for o in 0..O {
+                        sums[0][o] = x.mul_add(w[o], sums[0][o]);
+                    }
+                }
+            }
+            for o in 0..O {
+                acc[o] = bias[o] + ((sums[0][o] + sums[1][o]) + (sums[2][o] + sums[3][o]));
+            }
         }
     }
 }

@@ -4,19 +4,32 @@
 //! and ReLU in one pass, the fully connected layers matrix products; every
 //! buffer is allocated once per batch size, in a [`Workspace`].
 //!
+//! A batch is cut into chunks of [`CHUNK_SAMPLES`] samples, each with its
+//! own buffers. A pass runs in phases; within a phase the chunks are
+//! independent (on a thread pool, or one after the other); between phases
+//! the chunks' shares of every sum over the batch (batch norm's statistics,
+//! the gradients) are added in chunk order. The cut is fixed, so the same
+//! inputs give the same bits on one thread or many.
+//!
 //! The arithmetic is candle-nn's network's, so its files, its initial
-//! weights and its results carry over (a test holds the two to a
-//! tolerance); the order of every sum is fixed, so the same inputs give the
-//! same bits.
+//! weights and its results carry over (tests hold the two to a tolerance).
 
-use crate::net::conv::{Geometry, Source};
+use crate::net::conv::{transpose, Geometry, Source};
 use crate::net::gemm::{gemm, Stored};
 use crate::net::layout::{Layout, FC_INPUTS};
-use crate::net::norm::{self, Norm, NormGradients, Normalised};
+use crate::net::norm::{self, BatchStats};
 use crate::net::weights::Weights;
 use crate::policy::qnet::{CONV_CHANNELS, CONV_STRIDES, HIDDEN, OUTPUTS};
 use firmware_core::observe::{GRID_CHANNELS, GRID_LEN, GRID_SIZE, OBSERVATION_LEN, SCALARS};
+use rayon::prelude::*;
+use rayon::ThreadPool;
 use std::ops::Range;
+
+/// Samples per chunk: the unit of work of a thread.
+pub const CHUNK_SAMPLES: usize = 8;
+
+/// The widest block.
+const MAX_CHANNELS: usize = 16;
 
 /// The network's shape: where its parameters are and how its convolutions
 /// read their inputs.
@@ -26,25 +39,23 @@ pub struct Network {
     convs: [Geometry; 3],
 }
 
-/// One convolution block's buffers.
+/// One convolution block's buffers for one chunk.
 #[derive(Clone, Debug, Default)]
 struct Block {
     /// The convolution's output, `[row][out]`; a row is one sample's
-    /// position.
+    /// position (training).
     pre: Vec<f32>,
     /// Batch norm's `x̂` (training).
     x_hat: Vec<f32>,
-    /// `1/σ` per channel (training).
-    inv_std: Vec<f32>,
-    /// After batch norm and ReLU, `[row][out]`; becomes ∂L/∂out backwards.
+    /// After batch norm and ReLU, `[row][out]`.
     out: Vec<f32>,
-    /// ∂L/∂out.
+    /// ∂L/∂out, then ∂L/∂pre.
     d_out: Vec<f32>,
 }
 
-/// Every intermediate of one batch, kept for the backward pass.
+/// One chunk's buffers.
 #[derive(Clone, Debug, Default)]
-pub struct Workspace {
+struct Chunk {
     samples: usize,
     blocks: [Block; 3],
     /// The first fully connected layer's input, `[sample][152]`.
@@ -56,10 +67,29 @@ pub struct Workspace {
     d_q: Vec<f32>,
     d_hidden: Vec<f32>,
     d_fc_in: Vec<f32>,
-    /// A weight transposed (the widest block's).
-    transposed: Vec<f32>,
     /// One row of a block's input gradient (the widest block's).
     scratch: Vec<f32>,
+    /// A weight's gradient, transposed (the widest block's).
+    transposed: Vec<f32>,
+    /// This chunk's share of ∂L/∂θ.
+    grads: Vec<f32>,
+    /// This chunk's share of the phase's per-channel sums.
+    sums: [[f32; MAX_CHANNELS]; 2],
+}
+
+/// Every intermediate of one batch, kept for the backward pass.
+#[derive(Clone, Debug, Default)]
+pub struct Workspace {
+    samples: usize,
+    chunks: Vec<Chunk>,
+    /// Each block's weight, transposed, for the pass under way.
+    w_t: [Vec<f32>; 3],
+    /// Each block's batch statistics (training): mean, then `1/σ`.
+    stats: [[[f32; MAX_CHANNELS]; 2]; 3],
+    /// Q-values of the batch, `[sample][6]`.
+    q: Vec<f32>,
+    /// ∂L/∂Q of the batch.
+    d_q: Vec<f32>,
 }
 
 impl Workspace {
@@ -68,6 +98,39 @@ impl Workspace {
     pub fn d_q_mut(&mut self) -> &mut [f32] {
         &mut self.d_q
     }
+}
+
+/// Runs `phase` on every chunk: on `pool`'s threads, or on this one.
+fn each(pool: Option<&ThreadPool>, chunks: &mut [Chunk], phase: impl Fn(usize, &mut Chunk) + Sync) {
+    match pool {
+        Some(pool) => pool.install(|| {
+            chunks
+                .par_iter_mut()
+                .enumerate()
+                .for_each(|(i, c)| phase(i, c))
+        }),
+        None => chunks.iter_mut().enumerate().for_each(|(i, c)| phase(i, c)),
+    }
+}
+
+/// The observations of chunk `i`.
+fn chunk_of(observations: &[f32], i: usize, samples: usize) -> &[f32] {
+    let start = i * CHUNK_SAMPLES * OBSERVATION_LEN;
+    &observations[start..start + samples * OBSERVATION_LEN]
+}
+
+/// `x` as rows of `C`.
+fn rows<const C: usize>(x: &[f32]) -> &[[f32; C]] {
+    x.as_chunks::<C>().0
+}
+
+fn rows_mut<const C: usize>(x: &mut [f32]) -> &mut [[f32; C]] {
+    x.as_chunks_mut::<C>().0
+}
+
+/// The first `C` values of `x`.
+fn head<const C: usize>(x: &[f32]) -> [f32; C] {
+    std::array::from_fn(|c| x[c])
 }
 
 impl Network {
@@ -96,29 +159,48 @@ impl Network {
         &self.layout
     }
 
-    /// Sizes `ws` for `samples` (allocates only when the size changes).
-    fn prepare(&self, samples: usize, ws: &mut Workspace) {
-        if ws.samples == samples && !ws.q.is_empty() {
-            return;
+    /// Sizes `ws` for `samples` (allocates only when the size changes) and
+    /// transposes the convolutions' weights of `v`.
+    fn prepare(&self, v: &[f32], samples: usize, ws: &mut Workspace) {
+        if ws.samples != samples || ws.chunks.is_empty() {
+            ws.samples = samples;
+            let widest = self.convs.iter().map(Geometry::columns).max().unwrap_or(0);
+            ws.chunks = (0..samples.div_ceil(CHUNK_SAMPLES))
+                .map(|i| {
+                    let n = CHUNK_SAMPLES.min(samples - i * CHUNK_SAMPLES);
+                    let mut chunk = Chunk {
+                        samples: n,
+                        fc_in: vec![0.0; n * FC_INPUTS],
+                        hidden: vec![0.0; n * HIDDEN],
+                        q: vec![0.0; n * OUTPUTS],
+                        d_q: vec![0.0; n * OUTPUTS],
+                        d_hidden: vec![0.0; n * HIDDEN],
+                        d_fc_in: vec![0.0; n * FC_INPUTS],
+                        scratch: vec![0.0; widest],
+                        transposed: vec![0.0; widest * MAX_CHANNELS],
+                        grads: vec![0.0; self.layout.learned],
+                        ..Chunk::default()
+                    };
+                    for (block, g) in chunk.blocks.iter_mut().zip(&self.convs) {
+                        let cells = n * g.positions() * g.outputs;
+                        *block = Block {
+                            pre: vec![0.0; cells],
+                            x_hat: vec![0.0; cells],
+                            out: vec![0.0; cells],
+                            d_out: vec![0.0; cells],
+                        };
+                    }
+                    chunk
+                })
+                .collect();
+            ws.q = vec![0.0; samples * OUTPUTS];
+            ws.d_q = vec![0.0; samples * OUTPUTS];
         }
-        ws.samples = samples;
-        for (block, g) in ws.blocks.iter_mut().zip(&self.convs) {
-            let rows = samples * g.positions();
-            block.pre = vec![0.0; rows * g.outputs];
-            block.x_hat = vec![0.0; rows * g.outputs];
-            block.inv_std = vec![0.0; g.outputs];
-            block.out = vec![0.0; rows * g.outputs];
-            block.d_out = vec![0.0; rows * g.outputs];
+        for (i, g) in self.convs.iter().enumerate() {
+            let weight = &v[self.layout.convs[i].weight.clone()];
+            ws.w_t[i].resize(weight.len(), 0.0);
+            transpose(weight, g.outputs, &mut ws.w_t[i]);
         }
-        let widest = self.convs.iter().map(Geometry::columns).max().unwrap_or(0);
-        ws.transposed = vec![0.0; widest * CONV_CHANNELS.iter().max().unwrap_or(&0)];
-        ws.scratch = vec![0.0; widest];
-        ws.fc_in = vec![0.0; samples * FC_INPUTS];
-        ws.hidden = vec![0.0; samples * HIDDEN];
-        ws.q = vec![0.0; samples * OUTPUTS];
-        ws.d_q = vec![0.0; samples * OUTPUTS];
-        ws.d_hidden = vec![0.0; samples * HIDDEN];
-        ws.d_fc_in = vec![0.0; samples * FC_INPUTS];
     }
 
     /// Q-values `[sample][6]` of `observations` (`[sample][584]`) with batch
@@ -128,27 +210,41 @@ impl Network {
         weights: &Weights,
         observations: &[f32],
         ws: &'w mut Workspace,
+        pool: Option<&ThreadPool>,
     ) -> &'w [f32] {
-        let samples = observations.len() / OBSERVATION_LEN;
-        self.prepare(samples, ws);
         let v = &weights.values;
-        for i in 0..3 {
-            self.convolve(i, v, observations, ws);
-            let p = &self.layout.convs[i];
-            let block = &mut ws.blocks[i];
-            std::mem::swap(&mut block.pre, &mut block.out);
-            norm::eval_forward(
-                &Norm {
-                    scale: &v[p.scale.clone()],
-                    shift: &v[p.shift.clone()],
-                },
-                &v[p.running_mean.clone()],
-                &v[p.running_var.clone()],
-                &mut block.out,
-            );
-        }
-        self.dense_forward(v, observations, ws);
-        &ws.q
+        self.prepare(v, observations.len() / OBSERVATION_LEN, ws);
+        let w_t = &ws.w_t;
+        each(pool, &mut ws.chunks, |i, chunk| {
+            let obs = chunk_of(observations, i, chunk.samples);
+            for (b, w_t) in w_t.iter().enumerate() {
+                let p = &self.layout.convs[b];
+                let (before, rest) = chunk.blocks.split_at_mut(b);
+                let input = before.last().map_or(obs, |x| &x.out);
+                let out = &mut rest[0].out;
+                self.convs[b].forward(input, w_t, &v[p.bias.clone()], out);
+                let (scale, shift) = (&v[p.scale.clone()], &v[p.shift.clone()]);
+                let (mean, var) = (&v[p.running_mean.clone()], &v[p.running_var.clone()]);
+                match self.convs[b].outputs {
+                    8 => norm::eval::<8>(
+                        &head(scale),
+                        &head(shift),
+                        &head(mean),
+                        &head(var),
+                        rows_mut(out),
+                    ),
+                    _ => norm::eval::<16>(
+                        &head(scale),
+                        &head(shift),
+                        &head(mean),
+                        &head(var),
+                        rows_mut(out),
+                    ),
+                }
+            }
+            self.dense_forward(v, obs, chunk);
+        });
+        self.gather_q(ws)
     }
 
     /// Q-values with the batch's statistics, keeping what
@@ -159,58 +255,107 @@ impl Network {
         weights: &mut Weights,
         observations: &[f32],
         ws: &'w mut Workspace,
+        pool: Option<&ThreadPool>,
     ) -> &'w [f32] {
-        let samples = observations.len() / OBSERVATION_LEN;
-        self.prepare(samples, ws);
-        for i in 0..3 {
-            self.convolve(i, &weights.values, observations, ws);
-            let p = &self.layout.convs[i];
-            // The running statistics follow the learned part of the vector.
-            let (learned, running) = weights.values.split_at_mut(self.layout.learned);
-            let local =
-                |r: &Range<usize>| r.start - self.layout.learned..r.end - self.layout.learned;
-            let (mean, var) = disjoint(running, &local(&p.running_mean), &local(&p.running_var));
-            let block = &mut ws.blocks[i];
-            norm::train_forward(
-                &Norm {
-                    scale: &learned[p.scale.clone()],
-                    shift: &learned[p.shift.clone()],
-                },
-                mean,
-                var,
-                &block.pre,
-                Normalised {
-                    x_hat: &mut block.x_hat,
-                    inv_std: &mut block.inv_std,
-                },
-                &mut block.out,
-            );
+        self.prepare(&weights.values, observations.len() / OBSERVATION_LEN, ws);
+        for b in 0..3 {
+            match self.convs[b].outputs {
+                8 => self.block_train::<8>(b, weights, observations, ws, pool),
+                _ => self.block_train::<16>(b, weights, observations, ws, pool),
+            }
         }
-        self.dense_forward(&weights.values, observations, ws);
-        &ws.q
+        let v = &weights.values;
+        each(pool, &mut ws.chunks, |i, chunk| {
+            self.dense_forward(v, chunk_of(observations, i, chunk.samples), chunk)
+        });
+        self.gather_q(ws)
     }
 
-    /// Block `i`'s convolution with its bias, into `pre`.
-    fn convolve(&self, i: usize, v: &[f32], observations: &[f32], ws: &mut Workspace) {
-        let p = &self.layout.convs[i];
-        let (before, rest) = ws.blocks.split_at_mut(i);
-        let input = before.last().map_or(observations, |b| &b.out);
-        self.convs[i].forward(
-            input,
-            &v[p.weight.clone()],
-            &v[p.bias.clone()],
-            &mut ws.transposed,
-            &mut rest[0].pre,
+    /// Block `b` of a training forward: the convolution and the batch's
+    /// mean, the deviations, the normalisation.
+    fn block_train<const C: usize>(
+        &self,
+        b: usize,
+        weights: &mut Weights,
+        observations: &[f32],
+        ws: &mut Workspace,
+        pool: Option<&ThreadPool>,
+    ) {
+        let p = &self.layout.convs[b];
+        let count = ws.samples * self.convs[b].positions();
+        {
+            let v = &weights.values;
+            let w_t = &ws.w_t[b];
+            each(pool, &mut ws.chunks, |i, chunk| {
+                let obs = chunk_of(observations, i, chunk.samples);
+                let (before, rest) = chunk.blocks.split_at_mut(b);
+                let input = before.last().map_or(obs, |x| &x.out);
+                self.convs[b].forward(input, w_t, &v[p.bias.clone()], &mut rest[0].pre);
+                chunk.sums[0][..C].copy_from_slice(&norm::sums::<C>(rows(&rest[0].pre)));
+            });
+        }
+        let mean = self.total::<C>(ws, 0).map(|s| s / count as f32);
+        each(pool, &mut ws.chunks, |_, chunk| {
+            let pre = rows(&chunk.blocks[b].pre);
+            chunk.sums[1][..C].copy_from_slice(&norm::squared_deviations::<C>(pre, &mean));
+        });
+        let squares = self.total::<C>(ws, 1);
+        let (running_mean, running_var) =
+            disjoint(&mut weights.values, &p.running_mean, &p.running_var);
+        let stats = BatchStats::<C>::new(
+            count,
+            mean,
+            squares,
+            running_mean.try_into().expect("C channels"),
+            running_var.try_into().expect("C channels"),
         );
+        ws.stats[b][0][..C].copy_from_slice(&stats.mean);
+        ws.stats[b][1][..C].copy_from_slice(&stats.inv_std);
+        let v = &weights.values;
+        let (scale, shift) = (
+            head::<C>(&v[p.scale.clone()]),
+            head::<C>(&v[p.shift.clone()]),
+        );
+        each(pool, &mut ws.chunks, |_, chunk| {
+            let block = &mut chunk.blocks[b];
+            norm::normalize::<C>(
+                rows(&block.pre),
+                &stats,
+                &scale,
+                &shift,
+                rows_mut(&mut block.x_hat),
+                rows_mut(&mut block.out),
+            );
+        });
+    }
+
+    /// The chunks' shares of sum `which`, added in chunk order.
+    fn total<const C: usize>(&self, ws: &Workspace, which: usize) -> [f32; C] {
+        let mut total = [0.0f32; C];
+        for chunk in &ws.chunks {
+            for (t, s) in total.iter_mut().zip(&chunk.sums[which]) {
+                *t += s;
+            }
+        }
+        total
+    }
+
+    /// Copies every chunk's Q-values into the batch's.
+    fn gather_q<'w>(&self, ws: &'w mut Workspace) -> &'w [f32] {
+        for (i, chunk) in ws.chunks.iter().enumerate() {
+            let start = i * CHUNK_SAMPLES * OUTPUTS;
+            ws.q[start..start + chunk.q.len()].copy_from_slice(&chunk.q);
+        }
+        &ws.q
     }
 
     /// Flattens the last block channel-major (candle's `flatten_from(1)` of
     /// `[sample][16][3][3]`), appends the scalars, runs fc1, ReLU, fc2.
-    fn dense_forward(&self, v: &[f32], observations: &[f32], ws: &mut Workspace) {
+    fn dense_forward(&self, v: &[f32], observations: &[f32], chunk: &mut Chunk) {
         let last = &self.convs[2];
         let positions = last.positions();
-        let features = &ws.blocks[2].out;
-        for (s, row) in ws.fc_in.chunks_exact_mut(FC_INPUTS).enumerate() {
+        let features = &chunk.blocks[2].out;
+        for (s, row) in chunk.fc_in.chunks_exact_mut(FC_INPUTS).enumerate() {
             for c in 0..last.outputs {
                 for p in 0..positions {
                     row[c * positions + p] = features[(s * positions + p) * last.outputs + c];
@@ -221,26 +366,26 @@ impl Network {
         }
         let (fc1, fc2) = (&self.layout.fc1, &self.layout.fc2);
         gemm(
-            ws.samples,
+            chunk.samples,
             FC_INPUTS,
             HIDDEN,
-            Stored::AsIs(&ws.fc_in),
+            Stored::AsIs(&chunk.fc_in),
             Stored::Transposed(&v[fc1.weight.clone()]),
             0.0,
-            &mut ws.hidden,
+            &mut chunk.hidden,
         );
-        add_bias(&mut ws.hidden, &v[fc1.bias.clone()]);
-        ws.hidden.iter_mut().for_each(|h| *h = h.max(0.0));
+        add_bias(&mut chunk.hidden, &v[fc1.bias.clone()]);
+        chunk.hidden.iter_mut().for_each(|h| *h = h.max(0.0));
         gemm(
-            ws.samples,
+            chunk.samples,
             HIDDEN,
             OUTPUTS,
-            Stored::AsIs(&ws.hidden),
+            Stored::AsIs(&chunk.hidden),
             Stored::Transposed(&v[fc2.weight.clone()]),
             0.0,
-            &mut ws.q,
+            &mut chunk.q,
         );
-        add_bias(&mut ws.q, &v[fc2.bias.clone()]);
+        add_bias(&mut chunk.q, &v[fc2.bias.clone()]);
     }
 
     /// Carries `ws`'s ∂L/∂Q back through the last [`Network::forward_train`]
@@ -252,30 +397,74 @@ impl Network {
         observations: &[f32],
         ws: &mut Workspace,
         grads: &mut [f32],
+        pool: Option<&ThreadPool>,
     ) {
         let v = &weights.values;
+        let d_q = &ws.d_q;
+        each(pool, &mut ws.chunks, |i, chunk| {
+            let start = i * CHUNK_SAMPLES * OUTPUTS;
+            let n = chunk.d_q.len();
+            chunk.d_q.copy_from_slice(&d_q[start..start + n]);
+            chunk.grads.fill(0.0);
+            self.dense_backward(v, chunk);
+        });
+        for b in (0..3).rev() {
+            match self.convs[b].outputs {
+                8 => self.block_backward::<8>(b, v, observations, ws, grads, pool),
+                _ => self.block_backward::<16>(b, v, observations, ws, grads, pool),
+            }
+        }
+        // The chunks' shares, in chunk order; batch norm's scales and
+        // shifts were totalled by `block_backward`.
+        let norms: Vec<Range<usize>> = self
+            .layout
+            .convs
+            .iter()
+            .flat_map(|p| [p.scale.clone(), p.shift.clone()])
+            .collect();
+        let kept: Vec<f32> = norms
+            .iter()
+            .flat_map(|r| grads[r.clone()].to_vec())
+            .collect();
+        grads.fill(0.0);
+        for chunk in &ws.chunks {
+            for (g, c) in grads.iter_mut().zip(&chunk.grads) {
+                *g += c;
+            }
+        }
+        let mut kept = kept.into_iter();
+        for r in norms {
+            for g in &mut grads[r] {
+                *g = kept.next().unwrap_or(0.0);
+            }
+        }
+    }
+
+    /// The fully connected layers backwards, for one chunk: their share of
+    /// the gradients and ∂L/∂ of the last block's output.
+    fn dense_backward(&self, v: &[f32], chunk: &mut Chunk) {
         let (fc1, fc2) = (&self.layout.fc1, &self.layout.fc2);
-        let samples = ws.samples;
+        let samples = chunk.samples;
         gemm(
             OUTPUTS,
             samples,
             HIDDEN,
-            Stored::Transposed(&ws.d_q),
-            Stored::AsIs(&ws.hidden),
+            Stored::Transposed(&chunk.d_q),
+            Stored::AsIs(&chunk.hidden),
             0.0,
-            &mut grads[fc2.weight.clone()],
+            &mut chunk.grads[fc2.weight.clone()],
         );
-        column_sums(&ws.d_q, &mut grads[fc2.bias.clone()]);
+        column_sums(&chunk.d_q, &mut chunk.grads[fc2.bias.clone()]);
         gemm(
             samples,
             OUTPUTS,
             HIDDEN,
-            Stored::AsIs(&ws.d_q),
+            Stored::AsIs(&chunk.d_q),
             Stored::AsIs(&v[fc2.weight.clone()]),
             0.0,
-            &mut ws.d_hidden,
+            &mut chunk.d_hidden,
         );
-        for (d, &h) in ws.d_hidden.iter_mut().zip(&ws.hidden) {
+        for (d, &h) in chunk.d_hidden.iter_mut().zip(&chunk.hidden) {
             if h <= 0.0 {
                 *d = 0.0;
             }
@@ -284,82 +473,95 @@ impl Network {
             HIDDEN,
             samples,
             FC_INPUTS,
-            Stored::Transposed(&ws.d_hidden),
-            Stored::AsIs(&ws.fc_in),
+            Stored::Transposed(&chunk.d_hidden),
+            Stored::AsIs(&chunk.fc_in),
             0.0,
-            &mut grads[fc1.weight.clone()],
+            &mut chunk.grads[fc1.weight.clone()],
         );
-        column_sums(&ws.d_hidden, &mut grads[fc1.bias.clone()]);
+        column_sums(&chunk.d_hidden, &mut chunk.grads[fc1.bias.clone()]);
         gemm(
             samples,
             HIDDEN,
             FC_INPUTS,
-            Stored::AsIs(&ws.d_hidden),
+            Stored::AsIs(&chunk.d_hidden),
             Stored::AsIs(&v[fc1.weight.clone()]),
             0.0,
-            &mut ws.d_fc_in,
+            &mut chunk.d_fc_in,
         );
         // Back to the last block's position-major layout.
         let last = &self.convs[2];
         let positions = last.positions();
-        let d_features = &mut ws.blocks[2].d_out;
-        for (s, row) in ws.d_fc_in.chunks_exact(FC_INPUTS).enumerate() {
+        let d_features = &mut chunk.blocks[2].d_out;
+        for (s, row) in chunk.d_fc_in.chunks_exact(FC_INPUTS).enumerate() {
             for c in 0..last.outputs {
                 for p in 0..positions {
                     d_features[(s * positions + p) * last.outputs + c] = row[c * positions + p];
                 }
             }
         }
-        for i in (0..3).rev() {
-            self.block_backward(i, v, observations, ws, grads);
-        }
     }
 
-    /// Block `i` backwards: batch norm and ReLU, the convolution's weight
-    /// and bias, and (but for the first block) ∂L/∂ of the block before.
-    fn block_backward(
+    /// Block `b` backwards: ReLU and the batch's ∂L/∂β, ∂L/∂γ (written to
+    /// `grads`), the normalisation, then per chunk the convolution's weight
+    /// and bias shares and (but for the first block) ∂L/∂ of the block
+    /// before.
+    fn block_backward<const C: usize>(
         &self,
-        i: usize,
+        b: usize,
         v: &[f32],
         observations: &[f32],
         ws: &mut Workspace,
         grads: &mut [f32],
+        pool: Option<&ThreadPool>,
     ) {
-        let g = &self.convs[i];
-        let p = &self.layout.convs[i];
-        let (before, rest) = ws.blocks.split_at_mut(i);
-        let block = &mut rest[0];
-        let (scale_grad, shift_grad) = disjoint(grads, &p.scale, &p.shift);
-        norm::backward(
-            &Norm {
-                scale: &v[p.scale.clone()],
-                shift: &v[p.shift.clone()],
-            },
-            &block.x_hat,
-            &block.inv_std,
-            &block.out,
-            &mut block.d_out,
-            NormGradients {
-                scale: scale_grad,
-                shift: shift_grad,
-            },
-        );
-        column_sums(&block.d_out, &mut grads[p.bias.clone()]);
-        let input = before.last().map_or(observations, |b| &b.out);
-        g.weight_gradient(
-            input,
-            &block.d_out,
-            &mut ws.transposed,
-            &mut grads[p.weight.clone()],
-        );
-        if let Some(previous) = before.last_mut() {
-            g.input_gradient(
-                &block.d_out,
-                &v[p.weight.clone()],
-                &mut ws.scratch,
-                &mut previous.d_out,
+        let g = &self.convs[b];
+        let p = &self.layout.convs[b];
+        each(pool, &mut ws.chunks, |_, chunk| {
+            let block = &mut chunk.blocks[b];
+            let (d_shift, d_scale) = norm::relu_backward::<C>(
+                rows_mut(&mut block.d_out),
+                rows(&block.x_hat),
+                rows(&block.out),
             );
-        }
+            chunk.sums[0][..C].copy_from_slice(&d_shift);
+            chunk.sums[1][..C].copy_from_slice(&d_scale);
+        });
+        let (d_shift, d_scale) = (self.total::<C>(ws, 0), self.total::<C>(ws, 1));
+        grads[p.shift.clone()].copy_from_slice(&d_shift);
+        grads[p.scale.clone()].copy_from_slice(&d_scale);
+        let rows_total = ws.samples * g.positions();
+        let scale = head::<C>(&v[p.scale.clone()]);
+        let inv_std = head::<C>(&ws.stats[b][1]);
+        each(pool, &mut ws.chunks, |i, chunk| {
+            let obs = chunk_of(observations, i, chunk.samples);
+            let (before, rest) = chunk.blocks.split_at_mut(b);
+            let block = &mut rest[0];
+            norm::normalize_backward::<C>(
+                rows_mut(&mut block.d_out),
+                rows(&block.x_hat),
+                rows_total,
+                &scale,
+                &inv_std,
+                &d_shift,
+                &d_scale,
+            );
+            chunk.grads[p.bias.clone()].copy_from_slice(&norm::sums::<C>(rows(&block.d_out)));
+            let input = before.last().map_or(obs, |x| &x.out);
+            g.weight_gradient(
+                input,
+                &block.d_out,
+                &mut chunk.transposed,
+                &mut chunk.grads[p.weight.clone()],
+            );
+            if let Some(previous) = before.last_mut() {
+                g.input_gradient(
+                    &block.d_out,
+                    &v[p.weight.clone()],
+                    &mut chunk.scratch,
+                    &mut previous.d_out,
+                );
+            }
+        });
     }
 }
 
@@ -466,7 +668,7 @@ mod tests {
         let obs = observations(7, &mut ChaCha8Rng::seed_from_u64(2));
         let net = Network::new();
         let mut ws = Workspace::default();
-        let ours = net.forward_eval(&w, &obs, &mut ws).to_vec();
+        let ours = net.forward_eval(&w, &obs, &mut ws, None).to_vec();
         let input = Tensor::from_slice(&obs, (7, OBSERVATION_LEN), &Device::Cpu).unwrap();
         let theirs: Vec<f32> = reference
             .forward_t(&input, false)
@@ -491,10 +693,10 @@ mod tests {
 
         let net = Network::new();
         let mut ws = Workspace::default();
-        let ours = net.forward_train(&mut w, &obs, &mut ws).to_vec();
+        let ours = net.forward_train(&mut w, &obs, &mut ws, None).to_vec();
         ws.d_q_mut().copy_from_slice(&upstream);
         let mut grads = vec![0.0; net.layout().learned];
-        net.backward(&w, &obs, &mut ws, &mut grads);
+        net.backward(&w, &obs, &mut ws, &mut grads, None);
 
         // The reference: L = Σ Q ⊙ upstream, so ∂L/∂Q = upstream.
         let d = &Device::Cpu;
@@ -549,18 +751,27 @@ mod tests {
     }
 
     #[test]
-    fn the_same_batch_gives_the_same_bits() {
+    fn one_thread_or_two_give_the_same_bits() {
         let net = Network::new();
-        let obs = observations(64, &mut ChaCha8Rng::seed_from_u64(5));
-        let run = || {
-            let mut w = weights(6);
-            let mut ws = Workspace::default();
-            net.forward_train(&mut w, &obs, &mut ws);
-            ws.d_q_mut().fill(0.25);
-            let mut grads = vec![0.0; net.layout().learned];
-            net.backward(&w, &obs, &mut ws, &mut grads);
-            (w, grads)
-        };
-        assert_eq!(run(), run());
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap();
+        for samples in [64, 13] {
+            let obs = observations(samples, &mut ChaCha8Rng::seed_from_u64(5));
+            let run = |pool: Option<&ThreadPool>| {
+                let mut w = weights(6);
+                let mut ws = Workspace::default();
+                let eval = net.forward_eval(&w, &obs, &mut ws, pool).to_vec();
+                net.forward_train(&mut w, &obs, &mut ws, pool);
+                ws.d_q_mut().fill(0.25);
+                let mut grads = vec![0.0; net.layout().learned];
+                net.backward(&w, &obs, &mut ws, &mut grads, pool);
+                (eval, w, grads)
+            };
+            let alone = run(None);
+            assert_eq!(alone, run(None), "{samples} samples, twice");
+            assert_eq!(alone, run(Some(&pool)), "{samples} samples, two threads");
+        }
     }
 }

@@ -159,7 +159,7 @@ impl LearnedPolicy {
     pub fn q_values(&mut self, input: &NetworkInput) -> [f32; crate::policy::qnet::OUTPUTS] {
         let q = self
             .net
-            .forward_eval(&self.weights, input, &mut self.workspace);
+            .forward_eval(&self.weights, input, &mut self.workspace, None);
         std::array::from_fn(|a| q.get(a).copied().unwrap_or(f32::NAN))
     }
 

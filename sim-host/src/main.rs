@@ -109,7 +109,7 @@ fn run() -> Result<()> {
             let explicit = flags_given(
                 &matches,
                 "train",
-                &["out", "resume", "episodes", "eval_episodes"],
+                &["out", "resume", "episodes", "eval_episodes", "threads"],
             );
             let resume = resume.then_some(explicit.as_slice());
             train_run(&world, &args, &out, resume, init_from.as_deref())
@@ -140,9 +140,14 @@ fn run() -> Result<()> {
         Command::TrainingSpeed {
             criterion,
             run,
+            baseline_run,
             out,
         } => {
-            let md = sim_host::report::training_speed::markdown(&criterion, run.as_deref())?;
+            use sim_host::report::training_speed::{curve_figure, markdown};
+            let md = markdown(&criterion, run.as_deref(), baseline_run.as_deref())?;
+            if let (Some(run), Some(old)) = (&run, &baseline_run) {
+                curve_figure(run, old, &out.join("training-curves.png"))?;
+            }
             let path = out.join("training-speed.md");
             sim_host::output::write_text(&path, &md)?;
             println!("wrote {}", path.display());

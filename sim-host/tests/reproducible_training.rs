@@ -1,7 +1,7 @@
 //! Training is a function of its arguments: the same run twice writes the
-//! same bytes, and a run stopped and resumed writes the bytes of the run
-//! that went through in one go (weights, target network, optimiser state,
-//! replay buffer and curve). Runs are tiny: 40-step episodes, a 100-slot
+//! same bytes, on one thread or on two, and a run stopped and resumed
+//! writes the bytes of the run that went through in one go (weights, target
+//! network, optimiser state, replay buffer and curve). Runs are tiny: 40-step episodes, a 100-slot
 //! buffer that wraps, a gradient step every second step.
 
 use clap::Parser;
@@ -69,13 +69,16 @@ fn assert_same_files(a: &Path, b: &Path) {
 }
 
 #[test]
-fn the_same_training_twice_writes_the_same_bytes() {
+fn the_same_training_twice_writes_the_same_bytes_on_one_thread_or_two() {
     let world = small_world();
-    let (a, b) = (scratch("twice-a"), scratch("twice-b"));
-    for dir in [&a, &b] {
-        train(&world, &args("ddqn", 3), dir, None, |_| {}).unwrap();
+    let (a, b, two) = (scratch("twice-a"), scratch("twice-b"), scratch("twice-two"));
+    for (dir, threads) in [(&a, 1), (&b, 1), (&two, 2)] {
+        let mut run = args("ddqn", 3);
+        run.threads = threads;
+        train(&world, &run, dir, None, |_| {}).unwrap();
     }
     assert_same_files(&a, &b);
+    assert_same_files(&a, &two);
     // And another seed gives other weights: the test can fail.
     let c = scratch("twice-c");
     let mut other = args("ddqn", 3);
@@ -83,7 +86,7 @@ fn the_same_training_twice_writes_the_same_bytes() {
     train(&world, &other, &c, None, |_| {}).unwrap();
     let model = |d: &Path| std::fs::read(d.join("model.safetensors")).unwrap();
     assert!(model(&a) != model(&c));
-    for dir in [a, b, c] {
+    for dir in [a, b, two, c] {
         let _ = std::fs::remove_dir_all(dir);
     }
 }
@@ -102,7 +105,8 @@ fn a_resumed_run_is_the_run_in_one_go() {
             first.gradient_steps > 0,
             "the first part must learn already"
         );
-        let (done, curve) = resume(&split, 4, |_| {}).unwrap();
+        // Resumed on two threads: the count changes no byte.
+        let (done, curve) = resume(&split, 4, 2, |_| {}).unwrap();
         assert_eq!(done.episodes_done, 4);
         assert_eq!(curve.len(), 2, "only the new episodes");
         assert_same_files(&whole, &split);
@@ -110,7 +114,7 @@ fn a_resumed_run_is_the_run_in_one_go() {
         let text = std::fs::read_to_string(split.join("checkpoint.json")).unwrap();
         assert!(text.contains(&format!("\"algo\": \"{algo}\"")), "{text}");
         // Asking for fewer episodes than done is refused, and changes nothing.
-        let err = resume(&split, 3, |_| {}).unwrap_err().to_string();
+        let err = resume(&split, 3, 1, |_| {}).unwrap_err().to_string();
         assert!(err.contains("4 episodes already"), "{err}");
         assert_same_files(&whole, &split);
         for dir in [whole, split] {

@@ -262,6 +262,10 @@ pub(crate) enum Command {
         /// A training run's directory (its checkpoint.json).
         #[arg(long)]
         run: Option<PathBuf>,
+        /// The same command's run on another trainer: its TIME beside the
+        /// run's, and training-curves.png with both curves.
+        #[arg(long, requires = "run")]
+        baseline_run: Option<PathBuf>,
         /// Output directory (the committed report is `--out reports`).
         #[arg(long, default_value = "runs/training-speed")]
         out: PathBuf,
@@ -410,6 +414,13 @@ pub(crate) enum SweepAction {
         /// The manifest.
         #[arg(long, default_value = "sweeps/paper/manifest.json")]
         manifest: PathBuf,
+        /// An earlier `report.json` of the same sweep: also write
+        /// comparison.md, TIME and CPU hours before and now.
+        #[arg(long)]
+        baseline: Option<PathBuf>,
+        /// What the baseline was, in the comparison's first line.
+        #[arg(long, default_value = "the baseline")]
+        baseline_label: String,
     },
     /// Write the sweep as Slurm job arrays into slurm/ beside the manifest
     /// (one per level of dependency, each afterok the one before) and print

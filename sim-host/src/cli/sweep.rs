@@ -73,11 +73,24 @@ pub(crate) fn sweep(action: SweepAction) -> Result<()> {
             };
             sweep_submit(&manifest, &resources, dry_run, submit)
         }
-        SweepAction::Report { manifest } => {
+        SweepAction::Report {
+            manifest,
+            baseline,
+            baseline_label,
+        } => {
             let plan = sweep::load(&manifest)?;
             let groups = sweep::report(&manifest)?;
             let md = sweep::markdown(&plan, &groups);
             let dir = manifest.parent().unwrap_or(Path::new("."));
+            if let Some(path) = &baseline {
+                let text = std::fs::read_to_string(path)
+                    .with_context(|| format!("cannot read {}", path.display()))?;
+                let before: Vec<sweep::GroupResult> = serde_json::from_str(&text)
+                    .with_context(|| format!("{} is not a sweep's report.json", path.display()))?;
+                let comparison = sweep::comparison(&before, &groups, &baseline_label);
+                write_text(&dir.join("comparison.md"), &comparison)?;
+                println!("{comparison}");
+            }
             write_text(&dir.join("report.md"), &md)?;
             write_text(
                 &dir.join("report.json"),
@@ -116,8 +129,9 @@ pub(crate) fn sweep_one(
     Ok(())
 }
 
-/// Runs every unfinished cell, `jobs` at a time, each with its log in its
-/// folder; a failed cell stops its dependents, not the others.
+/// Runs every unfinished cell, `jobs` at a time on an equal share of the
+/// cores, each with its log in its folder; a failed cell stops its
+/// dependents, not the others.
 pub(crate) fn sweep_all(
     manifest: &Path,
     plan: &sim_host::learn::sweep::Manifest,
@@ -125,6 +139,9 @@ pub(crate) fn sweep_all(
 ) -> Result<()> {
     use sim_host::learn::sweep;
     let exe = std::env::current_exe()?;
+    // The machine's cores shared among the cells at a time.
+    let cores = std::thread::available_parallelism().map_or(1, usize::from);
+    let threads = (cores / jobs).max(1);
     let mut pending: Vec<&sweep::Cell> = plan
         .cells
         .iter()
@@ -170,6 +187,7 @@ pub(crate) fn sweep_all(
                 .open(dir.join("log.txt"))?;
             let child = std::process::Command::new(&exe)
                 .args(sweep::command(manifest, cell))
+                .args(["--threads", &threads.to_string()])
                 .stdout(log.try_clone()?)
                 .stderr(log)
                 .spawn()

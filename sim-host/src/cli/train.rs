@@ -36,7 +36,7 @@ pub(crate) fn train_run(
                     explicit.join(", ")
                 );
             }
-            sim_host::learn::train::resume(out, args.episodes, report)?
+            sim_host::learn::train::resume(out, args.episodes, args.threads, report)?
         }
         None => {
             let settings = world.settings()?;

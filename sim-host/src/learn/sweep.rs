@@ -224,7 +224,7 @@ pub fn blocked_by(manifest_path: &Path, manifest: &Manifest, cell: &Cell) -> Opt
 }
 
 /// One group's aggregate.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct GroupResult {
     /// The group.
     pub group: String,
@@ -367,9 +367,106 @@ pub fn markdown(manifest: &Manifest, groups: &[GroupResult]) -> String {
     md
 }
 
+/// Process CPU hours of training the cells of `groups`: each group's mean
+/// times its seeds.
+pub fn total_cpu_hours(groups: &[GroupResult]) -> f64 {
+    groups
+        .iter()
+        .map(|g| g.train_cpu_hours.mean * g.train_cpu_hours.n as f64)
+        .sum()
+}
+
+/// The same sweep before and after (`before`: an earlier `report.json`,
+/// e.g. of another trainer): TIME across seeds per group, whether the
+/// later mean lies inside the earlier 95 % interval, and the training
+/// CPU hours.
+pub fn comparison(before: &[GroupResult], after: &[GroupResult], label: &str) -> String {
+    let mut md = format!(
+        "Against {label} (`sweep report --baseline`): TIME % across training seeds, mean ± 95 % CI.\n\n\
+         | group | TIME % before | TIME % now | now inside the earlier CI | training CPU h before | now |\n\
+         |---|---|---|---|---|---|\n"
+    );
+    for a in after {
+        let Some(b) = before.iter().find(|b| b.group == a.group) else {
+            continue;
+        };
+        let (tb, ta) = (&b.time_pct_across_seeds, &a.time_pct_across_seeds);
+        let inside = if tb.n < 2 {
+            "no interval".to_string()
+        } else if (ta.mean - tb.mean).abs() <= tb.ci95 {
+            "yes".to_string()
+        } else {
+            "**no**".to_string()
+        };
+        md.push_str(&format!(
+            "| {} | {} | {} | {inside} | {:.3} | {:.3} |\n",
+            a.group,
+            across(tb, 1),
+            across(ta, 1),
+            b.train_cpu_hours.mean,
+            a.train_cpu_hours.mean,
+        ));
+    }
+    // Like for like: the earlier sweep's mean cell, as many times as cells
+    // have finished now.
+    let cells: usize = after.iter().map(|g| g.train_cpu_hours.n).sum();
+    let same_cells: f64 = after
+        .iter()
+        .filter_map(|a| {
+            let b = before.iter().find(|b| b.group == a.group)?;
+            Some(b.train_cpu_hours.mean * a.train_cpu_hours.n as f64)
+        })
+        .sum();
+    let now = total_cpu_hours(after);
+    md.push_str(&format!(
+        "\nTraining the {cells} cells finished now: **{same_cells:.2} CPU-hours before, \
+         {now:.2} now** ({:.1}× less); the whole earlier sweep took {:.2}.\n",
+        same_cells / now.max(f64::MIN_POSITIVE),
+        total_cpu_hours(before)
+    ));
+    md
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_comparison_says_whether_each_group_stayed_inside_its_interval() {
+        let group = |name: &str, time: &[f64], cpu: &[f64]| GroupResult {
+            group: name.into(),
+            seeds: (1..=time.len() as u64).collect(),
+            time_pct_across_seeds: Estimate::of(time),
+            dis_across_seeds: Estimate::of(time),
+            rew_across_seeds: Estimate::of(time),
+            tracking_success_pct_across_seeds: Estimate::of(time),
+            rmse_across_seeds: Estimate::of(time),
+            time_pct_over_episodes: Estimate::of(time),
+            train_cpu_hours: Estimate::of(cpu),
+            train_wall_hours: Estimate::of(cpu),
+        };
+        let before = [
+            group("a", &[80.0, 90.0, 85.0], &[0.2, 0.2, 0.2]),
+            group("b", &[80.0, 81.0, 82.0], &[0.4, 0.4, 0.4]),
+        ];
+        let after = [
+            group("a", &[88.0, 89.0, 87.0], &[0.02, 0.02, 0.02]),
+            group("b", &[90.0, 91.0, 92.0], &[0.04, 0.04, 0.04]),
+        ];
+        let md = comparison(&before, &after, "the old trainer");
+        assert!(
+            md.contains("| a | 85.0 ± 12.4 | 88.0 ± 2.5 | yes |"),
+            "{md}"
+        );
+        assert!(
+            md.contains("| b | 81.0 ± 2.5 | 91.0 ± 2.5 | **no** |"),
+            "{md}"
+        );
+        assert!(
+            md.contains("**1.80 CPU-hours before, 0.18 now** (10.0× less)"),
+            "{md}"
+        );
+    }
 
     #[test]
     fn the_paper_plan_orders_dependencies_and_names_every_cell_once() {

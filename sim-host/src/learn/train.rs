@@ -287,11 +287,13 @@ pub fn train(
 
 /// Continues the run in `out` up to `episodes` episodes in all, with the
 /// arguments, world, weights, optimiser state, replay buffer and sampling
-/// stream its last checkpoint saved: the result is the run that
-/// `train` with `episodes` would have written in one go.
+/// stream its last checkpoint saved, on `threads` threads (0: one per
+/// core; the count changes no byte): the result is the run that `train`
+/// with `episodes` would have written in one go.
 pub fn resume(
     out: &Path,
     episodes: u64,
+    threads: usize,
     on_episode: impl FnMut(&EpisodeReport),
 ) -> Result<(Checkpoint, Vec<CurvePoint>)> {
     let files = RunFiles::in_dir(out);
@@ -314,6 +316,7 @@ pub fn resume(
     })?;
     let settings = crate::world::settings::SimConfig::load(&files.config)?;
     checkpoint.args.episodes = episodes;
+    checkpoint.args.threads = threads;
     let args = &checkpoint.args;
     let mut replay_rng = seeds::stream(args.seed, Purpose::Replay);
     replay_rng.set_word_pos(word_pos);

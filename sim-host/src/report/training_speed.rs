@@ -1,13 +1,15 @@
 //! The training-speed report: the `train_step` bench's figures (the
 //! hand-written network against the candle reference, measured in the
-//! same run) and, given a training run, what it took.
+//! same run), and, given a training run, what it took and how it learned
+//! beside the same command's run on another trainer.
 //!
 //! ```sh
 //! cargo bench -p sim-host --bench train_step
-//! cargo run --release -p sim-host -- training-speed --run RUN --out reports
+//! cargo run --release -p sim-host -- training-speed --run RUN --baseline-run OLD --out reports
 //! ```
 
-use crate::learn::train::Checkpoint;
+use crate::learn::train::{read_curve, Checkpoint, CurvePoint};
+use crate::report::figures::{render_lines, Series};
 use anyhow::{Context, Result};
 use std::fmt::Write;
 use std::path::Path;
@@ -47,9 +49,10 @@ fn verdict(met: bool) -> &'static str {
 
 /// The report's markdown from the bench's output and, if given, a training
 /// run's directory.
-pub fn markdown(criterion: &Path, run: Option<&Path>) -> Result<String> {
+pub fn markdown(criterion: &Path, run: Option<&Path>, baseline: Option<&Path>) -> Result<String> {
     let step = criterion_mean_s(criterion, "gradient_step_batch64")?;
     let step_ref = criterion_mean_s(criterion, "reference_gradient_step_batch64")?;
+    let step_two = criterion_mean_s(criterion, "gradient_step_batch64_threads2")?;
     let act = criterion_mean_s(criterion, "act_forward_batch1")?;
     let act_ref = criterion_mean_s(criterion, "reference_act_forward_batch1")?;
     let mut md = String::new();
@@ -69,6 +72,12 @@ pub fn markdown(criterion: &Path, run: Option<&Path>) -> Result<String> {
         step_ref * 1e3,
         step_ref / step,
         verdict(step * 1e3 <= STEP_GOAL_MS)
+    )?;
+    writeln!(
+        md,
+        "| the same on two threads | {:.2} ms | | {:.1}× | |",
+        step_two * 1e3,
+        step_ref / step_two,
     )?;
     writeln!(
         md,
@@ -101,6 +110,69 @@ pub fn markdown(criterion: &Path, run: Option<&Path>) -> Result<String> {
                 .map_or("unknown".to_string(), |s| format!("{:.1}", s / 60.0)),
             verdict(minutes <= TRAIN_GOAL_MIN)
         )?;
+        if let Some(old) = baseline {
+            let (now, before) = (evaluation_time(run)?, evaluation_time(old)?);
+            writeln!(
+                md,
+                "\nWhat it learned, against the same command's run `{}` on the candle \
+                 trainer: TIME {} % now, {} % before (100 unseen evaluation episodes, \
+                 mean ± 95 % CI); the curves: `training-curves.png`.",
+                old.display(),
+                now,
+                before
+            )?;
+        }
     }
     Ok(md)
+}
+
+/// TIME % of a run's evaluation, `mean ± ci`.
+fn evaluation_time(run: &Path) -> Result<String> {
+    let path = run.join("eval/summary.json");
+    let text = std::fs::read_to_string(&path)
+        .with_context(|| format!("cannot read {}", path.display()))?;
+    let json: serde_json::Value =
+        serde_json::from_str(&text).with_context(|| format!("malformed {}", path.display()))?;
+    let time = &json["summary"]["time_pct"];
+    match (time["mean"].as_f64(), time["ci95"].as_f64()) {
+        (Some(mean), Some(ci)) => Ok(format!("{mean:.1} ± {ci:.1}")),
+        _ => anyhow::bail!("{} has no TIME", path.display()),
+    }
+}
+
+/// Episodes a curve point averages over in the figure.
+const SMOOTHING: usize = 10;
+
+/// The mean of the last `SMOOTHING` episodes' `field`, per episode.
+fn smoothed(curve: &[CurvePoint], field: impl Fn(&CurvePoint) -> f64) -> Vec<(f64, f64)> {
+    (0..curve.len())
+        .map(|i| {
+            let window = &curve[i.saturating_sub(SMOOTHING - 1)..=i];
+            let mean = window.iter().map(&field).sum::<f64>() / window.len() as f64;
+            (curve[i].episode as f64, mean)
+        })
+        .collect()
+}
+
+/// TIME and REW per training episode of `run` and `baseline`, side by side.
+pub fn curve_figure(run: &Path, baseline: &Path, path: &Path) -> Result<()> {
+    let (now, before) = (
+        read_curve(&run.join("curve.csv"))?,
+        read_curve(&baseline.join("curve.csv"))?,
+    );
+    let lines = |field: fn(&CurvePoint) -> f64| -> Vec<Series> {
+        vec![
+            ("candle trainer".to_string(), smoothed(&before, field)),
+            ("hand-written network".to_string(), smoothed(&now, field)),
+        ]
+    };
+    render_lines(
+        path,
+        &format!("Training curves, the same command ({SMOOTHING}-episode means)"),
+        "episode",
+        &[
+            ("TIME %".to_string(), lines(|p| p.time_pct)),
+            ("REW".to_string(), lines(|p| p.rew)),
+        ],
+    )
 }

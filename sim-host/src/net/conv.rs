@@ -182,8 +182,9 @@ fn rows_mut<const N: usize>(x: &mut [f32]) -> &mut [[f32; N]] {
     x.as_chunks_mut::<N>().0
 }
 
+/// `x` (a bias: the layout gives it the block's width) as an array.
 fn row<const N: usize>(x: &[f32]) -> &[f32; N] {
-    rows::<N>(x).first().unwrap_or(&[0.0; N])
+    x.try_into().expect("a bias as wide as its block")
 }
 
 #[cfg(test)]

@@ -84,8 +84,8 @@ pub struct Workspace {
     chunks: Vec<Chunk>,
     /// Each block's weight, transposed, for the pass under way.
     w_t: [Vec<f32>; 3],
-    /// Each block's batch statistics (training): mean, then `1/σ`.
-    stats: [[[f32; MAX_CHANNELS]; 2]; 3],
+    /// Each block's batch `1/σ` per channel (training), for the backward.
+    inv_std: [[f32; MAX_CHANNELS]; 3],
     /// Q-values of the batch, `[sample][6]`.
     q: Vec<f32>,
     /// ∂L/∂Q of the batch.
@@ -309,8 +309,7 @@ impl Network {
             running_mean.try_into().expect("C channels"),
             running_var.try_into().expect("C channels"),
         );
-        ws.stats[b][0][..C].copy_from_slice(&stats.mean);
-        ws.stats[b][1][..C].copy_from_slice(&stats.inv_std);
+        ws.inv_std[b][..C].copy_from_slice(&stats.inv_std);
         let v = &weights.values;
         let (scale, shift) = (
             head::<C>(&v[p.scale.clone()]),
@@ -410,32 +409,16 @@ impl Network {
         });
         for b in (0..3).rev() {
             match self.convs[b].outputs {
-                8 => self.block_backward::<8>(b, v, observations, ws, grads, pool),
-                _ => self.block_backward::<16>(b, v, observations, ws, grads, pool),
+                8 => self.block_backward::<8>(b, v, observations, ws, pool),
+                _ => self.block_backward::<16>(b, v, observations, ws, pool),
             }
         }
-        // The chunks' shares, in chunk order; batch norm's scales and
-        // shifts were totalled by `block_backward`.
-        let norms: Vec<Range<usize>> = self
-            .layout
-            .convs
-            .iter()
-            .flat_map(|p| [p.scale.clone(), p.shift.clone()])
-            .collect();
-        let kept: Vec<f32> = norms
-            .iter()
-            .flat_map(|r| grads[r.clone()].to_vec())
-            .collect();
+        // The chunks' shares, in chunk order (batch norm's totals are in
+        // the first chunk's share alone).
         grads.fill(0.0);
         for chunk in &ws.chunks {
             for (g, c) in grads.iter_mut().zip(&chunk.grads) {
                 *g += c;
-            }
-        }
-        let mut kept = kept.into_iter();
-        for r in norms {
-            for g in &mut grads[r] {
-                *g = kept.next().unwrap_or(0.0);
             }
         }
     }
@@ -501,8 +484,8 @@ impl Network {
         }
     }
 
-    /// Block `b` backwards: ReLU and the batch's ∂L/∂β, ∂L/∂γ (written to
-    /// `grads`), the normalisation, then per chunk the convolution's weight
+    /// Block `b` backwards: ReLU and the batch's ∂L/∂β, ∂L/∂γ (into the
+    /// first chunk's share), the normalisation, then per chunk the convolution's weight
     /// and bias shares and (but for the first block) ∂L/∂ of the block
     /// before.
     fn block_backward<const C: usize>(
@@ -511,7 +494,6 @@ impl Network {
         v: &[f32],
         observations: &[f32],
         ws: &mut Workspace,
-        grads: &mut [f32],
         pool: Option<&ThreadPool>,
     ) {
         let g = &self.convs[b];
@@ -527,11 +509,13 @@ impl Network {
             chunk.sums[1][..C].copy_from_slice(&d_scale);
         });
         let (d_shift, d_scale) = (self.total::<C>(ws, 0), self.total::<C>(ws, 1));
-        grads[p.shift.clone()].copy_from_slice(&d_shift);
-        grads[p.scale.clone()].copy_from_slice(&d_scale);
+        if let Some(first) = ws.chunks.first_mut() {
+            first.grads[p.shift.clone()].copy_from_slice(&d_shift);
+            first.grads[p.scale.clone()].copy_from_slice(&d_scale);
+        }
         let rows_total = ws.samples * g.positions();
         let scale = head::<C>(&v[p.scale.clone()]);
-        let inv_std = head::<C>(&ws.stats[b][1]);
+        let inv_std = head::<C>(&ws.inv_std[b]);
         each(pool, &mut ws.chunks, |i, chunk| {
             let obs = chunk_of(observations, i, chunk.samples);
             let (before, rest) = chunk.blocks.split_at_mut(b);

@@ -11,10 +11,10 @@ use firmware_core::safety::Command;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use sim_host::learn::reference::ReferenceLearner;
+use sim_host::learn::reference_net::{write_weights, QNet};
 use sim_host::learn::replay::{Batch, ReplayBuffer};
 use sim_host::learn::train::{Learner, TrainArgs};
 use sim_host::net::{Network, Workspace};
-use sim_host::policy::qnet::QNet;
 use sim_host::policy::{LearnedPolicy, Policy};
 use sim_host::world::env::Env;
 use sim_host::world::settings::SimConfig;
@@ -104,7 +104,7 @@ fn train_step(c: &mut Criterion) {
     });
     let vars = candle_nn::VarMap::new();
     let candle_net = QNet::new(&vars, &Device::Cpu).expect("network builds");
-    weights.write_to(&vars).expect("weights fit");
+    write_weights(&weights, &vars).expect("weights fit");
     c.bench_function("reference_act_forward_batch1", |b| {
         b.iter(|| {
             let input = Tensor::from_slice(&obs, (1, OBSERVATION_LEN), &Device::Cpu)?;

@@ -12,8 +12,8 @@
 //! ```
 
 use crate::net::layout::Part;
+use crate::net::tensor_file::{self, Tensor};
 use anyhow::{bail, Context, Result};
-use candle_core::{Device, Tensor};
 use std::collections::HashMap;
 use std::path::Path;
 
@@ -101,19 +101,20 @@ impl Adam {
         let mut tensors = HashMap::new();
         for part in parts {
             for (kind, moments) in [("m", &self.m), ("v", &self.v)] {
-                let values = &moments[part.range.clone()];
-                let tensor = Tensor::from_slice(values, part.shape.as_slice(), &Device::Cpu)?;
+                let tensor = Tensor {
+                    shape: part.shape.clone(),
+                    values: moments[part.range.clone()].to_vec(),
+                };
                 tensors.insert(format!("{kind}.{}", part.name), tensor);
             }
         }
-        candle_core::safetensors::save(&tensors, path)
-            .with_context(|| format!("cannot write {}", path.display()))
+        tensor_file::save(path, &tensors)
     }
 
     /// Restores the moments [`Adam::save`] wrote for `parts` after `steps`
     /// steps.
     pub fn load(&mut self, path: &Path, steps: u64, parts: &[Part]) -> Result<()> {
-        let mut tensors = candle_core::safetensors::load(path, &Device::Cpu)
+        let mut tensors = tensor_file::load(path)
             .with_context(|| format!("cannot read optimiser state {}", path.display()))?;
         for part in parts {
             for (kind, moments) in [("m", &mut self.m), ("v", &mut self.v)] {
@@ -121,16 +122,15 @@ impl Adam {
                 let Some(saved) = tensors.remove(&key) else {
                     bail!("{}: no {key}", path.display());
                 };
-                if saved.dims() != part.shape.as_slice() {
+                if saved.shape != part.shape {
                     bail!(
                         "{}: {key} has shape {:?}, the network {:?}",
                         path.display(),
-                        saved.dims(),
+                        saved.shape,
                         part.shape
                     );
                 }
-                let values: Vec<f32> = saved.flatten_all()?.to_vec1()?;
-                moments[part.range.clone()].copy_from_slice(&values);
+                moments[part.range.clone()].copy_from_slice(&saved.values);
             }
         }
         if let Some(extra) = tensors.keys().next() {
@@ -144,8 +144,6 @@ impl Adam {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use candle_core::DType;
-    use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarMap};
 
     const TARGET: [f32; 3] = [1.0, -2.0, 3.0];
 
@@ -154,8 +152,11 @@ mod tests {
         x.iter().zip(TARGET).map(|(x, t)| 2.0 * (x - t)).collect()
     }
 
+    #[cfg(feature = "reference")]
     #[test]
     fn matches_candle_adamw_without_weight_decay() {
+        use candle_core::{DType, Device, Tensor};
+        use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarMap};
         let vars = VarMap::new();
         let x = vars
             .get(

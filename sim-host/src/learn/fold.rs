@@ -2,9 +2,9 @@
 //! `w' = w·γ/√(σ²+ε)`, `b' = (b − μ)·γ/√(σ²+ε) + β`, and the folded network
 //! run in plain f32 (the reference the quantization calibrates against).
 
+use crate::net::tensor_file::{self, Tensor};
 use crate::policy::qnet::{BN_EPS, CONV_CHANNELS, CONV_STRIDES, HIDDEN, OUTPUTS};
-use anyhow::{anyhow, bail, Context, Result};
-use candle_core::{Device, Tensor};
+use anyhow::{anyhow, bail, Result};
 use firmware_core::observe::{NetworkInput, GRID_CHANNELS, GRID_LEN, GRID_SIZE};
 use std::collections::HashMap;
 use std::path::Path;
@@ -27,17 +27,14 @@ pub struct FoldedNet {
 
 fn tensor(map: &HashMap<String, Tensor>, name: &str) -> Result<Vec<f32>> {
     map.get(name)
-        .ok_or_else(|| anyhow!("checkpoint has no tensor {name}"))?
-        .flatten_all()?
-        .to_vec1::<f32>()
-        .with_context(|| format!("tensor {name}"))
+        .map(|t| t.values.clone())
+        .ok_or_else(|| anyhow!("checkpoint has no tensor {name}"))
 }
 
 impl FoldedNet {
     /// Reads a checkpoint and folds its batch norms.
     pub fn load(path: &Path) -> Result<Self> {
-        let map = candle_core::safetensors::load(path, &Device::Cpu)
-            .with_context(|| format!("cannot read {}", path.display()))?;
+        let map = tensor_file::load(path)?;
         let mut layers = Vec::new();
         let mut inputs = GRID_CHANNELS;
         for (i, &out) in CONV_CHANNELS.iter().enumerate() {

@@ -4,7 +4,8 @@
 //! - [`adam`]: the optimiser, with a saveable state;
 //! - [`checkpoint`]: what a run directory holds between sessions;
 //! - [`learner`]: the networks, the bootstrap target, the loss, a step;
-//! - [`reference`]: the same step in candle, the reference;
+//! - `reference`, `reference_net` (feature `reference`): the same step and
+//!   network in candle, the reference;
 //! - [`train`]: the training loop, from scratch or resumed exactly;
 //! - [`rounding`]: adaptive rounding of the int8 weights;
 //! - [`fold`]: batch norm folded, the f32 reference network;
@@ -19,7 +20,10 @@ pub mod checkpoint;
 pub mod export;
 pub mod fold;
 pub mod learner;
+#[cfg(feature = "reference")]
 pub mod reference;
+#[cfg(feature = "reference")]
+pub mod reference_net;
 pub mod replay;
 pub mod rounding;
 pub mod slurm;

@@ -3,10 +3,11 @@
 //! hand-written [`crate::learn::learner::Learner`] is held to (a test here)
 //! and measured against (`cargo bench -p sim-host --bench train_step`).
 
+use crate::learn::reference_net::{read_weights, write_weights, QNet};
 use crate::learn::replay::Batch;
 use crate::net::Weights;
 use crate::policy::learned::Algorithm;
-use crate::policy::qnet::{QNet, OUTPUTS};
+use crate::policy::qnet::OUTPUTS;
 use anyhow::Result;
 use candle_core::{DType, Device, Tensor, D};
 use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarMap};
@@ -56,10 +57,10 @@ impl ReferenceLearner {
         let device = Device::Cpu;
         let online_vars = VarMap::new();
         let online_net = QNet::new(&online_vars, &device)?;
-        online.write_to(&online_vars)?;
+        write_weights(online, &online_vars)?;
         let target_vars = VarMap::new();
         let target_net = QNet::new(&target_vars, &device)?;
-        target.write_to(&target_vars)?;
+        write_weights(target, &target_vars)?;
         let learned: Vec<_> = {
             let data = online_vars
                 .data()
@@ -87,7 +88,7 @@ impl ReferenceLearner {
 
     /// θ.
     pub fn online(&self) -> Result<Weights> {
-        Weights::from_var_map(&self.online_vars)
+        read_weights(&self.online_vars)
     }
 
     /// One Adam step on `batch`; returns the loss.

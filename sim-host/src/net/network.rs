@@ -587,8 +587,11 @@ fn disjoint<'a>(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::policy::qnet::QNet;
+    #[cfg(feature = "reference")]
+    use crate::learn::reference_net::{read_weights, write_weights, QNet};
+    #[cfg(feature = "reference")]
     use candle_core::{Device, Tensor};
+    #[cfg(feature = "reference")]
     use candle_nn::VarMap;
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
@@ -621,19 +624,22 @@ mod tests {
     }
 
     /// The reference network holding `w`.
+    #[cfg(feature = "reference")]
     fn reference(w: &Weights) -> (VarMap, QNet) {
         let vars = VarMap::new();
         let net = QNet::new(&vars, &Device::Cpu).unwrap();
-        w.write_to(&vars).unwrap();
+        write_weights(w, &vars).unwrap();
         (vars, net)
     }
 
+    #[cfg(feature = "reference")]
     fn largest(x: &[f32]) -> f32 {
         x.iter().fold(0.0f32, |m, x| m.max(x.abs()))
     }
 
     /// Each value within `tolerance` of the reference's, relative to the
     /// largest of the reference's values or `floor`.
+    #[cfg(feature = "reference")]
     fn assert_close(ours: &[f32], theirs: &[f32], tolerance: f32, floor: f32, what: &str) {
         assert_eq!(ours.len(), theirs.len(), "{what}");
         let scale = largest(theirs).max(floor);
@@ -645,6 +651,7 @@ mod tests {
         }
     }
 
+    #[cfg(feature = "reference")]
     #[test]
     fn evaluation_forward_matches_the_reference() {
         let w = weights(1);
@@ -664,6 +671,7 @@ mod tests {
         assert_close(&ours, &theirs, 1e-5, 1e-3, "Q");
     }
 
+    #[cfg(feature = "reference")]
     #[test]
     fn training_forward_backward_and_statistics_match_the_reference() {
         let mut w = weights(3);
@@ -692,7 +700,7 @@ mod tests {
         let theirs_q: Vec<f32> = q.flatten_all().unwrap().to_vec1().unwrap();
         assert_close(&ours, &theirs_q, 1e-5, 1e-3, "Q");
 
-        let after = Weights::from_var_map(&vars).unwrap();
+        let after = read_weights(&vars).unwrap();
         let data = vars.data().lock().unwrap();
         let mut theirs_grads = vec![0.0; grads.len()];
         for part in Layout::new().parts().iter().filter(|p| p.learned) {

@@ -1,11 +1,11 @@
 //! The network's parameters as one vector, and their safetensors files.
 
 use crate::net::layout::{Layout, Part};
-use crate::policy::qnet::{initialize, QNet};
-use anyhow::{bail, Context, Result};
-use candle_core::{Device, Tensor};
-use candle_nn::VarMap;
+use crate::net::tensor_file::{self, Tensor};
+use anyhow::{bail, Result};
+use rand::Rng;
 use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
 use std::collections::HashMap;
 use std::path::Path;
 
@@ -17,61 +17,63 @@ pub struct Weights {
 }
 
 impl Weights {
-    /// Weights drawn from `rng` as [`initialize`] draws candle-nn's
-    /// variables (same order, same distributions), batch norm's constants
-    /// as candle-nn sets them.
+    /// Weights drawn from `rng` with candle-nn's distributions (PyTorch's),
+    /// a part at a time in name order, as candle-nn's variable map holds
+    /// them: weights of rank ≥ 2 (convolutions, linear layers)
+    /// Kaiming-normal, `N(0, 2/fan_in)`; their biases uniform in
+    /// `±1/√inputs`, `inputs` being the weight's second dimension
+    /// (candle-nn uses the input channels, not the fan-in, for a
+    /// convolution's bias); batch norm's scales 1, shifts 0, running means
+    /// 0 and variances 1. A test holds this to candle-nn's own draw.
     pub fn initial(rng: &mut ChaCha8Rng) -> Result<Self> {
-        let vars = VarMap::new();
-        QNet::new(&vars, &Device::Cpu)?;
-        initialize(&vars, rng)?;
-        Self::from_var_map(&vars)
-    }
-
-    /// The values of a candle-nn variable map built by [`QNet::new`].
-    pub fn from_var_map(vars: &VarMap) -> Result<Self> {
-        let data = vars
-            .data()
-            .lock()
-            .map_err(|_| anyhow::anyhow!("poisoned var map"))?;
-        let tensors = data
-            .iter()
-            .map(|(name, var)| (name.clone(), var.as_tensor().clone()))
-            .collect();
-        Self::from_tensors(tensors, "the variable map")
-    }
-
-    /// Writes the values into a candle-nn variable map built by
-    /// [`QNet::new`].
-    pub fn write_to(&self, vars: &VarMap) -> Result<()> {
-        let data = vars
-            .data()
-            .lock()
-            .map_err(|_| anyhow::anyhow!("poisoned var map"))?;
-        for part in Layout::new().parts() {
-            let var = data
-                .get(&part.name)
-                .with_context(|| format!("the variable map has no {}", part.name))?;
-            var.set(&self.tensor(&part)?)?;
+        let layout = Layout::new();
+        let mut parts = layout.parts();
+        parts.sort_by(|a, b| a.name.cmp(&b.name));
+        let shape_of = |name: &str| {
+            parts
+                .iter()
+                .find(|p| p.name == name)
+                .map(|p| p.shape.clone())
+        };
+        let mut values = vec![0.0f32; layout.len];
+        for part in &parts {
+            let Some((layer, field)) = part.name.rsplit_once('.') else {
+                bail!("parameter {} has no layer", part.name);
+            };
+            let weight = shape_of(&format!("{layer}.weight")).filter(|dims| dims.len() >= 2);
+            let out = &mut values[part.range.clone()];
+            match (field, weight) {
+                ("weight", Some(dims)) => {
+                    let fan_in: usize = dims.iter().skip(1).product();
+                    let normal = Normal::new(0.0, (2.0 / fan_in as f64).sqrt())?;
+                    out.iter_mut().for_each(|v| *v = normal.sample(rng) as f32);
+                }
+                ("bias", Some(dims)) => {
+                    let bound = 1.0 / (dims[1] as f64).sqrt();
+                    out.iter_mut()
+                        .for_each(|v| *v = rng.random_range(-bound..bound) as f32);
+                }
+                ("weight" | "running_var", None) => out.fill(1.0),
+                ("bias" | "running_mean", None) => out.fill(0.0),
+                _ => bail!("parameter {} has no initial value", part.name),
+            }
         }
-        Ok(())
+        Ok(Self { values })
     }
 
     /// The weights a safetensors file holds (every part, no other).
     pub fn load(path: &Path) -> Result<Self> {
-        let tensors = candle_core::safetensors::load(path, &Device::Cpu)
-            .with_context(|| format!("cannot load weights from {}", path.display()))?;
-        Self::from_tensors(tensors, &path.display().to_string())
+        Self::from_tensors(tensor_file::load(path)?, &path.display().to_string())
     }
 
-    /// Writes every part to `path` (safetensors).
+    /// Writes every part to `path` (safetensors), atomically.
     pub fn save(&self, path: &Path) -> Result<()> {
         let tensors = Layout::new()
             .parts()
             .iter()
-            .map(|part| Ok((part.name.clone(), self.tensor(part)?)))
-            .collect::<Result<HashMap<_, _>>>()?;
-        candle_core::safetensors::save(&tensors, path)
-            .with_context(|| format!("cannot write {}", path.display()))
+            .map(|part| (part.name.clone(), self.tensor(part)))
+            .collect();
+        tensor_file::save(path, &tensors)
     }
 
     /// The learned parameters.
@@ -79,39 +81,45 @@ impl Weights {
         &self.values[..Layout::new().learned]
     }
 
-    fn tensor(&self, part: &Part) -> Result<Tensor> {
-        Ok(Tensor::from_slice(
-            &self.values[part.range.clone()],
-            part.shape.as_slice(),
-            &Device::Cpu,
-        )?)
+    fn tensor(&self, part: &Part) -> Tensor {
+        Tensor {
+            shape: part.shape.clone(),
+            values: self.values[part.range.clone()].to_vec(),
+        }
     }
 
-    fn from_tensors(mut tensors: HashMap<String, Tensor>, source: &str) -> Result<Self> {
+    /// The weights in `tensors` (every part of the layout, no other);
+    /// `source` names them in errors.
+    pub fn from_tensors(mut tensors: HashMap<String, Tensor>, source: &str) -> Result<Self> {
         let layout = Layout::new();
         let mut values = vec![0.0f32; layout.len];
         for part in layout.parts() {
             let Some(tensor) = tensors.remove(&part.name) else {
                 bail!("{source} has no {}", part.name);
             };
-            if tensor.dims() != part.shape.as_slice() {
+            if tensor.shape != part.shape {
                 bail!(
                     "{source}: {} has shape {:?}, the network {:?}",
                     part.name,
-                    tensor.dims(),
+                    tensor.shape,
                     part.shape
                 );
             }
-            let flat: Vec<f32> = tensor
-                .to_dtype(candle_core::DType::F32)?
-                .flatten_all()?
-                .to_vec1()?;
-            values[part.range].copy_from_slice(&flat);
+            values[part.range].copy_from_slice(&tensor.values);
         }
         if let Some(extra) = tensors.keys().next() {
             bail!("{source}: {extra} belongs to no part of the network");
         }
         Ok(Self { values })
+    }
+
+    /// Every part, by name (for a bridge to another framework).
+    pub fn tensors(&self) -> HashMap<String, Tensor> {
+        Layout::new()
+            .parts()
+            .iter()
+            .map(|part| (part.name.clone(), self.tensor(part)))
+            .collect()
     }
 }
 
@@ -121,17 +129,13 @@ mod tests {
     use rand::SeedableRng;
 
     #[test]
-    fn files_and_var_maps_round_trip() {
+    fn files_round_trip() {
         let weights = Weights::initial(&mut ChaCha8Rng::seed_from_u64(3)).unwrap();
         let dir = std::env::temp_dir().join(format!("weights-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let path = dir.join("w.safetensors");
         weights.save(&path).unwrap();
         assert_eq!(Weights::load(&path).unwrap(), weights);
-        let vars = VarMap::new();
-        QNet::new(&vars, &Device::Cpu).unwrap();
-        weights.write_to(&vars).unwrap();
-        assert_eq!(Weights::from_var_map(&vars).unwrap(), weights);
         let _ = std::fs::remove_dir_all(&dir);
     }
 
@@ -142,9 +146,12 @@ mod tests {
         let path = dir.join("w.safetensors");
         let tensors = HashMap::from([(
             "conv0.weight".to_string(),
-            Tensor::zeros(3, candle_core::DType::F32, &Device::Cpu).unwrap(),
+            Tensor {
+                shape: vec![3],
+                values: vec![0.0; 3],
+            },
         )]);
-        candle_core::safetensors::save(&tensors, &path).unwrap();
+        tensor_file::save(&path, &tensors).unwrap();
         let err = Weights::load(&path).unwrap_err().to_string();
         assert!(err.contains("conv0.weight has shape [3]"), "{err}");
         let _ = std::fs::remove_dir_all(&dir);

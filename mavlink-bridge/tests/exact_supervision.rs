@@ -400,10 +400,17 @@ fn an_ack_addressed_to_another_system_is_not_ours() {
         ),
         "{err}"
     );
+    // The failure says what the link saw: the 20 acks came in and were
+    // not ours.
+    let text = err.to_string();
+    let (words, counters) = text.split_once(" [link: ").unwrap();
     assert_eq!(
-        err.to_string(),
+        words,
         "MAV_CMD_SET_MESSAGE_INTERVAL: no COMMAND_ACK after 20 tries"
     );
+    assert!(counters.ends_with(" sent]"), "{text}");
+    let decoded: u64 = counters.split(' ').next().unwrap().parse().unwrap();
+    assert!(decoded >= 20, "{text}");
     // The router drops them (their target_system is not ours) before
     // telemetry would.
     assert_eq!(s.endpoint().stats().routing.not_for_us, 20);
@@ -466,7 +473,15 @@ fn a_signing_bridge_facing_an_autopilot_that_does_not_sign_says_why_it_heard_not
         Script::default(),
         Some(Signer::new(SigningKey::new([4; 32]), 0)),
     );
-    let e = set_up_error(&mut s).to_string();
+    let text = set_up_error(&mut s).to_string();
+    // The link's counters close the line: nothing accepted, every frame
+    // refused.
+    let (e, counters) = text.split_once(" [link: ").unwrap();
+    assert!(
+        counters.starts_with("0 frames decoded, 0 dropped, ")
+            && counters.ends_with(" refused, 0 sent]"),
+        "{text}"
+    );
     // 10 s of heartbeats and positions, every one refused.
     let refused: u64 = e
         .split("; ")
@@ -487,8 +502,8 @@ fn a_signing_bridge_facing_an_autopilot_that_does_not_sign_says_why_it_heard_not
     let (mut s, _, _) = driver(script, Some(Signer::new(SigningKey::new([2; 32]), 0)));
     let e = set_up_error(&mut s).to_string();
     assert!(
-        e.ends_with(
-            " frames signed with another key were refused: does the autopilot use the same key?"
+        e.contains(
+            " frames signed with another key were refused: does the autopilot use the same key? [link: "
         ),
         "{e}"
     );

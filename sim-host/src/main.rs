@@ -19,20 +19,29 @@ use cli::train::*;
 use cli::*;
 use sim_host::world::settings::SimConfig;
 
-/// Threads of candle's CPU kernels when `RAYON_NUM_THREADS` is not set: on
-/// this network's small tensors one thread is faster than two (a TF-DDQN
-/// forward and backward at batch 64: 11.2 ms against 15.3 ms), and it leaves
-/// the other core for a second run.
-const DEFAULT_KERNEL_THREADS: &str = "1";
-
 /// Errors print as one line, `error: what: why: …`, and exit with 1.
 fn main() -> std::process::ExitCode {
+    #[cfg(unix)]
+    end_quietly_on_a_closed_pipe();
     match run() {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {}", one_line(&e));
             std::process::ExitCode::FAILURE
         }
+    }
+}
+
+/// A reader that closes the pipe (`sim-host config | head -1`) ends the
+/// process as it ends every Unix tool, where Rust, which ignores SIGPIPE,
+/// would panic in `println!`. Links are unaffected: std's TCP sends with
+/// `MSG_NOSIGNAL`, and UDP sockets and serial lines raise no SIGPIPE.
+#[cfg(unix)]
+fn end_quietly_on_a_closed_pipe() {
+    // SAFETY: called first in `main`, before any thread exists; `SIG_DFL`
+    // is a valid disposition for SIGPIPE.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
 }
 
@@ -59,19 +68,32 @@ fn usage_error(e: &clap::Error) -> String {
     first.strip_prefix("error: ").unwrap_or(first).to_string()
 }
 
-/// Negative numbers are values in every subcommand (`--wind -3`), not flags.
-fn negative_numbers(command: clap::Command) -> clap::Command {
+/// What every subcommand shares: negative numbers are values (`--wind -3`),
+/// not flags; `-h`/`--help` print the short help (the common options, a
+/// line of text each) and `--help-all` every option in full.
+fn conventions(command: clap::Command) -> clap::Command {
+    use clap::{Arg, ArgAction};
     command
         .allow_negative_numbers(true)
-        .mut_subcommands(negative_numbers)
+        .disable_help_flag(true)
+        .arg(
+            Arg::new("help")
+                .short('h')
+                .long("help")
+                .action(ArgAction::HelpShort)
+                .help("Print help (every option, in full: --help-all)"),
+        )
+        .arg(
+            Arg::new("help-all")
+                .long("help-all")
+                .action(ArgAction::HelpLong)
+                .help("Print help with every option, in full"),
+        )
+        .mut_subcommands(conventions)
 }
 
 fn run() -> Result<()> {
-    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
-        // Before any thread exists, so no other thread reads the environment.
-        std::env::set_var("RAYON_NUM_THREADS", DEFAULT_KERNEL_THREADS);
-    }
-    let matches = match negative_numbers(Cli::command()).try_get_matches() {
+    let matches = match conventions(Cli::command()).try_get_matches() {
         Ok(m) => m,
         // A bad flag or value is an error like any other: one line, exit 1.
         Err(e) if e.use_stderr() => bail!("{}", usage_error(&e)),
@@ -198,7 +220,7 @@ fn run() -> Result<()> {
             threads,
             out,
         } => filter_check(
-            config.as_deref(),
+            config.path(),
             &obstacles,
             &wind,
             episodes,
@@ -211,21 +233,21 @@ fn run() -> Result<()> {
             episodes,
             seed,
             out,
-        } => paper(config.as_deref(), episodes, seed, &out),
+        } => paper(config.path(), episodes, seed, &out),
         Command::Bound {
             config,
             episodes,
             seed,
             threads,
             out,
-        } => cli::probe::bound(config.as_deref(), episodes, seed, threads, &out),
+        } => cli::probe::bound(config.path(), episodes, seed, threads, &out),
         Command::Probe {
             config,
             policy,
             episodes,
             seed,
             out,
-        } => cli::probe::probe(config.as_deref(), &policy, episodes, seed, &out),
+        } => cli::probe::probe(config.path(), &policy, episodes, seed, &out),
         Command::Sweep { action } => sweep(action),
         Command::Config => {
             print!("{}", toml::to_string(&SimConfig::default())?);

@@ -75,6 +75,18 @@ fn render_writes_a_png() {
     );
     let bytes = std::fs::read(&png).unwrap();
     assert_eq!(&bytes[1..4], b"PNG");
+    // A file's own directory is created, nothing above it.
+    let deep = out.join("missing/dir/t.png");
+    for command in [
+        vec!["render", "--policy", "vision", "--out"],
+        vec!["export", "--run", "runs/none", "--out"],
+    ] {
+        let r = sim_host().args(&command).arg(&deep).output().unwrap();
+        let stderr = String::from_utf8_lossy(&r.stderr);
+        assert_eq!(r.status.code(), Some(1), "{command:?}: {stderr}");
+        assert!(stderr.contains("missing does not exist"), "{stderr}");
+        assert!(!out.join("missing").exists(), "{command:?}");
+    }
     std::fs::remove_dir_all(&out).unwrap();
 }
 
@@ -692,7 +704,9 @@ fn folders_by_short_policy_name_and_help_that_says_what_it_takes() {
     };
     let eval = help("eval");
     assert!(eval.contains(".tfdq") && eval.contains("random"), "{eval}");
-    assert!(help("train").contains("(eval: a list runs each)"));
+    assert!(!help("train").contains("eval: a list runs each"));
+    let all = sim_host().args(["train", "--help-all"]).output().unwrap();
+    assert!(String::from_utf8_lossy(&all.stdout).contains("eval: a list runs each"));
     assert!(help("fly").contains("[default: runs/flight]"));
     std::fs::remove_dir_all(&out).unwrap();
 }
@@ -741,4 +755,160 @@ fn fly_pil_refuses_what_the_image_cannot_fly() {
 /// The repository's root.
 fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+/// The names under a help text's `Commands:` heading, but `help`.
+fn subcommands(help: &str) -> Vec<String> {
+    help.split("Commands:")
+        .nth(1)
+        .unwrap_or_default()
+        .lines()
+        .skip(1)
+        .take_while(|l| !l.trim().is_empty())
+        .filter_map(|l| l.strip_prefix("  ")?.split_whitespace().next())
+        .filter(|c| *c != "help")
+        .map(String::from)
+        .collect()
+}
+
+/// `--help` fits a screen in every command (the common options, at most 40
+/// lines) and says where the rest is; `--help-all` has every option.
+#[test]
+fn help_is_short_everywhere_and_help_all_has_every_option() {
+    let text = |args: &[&str]| {
+        let r = sim_host().args(args).output().unwrap();
+        assert_eq!(r.status.code(), Some(0), "{args:?}");
+        String::from_utf8_lossy(&r.stdout).to_string()
+    };
+    let top = subcommands(&text(&["--help"]));
+    assert!(top.len() >= 15, "{top:?}");
+    let mut commands: Vec<Vec<String>> = vec![vec![]];
+    for c in &top {
+        commands.push(vec![c.clone()]);
+        for sub in subcommands(&text(&[c, "--help"])) {
+            commands.push(vec![c.clone(), sub]);
+        }
+    }
+    assert!(commands.iter().any(|c| c.len() == 2), "{commands:?}");
+    for command in &commands {
+        let mut args: Vec<&str> = command.iter().map(String::as_str).collect();
+        args.push("--help");
+        let short = text(&args);
+        assert!(short.lines().count() <= 40, "{args:?}: {short}");
+        assert!(short.contains("--help-all"), "{args:?}: {short}");
+        args.pop();
+        args.push("--help-all");
+        assert!(
+            text(&args).lines().count() >= short.lines().count(),
+            "{args:?}"
+        );
+    }
+    let fly = text(&["fly", "--help"]);
+    assert!(!fly.contains("--heartbeat-loss-s"), "{fly}");
+    assert!(text(&["fly", "--help-all"]).contains("--heartbeat-loss-s"));
+}
+
+/// A reader that closes the pipe ends the command quietly (SIGPIPE, as any
+/// Unix tool), never with a panic.
+#[cfg(unix)]
+#[test]
+fn a_closed_pipe_ends_a_command_without_a_panic() {
+    use std::os::unix::process::ExitStatusExt;
+    use std::process::Stdio;
+    for args in [vec!["config"], vec!["fly", "--help-all"]] {
+        let mut child = sim_host()
+            .args(&args)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        // Closed before the child has printed: its first write fails.
+        drop(child.stdout.take());
+        let r = child.wait_with_output().unwrap();
+        let stderr = String::from_utf8_lossy(&r.stderr);
+        assert!(!stderr.contains("panicked"), "{args:?}: {stderr}");
+        let piped = r.status.signal() == Some(libc::SIGPIPE);
+        assert!(piped || r.status.success(), "{args:?}: {:?}", r.status);
+    }
+}
+
+/// A flight against an autopilot on a link (here the SITL vehicle in this
+/// process, which `--connect` sees as any autopilot) is labelled with what
+/// was flown: the configuration's map and step count, and no obstacle
+/// count, wind, speed-up or flavour of the built-in vehicle's.
+#[test]
+fn a_connected_flight_is_labelled_with_the_configuration_flown() {
+    use mavlink_bridge::link::endpoint::Endpoint;
+    use mavlink_bridge::link::Link;
+    use sim_host::sitl::vehicle::{Sitl, SitlOptions};
+    use sim_host::world::env::Env;
+    use sim_host::world::settings::SimConfig;
+    use std::sync::atomic::{AtomicBool, Ordering};
+    use std::sync::Arc;
+
+    let out = scratch("connect");
+    std::fs::create_dir_all(&out).unwrap();
+    let mut config = SimConfig::default();
+    config.episode.max_steps = 30;
+    let path = out.join("short.toml");
+    std::fs::write(&path, toml::to_string(&config).unwrap()).unwrap();
+    // A free port for the command's `udpin`; the vehicle sends to it.
+    let port = std::net::UdpSocket::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let env = Env::new(&config.validate().unwrap(), 7, 0).unwrap();
+    let link = Link::open(&format!("udpout:127.0.0.1:{port}")).unwrap();
+    // The tests' speed-up (tests/support.rs): PX4's 1 s offboard-loss
+    // limit stays 200 ms of wall time while other tests share the cores.
+    let options = SitlOptions {
+        speedup: 5.0,
+        ..SitlOptions::default()
+    };
+    let sitl = Sitl::new(env, vec![Endpoint::new(link, 1, 1)], options);
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = Arc::clone(&stop);
+    let vehicle = std::thread::spawn(move || sitl.run(&flag));
+    let flight = out.join("flight");
+    let r = sim_host()
+        .args(["fly", "--no-map", "--no-tlog", "--model"])
+        .arg(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../models/tfddqn.tfdq"
+        ))
+        .arg("--connect")
+        .arg(format!("udpin:127.0.0.1:{port}"))
+        .arg("--config")
+        .arg(&path)
+        .arg("--out")
+        .arg(&flight)
+        .output()
+        .unwrap();
+    stop.store(true, Ordering::Relaxed);
+    vehicle.join().unwrap().unwrap();
+    let stderr = String::from_utf8_lossy(&r.stderr);
+    assert!(r.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("flying 30 steps on udpin:127.0.0.1:")
+            && stderr.contains("with the configuration's map (0 obstacles)"),
+        "{stderr}"
+    );
+    let md = std::fs::read_to_string(flight.join("flight.md")).unwrap();
+    assert!(
+        md.starts_with("The configuration's map (0 obstacles), 30 steps"),
+        "{md}"
+    );
+    assert!(md.contains("the autopilot on `udpin:127.0.0.1:"), "{md}");
+    assert!(!md.contains("wind") && !md.contains("×"), "{md}");
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(flight.join("flight.json")).unwrap())
+            .unwrap();
+    assert!(
+        json["speedup"].is_null() && json["flavour"].is_null(),
+        "{json}"
+    );
+    assert!(json["direct"].is_null(), "{json}");
+    assert_eq!(json["steps"], 30, "{json}");
+    std::fs::remove_dir_all(&out).unwrap();
 }

@@ -199,7 +199,10 @@ impl Driver {
         let wall0 = self.endpoint.clock().now();
         self.fence = fence.copied();
         let end = loop {
-            self.turn(pilot)?;
+            if let Err(e) = self.turn(pilot) {
+                let counters = self.endpoint.counters();
+                return Err(io::Error::new(e.kind(), format!("{e}{counters}")).into());
+            }
             if let Some(end) = self.companion.end() {
                 break end;
             }
@@ -224,6 +227,7 @@ impl Driver {
         if error == CompanionError::NoHeartbeat {
             text.push_str(&self.endpoint.heard());
         }
+        text.push_str(&self.endpoint.counters());
         FlightError::SetUp { error, text }
     }
 }

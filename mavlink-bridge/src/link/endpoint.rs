@@ -148,6 +148,19 @@ impl Endpoint {
         self.send_frame(s, c, message, &[to])
     }
 
+    /// The link's counters in words, for the line that says a flight
+    /// failed: what came in, what the deframer dropped, what was refused.
+    pub fn counters(&self) -> String {
+        let s = self.stats();
+        format!(
+            " [link: {} frames decoded, {} dropped, {} refused, {} sent]",
+            s.wire.frames,
+            s.wire.dropped() + s.inbox_overflow,
+            s.routing.refused(),
+            s.sent
+        )
+    }
+
     /// Who this link heard and what it refused, in words (for an error
     /// that says nobody answered).
     pub fn heard(&self) -> String {

@@ -169,6 +169,7 @@ pub(crate) fn render_one(
     episode: u64,
     out: &Path,
 ) -> Result<()> {
+    check_out_file(out)?;
     let settings = world.settings()?;
     let Some(s) = settings.first() else {
         bail!("no setting to render");

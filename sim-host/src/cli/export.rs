@@ -18,6 +18,7 @@ pub(crate) fn export(
     eval_episodes: u64,
 ) -> Result<()> {
     use sha2::Digest;
+    check_out_file(out)?;
     let settings = SimConfig::load(&run.join("config.toml"))?;
     let text = std::fs::read_to_string(run.join("checkpoint.json"))
         .with_context(|| format!("{} is not a training run", run.display()))?;
@@ -183,6 +184,7 @@ pub(crate) fn upgrade_model(model: &Path, out: &Path) -> Result<()> {
     if model == out {
         bail!("--out must differ from --model: the original is kept until the upgrade is checked");
     }
+    check_out_file(out)?;
     let old = std::fs::read(model).with_context(|| format!("cannot read {}", model.display()))?;
     let (bytes, old_format) = sim_host::learn::export::upgrade(&old)
         .with_context(|| format!("cannot upgrade {}", model.display()))?;

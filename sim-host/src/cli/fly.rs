@@ -89,25 +89,26 @@ pub(crate) struct FlyArgs {
     pub(crate) dynamics: DynamicsArg,
     /// How each decision is streamed (default: the configuration's
     /// `[dynamics] shaping`).
-    #[arg(long, value_enum)]
+    #[arg(long, value_enum, hide_short_help = true)]
     pub(crate) shaping: Option<ShapingArg>,
-    /// With `--connect`: fly with no map of the area (no obstacles known to
-    /// the controller or the score). Without it, `--connect` needs a
-    /// `--config` whose `[[obstacles]]` are the area's, in the autopilot's
-    /// local frame.
-    #[arg(long, requires = "connect")]
+    /// With `--connect`: fly with no map of the area.
+    ///
+    /// No obstacles are known to the controller or the score. Without it,
+    /// `--connect` needs a `--config` whose `[[obstacles]]` are the area's,
+    /// in the autopilot's local frame.
+    #[arg(long, requires = "connect", hide_short_help = true)]
     pub(crate) no_map: bool,
     /// SITL vehicle time per wall time.
     #[arg(long, default_value_t = 20.0)]
     pub(crate) speedup: f64,
     /// The vehicle flown, SYSID[:COMPID] (component default 1, the autopilot).
-    #[arg(long, default_value = "1")]
+    #[arg(long, default_value = "1", hide_short_help = true)]
     pub(crate) vehicle: String,
     /// The target's system id.
-    #[arg(long, default_value_t = 2)]
+    #[arg(long, default_value_t = 2, hide_short_help = true)]
     pub(crate) target_sysid: u8,
     /// Which of the target's messages are its position.
-    #[arg(long, value_enum, default_value = "global")]
+    #[arg(long, value_enum, default_value = "global", hide_short_help = true)]
     pub(crate) target_frame: TargetFrameArg,
     /// MAVLink 2 signing key (32 raw bytes or 64 hex digits): sign
     /// everything, accept only frames signed with it.
@@ -118,25 +119,27 @@ pub(crate) struct FlyArgs {
     #[arg(long)]
     pub(crate) tlog: Option<PathBuf>,
     /// Write no telemetry log.
-    #[arg(long, conflicts_with = "tlog")]
+    #[arg(long, conflicts_with = "tlog", hide_short_help = true)]
     pub(crate) no_tlog: bool,
     /// Hand-over when every step is flown.
     #[arg(long, value_enum, default_value = "hold")]
     pub(crate) on_end: OnEndArg,
     /// No target report for this long → Hold, seconds of vehicle time.
-    #[arg(long, default_value_t = 10.0)]
+    #[arg(long, default_value_t = 10.0, hide_short_help = true)]
     pub(crate) target_timeout_s: f64,
     /// Nothing heard from the vehicle for this long → stop, seconds.
-    #[arg(long, default_value_t = 3.0)]
+    #[arg(long, default_value_t = 3.0, hide_short_help = true)]
     pub(crate) heartbeat_loss_s: f64,
     /// Longest wait for the vehicle's position, origin and arming, seconds.
-    #[arg(long, default_value_t = 180.0)]
+    #[arg(long, default_value_t = 180.0, hide_short_help = true)]
     pub(crate) position_wait_s: f64,
     /// Processor in the loop: the Cortex-M4 companion image under QEMU
-    /// flies the SITL vehicle over its USART, in real time (1×), next to a
-    /// host bridge flight of the same seed; writes pil.json and pil.md too.
-    /// With --signing-key the image is built with the key and the whole
-    /// flight is signed.
+    /// flies the SITL vehicle.
+    ///
+    /// The image flies over its USART, in real time (1×), next to a host
+    /// bridge flight of the same seed; writes pil.json and pil.md too. With
+    /// --signing-key the image is built with the key and the whole flight
+    /// is signed.
     #[arg(long, conflicts_with_all = ["connect", "speedup"])]
     pub(crate) pil: bool,
 }

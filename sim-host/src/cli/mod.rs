@@ -10,7 +10,7 @@ pub(crate) mod reports;
 pub(crate) mod sweep;
 pub(crate) mod train;
 
-use anyhow::{Context, Result};
+use anyhow::{bail, Context, Result};
 use clap::{CommandFactory, Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 use sim_host::learn::train::TrainArgs;
@@ -30,21 +30,42 @@ pub(crate) struct Cli {
     pub(crate) command: Command,
 }
 
-/// Options shared by the commands that fly episodes.
+/// The `--config` of every command that builds a world: one flag, one
+/// meaning (the base world; a command's list flags and grids vary it).
 #[derive(clap::Args)]
-pub(crate) struct WorldArgs {
+pub(crate) struct ConfigArg {
     /// TOML configuration (defaults: the paper's Table 1; see `sim-host config`).
     #[arg(long)]
     pub(crate) config: Option<PathBuf>,
-    /// Override `world.obstacle_count` (eval: a list runs each).
+}
+
+impl ConfigArg {
+    /// The file, if one was given.
+    pub(crate) fn path(&self) -> Option<&Path> {
+        self.config.as_deref()
+    }
+}
+
+/// Options shared by the commands that fly episodes.
+#[derive(clap::Args)]
+pub(crate) struct WorldArgs {
+    #[command(flatten)]
+    pub(crate) base: ConfigArg,
+    /// Override `world.obstacle_count`.
+    ///
+    /// eval: a list runs each.
     #[arg(long, value_delimiter = ',')]
     pub(crate) obstacles: Vec<u8>,
-    /// Override `wind.strength` (eval: a list runs each).
+    /// Override `wind.strength`.
+    ///
+    /// eval: a list runs each.
     #[arg(long, value_delimiter = ',')]
     pub(crate) wind: Vec<f32>,
-    /// Override `vehicle.fov_half_angle_deg` (eval: a list runs each, as the
-    /// paper's vision-baseline variants by FOV).
-    #[arg(long, value_delimiter = ',')]
+    /// Override `vehicle.fov_half_angle_deg`.
+    ///
+    /// eval: a list runs each, as the paper's vision-baseline variants by
+    /// FOV.
+    #[arg(long, value_delimiter = ',', hide_short_help = true)]
     pub(crate) fov_deg: Vec<f32>,
 }
 
@@ -155,10 +176,11 @@ pub(crate) enum Command {
         #[arg(long, default_value_t = 7)]
         seed: u64,
         /// Episode index.
-        #[arg(long, default_value_t = 0)]
+        #[arg(long, default_value_t = 0, hide_short_help = true)]
         episode: u64,
-        /// Output directory: flight.png, flight.csv, flight.json, flight.tlog
-        /// (the committed report is `--out reports/flight`).
+        /// Output directory: flight.png, flight.csv, flight.json, flight.tlog.
+        ///
+        /// The committed report is `--out reports/flight`.
         #[arg(long, default_value = "runs/flight")]
         out: PathBuf,
     },
@@ -276,9 +298,8 @@ pub(crate) enum Command {
     /// Uses the trained models in reports/training/; run from the
     /// repository's root.
     Paper {
-        /// TOML configuration (defaults: the paper's Table 1).
-        #[arg(long)]
-        config: Option<PathBuf>,
+        #[command(flatten)]
+        config: ConfigArg,
         /// Unseen episodes per table cell and per point of the wind sweep.
         #[arg(long, default_value_t = 100)]
         episodes: u64,
@@ -292,9 +313,8 @@ pub(crate) enum Command {
     /// The safety filter at scale: the random policy in crowded, windy
     /// worlds, counting collision steps and steps with no action allowed.
     FilterCheck {
-        /// TOML configuration (defaults: the paper's Table 1).
-        #[arg(long)]
-        config: Option<PathBuf>,
+        #[command(flatten)]
+        config: ConfigArg,
         /// Obstacle counts, one table row each per wind.
         #[arg(long, value_delimiter = ',', default_value = "7,16")]
         obstacles: Vec<u8>,
@@ -318,9 +338,8 @@ pub(crate) enum Command {
     /// could earn in each cell, knowing the target's path and the drift;
     /// writes bound.md and bound.json.
     Bound {
-        /// TOML configuration the cells change (as `probe`'s).
-        #[arg(long)]
-        config: Option<PathBuf>,
+        #[command(flatten)]
+        config: ConfigArg,
         /// Episodes per cell (1 to 100000; about 1.4 s each per thread).
         #[arg(long, default_value_t = 100)]
         episodes: u64,
@@ -337,11 +356,12 @@ pub(crate) enum Command {
     /// Policies over the probe grid: the trained world and one change at a
     /// time (obstacles, wind, camera, target speed, roads); writes
     /// probe.md (the README's table), probe.json, probe.png.
+    ///
+    /// The cells change `--config`'s world, without its `[randomize]`
+    /// ranges.
     Probe {
-        /// TOML configuration the cells change (defaults: the paper's
-        /// Table 1; its `[randomize]` ranges are dropped).
-        #[arg(long)]
-        config: Option<PathBuf>,
+        #[command(flatten)]
+        config: ConfigArg,
         /// Policies as `label=spec` (spec: random, vision, pursuit, belief, a
         /// `.safetensors` or a `.tfdq` file); the first is judged against
         /// the goals, a `pursuit` one is the reference.
@@ -391,10 +411,8 @@ pub(crate) enum SweepAction {
         /// Evaluation episodes after training (seed + 1000).
         #[arg(long, default_value_t = 100)]
         eval_episodes: u64,
-        /// TOML configuration every cell trains in (default: the paper's
-        /// Table 1).
-        #[arg(long)]
-        config: Option<PathBuf>,
+        #[command(flatten)]
+        config: ConfigArg,
     },
     /// Run the unfinished cells (skipping finished ones, continuing stopped
     /// ones exactly), or one cell.
@@ -470,7 +488,7 @@ pub(crate) fn config_or_default(path: Option<&Path>) -> Result<SimConfig> {
 impl WorldArgs {
     /// Every combination of the overrides, validated before anything runs.
     fn settings(&self) -> Result<Vec<Setting>> {
-        let base = config_or_default(self.config.as_deref())?;
+        let base = config_or_default(self.base.path())?;
         base.clone().validate()?;
         let or_base = |list: &[f32], value: f32| {
             if list.is_empty() {
@@ -518,6 +536,23 @@ pub(crate) fn progress(total: u64) -> ProgressBar {
         .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
     bar
+}
+
+/// A file named by `--out` may get its own directory created, and nothing
+/// above it: a mistyped path must not grow a tree of directories.
+pub(crate) fn check_out_file(path: &Path) -> Result<()> {
+    let non_empty = |p: &Path| !p.as_os_str().is_empty();
+    let Some(dir) = path.parent().filter(|d| non_empty(d)) else {
+        return Ok(());
+    };
+    match dir.parent().filter(|d| non_empty(d)) {
+        Some(above) if !dir.exists() && !above.is_dir() => bail!(
+            "--out {}: {} does not exist (only the file's own directory is created)",
+            path.display(),
+            above.display()
+        ),
+        _ => Ok(()),
+    }
 }
 
 /// The flags of subcommand `name` given on the command line, but `except`,

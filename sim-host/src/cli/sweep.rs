@@ -16,7 +16,7 @@ pub(crate) fn sweep(action: SweepAction) -> Result<()> {
             eval_episodes,
             config,
         } => {
-            if let Some(path) = &config {
+            if let Some(path) = config.path() {
                 config_or_default(Some(path))?.validate()?;
             }
             if seeds.is_empty() || episodes == 0 || curriculum_episodes == 0 {
@@ -28,7 +28,7 @@ pub(crate) fn sweep(action: SweepAction) -> Result<()> {
                 episodes,
                 curriculum_episodes,
                 eval_episodes,
-                config.as_deref(),
+                config.path(),
             );
             let path = out.join("manifest.json");
             let text = serde_json::to_string_pretty(&manifest)?;

@@ -65,29 +65,29 @@ pub struct TrainArgs {
     #[arg(long, default_value_t = 1e-3)]
     pub learning_rate: f64,
     /// Replay batch size.
-    #[arg(long, default_value_t = 64)]
+    #[arg(long, default_value_t = 64, hide_short_help = true)]
     pub batch_size: usize,
     /// Replay buffer capacity, transitions.
-    #[arg(long, default_value_t = 50_000)]
+    #[arg(long, default_value_t = 50_000, hide_short_help = true)]
     pub buffer_size: usize,
     /// Environment steps before the first gradient step.
-    #[arg(long, default_value_t = 2_000)]
+    #[arg(long, default_value_t = 2_000, hide_short_help = true)]
     pub learning_starts: u64,
     /// Environment steps per gradient step.
-    #[arg(long, default_value_t = 4)]
+    #[arg(long, default_value_t = 4, hide_short_help = true)]
     pub train_every: u64,
     /// Gradient steps between target-network syncs (τ).
-    #[arg(long, default_value_t = 500)]
+    #[arg(long, default_value_t = 500, hide_short_help = true)]
     pub target_sync: u64,
     /// Rewards are multiplied by this before learning (Algorithm 1's values
     /// reach ±1000; Q-values near unit size train better).
-    #[arg(long, default_value_t = 0.01)]
+    #[arg(long, default_value_t = 0.01, hide_short_help = true)]
     pub reward_scale: f32,
     /// Seed of the run: worlds, exploration, initial weights, sampling.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
     /// Episodes between checkpoints.
-    #[arg(long, default_value_t = 50)]
+    #[arg(long, default_value_t = 50, hide_short_help = true)]
     pub checkpoint_every: u64,
     /// Episodes of the final evaluation (seed + 1000, unseen worlds).
     #[arg(long, default_value_t = 100)]
@@ -97,18 +97,23 @@ pub struct TrainArgs {
     /// the weights of the best mean TIME so far are kept as
     /// `best.safetensors` (DQN's greedy policy can get worse as training
     /// goes on). 0: none.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = 0, hide_short_help = true)]
     #[serde(default)]
     pub validation_episodes: u64,
     /// Blank part of the observation (ablation study; such a run cannot be
     /// exported).
-    #[arg(long, value_enum, default_value = "none")]
+    #[arg(long, value_enum, default_value = "none", hide_short_help = true)]
     #[serde(default)]
     pub ablate: Ablation,
     /// Where the observation places the target: the last sighting, or the
     /// last sighting dead-reckoned at the track's velocity (the shipped
     /// model's; see `firmware_core::observe`).
-    #[arg(long, value_enum, default_value = "last-sighting")]
+    #[arg(
+        long,
+        value_enum,
+        default_value = "last-sighting",
+        hide_short_help = true
+    )]
     #[serde(default)]
     pub target_estimate: Estimate,
     /// Threads of a gradient step; 0: one per core (Slurm's

@@ -45,6 +45,10 @@ pub fn compose_all(root: &Path) -> Result<Vec<Table>> {
             name: "paper-comparison.md",
             text: paper_comparison(root)?,
         },
+        Table {
+            name: "headline.md",
+            text: headline(root)?,
+        },
     ])
 }
 
@@ -339,6 +343,155 @@ pub fn paper_comparison(root: &Path) -> Result<String> {
         "| curriculum 3→5 / 5→7 / 3→7, TF-DDQN TIME fine-tuned vs from scratch | \
          180.8 vs 188.8 / 140.0 vs 143.2 / 126.8 vs 143.2 (steps) | {} (%) |\n",
         curriculum.join(" / ")
+    ));
+    Ok(md)
+}
+
+/// The budget both the controller's code and its RAM are held to, bytes.
+const DEVICE_BUDGET_BYTES: f64 = 16.0 * 1024.0;
+
+/// A committed JSON report.
+fn json(root: &Path, report: &str) -> Result<Value> {
+    let path = root.join(report);
+    let text = std::fs::read_to_string(&path)
+        .with_context(|| format!("cannot read {}", path.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("malformed {}", path.display()))
+}
+
+/// `value[key]` as a number, or an error naming the report.
+fn field(value: &Value, key: &str, report: &str) -> Result<f64> {
+    value[key]
+        .as_f64()
+        .with_context(|| format!("{report}: no {key}"))
+}
+
+/// "met" or "**not met**".
+fn verdict(met: bool) -> &'static str {
+    if met {
+        "met"
+    } else {
+        "**not met**"
+    }
+}
+
+/// The README's headline table: one line per result a reader looks for
+/// first, each composed from the committed report it names.
+pub fn headline(root: &Path) -> Result<String> {
+    let n3 = rows(root, "reports/learned_n3")?;
+    let time = |run: &str| -> Result<String> { estimate(row_of(&n3, run)?, "time_pct", 1) };
+    let mut md = String::from("| result | measured | from |\n|---|---|---|\n");
+    md.push_str(&format!(
+        "| TIME at n = 3, wind 2 ({}): TF-DDQN / TF-DQN / int8 specialist / vision / pursuit | \
+         {} / {} / {} / {} / {} % | `reports/learned_n3` |\n",
+        scope(&n3)?,
+        time("ddqn_n3")?,
+        time("/dqn_n3")?,
+        time(".tfdq")?,
+        time("vision")?,
+        time("pursuit")?,
+    ));
+    let model = json(root, "models/tfddqn.json")?;
+    let agreement = &model["agreement"];
+    md.push_str(&format!(
+        "| shipped int8 model: the f32 network's action on unseen states | {:.2} % of {} | \
+         `models/tfddqn.json` |\n",
+        field(agreement, "int8_vs_f32_argmax_pct", "models/tfddqn.json")?,
+        field(agreement, "states", "models/tfddqn.json")?,
+    ));
+    let latency = json(root, "reports/latency.json")?;
+    md.push_str(&format!(
+        "| Cortex-M4 Q-network forward (QEMU `-icount`) | {:.2} instructions per multiply-accumulate \
+         ({:.0} per forward) | `reports/latency.json` |\n",
+        field(&latency, "instructions_per_mac", "reports/latency.json")?,
+        field(&latency, "instructions_per_forward", "reports/latency.json")?,
+    ));
+    let size = json(root, "reports/size.json")?;
+    let (code, ram) = (
+        field(&size, "controller_code", "reports/size.json")?,
+        field(&size, "ram_bytes", "reports/size.json")?,
+    );
+    md.push_str(&format!(
+        "| Cortex-M4 controller code / RAM, each ≤ 16 KiB | {code:.0} B ({}) / {ram:.0} B ({}) | \
+         `reports/size.json` |\n",
+        verdict(code <= DEVICE_BUDGET_BYTES),
+        verdict(ram <= DEVICE_BUDGET_BYTES),
+    ));
+    let pil = json(root, "reports/pil/pil.json")?;
+    md.push_str(&format!(
+        "| processor in the loop: the M4 image's decisions replayed on the host | \
+         {:.0} of {:.0} identical | `reports/pil/pil.json` |\n",
+        field(&pil["replay"], "identical", "reports/pil/pil.json")?,
+        field(&pil["replay"], "compared", "reports/pil/pil.json")?,
+    ));
+    let faults = json(root, "reports/link-faults/link-faults.json")?;
+    let list = |key: &str| -> Result<Vec<Value>> {
+        faults[key]
+            .as_array()
+            .cloned()
+            .with_context(|| format!("reports/link-faults/link-faults.json: no {key}"))
+    };
+    let (table, sweep) = (list("table")?, list("sweep")?);
+    let completed = |rows: &[Value]| rows.iter().filter(|r| r["end"] == "completed").count();
+    // The flights that ended otherwise, by how (a variant's name, without
+    // its fields).
+    let others: Vec<String> = table
+        .iter()
+        .filter(|r| r["end"] != "completed")
+        .map(|r| {
+            let end = r["end"].as_str().unwrap_or("?");
+            let how = end.split([' ', '{']).next().unwrap_or(end);
+            format!("{}: {how}", r["scenario"].as_str().unwrap_or("?"))
+        })
+        .collect();
+    let worst = sweep
+        .iter()
+        .filter_map(|r| r["time_pct"].as_f64())
+        .fold(f64::INFINITY, f64::min);
+    let scenario = sweep
+        .first()
+        .and_then(|r| r["scenario"].as_str())
+        .unwrap_or("the sweep");
+    md.push_str(&format!(
+        "| link faults through the impairment relay | {} of {} scenarios completed{}; \
+         {scenario} over {} seeds: {} completed, the worst TIME {worst:.1} % | \
+         `reports/link-faults` |\n",
+        completed(&table),
+        table.len(),
+        if others.is_empty() {
+            String::new()
+        } else {
+            format!(" ({})", others.join(", "))
+        },
+        sweep.len(),
+        completed(&sweep),
+    ));
+    let run_dir = "reports/training/ddqn_n3_fast";
+    let run = json(root, &format!("{run_dir}/checkpoint.json"))?;
+    let eval = json(root, &format!("{run_dir}/eval/summary.json"))?;
+    md.push_str(&format!(
+        "| the default training run ({}, n = {}, {:.0} episodes) | {:.1} min of training; \
+         TIME {} % on {} unseen episodes | `{run_dir}` |\n",
+        text(&eval, "model")?,
+        number(&eval, "obstacles")?,
+        field(&run, "episodes_done", "checkpoint.json")?,
+        field(&run, "training_seconds", "checkpoint.json")? / 60.0,
+        estimate(&eval, "time_pct", 1)?,
+        number(&eval, "episodes")?,
+    ));
+    let groups = |path: &str| -> Result<Vec<crate::learn::sweep::GroupResult>> {
+        serde_json::from_value(json(root, path)?).with_context(|| format!("malformed {path}"))
+    };
+    let (now, before) = (
+        groups("sweeps/paper/report.json")?,
+        groups("sweeps/paper-candle/report.json")?,
+    );
+    let cells: usize = now.iter().map(|g| g.train_cpu_hours.n).sum();
+    md.push_str(&format!(
+        "| the paper's sweep ({cells} cells in {} groups) | {:.2} CPU-hours of training \
+         (the candle trainer: {:.2}) | `sweeps/paper/report.json` |\n",
+        now.len(),
+        crate::learn::sweep::total_cpu_hours(&now),
+        crate::learn::sweep::total_cpu_hours(&before),
     ));
     Ok(md)
 }

@@ -912,3 +912,66 @@ fn a_connected_flight_is_labelled_with_the_configuration_flown() {
     assert_eq!(json["steps"], 30, "{json}");
     std::fs::remove_dir_all(&out).unwrap();
 }
+
+/// `--config` is one argument with one meaning in every command that
+/// builds a world: the same help line everywhere, and a bad file refused
+/// the same way.
+#[test]
+fn config_is_the_same_argument_in_every_command_that_builds_a_world() {
+    let commands: [&[&str]; 9] = [
+        &["eval"],
+        &["render"],
+        &["train"],
+        &["fly"],
+        &["paper"],
+        &["probe"],
+        &["bound"],
+        &["filter-check"],
+        &["sweep", "plan"],
+    ];
+    let line = |args: &[&str]| {
+        let mut args = args.to_vec();
+        args.push("--help");
+        let r = sim_host().args(&args).output().unwrap();
+        let help = String::from_utf8_lossy(&r.stdout).to_string();
+        let spec = "--config <CONFIG>";
+        let at = help
+            .find(spec)
+            .unwrap_or_else(|| panic!("{args:?}: {help}"));
+        // Its description: beside the flag, or on the next line.
+        let mut lines = help[at + spec.len()..].lines();
+        let beside = lines.next().unwrap_or_default().trim().to_string();
+        if beside.is_empty() {
+            lines.next().unwrap_or_default().trim().to_string()
+        } else {
+            beside
+        }
+    };
+    let first = line(commands[0]);
+    assert!(first.contains("TOML configuration"), "{first}");
+    for command in &commands[1..] {
+        assert_eq!(line(command), first, "{command:?}");
+    }
+    let out = scratch("config-arg");
+    std::fs::create_dir_all(&out).unwrap();
+    let bad = out.join("bad.toml");
+    std::fs::write(&bad, "[vehicle]\nh_max_m = 2\n").unwrap();
+    for command in [&["probe"][..], &["bound"], &["filter-check"], &["eval"]] {
+        let r = sim_host()
+            .args(command)
+            .arg("--config")
+            .arg(&bad)
+            .arg("--out")
+            .arg(out.join("never"))
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&r.stderr);
+        assert_eq!(r.status.code(), Some(1), "{command:?}: {stderr}");
+        assert!(
+            stderr.contains("vehicle.h_max_m = 2 is out of range"),
+            "{command:?}: {stderr}"
+        );
+        assert!(!out.join("never").exists(), "{command:?}");
+    }
+    std::fs::remove_dir_all(&out).unwrap();
+}

@@ -432,15 +432,13 @@ pub fn headline(root: &Path) -> Result<String> {
     };
     let (table, sweep) = (list("table")?, list("sweep")?);
     let completed = |rows: &[Value]| rows.iter().filter(|r| r["end"] == "completed").count();
-    // The flights that ended otherwise, by how (a variant's name, without
-    // its fields).
+    // The flights that ended otherwise, and how.
     let others: Vec<String> = table
         .iter()
         .filter(|r| r["end"] != "completed")
         .map(|r| {
-            let end = r["end"].as_str().unwrap_or("?");
-            let how = end.split([' ', '{']).next().unwrap_or(end);
-            format!("{}: {how}", r["scenario"].as_str().unwrap_or("?"))
+            let (scenario, end) = (r["scenario"].as_str(), r["end"].as_str());
+            format!("{}: {}", scenario.unwrap_or("?"), end.unwrap_or("?"))
         })
         .collect();
     let worst = sweep

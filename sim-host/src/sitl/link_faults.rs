@@ -224,7 +224,13 @@ fn outcome(name: &str, seed: u64, flown: Result<FlightReport>, peer_received: u6
                 seed,
                 end: match r.log.end {
                     FlightEnd::Completed { .. } => "completed".into(),
-                    other => format!("{other:?}"),
+                    FlightEnd::Yielded { custom_mode } => {
+                        format!("yielded to mode {custom_mode:#x}")
+                    }
+                    FlightEnd::Disarmed => "disarmed".into(),
+                    FlightEnd::HeartbeatLost => "heartbeat lost".into(),
+                    FlightEnd::VehicleRebooted => "vehicle rebooted".into(),
+                    FlightEnd::Failed(e) => format!("set-up failed: {e:?}"),
                 },
                 steps: r.log.steps.len().saturating_sub(1),
                 time_pct: r.metrics.time_pct,

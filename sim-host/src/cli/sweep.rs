@@ -83,10 +83,7 @@ pub(crate) fn sweep(action: SweepAction) -> Result<()> {
             let md = sweep::markdown(&plan, &groups);
             let dir = manifest.parent().unwrap_or(Path::new("."));
             if let Some(path) = &baseline {
-                let text = std::fs::read_to_string(path)
-                    .with_context(|| format!("cannot read {}", path.display()))?;
-                let before: Vec<sweep::GroupResult> = serde_json::from_str(&text)
-                    .with_context(|| format!("{} is not a sweep's report.json", path.display()))?;
+                let before = sweep::load_report(path)?;
                 let comparison = sweep::comparison(&before, &groups, &baseline_label);
                 write_text(&dir.join("comparison.md"), &comparison)?;
                 println!("{comparison}");

@@ -367,6 +367,14 @@ pub fn markdown(manifest: &Manifest, groups: &[GroupResult]) -> String {
     md
 }
 
+/// The groups a `report.json` of `sim-host sweep report` holds.
+pub fn load_report(path: &Path) -> Result<Vec<GroupResult>> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    serde_json::from_str(&text)
+        .with_context(|| format!("{} is not a sweep's report.json", path.display()))
+}
+
 /// Process CPU hours of training the cells of `groups`: each group's mean
 /// times its seeds.
 pub fn total_cpu_hours(groups: &[GroupResult]) -> f64 {

@@ -68,12 +68,7 @@ impl Weights {
 
     /// Writes every part to `path` (safetensors), atomically.
     pub fn save(&self, path: &Path) -> Result<()> {
-        let tensors = Layout::new()
-            .parts()
-            .iter()
-            .map(|part| (part.name.clone(), self.tensor(part)))
-            .collect();
-        tensor_file::save(path, &tensors)
+        tensor_file::save(path, &self.tensors())
     }
 
     /// The learned parameters.

@@ -7,6 +7,7 @@
 //! Distances are labelled by kind: DIS is the 3-D distance UAV–target, the
 //! checkpoint RMSE the horizontal one.
 
+use crate::learn::sweep::{load_report, total_cpu_hours};
 use anyhow::{bail, Context, Result};
 use serde_json::Value;
 use std::path::Path;
@@ -62,17 +63,15 @@ pub fn write_all(root: &Path) -> Result<usize> {
 }
 
 fn rows(root: &Path, report: &str) -> Result<Vec<Value>> {
-    let path = root.join(report).join("summary.json");
-    let text = std::fs::read_to_string(&path)
-        .with_context(|| format!("cannot read {}", path.display()))?;
-    match serde_json::from_str(&text).with_context(|| format!("malformed {}", path.display()))? {
+    let path = format!("{report}/summary.json");
+    match json(root, &path)? {
         Value::Array(rows) => Ok(rows),
-        _ => bail!("{}: expected a list of rows", path.display()),
+        _ => bail!("{path}: expected a list of rows"),
     }
 }
 
 /// `mean ± ci95` of a summary field.
-fn estimate(row: &Value, field: &str, digits: usize) -> Result<String> {
+pub(crate) fn estimate(row: &Value, field: &str, digits: usize) -> Result<String> {
     let e = &row["summary"][field];
     let (Some(mean), Some(ci)) = (e["mean"].as_f64(), e["ci95"].as_f64()) else {
         bail!("summary row without {field}: {row}");
@@ -90,10 +89,8 @@ fn text<'a>(row: &'a Value, field: &str) -> Result<&'a str> {
         .with_context(|| format!("summary row without {field}"))
 }
 
-fn number(row: &Value, field: &str) -> Result<f64> {
-    row[field]
-        .as_f64()
-        .with_context(|| format!("summary row without {field}"))
+fn number(row: &Value, key: &str) -> Result<f64> {
+    field(row, key, "summary row")
 }
 
 /// Episodes and seeds of a report, for its caption.
@@ -351,7 +348,7 @@ pub fn paper_comparison(root: &Path) -> Result<String> {
 const DEVICE_BUDGET_BYTES: f64 = 16.0 * 1024.0;
 
 /// A committed JSON report.
-fn json(root: &Path, report: &str) -> Result<Value> {
+pub(crate) fn json(root: &Path, report: &str) -> Result<Value> {
     let path = root.join(report);
     let text = std::fs::read_to_string(&path)
         .with_context(|| format!("cannot read {}", path.display()))?;
@@ -476,20 +473,17 @@ pub fn headline(root: &Path) -> Result<String> {
         estimate(&eval, "time_pct", 1)?,
         number(&eval, "episodes")?,
     ));
-    let groups = |path: &str| -> Result<Vec<crate::learn::sweep::GroupResult>> {
-        serde_json::from_value(json(root, path)?).with_context(|| format!("malformed {path}"))
-    };
     let (now, before) = (
-        groups("sweeps/paper/report.json")?,
-        groups("sweeps/paper-candle/report.json")?,
+        load_report(&root.join("sweeps/paper/report.json"))?,
+        load_report(&root.join("sweeps/paper-candle/report.json"))?,
     );
     let cells: usize = now.iter().map(|g| g.train_cpu_hours.n).sum();
     md.push_str(&format!(
         "| the paper's sweep ({cells} cells in {} groups) | {:.2} CPU-hours of training \
          (the candle trainer: {:.2}) | `sweeps/paper/report.json` |\n",
         now.len(),
-        crate::learn::sweep::total_cpu_hours(&now),
-        crate::learn::sweep::total_cpu_hours(&before),
+        total_cpu_hours(&now),
+        total_cpu_hours(&before),
     ));
     Ok(md)
 }

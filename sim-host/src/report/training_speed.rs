@@ -10,6 +10,7 @@
 
 use crate::learn::train::{read_curve, Checkpoint, CurvePoint};
 use crate::report::figures::{render_lines, Series};
+use crate::report::readme_tables::{estimate, json};
 use anyhow::{Context, Result};
 use std::fmt::Write;
 use std::path::Path;
@@ -128,16 +129,8 @@ pub fn markdown(criterion: &Path, run: Option<&Path>, baseline: Option<&Path>) -
 
 /// TIME % of a run's evaluation, `mean ± ci`.
 fn evaluation_time(run: &Path) -> Result<String> {
-    let path = run.join("eval/summary.json");
-    let text = std::fs::read_to_string(&path)
-        .with_context(|| format!("cannot read {}", path.display()))?;
-    let json: serde_json::Value =
-        serde_json::from_str(&text).with_context(|| format!("malformed {}", path.display()))?;
-    let time = &json["summary"]["time_pct"];
-    match (time["mean"].as_f64(), time["ci95"].as_f64()) {
-        (Some(mean), Some(ci)) => Ok(format!("{mean:.1} ± {ci:.1}")),
-        _ => anyhow::bail!("{} has no TIME", path.display()),
-    }
+    let summary = json(run, "eval/summary.json")?;
+    estimate(&summary, "time_pct", 1)
 }
 
 /// Episodes a curve point averages over in the figure.

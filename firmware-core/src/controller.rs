@@ -239,6 +239,9 @@ impl<'a, A: BorrowMut<Arena>> Controller<'a, A> {
         // The self-tests run in the controller's own arena: no second arena
         // on the stack of a small device.
         let model = *controller.net.model();
+        if model.header_digest() != model.header_digest {
+            return Err(ModelError::HeaderDigestMismatch);
+        }
         let digests = controller.net.layer_digests();
         for (n, (got, expected)) in digests.iter().zip(&model.layer_digests).enumerate() {
             if got != expected {

@@ -1,4 +1,4 @@
-//! The `.tfdq` model file, format 5: the integer Q-network, parsed
+//! The `.tfdq` model file, format 6: the integer Q-network, parsed
 //! zero-copy from flash.
 //!
 //! Once [`Model::parse`] returns `Ok`, every tensor has the length its layer
@@ -11,9 +11,16 @@
 //! [`crate::controller::Controller`] is made, in its arena.
 //!
 //! All fields are little-endian; the header's offsets are in [`field`].
-//! The header ends with the layer digests
-//! ([`crate::qnet::QNet::layer_digests`]: each layer's weight and record
-//! words, so that a weight changed by any amount is caught). After it:
+//! Two kinds of digest seal every byte that can change a decision, so that
+//! one changed field is caught even where the self-test vectors round it
+//! away: the layer digests ([`crate::qnet::QNet::layer_digests`]: each
+//! layer's weight and record words, fc2's Q scales among them) and the
+//! header digest ([`Model::header_digest`]: every other header field, the
+//! inputs' scales and zero points, the target estimate and the ReLU
+//! range). FNV-1a changes whenever any one word does (each step is a
+//! bijection), so one changed field never matches; a substituted file with
+//! every digest recomputed does, which is what a signature
+//! ([`crate::model_signature`]) refuses. After the header:
 //!
 //! ```text
 //! self-tests × N     observation (f32 × 584), digest of the forward pass's tensors (u32)
@@ -42,9 +49,10 @@
 //! format 1's layout and rounding differ (re-export the run with
 //! `sim-host export`); format 2's digests covered every accumulator (one
 //! copy of the kernels per digest on the device), format 3 has no target
-//! estimate field (its networks use the last sighting), and format 4 has
-//! int8 weights everywhere and 8-bit activations: all three keep their
-//! network, bit for bit, through `sim-host upgrade-model`.
+//! estimate field (its networks use the last sighting), format 4 has
+//! int8 weights everywhere and 8-bit activations, and format 5 has no
+//! header digest: all four keep their network, bit for bit, through
+//! `sim-host upgrade-model`.
 
 use crate::action::ACTION_COUNT;
 use crate::observe::{TargetEstimate, GRID_CHANNELS, GRID_SIZE, OBSERVATION_LEN, SCALARS};
@@ -86,8 +94,11 @@ pub mod field {
     /// Highest offset of every hidden activation (u32,
     /// `1..=`[`crate::qnet::kernels::MAX_RELU_OFFSET`]).
     pub const RELU_MAX: Field = 128..132;
+    /// Digest of every header word but the digests (u32,
+    /// [`super::Model::header_digest`]).
+    pub const HEADER_DIGEST: Field = 132..136;
     /// End of the header.
-    pub const END: usize = 132;
+    pub const END: usize = 136;
 }
 
 /// Bytes at a 4-byte boundary, as [`Model::parse`] needs them:
@@ -99,7 +110,7 @@ pub struct Aligned<B: ?Sized>(pub B);
 /// File magic.
 pub const MAGIC: [u8; 4] = *b"TFDQ";
 /// The format version this crate reads.
-pub const FORMAT_VERSION: u16 = 5;
+pub const FORMAT_VERSION: u16 = 6;
 /// Bytes of the header.
 pub const HEADER_LEN: usize = field::END;
 /// Bytes of one self-test vector: the observation and its digest.
@@ -171,6 +182,8 @@ pub enum ModelError {
     /// Layer `n`'s words (conv 0–2, fc1's conv part, fc1's scalar part,
     /// fc2) did not reproduce their digest.
     LayerDigestMismatch(u8),
+    /// The header's fields did not reproduce their digest.
+    HeaderDigestMismatch,
     /// The file does not start at a 4-byte boundary (flash images do; see
     /// [`Aligned`]).
     Misaligned,
@@ -184,7 +197,7 @@ impl core::fmt::Display for ModelError {
             Self::Truncated => f.write_str("the model file is truncated"),
             Self::TrailingBytes => f.write_str("the model file has bytes after its end"),
             Self::BadMagic => f.write_str("not a .tfdq model file"),
-            Self::UnsupportedVersion(v @ 2..=4) => write!(
+            Self::UnsupportedVersion(v @ 2..=5) => write!(
                 f,
                 "model format {v} is not read by this build (it reads {FORMAT_VERSION}): \
                  `sim-host upgrade-model --model FILE --out NEW` rewrites it with the same weights"
@@ -218,6 +231,9 @@ impl core::fmt::Display for ModelError {
             Self::LayerDigestMismatch(n) => write!(
                 f,
                 "layer {n}'s weights do not reproduce their digest: they are not the exported ones"
+            ),
+            Self::HeaderDigestMismatch => f.write_str(
+                "the model header's fields do not reproduce their digest: they are not the exported ones",
             ),
             Self::UnknownTargetEstimate(code) => write!(
                 f,
@@ -342,6 +358,8 @@ pub struct Model<'a> {
     pub scalar_quant: [InputQuant; SCALARS],
     /// Expected digests of the layers' words.
     pub layer_digests: [u32; LAYER_TESTS],
+    /// Expected digest of the header's fields.
+    pub header_digest: u32,
     /// Where the observation places the target for this network.
     pub target_estimate: TargetEstimate,
     /// Highest offset of every hidden activation.
@@ -621,6 +639,7 @@ impl<'a> Model<'a> {
         for (i, d) in layer_digests.iter_mut().enumerate() {
             *d = i32_at(bytes, field::LAYER_DIGESTS.start + 4 * i)? as u32;
         }
+        let header_digest = i32_at(bytes, field::HEADER_DIGEST.start)? as u32;
         Ok(Self {
             convs,
             fc1_grid,
@@ -629,11 +648,32 @@ impl<'a> Model<'a> {
             grid_quant,
             scalar_quant,
             layer_digests,
+            header_digest,
             target_estimate,
             relu_max,
             self_tests: self_test_bytes,
             bytes,
         })
+    }
+
+    /// FNV-1a of the header's words but the digests' (its magic, version,
+    /// shapes, strides, self-test count, the inputs' scales and zero
+    /// points, the target estimate and the ReLU range): what
+    /// [`field::HEADER_DIGEST`] must hold.
+    pub fn header_digest(&self) -> u32 {
+        let header = self.bytes.get(..field::LAYER_DIGESTS.start).unwrap_or(&[]);
+        let tail = self
+            .bytes
+            .get(field::LAYER_DIGESTS.end..field::HEADER_DIGEST.start)
+            .unwrap_or(&[]);
+        let (words, _) = header.as_chunks::<4>();
+        let (tail_words, _) = tail.as_chunks::<4>();
+        words
+            .iter()
+            .chain(tail_words)
+            .fold(crate::qnet::DIGEST_BASIS, |h, w| {
+                crate::qnet::digest(h, &[u32::from_le_bytes(*w)])
+            })
     }
 
     /// Number of self-test vectors.
@@ -689,7 +729,7 @@ mod tests {
         let mut junk = [0u8; HEADER_LEN + 8];
         assert_eq!(Model::parse(&junk).err(), Some(ModelError::BadMagic));
         junk[..4].copy_from_slice(&MAGIC);
-        for old in [1, 2, 3, 4] {
+        for old in [1, 2, 3, 4, 5] {
             junk[4] = old;
             assert_eq!(
                 Model::parse(&junk).err(),
@@ -700,7 +740,7 @@ mod tests {
         use std::string::ToString;
         let message = ModelError::UnsupportedVersion(1).to_string();
         assert!(message.contains("sim-host export"), "{message}");
-        for upgradable in [2, 3, 4] {
+        for upgradable in [2, 3, 4, 5] {
             let message = ModelError::UnsupportedVersion(upgradable).to_string();
             assert!(message.contains("sim-host upgrade-model"), "{message}");
         }

@@ -374,3 +374,169 @@ proptest! {
         prop_assert!(matches!(verdict, Err(ModelError::LayerDigestMismatch(_) | ModelError::BadQuantization)), "byte {} changed by {}: {:?}", at, delta, verdict);
     }
 }
+
+/// Every field of the file as (offset, bytes): each header field, each
+/// word of the self-test vectors, each record word (biases, requantization
+/// multipliers and exponents, fc2's Q scales) and each weight word.
+fn fields() -> [Vec<(usize, usize)>; 4] {
+    let word = |f: &field::Field| (f.start, 4);
+    let mut header: Vec<(usize, usize)> = vec![
+        word(&field::MAGIC),
+        (field::VERSION.start, 2),
+        (field::HEADER_LEN.start, 2),
+        (field::HIDDEN.start, 2),
+        (field::SELF_TESTS, 1),
+        word(&field::TARGET_ESTIMATE),
+        word(&field::RELU_MAX),
+        word(&field::HEADER_DIGEST),
+    ];
+    header.extend(field::INPUT_SHAPE.iter().map(|f| (f.start, 2)));
+    header.extend(field::CONV_CHANNELS.iter().map(|f| (f.start, 2)));
+    header.extend(field::STRIDES.iter().map(|at| (*at, 1)));
+    for quant in [field::GRID_QUANT, field::SCALAR_QUANT, field::LAYER_DIGESTS] {
+        header.extend(quant.step_by(4).map(|at| (at, 4)));
+    }
+    let m = Model::parse(MODEL).unwrap();
+    let self_tests = (HEADER_LEN..HEADER_LEN + m.self_test_count() * SELF_TEST_LEN)
+        .step_by(4)
+        .map(|at| (at, 4))
+        .collect();
+    let base = MODEL.as_ptr() as usize;
+    let mut records: Vec<&[u32]> = m.convs.iter().map(|c| c.records).collect();
+    records.extend([m.fc1_grid.records, m.fc1_scalars.records, m.fc2.records]);
+    let records = records
+        .iter()
+        .flat_map(|r| {
+            let start = r.as_ptr() as usize - base;
+            (start..start + 4 * r.len()).step_by(4).map(|at| (at, 4))
+        })
+        .collect();
+    let weights = weight_offsets()
+        .into_iter()
+        .step_by(4)
+        .map(|at| (at, 4))
+        .collect();
+    [header, self_tests, records, weights]
+}
+
+/// The decisions of a controller of `bytes` over a fixed walk with the
+/// target seen, lost and seen again: commands and Q-values, as bits.
+fn decisions(bytes: &[u8]) -> Option<Vec<(String, [u32; 6])>> {
+    let config = Config::default().validate().unwrap();
+    let mut words = vec![0u32; bytes.len().div_ceil(4)];
+    bytemuck::cast_slice_mut::<u32, u8>(&mut words)[..bytes.len()].copy_from_slice(bytes);
+    let aligned = &bytemuck::cast_slice::<u32, u8>(&words)[..bytes.len()];
+    let mut c = Controller::new(aligned, &config, ObstacleMap::new()).ok()?;
+    let walk = (0..24u64).map(|i| {
+        let t = i as f32;
+        let uav = [30.0 + 2.0 * t, 40.0 + 1.5 * t, 6.0 + (t * 0.7) % 20.0];
+        let target = (i % 5 != 3).then_some([uav[0] + 4.0 - 0.5 * t, uav[1] - 3.0 + 0.3 * t]);
+        (i * 1_000, Observation { uav, target })
+    });
+    Some(
+        walk.map(|(ms, o)| {
+            let d = c.step(ms, &o);
+            (format!("{:?}", d.command), d.q.map(f32::to_bits))
+        })
+        .collect(),
+    )
+}
+
+/// `bytes` with every digest but the self-tests' recomputed, and the CRC:
+/// a substituted file, sealed as the exporter seals it.
+fn resealed_with_digests(bytes: Vec<u8>) -> Vec<u8> {
+    let mut bytes = resealed(bytes);
+    let (header, layers) = {
+        let mut words = vec![0u32; bytes.len().div_ceil(4)];
+        bytemuck::cast_slice_mut::<u32, u8>(&mut words)[..bytes.len()].copy_from_slice(&bytes);
+        let m = Model::parse(&bytemuck::cast_slice::<u32, u8>(&words)[..bytes.len()]).unwrap();
+        (
+            m.header_digest(),
+            firmware_core::qnet::QNet::new(m).layer_digests(),
+        )
+    };
+    bytes[field::HEADER_DIGEST].copy_from_slice(&header.to_le_bytes());
+    for (d, at) in layers.iter().zip(field::LAYER_DIGESTS.step_by(4)) {
+        bytes[at..at + 4].copy_from_slice(&d.to_le_bytes());
+    }
+    resealed(bytes)
+}
+
+#[test]
+fn fields_no_self_test_sees_change_decisions_and_only_a_digest_refuses_them() {
+    // The target estimate (the observation's, not the network's) and fc2's
+    // Q scales (applied after the accumulators the self-tests digest):
+    // changed with only the CRC recomputed, a digest refuses the file; with
+    // every digest recomputed too (a substitution, which only a signature
+    // refuses) it loads and decides otherwise.
+    let original = decisions(MODEL).unwrap();
+    let m = Model::parse(MODEL).unwrap();
+    let first_q_scale = m.fc2.records.as_ptr() as usize - MODEL.as_ptr() as usize + 4;
+    let scale = f32::from_le_bytes(MODEL[first_q_scale..first_q_scale + 4].try_into().unwrap());
+    let edits: [(usize, [u8; 4], ModelError); 2] = [
+        (
+            field::TARGET_ESTIMATE.start,
+            [1, 0, 0, 0],
+            ModelError::HeaderDigestMismatch,
+        ),
+        (
+            first_q_scale,
+            (scale * 1.5).to_le_bytes(),
+            ModelError::LayerDigestMismatch(5),
+        ),
+    ];
+    for (at, value, refusal) in edits {
+        let mut bytes = MODEL.to_vec();
+        assert_ne!(bytes[at..at + 4], value);
+        bytes[at..at + 4].copy_from_slice(&value);
+        assert_eq!(controller(&resealed(bytes.clone())), Err(refusal));
+        let substituted = decisions(&resealed_with_digests(bytes)).expect("a substitution loads");
+        assert_ne!(substituted, original, "field at {at}");
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(1024))]
+
+    /// Any one field (header, self-test, record or weight) changed, by a
+    /// random flip of its bits or by a step of a few units of its
+    /// little-endian value (the least significant bits of a scale: the
+    /// changes self-tests round away), and the CRC recomputed: the file is
+    /// refused, or it decides exactly as the shipped one (a self-test state
+    /// changed within its rounding).
+    #[test]
+    fn a_resealed_file_with_any_field_changed_is_refused_or_decides_alike(
+        kind in 0usize..4,
+        pick in any::<prop::sample::Index>(),
+        change in prop_oneof![any::<u32>().prop_map(Change::Flip), (-3i64..=3).prop_map(Change::Step)],
+    ) {
+        let fields = fields();
+        let (at, len) = fields[kind][pick.index(fields[kind].len())];
+        let mut bytes = MODEL.to_vec();
+        let field = &mut bytes[at..at + len];
+        let mut value = [0u8; 8];
+        value[..len].copy_from_slice(field);
+        let value = u64::from_le_bytes(value);
+        let changed = match change {
+            Change::Flip(bits) => value ^ u64::from(bits),
+            Change::Step(step) => value.wrapping_add_signed(step),
+        };
+        field.copy_from_slice(&changed.to_le_bytes()[..len]);
+        if bytes[at..at + len] == MODEL[at..at + len] {
+            return Ok(()); // no change within this field's bytes
+        }
+        let bytes = resealed(bytes);
+        if let Some(d) = decisions(&bytes) {
+            prop_assert_eq!(&d, &decisions(MODEL).unwrap(), "field at {} ({} bytes) changed by {:?}: accepted", at, len, change);
+        }
+    }
+}
+
+/// How the property test changes a field.
+#[derive(Clone, Copy, Debug)]
+enum Change {
+    /// XOR with these bits (the field's low bytes).
+    Flip(u32),
+    /// Add this to the field's value.
+    Step(i64),
+}

@@ -92,6 +92,7 @@ pub(crate) fn export(
     let metadata = serde_json::json!({
         "file": out.file_name().map(|f| f.to_string_lossy().to_string()),
         "format_version": firmware_core::model::FORMAT_VERSION,
+        "calibration_episodes": calibration,
         "bytes": bytes.len(),
         "sha256": sha256,
         "git_revision": git,
@@ -120,41 +121,7 @@ pub(crate) fn export(
             "delta_dis": int8_eval.summary.dis.mean - f32_eval.summary.dis.mean,
         },
     });
-    let (f, q) = (&f32_eval.summary, &int8_eval.summary);
-    let summary = format!(
-        "`sim-host export --run {run} --out {out}` ({calibration} calibration episodes), \
-         metadata in [{json}]({json}).\n\n\
-         | what | value | goal |\n|---|---|---|\n\
-         | file | {bytes} bytes, format {format}, sha256 `{sha_head}…{sha_tail}` | |\n\
-         | parameters / MACs per forward | {params} / {macs} | |\n\
-         | weight bytes (int16; int8 in conv1 and conv2) / activation arena | {weights} / {arena} | |\n\
-         | int8 vs f32 argmax agreement | {agreement_pct:.2}% of {states} recorded states (seed 6000) | ≥ 99.5%: {met} |\n\
-         | adaptive rounding of fc1 and fc2 (on the calibration states) | {rounding_before:.2}% → {rounding_after:.2}% | |\n\
-         | TIME %, f32 → int8 ({eval_episodes} episodes, seed 7000) | {ft:.1} ± {ftc:.1} → {qt:.1} ± {qtc:.1} | int8 within f32's CI: {time_met} |\n\
-         | DIS m, f32 → int8 | {fd:.1} ± {fdc:.1} → {qd:.1} ± {qdc:.1} | |\n",
-        run = run.display(),
-        out = out.display(),
-        json = out.with_extension("json").display(),
-        bytes = bytes.len(),
-        format = firmware_core::model::FORMAT_VERSION,
-        sha_head = &sha256[..8],
-        sha_tail = &sha256[sha256.len() - 7..],
-        params = sim_host::policy::qnet::parameter_count(),
-        macs = sim_host::policy::qnet::macs_per_forward(),
-        weights = qnet.model().weight_bytes(),
-        arena = firmware_core::qnet::ARENA_BYTES,
-        states = states.len(),
-        met = if agreement_pct >= 99.5 { "met" } else { "not met" },
-        ft = f.time_pct.mean,
-        ftc = f.time_pct.ci95,
-        qt = q.time_pct.mean,
-        qtc = q.time_pct.ci95,
-        time_met = if (q.time_pct.mean - f.time_pct.mean).abs() <= f.time_pct.ci95 { "met" } else { "not met" },
-        fd = f.dis.mean,
-        fdc = f.dis.ci95,
-        qd = q.dis.mean,
-        qdc = q.dis.ci95,
-    );
+    let summary = model_summary(&metadata, out)?;
     write_atomic(out, |w| Ok(w.write_all(&bytes)?))?;
     write_text(
         &out.with_extension("json"),
@@ -176,7 +143,95 @@ pub(crate) fn export(
     Ok(())
 }
 
-/// `upgrade-model`: a format 2, 3 or 4 file in the current format (the same
+/// The `.md` summary of a model file beside `out`, from its metadata: the
+/// export's command, the file, the network, agreement and evaluation (and
+/// the file it was upgraded from).
+fn model_summary(meta: &serde_json::Value, out: &Path) -> Result<String> {
+    use serde_json::Value;
+    let field = |path: &str| -> Result<&Value> {
+        meta.pointer(path)
+            .with_context(|| format!("the model's metadata has no {path}"))
+    };
+    let number = |path: &str| -> Result<f64> {
+        field(path)?
+            .as_f64()
+            .with_context(|| format!("the model's metadata {path} is not a number"))
+    };
+    let text = |path: &str| -> Result<String> {
+        Ok(match field(path)? {
+            Value::String(s) => s.clone(),
+            other => other.to_string(),
+        })
+    };
+    let sha256 = text("/sha256")?;
+    let (sha_head, sha_tail) = (
+        sha256.get(..8).unwrap_or(&sha256),
+        sha256.get(sha256.len().saturating_sub(7)..).unwrap_or(""),
+    );
+    let calibration = match meta.get("calibration_episodes").and_then(Value::as_u64) {
+        Some(n) => format!(" ({n} calibration episodes)"),
+        None => String::new(),
+    };
+    let agreement_pct = number("/agreement/int8_vs_f32_argmax_pct")?;
+    let (ft, ftc) = (
+        number("/evaluation/f32/time_pct/mean")?,
+        number("/evaluation/f32/time_pct/ci95")?,
+    );
+    let (qt, qtc) = (
+        number("/evaluation/int8/time_pct/mean")?,
+        number("/evaluation/int8/time_pct/ci95")?,
+    );
+    let met = |ok: bool| if ok { "met" } else { "not met" };
+    let json = out.with_extension("json");
+    let format = text("/format_version")?;
+    let mut summary = match meta.get("upgraded_from") {
+        None => format!(
+            "`sim-host export --run {run} --out {out}`{calibration}, metadata in [{json}]({json}).\n\n",
+            run = text("/run")?,
+            out = out.display(),
+            json = json.display(),
+        ),
+        Some(old) => format!(
+            "The export of training run `{run}`{calibration}, brought from format {old_format} \
+             to format {format} by `sim-host upgrade-model` (the same network, bit for bit), \
+             metadata in [{json}]({json}).\n\n",
+            run = text("/run")?,
+            old_format = old.get("format_version").map_or("?".into(), Value::to_string),
+            json = json.display(),
+        ),
+    };
+    summary += &format!(
+        "| what | value | goal |\n|---|---|---|\n\
+         | file | {bytes} bytes, format {format}, sha256 `{sha_head}…{sha_tail}` | |\n",
+        bytes = text("/bytes")?,
+    );
+    summary += &format!(
+        "| parameters / MACs per forward | {params} / {macs} | |\n\
+         | weight bytes (int16; int8 in conv1 and conv2) / activation arena | {weights} / {arena} | |\n\
+         | int8 vs f32 argmax agreement | {agreement_pct:.2}% of {states} recorded states (seed 6000) | ≥ 99.5%: {agreement_met} |\n\
+         | adaptive rounding of fc1 and fc2 (on the calibration states) | {rounding_before:.2}% → {rounding_after:.2}% | |\n\
+         | TIME %, f32 → int8 ({episodes} episodes, seed {seed}) | {ft:.1} ± {ftc:.1} → {qt:.1} ± {qtc:.1} | int8 within f32's CI: {time_met} |\n\
+         | DIS m, f32 → int8 | {fd:.1} ± {fdc:.1} → {qd:.1} ± {qdc:.1} | |\n",
+        params = text("/network/parameters")?,
+        macs = text("/network/macs_per_forward")?,
+        weights = text("/network/weight_bytes")?,
+        arena = text("/network/arena_bytes")?,
+        states = text("/agreement/states")?,
+        agreement_met = met(agreement_pct >= 99.5),
+        rounding_before = number("/agreement/adaptive_rounding_calibration_pct/0")?,
+        rounding_after = number("/agreement/adaptive_rounding_calibration_pct/1")?,
+        episodes = text("/evaluation/episodes")?,
+        seed = text("/evaluation/seed")?,
+        time_met = met((qt - ft).abs() <= ftc),
+        fd = number("/evaluation/f32/dis/mean")?,
+        fdc = number("/evaluation/f32/dis/ci95")?,
+        qd = number("/evaluation/int8/dis/mean")?,
+        qdc = number("/evaluation/int8/dis/ci95")?,
+    );
+    Ok(summary)
+}
+
+/// `upgrade-model`: a format 2 to 5 file in the current format (the same
 /// network, bit for bit), its metadata carried over with the new size and
 /// hash.
 pub(crate) fn upgrade_model(model: &Path, out: &Path) -> Result<()> {
@@ -214,10 +269,12 @@ pub(crate) fn upgrade_model(model: &Path, out: &Path) -> Result<()> {
         }
         meta["upgraded_from"] =
             serde_json::json!({ "format_version": old_format, "sha256": old_sha });
+        let summary = model_summary(&meta, out)?;
         write_text(
             &out.with_extension("json"),
             &serde_json::to_string_pretty(&meta)?,
         )?;
+        write_text(&out.with_extension("md"), &summary)?;
     }
     write_atomic(out, |w| Ok(w.write_all(&bytes)?))?;
     println!(

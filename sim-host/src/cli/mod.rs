@@ -147,13 +147,13 @@ pub(crate) enum Command {
         #[arg(long, default_value_t = 100)]
         eval_episodes: u64,
     },
-    /// Rewrite a format 2, 3 or 4 `.tfdq` in the current format: the same
+    /// Rewrite a format 2 to 5 `.tfdq` in the current format: the same
     /// network, bit for bit (its self-tests must give the digests they gave;
     /// a re-export would record new calibration states and round
     /// differently). Its `.json` metadata, if beside it, is carried over
     /// with the new size and hash.
     UpgradeModel {
-        /// The format 2, 3 or 4 file.
+        /// The format 2 to 5 file.
         #[arg(long)]
         model: PathBuf,
         /// Where to write the upgraded file (never the input).

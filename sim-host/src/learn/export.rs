@@ -242,6 +242,7 @@ fn quantize_layers(
     h.extend_from_slice(&[0u8; 4 * LAYER_TESTS]); // the layer digests, once sealed
     h.extend_from_slice(&estimate.code().to_le_bytes());
     h.extend_from_slice(&(RELU_STEPS as u32).to_le_bytes());
+    h.extend_from_slice(&[0u8; 4]); // the header digest, once sealed
     if h.len() != HEADER_LEN {
         bail!("header is {} bytes, expected {HEADER_LEN}", h.len());
     }
@@ -490,12 +491,12 @@ pub fn quantize(
     Ok((bytes, agreement))
 }
 
-/// Writes the layer digests, the self-test vectors' digests and the CRC of
-/// a laid-out file: what firmware-core's code computes on it (the code that
-/// runs on the target).
+/// Writes the header and layer digests, the self-test vectors' digests and
+/// the CRC of a laid-out file: what firmware-core's code computes on it
+/// (the code that runs on the target).
 fn seal(bytes: &mut [u8]) -> Result<()> {
     write_crc(bytes)?;
-    let (layer_digests, vectors): (_, Vec<u32>) = {
+    let (header_digest, layer_digests, vectors): (_, _, Vec<u32>) = {
         let aligned = crate::policy::model_bytes::ModelBytes::new(bytes);
         let model = Model::parse(aligned.as_bytes())
             .map_err(|e| anyhow!("the laid-out model does not parse: {e}"))?;
@@ -508,8 +509,9 @@ fn seal(bytes: &mut [u8]) -> Result<()> {
                 vectors.push(net.forward_digest(&input, &mut arena).1);
             }
         }
-        (net.layer_digests(), vectors)
+        (model.header_digest(), net.layer_digests(), vectors)
     };
+    bytes[field::HEADER_DIGEST].copy_from_slice(&header_digest.to_le_bytes());
     for (i, d) in layer_digests.iter().enumerate() {
         let at = field::LAYER_DIGESTS.start + 4 * i;
         bytes[at..at + 4].copy_from_slice(&d.to_le_bytes());
@@ -535,11 +537,14 @@ const FORMAT_4_RELU_MAX: u32 = 255;
 /// Format 4's header ends where the ReLU range goes.
 const FORMAT_4_HEADER_LEN: usize = field::RELU_MAX.start;
 
+/// Format 5's header ends where the header digest goes.
+const FORMAT_5_HEADER_LEN: usize = field::HEADER_DIGEST.start;
+
 /// A file body (no CRC) with its first `header` bytes copied and the
-/// weights of the layers format 5 stores as int16 (all but conv1, conv2) passed
-/// through `convert`; those weights take `wide_bytes` bytes each in `body`
-/// (1 in format 4, 2 in format 5). The sections are found from the shape
-/// fields, which formats 4 and 5 keep at the same offsets.
+/// weights of the layers formats 5 and 6 store as int16 (all but conv1,
+/// conv2) passed through `convert`; those weights take `wide_bytes` bytes
+/// each in `body` (1 in format 4, 2 from format 5). The sections are found
+/// from the shape fields, which formats 4 to 6 keep at the same offsets.
 fn rewrite_wide_layers(
     body: &[u8],
     header: usize,
@@ -634,15 +639,15 @@ fn self_test_digests(body: &[u8], header: usize) -> Vec<[u8; 4]> {
         .collect()
 }
 
-/// The format this build writes of a format 2, 3 or 4 file, computing the
+/// The format this build writes of a format 2 to 5 file, computing the
 /// same network bit for bit: the target estimate field added to formats 2
-/// and 3 (those networks use the last sighting), the ReLU range 255 (their
-/// 8-bit activations), the int8 weights of every layer but conv1 and conv2
-/// written as int16,
-/// the digests recomputed (format 2 digested every accumulator). For
-/// formats 3 and 4 every self-test digest must come out as it was: the
-/// proof that the new file computes what the old one did. A file whose CRC
-/// does not match is refused, not resealed. Returns the bytes and the old
+/// and 3 (those networks use the last sighting), the ReLU range 255 to
+/// formats 2 to 4 (their 8-bit activations), their int8 weights of every
+/// layer but conv1 and conv2 written as int16, the header digest added,
+/// every digest recomputed (format 2 digested every accumulator). For
+/// formats 3 to 5 every self-test digest must come out as it was: the proof
+/// that the new file computes what the old one did. A file whose CRC does
+/// not match is refused, not resealed. Returns the bytes and the old
 /// format.
 pub fn upgrade(old: &[u8]) -> Result<(Vec<u8>, u16)> {
     let version = old
@@ -650,38 +655,50 @@ pub fn upgrade(old: &[u8]) -> Result<(Vec<u8>, u16)> {
         .map(|v| u16::from_le_bytes([v[0], v[1]]))
         .filter(|_| old.get(field::MAGIC) == Some(&MAGIC[..]))
         .context("not a .tfdq model file")?;
-    if !matches!(version, 2..=4) {
-        bail!("model format {version}: only format 2, 3 and 4 files upgrade (format {FORMAT_VERSION} is current; format 1 needs `sim-host export`)");
+    if !matches!(version, 2..=5) {
+        bail!("model format {version}: only format 2 to 5 files upgrade (format {FORMAT_VERSION} is current; format 1 needs `sim-host export`)");
     }
     let crc_at = old.len().checked_sub(4).context("truncated")?;
-    if crc_at < FORMAT_4_HEADER_LEN {
+    let old_header_len = match version {
+        2 | 3 => field::TARGET_ESTIMATE.start,
+        4 => FORMAT_4_HEADER_LEN,
+        _ => FORMAT_5_HEADER_LEN,
+    };
+    if crc_at < old_header_len {
         bail!("the file is shorter than its header: it is damaged, re-export it");
     }
     if crc32(&old[..crc_at]).to_le_bytes() != old[crc_at..] {
         bail!("the file's CRC does not match: it is damaged, re-export it");
     }
-    let format_4 = if version == 4 {
+    let format_5 = if version == 5 {
         old[..crc_at].to_vec()
     } else {
-        // Formats 2 and 3 end their header where the target estimate goes.
-        let (header, rest) = old[..crc_at].split_at(field::TARGET_ESTIMATE.start);
-        let mut bytes = header.to_vec();
-        bytes.extend(TargetEstimate::LastSighting.code().to_le_bytes());
-        bytes.extend_from_slice(rest);
+        let format_4 = if version == 4 {
+            old[..crc_at].to_vec()
+        } else {
+            // Formats 2 and 3 end their header where the target estimate goes.
+            let (header, rest) = old[..crc_at].split_at(field::TARGET_ESTIMATE.start);
+            let mut bytes = header.to_vec();
+            bytes.extend(TargetEstimate::LastSighting.code().to_le_bytes());
+            bytes.extend_from_slice(rest);
+            bytes
+        };
+        let mut bytes = rewrite_wide_layers(&format_4, FORMAT_4_HEADER_LEN, 1, widened)?;
+        bytes.splice(
+            FORMAT_4_HEADER_LEN..FORMAT_4_HEADER_LEN,
+            FORMAT_4_RELU_MAX.to_le_bytes(),
+        );
         bytes
     };
-    let mut bytes = rewrite_wide_layers(&format_4, FORMAT_4_HEADER_LEN, 1, widened)?;
-    bytes.splice(
-        FORMAT_4_HEADER_LEN..FORMAT_4_HEADER_LEN,
-        FORMAT_4_RELU_MAX.to_le_bytes(),
-    );
+    let mut bytes = format_5;
+    bytes.splice(FORMAT_5_HEADER_LEN..FORMAT_5_HEADER_LEN, [0u8; 4]);
     bytes[field::VERSION].copy_from_slice(&FORMAT_VERSION.to_le_bytes());
     bytes[field::HEADER_LEN].copy_from_slice(&(HEADER_LEN as u16).to_le_bytes());
     bytes.extend_from_slice(&[0u8; 4]);
     seal(&mut bytes)?;
     if version >= 3
         && self_test_digests(&bytes, HEADER_LEN)
-            != self_test_digests(&format_4, FORMAT_4_HEADER_LEN)
+            != self_test_digests(&old[..crc_at], old_header_len)
     {
         bail!("the upgraded file does not reproduce the old file's self-tests: this build computes another network");
     }
@@ -714,14 +731,23 @@ mod tests {
     }
 
     /// A current file of the last sighting with int8-valued weights as
-    /// format `version` (2, 3 or 4) wrote it: the same network and states,
-    /// no ReLU range (and for 2 and 3 no target estimate) field, format 2
-    /// with other digests, its own CRC.
+    /// format `version` (2 to 5) wrote it: the same network and states, no
+    /// header digest, for 2 to 4 int8 weights and no ReLU range (and for 2
+    /// and 3 no target estimate) field, format 2 with other digests, its
+    /// own CRC.
     fn as_old_format(current: &[u8], version: u16) -> Vec<u8> {
         let body = &current[..current.len() - 4];
-        let mut bytes = rewrite_wide_layers(body, HEADER_LEN, 2, narrowed).unwrap();
-        bytes.drain(field::RELU_MAX);
-        let mut header_len = FORMAT_4_HEADER_LEN;
+        let mut bytes = if version == 5 {
+            body.to_vec()
+        } else {
+            rewrite_wide_layers(body, HEADER_LEN, 2, narrowed).unwrap()
+        };
+        bytes.drain(field::HEADER_DIGEST);
+        let mut header_len = FORMAT_5_HEADER_LEN;
+        if version < 5 {
+            bytes.drain(field::RELU_MAX);
+            header_len = FORMAT_4_HEADER_LEN;
+        }
         if version < 4 {
             bytes.drain(field::TARGET_ESTIMATE);
             header_len = field::TARGET_ESTIMATE.start;
@@ -737,9 +763,9 @@ mod tests {
     }
 
     #[test]
-    fn format_2_3_and_4_files_upgrade_to_the_current_file_of_the_same_network() {
+    fn format_2_to_5_files_upgrade_to_the_current_file_of_the_same_network() {
         let current = specialist();
-        for version in [2, 3, 4] {
+        for version in [2, 3, 4, 5] {
             let old = as_old_format(&current, version);
             assert_eq!(upgrade(&old).unwrap(), (current.clone(), version));
         }
@@ -747,20 +773,22 @@ mod tests {
 
     #[test]
     fn an_upgrade_that_would_change_the_network_is_refused() {
-        let mut old = as_old_format(&specialist(), 4);
-        // A self-test digest the old file's network does not give.
-        let at = FORMAT_4_HEADER_LEN + 4 * OBSERVATION_LEN;
-        old[at] ^= 1;
-        write_crc(&mut old).unwrap();
-        let msg = format!("{:#}", upgrade(&old).unwrap_err());
-        assert!(msg.contains("does not reproduce"), "{msg}");
+        for (version, header_len) in [(4, FORMAT_4_HEADER_LEN), (5, FORMAT_5_HEADER_LEN)] {
+            let mut old = as_old_format(&specialist(), version);
+            // A self-test digest the old file's network does not give.
+            let at = header_len + 4 * OBSERVATION_LEN;
+            old[at] ^= 1;
+            write_crc(&mut old).unwrap();
+            let msg = format!("{:#}", upgrade(&old).unwrap_err());
+            assert!(msg.contains("does not reproduce"), "{msg}");
+        }
     }
 
     #[test]
     fn upgrade_refuses_current_damaged_and_foreign_files() {
         let current = specialist();
         let msg = |r: Result<(Vec<u8>, u16)>| format!("{:#}", r.unwrap_err());
-        assert!(msg(upgrade(&current)).contains("only format 2, 3 and 4"));
+        assert!(msg(upgrade(&current)).contains("only format 2 to 5"));
         let mut damaged = as_old_format(&current, 3);
         damaged[HEADER_LEN + 100] ^= 1;
         assert!(msg(upgrade(&damaged)).contains("CRC"));

@@ -218,7 +218,6 @@ fn main() {
     println!("cargo:rerun-if-changed=memory.x");
     println!("cargo:rerun-if-changed=src/cases.rs");
     println!("cargo:rerun-if-changed=src/trace.rs");
-    println!("cargo:rerun-if-changed={MODEL}");
 
     let mut inputs = Inputs {
         rng: ChaCha8Rng::seed_from_u64(SEED),
@@ -268,28 +267,64 @@ fn main() {
     std::fs::write(out_dir.join("trace.rs"), controller_trace()).expect("write trace.rs");
     mission_file(&out_dir);
     signing_key_file(&out_dir);
+    model_key_file(&out_dir);
+}
+
+/// The model the images link: the file `TFDQ_MODEL` names (a signed copy,
+/// say), else the shipped one. Its path goes to the images as
+/// `TFDQ_MODEL_PATH`.
+fn model_path() -> PathBuf {
+    println!("cargo:rerun-if-env-changed=TFDQ_MODEL");
+    let path = match std::env::var_os("TFDQ_MODEL") {
+        Some(p) => PathBuf::from(p),
+        None => PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(SHIPPED_MODEL),
+    };
+    println!("cargo:rerun-if-changed={}", path.display());
+    println!("cargo:rustc-env=TFDQ_MODEL_PATH={}", path.display());
+    path
+}
+
+/// The public key the images trust models from: the 32 raw bytes in the
+/// file `TFDQ_MODEL_KEY` names (`sim-host keygen` writes `NAME.pub`), else
+/// none (the images load unsigned models too).
+fn model_key_file(out_dir: &std::path::Path) {
+    key_file(out_dir, "TFDQ_MODEL_KEY", "MODEL_KEY", "model public key");
 }
 
 /// The companion image's MAVLink 2 signing key: the 32 raw bytes in the
 /// file `TFDQ_SIGNING_KEY` names (what `sim-host fly --pil --signing-key`
 /// writes), else none (the image does not sign).
 fn signing_key_file(out_dir: &std::path::Path) {
-    println!("cargo:rerun-if-env-changed=TFDQ_SIGNING_KEY");
-    let key = std::env::var_os("TFDQ_SIGNING_KEY").map(|p| {
+    key_file(out_dir, "TFDQ_SIGNING_KEY", "SIGNING_KEY", "signing key");
+}
+
+/// Writes `OUT_DIR/<const, lower case>.rs` with `const NAME: Option<[u8; 32]>`:
+/// the 32 raw bytes of the file the environment variable `var` names, else
+/// `None`.
+fn key_file(out_dir: &std::path::Path, var: &str, name: &str, what: &str) {
+    println!("cargo:rerun-if-env-changed={var}");
+    let key = std::env::var_os(var).map(|p| {
         let p = PathBuf::from(p);
         println!("cargo:rerun-if-changed={}", p.display());
-        let bytes = std::fs::read(&p).expect("TFDQ_SIGNING_KEY names a readable file");
-        <[u8; 32]>::try_from(bytes.as_slice()).expect("TFDQ_SIGNING_KEY holds 32 raw bytes")
+        let bytes = std::fs::read(&p)
+            .unwrap_or_else(|e| panic!("{var} names {}, which cannot be read: {e}", p.display()));
+        <[u8; 32]>::try_from(bytes.as_slice()).unwrap_or_else(|_| {
+            panic!(
+                "{var}: a {what} is 32 raw bytes, {} has {}",
+                p.display(),
+                bytes.len()
+            )
+        })
     });
     let source = match key {
         Some(k) => format!("Some({k:?})"),
         None => "None".to_string(),
     };
     std::fs::write(
-        out_dir.join("signing_key.rs"),
-        format!("/// The signing key built in (`TFDQ_SIGNING_KEY`).\nconst SIGNING_KEY: Option<[u8; 32]> = {source};\n"),
+        out_dir.join(format!("{}.rs", name.to_lowercase())),
+        format!("/// The {what} built in (`{var}`).\nconst {name}: Option<[u8; 32]> = {source};\n"),
     )
-    .expect("write signing_key.rs");
+    .unwrap_or_else(|e| panic!("cannot write the {what}'s source: {e}"));
 }
 
 /// The companion image's mission: the file `TFDQ_MISSION` names (what
@@ -326,13 +361,15 @@ fn mission_file(out_dir: &std::path::Path) {
 }
 
 /// The shipped model, relative to this crate.
-const MODEL: &str = "../models/tfddqn.tfdq";
+const SHIPPED_MODEL: &str = "../models/tfddqn.tfdq";
 
 /// Flies the closed-loop trace with the host's controller; returns the Rust
 /// source of its observations and decisions.
 fn controller_trace() -> String {
     use firmware_core::controller::Controller;
-    let bytes = std::fs::read(MODEL).expect("models/tfddqn.tfdq is shipped");
+    let path = model_path();
+    let bytes = std::fs::read(&path)
+        .unwrap_or_else(|e| panic!("cannot read the model {}: {e}", path.display()));
     // At a 4-byte boundary, as the parser needs it.
     let mut words = vec![0u32; bytes.len().div_ceil(4)];
     bytemuck::cast_slice_mut::<u32, u8>(&mut words)[..bytes.len()].copy_from_slice(&bytes);

@@ -69,6 +69,8 @@ fn the_cortex_m4_image_flies_the_sitl_vehicle_over_its_usart() {
         build: true,
         tlog: Some(tlog.clone()),
         signing_key: Some(SigningKey::new(key)),
+        model: None,
+        model_key: None,
     });
     let report = fly_companion(
         &settings(STEPS),

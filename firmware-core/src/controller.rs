@@ -239,7 +239,7 @@ impl<'a, A: BorrowMut<Arena>> Controller<'a, A> {
         // The self-tests run in the controller's own arena: no second arena
         // on the stack of a small device.
         let model = *controller.net.model();
-        if model.header_digest() != model.header_digest {
+        if model.header_digest() != model.expected_header_digest() {
             return Err(ModelError::HeaderDigestMismatch);
         }
         let digests = controller.net.layer_digests();

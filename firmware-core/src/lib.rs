@@ -13,6 +13,8 @@
 //! - [`safety`]: the hard safety filter over the six actions;
 //! - [`track`]: what the controller knows of the target (last report,
 //!   velocity, `t_nv`);
+//! - [`model`], [`qnet`]: the model file and the integer Q-network;
+//! - [`model_signature`]: Ed25519-signed model files;
 //! - [`observe`]: the Q-network's input, an egocentric grid and scalars;
 //! - [`roads`]: the road grid and a target's state on it;
 //! - [`belief`]: where a lost target may be on its roads (a Bayes filter);
@@ -53,6 +55,7 @@ pub mod geometry;
 #[cfg(feature = "mission")]
 pub mod mission;
 pub mod model;
+pub mod model_signature;
 pub mod observe;
 pub mod qnet;
 pub mod recovery;

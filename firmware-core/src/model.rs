@@ -30,7 +30,10 @@
 //! fc1, scalar part   weights (i16, [out][scalar], paired), out × (multiplier, exponent: i32)
 //! fc2                weights (i16, [action][hidden]), action × (bias: i32, Q scale: f32)
 //! CRC-32 (IEEE) of every byte before it
+//! signature          optional: "TFDS", Ed25519 over every byte before it (64 bytes)
 //! ```
+//!
+//! The signature is [`crate::model_signature`]'s.
 //!
 //! "Paired": weights go by pairs of output channels, four inputs of one
 //! then four of the other; int8 fours are [`kernels::INTERLEAVE`]d for
@@ -55,6 +58,7 @@
 //! `sim-host upgrade-model`.
 
 use crate::action::ACTION_COUNT;
+use crate::model_signature::{self, TRAILER_LEN};
 use crate::observe::{TargetEstimate, GRID_CHANNELS, GRID_SIZE, OBSERVATION_LEN, SCALARS};
 use crate::qnet::kernels::{
     self, ConvShape, WeightWidth, Weights, CHANNEL_RECORD, MAX_EXPONENT, MAX_RELU_OFFSET,
@@ -189,6 +193,13 @@ pub enum ModelError {
     Misaligned,
     /// The target estimate's code is not one this build encodes.
     UnknownTargetEstimate(u32),
+    /// A build that trusts a key was given a file without a signature
+    /// ([`crate::model_signature`]).
+    Unsigned,
+    /// The file's signature is not the trusted key's signature of its bytes.
+    SignatureMismatch,
+    /// The trusted public key is not a point of the curve.
+    BadModelKey,
 }
 
 impl core::fmt::Display for ModelError {
@@ -239,6 +250,15 @@ impl core::fmt::Display for ModelError {
                 f,
                 "the model's target estimate (code {code}) is not one this build encodes"
             ),
+            Self::Unsigned => f.write_str(
+                "the model file is not signed, and this controller loads only signed models \
+                 (`sim-host sign-model` signs one)",
+            ),
+            Self::SignatureMismatch => f.write_str(
+                "the model file's signature is not the trusted key's: the file was changed \
+                 after signing, or signed with another key",
+            ),
+            Self::BadModelKey => f.write_str("the model public key is not an Ed25519 key"),
         }
     }
 }
@@ -256,6 +276,12 @@ fn u16_at(b: &[u8], at: usize) -> Result<u16, ModelError> {
 
 fn i32_at(b: &[u8], at: usize) -> Result<i32, ModelError> {
     bytes_at(b, at).map(i32::from_le_bytes)
+}
+
+/// The word at `at` of a parsed file's header (0 past its end, which
+/// [`Model::parse`] rules out).
+fn u32_at(b: &[u8], at: usize) -> u32 {
+    bytes_at(b, at).map_or(0, u32::from_le_bytes)
 }
 
 fn f32_at(b: &[u8], at: usize) -> Result<f32, ModelError> {
@@ -358,8 +384,6 @@ pub struct Model<'a> {
     pub scalar_quant: [InputQuant; SCALARS],
     /// Expected digests of the layers' words.
     pub layer_digests: [u32; LAYER_TESTS],
-    /// Expected digest of the header's fields.
-    pub header_digest: u32,
     /// Where the observation places the target for this network.
     pub target_estimate: TargetEstimate,
     /// Highest offset of every hidden activation.
@@ -610,6 +634,14 @@ impl<'a> Model<'a> {
         let fc1_scalars = dense(SCALARS, hidden, FC1_WIDTH, REQUANT_RECORD)?;
         let fc2 = dense(hidden, ACTION_COUNT, FC2_WIDTH, 2)?;
         let end = cursor.at;
+        // A signed file's trailer is set aside (model_signature checks it).
+        let bytes = if bytes.len() == end + 4 + TRAILER_LEN {
+            let (model, _) =
+                model_signature::split_trailer(bytes, end + 4).ok_or(ModelError::TrailingBytes)?;
+            model
+        } else {
+            bytes
+        };
         if bytes.len() < end + 4 {
             return Err(ModelError::Truncated);
         }
@@ -628,6 +660,10 @@ impl<'a> Model<'a> {
         for (i, q) in scalar_quant.iter_mut().enumerate() {
             *q = quant_at(field::SCALAR_QUANT.start + 8 * i)?;
         }
+        let mut layer_digests = [0u32; LAYER_TESTS];
+        for (i, d) in layer_digests.iter_mut().enumerate() {
+            *d = i32_at(bytes, field::LAYER_DIGESTS.start + 4 * i)? as u32;
+        }
         let code = i32_at(bytes, field::TARGET_ESTIMATE.start)? as u32;
         let target_estimate =
             TargetEstimate::from_code(code).ok_or(ModelError::UnknownTargetEstimate(code))?;
@@ -635,11 +671,6 @@ impl<'a> Model<'a> {
         if !(1..=MAX_RELU_OFFSET).contains(&relu_max) {
             return Err(ModelError::BadQuantization);
         }
-        let mut layer_digests = [0u32; LAYER_TESTS];
-        for (i, d) in layer_digests.iter_mut().enumerate() {
-            *d = i32_at(bytes, field::LAYER_DIGESTS.start + 4 * i)? as u32;
-        }
-        let header_digest = i32_at(bytes, field::HEADER_DIGEST.start)? as u32;
         Ok(Self {
             convs,
             fc1_grid,
@@ -648,12 +679,16 @@ impl<'a> Model<'a> {
             grid_quant,
             scalar_quant,
             layer_digests,
-            header_digest,
             target_estimate,
             relu_max,
             self_tests: self_test_bytes,
             bytes,
         })
+    }
+
+    /// The header's digest the file records ([`field::HEADER_DIGEST`]).
+    pub fn expected_header_digest(&self) -> u32 {
+        u32_at(self.bytes, field::HEADER_DIGEST.start)
     }
 
     /// FNV-1a of the header's words but the digests' (its magic, version,
@@ -708,7 +743,8 @@ impl<'a> Model<'a> {
         4 * words
     }
 
-    /// The whole file.
+    /// The model file without its signature trailer: what a signature
+    /// covers.
     pub fn bytes(&self) -> &'a [u8] {
         self.bytes
     }

@@ -12,6 +12,7 @@ use firmware_core::config::Config;
 use firmware_core::controller::{Controller, Observation};
 use firmware_core::geometry::ObstacleMap;
 use firmware_core::model::{crc32, field, Aligned, Model, ModelError, HEADER_LEN, SELF_TEST_LEN};
+use firmware_core::model_signature::{self, ModelKey, SIGNATURE_MAGIC, TRAILER_LEN};
 use firmware_core::qnet::kernels::MAX_WIDE_WEIGHT;
 use proptest::prelude::*;
 
@@ -539,4 +540,96 @@ enum Change {
     Flip(u32),
     /// Add this to the field's value.
     Step(i64),
+}
+
+/// The shipped model signed with the key of `seed`, as `sim-host
+/// sign-model` signs it.
+fn signed(seed: u8) -> (Vec<u8>, ModelKey) {
+    use ed25519_dalek::Signer;
+    let key = ed25519_dalek::SigningKey::from_bytes(&[seed; 32]);
+    let mut bytes = MODEL.to_vec();
+    let signature = key.sign(MODEL).to_bytes();
+    bytes.extend(SIGNATURE_MAGIC);
+    bytes.extend(signature);
+    let public = ModelKey::from_bytes(&key.verifying_key().to_bytes()).unwrap();
+    (bytes, public)
+}
+
+/// The verdict of a build trusting `key` on `bytes`: the signature, then
+/// the controller.
+fn trusted(bytes: &[u8], key: &ModelKey) -> Result<(), ModelError> {
+    let mut words = vec![0u32; bytes.len().div_ceil(4)];
+    bytemuck::cast_slice_mut::<u32, u8>(&mut words)[..bytes.len()].copy_from_slice(bytes);
+    let aligned = &bytemuck::cast_slice::<u32, u8>(&words)[..bytes.len()];
+    model_signature::verify(aligned, key)?;
+    controller(aligned)
+}
+
+#[test]
+fn a_signed_model_loads_with_its_key_and_without_one() {
+    let (bytes, key) = signed(7);
+    assert_eq!(bytes.len(), MODEL.len() + TRAILER_LEN);
+    assert_eq!(trusted(&bytes, &key), Ok(()));
+    // A build without a key sets the trailer aside and decides alike.
+    assert_eq!(decisions(&bytes), decisions(MODEL));
+}
+
+#[test]
+fn unsigned_wrongly_signed_and_changed_files_are_refused_by_a_keyed_build() {
+    let (bytes, key) = signed(7);
+    let (other, other_key) = signed(8);
+    assert_eq!(trusted(MODEL, &key), Err(ModelError::Unsigned));
+    assert_eq!(trusted(&other, &key), Err(ModelError::SignatureMismatch));
+    assert_eq!(
+        trusted(&bytes, &other_key),
+        Err(ModelError::SignatureMismatch)
+    );
+    // A model substituted and sealed, its digests and CRC recomputed, and
+    // the original signature kept.
+    let mut substituted = resealed_with_digests({
+        let mut b = MODEL.to_vec();
+        b[field::TARGET_ESTIMATE.start] = 1;
+        b
+    });
+    substituted.extend_from_slice(&bytes[MODEL.len()..]);
+    assert_eq!(
+        trusted(&substituted, &key),
+        Err(ModelError::SignatureMismatch)
+    );
+    // A trailer with another magic, or cut short, is no signature.
+    let mut foreign = bytes.clone();
+    foreign[MODEL.len()] ^= 0x20;
+    assert_eq!(trusted(&foreign, &key), Err(ModelError::TrailingBytes));
+    for cut in [1, 32, TRAILER_LEN - 1] {
+        assert_eq!(
+            trusted(&bytes[..bytes.len() - cut], &key),
+            Err(ModelError::TrailingBytes),
+            "{cut} bytes cut"
+        );
+    }
+    // Not a point of the curve.
+    let mut not_a_point = [0u8; 32];
+    not_a_point[0] = 2;
+    not_a_point[31] = 0x7f;
+    assert!(
+        (0u8..=255).any(|b| {
+            not_a_point[1] = b;
+            ModelKey::from_bytes(&not_a_point) == Err(ModelError::BadModelKey)
+        }),
+        "no invalid key found"
+    );
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(512))]
+
+    /// One byte of a signed file flipped anywhere (model, magic or
+    /// signature): a keyed build refuses it.
+    #[test]
+    fn a_signed_file_with_any_byte_flipped_is_refused(pick in any::<prop::sample::Index>(), flip in 1u8..) {
+        let (mut bytes, key) = signed(7);
+        let at = pick.index(bytes.len());
+        bytes[at] ^= flip;
+        prop_assert!(trusted(&bytes, &key).is_err(), "byte {} ^ {:#x} accepted", at, flip);
+    }
 }

@@ -27,19 +27,15 @@ mod vectors {
 
 const _: () = assert!(vectors::TRACE_OBSERVATIONS.len() == trace::TRACE_STEPS);
 
-/// The shipped model, linked into flash.
-static MODEL: &[u8] = &ALIGNED_MODEL.0;
-static ALIGNED_MODEL: &firmware_core::model::Aligned<[u8]> =
-    &firmware_core::model::Aligned(*include_bytes!(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../models/tfddqn.tfdq"
-    )));
+mod model_file;
+use model_file::MODEL;
 
 /// Where the report goes: semihosting on the target, stdout on the host.
 trait Report {
     fn mismatch(&mut self, index: usize, case: &Case, word: usize, got: u32);
     fn decision_mismatch(&mut self, step: usize, word: usize, got: u32, expected: u32);
     fn summary(&mut self, passed: usize, failed: usize);
+    fn model_refused(&mut self, error: firmware_core::model::ModelError);
 }
 
 /// Mismatches printed in full; the rest are only counted.
@@ -63,6 +59,12 @@ fn run(report: &mut impl Report) -> bool {
                 failed += 1;
             }
         }
+    }
+    // An image built with a model key loads only a model signed by it.
+    if let Err(e) = model_file::check_signature() {
+        report.model_refused(e);
+        report.summary(passed, failed + vectors::TRACE_DECISIONS.len());
+        return false;
     }
     let controller = trace::config().and_then(|config| {
         firmware_core::controller::Controller::new(MODEL, &config, trace::obstacles()).ok()
@@ -133,6 +135,10 @@ mod target {
         fn summary(&mut self, passed: usize, failed: usize) {
             hprintln!("cortex-m4 parity: {} passed, {} failed", passed, failed);
         }
+
+        fn model_refused(&mut self, error: firmware_core::model::ModelError) {
+            hprintln!("model refused: {}", error);
+        }
     }
 
     #[entry]
@@ -175,6 +181,10 @@ fn main() -> std::process::ExitCode {
 
         fn summary(&mut self, passed: usize, failed: usize) {
             println!("host parity: {passed} passed, {failed} failed");
+        }
+
+        fn model_refused(&mut self, error: firmware_core::model::ModelError) {
+            println!("model refused: {error}");
         }
     }
 

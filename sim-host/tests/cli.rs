@@ -744,10 +744,7 @@ fn fly_pil_refuses_what_the_image_cannot_fly() {
         .unwrap();
     assert_eq!(run.status.code(), Some(1));
     let stderr = String::from_utf8_lossy(&run.stderr);
-    assert!(
-        stderr.contains("flies the model linked into the image"),
-        "{stderr}"
-    );
+    assert!(stderr.contains("other.tfdq: invalid model"), "{stderr}");
     assert!(!out.join("flight").exists(), "nothing written");
     std::fs::remove_dir_all(&out).unwrap();
 }
@@ -871,12 +868,13 @@ fn a_connected_flight_is_labelled_with_the_configuration_flown() {
     let flag = Arc::clone(&stop);
     let vehicle = std::thread::spawn(move || sitl.run(&flag));
     let flight = out.join("flight");
+    // The model flown signed, and the flight trusting its key only.
+    let (signed, public) = signed_model(&out);
     let r = sim_host()
         .args(["fly", "--no-map", "--no-tlog", "--model"])
-        .arg(concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/../models/tfddqn.tfdq"
-        ))
+        .arg(&signed)
+        .arg("--model-key")
+        .arg(&public)
         .arg("--connect")
         .arg(format!("udpin:127.0.0.1:{port}"))
         .arg("--config")
@@ -910,6 +908,105 @@ fn a_connected_flight_is_labelled_with_the_configuration_flown() {
     );
     assert!(json["direct"].is_null(), "{json}");
     assert_eq!(json["steps"], 30, "{json}");
+    std::fs::remove_dir_all(&out).unwrap();
+}
+
+/// A key pair made by `keygen` in `dir` and the shipped model signed with
+/// it by `sign-model`: the signed file and the public key file.
+fn signed_model(dir: &Path) -> (PathBuf, PathBuf) {
+    let key = dir.join("model.key");
+    let keygen = sim_host()
+        .arg("keygen")
+        .arg("--out")
+        .arg(&key)
+        .output()
+        .unwrap();
+    assert!(
+        keygen.status.success(),
+        "{}",
+        String::from_utf8_lossy(&keygen.stderr)
+    );
+    let signed = dir.join("signed.tfdq");
+    let sign = sim_host()
+        .args(["sign-model", "--model"])
+        .arg(root().join("models/tfddqn.tfdq"))
+        .arg("--key")
+        .arg(&key)
+        .arg("--out")
+        .arg(&signed)
+        .output()
+        .unwrap();
+    assert!(
+        sign.status.success(),
+        "{}",
+        String::from_utf8_lossy(&sign.stderr)
+    );
+    (signed, dir.join("model.key.pub"))
+}
+
+#[test]
+fn a_flight_with_a_model_key_refuses_unsigned_and_wrongly_signed_models_in_one_line() {
+    let out = scratch("model-key");
+    std::fs::create_dir_all(&out).unwrap();
+    let (signed, public) = signed_model(&out);
+    let other = out.join("other");
+    std::fs::create_dir_all(&other).unwrap();
+    let (other_signed, _) = signed_model(&other);
+    let mut flipped = std::fs::read(&signed).unwrap();
+    let last = flipped.len() - 1;
+    flipped[last] ^= 1;
+    let flipped_path = out.join("flipped.tfdq");
+    std::fs::write(&flipped_path, flipped).unwrap();
+    let shipped = root().join("models/tfddqn.tfdq");
+    for (model, expected) in [
+        (&shipped, "is not signed"),
+        (&other_signed, "signed with another key"),
+        (&flipped_path, "signed with another key"),
+    ] {
+        let flight = out.join("flight");
+        let r = sim_host()
+            .args(["fly", "--model"])
+            .arg(model)
+            .arg("--model-key")
+            .arg(&public)
+            .arg("--out")
+            .arg(&flight)
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&r.stderr);
+        assert_eq!(r.status.code(), Some(1), "{stderr}");
+        assert!(stderr.contains(expected), "{model:?}: {stderr}");
+        assert_eq!(stderr.trim().lines().count(), 1, "{stderr}");
+        assert!(!flight.exists(), "nothing written");
+    }
+    // A key is never overwritten, a model never signed over itself, and a
+    // key file that is not 32 bytes is named with its length.
+    let again = sim_host()
+        .arg("keygen")
+        .arg("--out")
+        .arg(out.join("model.key"))
+        .output()
+        .unwrap();
+    assert_eq!(again.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&again.stderr).contains("never overwritten"));
+    let over = sim_host()
+        .args(["sign-model", "--model"])
+        .arg(&signed)
+        .arg("--key")
+        .arg(out.join("model.key"))
+        .arg("--out")
+        .arg(&signed)
+        .output()
+        .unwrap();
+    assert_eq!(over.status.code(), Some(1));
+    let short = sim_host()
+        .args(["fly", "--model-key"])
+        .arg(&shipped)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&short.stderr);
+    assert_eq!(short.status.code(), Some(1), "{stderr}");
+    assert!(stderr.contains("32 raw bytes"), "{stderr}");
     std::fs::remove_dir_all(&out).unwrap();
 }
 

@@ -44,7 +44,12 @@ mod stack;
 mod panic_proof;
 
 #[cfg(target_os = "none")]
+#[path = "../model_file.rs"]
+mod model_file;
+
+#[cfg(target_os = "none")]
 mod target {
+    use super::model_file::{self, MODEL};
     use core::arch::asm;
     use core::mem::MaybeUninit;
     use core::sync::atomic::{AtomicU32, Ordering};
@@ -101,12 +106,7 @@ mod target {
 
     include!(concat!(env!("OUT_DIR"), "/signing_key.rs"));
 
-    /// The shipped model and the mission, linked into flash.
-    static MODEL: &firmware_core::model::Aligned<[u8]> =
-        &firmware_core::model::Aligned(*include_bytes!(concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/../models/tfddqn.tfdq"
-        )));
+    /// The mission, linked into flash.
     static MISSION: &[u8] = include_bytes!(env!("TFDQ_MISSION_FILE"));
 
     /// The vector table in RAM (512-byte aligned: VTOR's rule for 98 entries).
@@ -275,8 +275,12 @@ mod target {
         let (arena, slot) = (&raw mut ARENA, &raw mut CONTROLLER);
         // SAFETY: as above.
         let (arena, slot) = unsafe { (&mut *arena, &mut *slot) };
+        if model_file::check_signature().is_err() {
+            text("error", "the model is not signed by this image's model key");
+            return false;
+        }
         let controller = match Controller::with_arena(
-            &MODEL.0,
+            MODEL,
             &mission.config,
             mission.obstacles.clone(),
             arena,

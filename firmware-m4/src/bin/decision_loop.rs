@@ -31,13 +31,9 @@ mod recorded {
 
 use firmware_core::controller::Controller;
 
-/// The shipped model, linked into flash.
-static MODEL: &[u8] = &ALIGNED_MODEL.0;
-static ALIGNED_MODEL: &firmware_core::model::Aligned<[u8]> =
-    &firmware_core::model::Aligned(*include_bytes!(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../models/tfddqn.tfdq"
-    )));
+#[path = "../model_file.rs"]
+mod model_file;
+use model_file::MODEL;
 
 /// One pass of the decision loop over the trace; returns a checksum of the
 /// decisions so none is optimised away.
@@ -54,11 +50,12 @@ fn decision_loop<A: core::borrow::BorrowMut<firmware_core::qnet::Arena>>(
 
 #[cfg(target_os = "none")]
 mod target {
-    use super::{decision_loop, recorded, stack, trace, MODEL};
+    use super::{decision_loop, model_file, recorded, stack, trace, MODEL};
     use core::arch::asm;
     use core::mem::MaybeUninit;
+    use core::sync::atomic::{AtomicU32, Ordering};
     use cortex_m::peripheral::{syst::SystClkSource, Peripherals, SYST};
-    use cortex_m_rt::entry;
+    use cortex_m_rt::{entry, exception};
     use cortex_m_semihosting::debug;
     use firmware_core::controller::Controller;
     use firmware_core::qnet::{Arena, Probe, Stage};
@@ -99,6 +96,31 @@ mod target {
         start.wrapping_sub(end) & SYST_MASK
     }
 
+    /// SysTick wraps since [`long_ticks`] started counting.
+    static WRAPS: AtomicU32 = AtomicU32::new(0);
+
+    #[exception]
+    fn SysTick() {
+        WRAPS.fetch_add(1, Ordering::Relaxed);
+    }
+
+    /// Ticks `f` takes, however many: SysTick's interrupt counts its wraps
+    /// (the interrupt's own instructions are counted too, a few dozen per
+    /// 2^24 ticks). The counter starts cleared: 0 until the next tick
+    /// reloads it, which raises no interrupt, so 0 counts as a full period.
+    fn long_ticks(syst: &mut SYST, f: impl FnOnce()) -> u64 {
+        syst.clear_current();
+        WRAPS.store(0, Ordering::Relaxed);
+        syst.enable_interrupt();
+        let start = SYST::get_current();
+        f();
+        let end = SYST::get_current();
+        syst.disable_interrupt();
+        let period = u64::from(SYST_MASK) + 1;
+        let start = if start == 0 { period } else { u64::from(start) };
+        u64::from(WRAPS.load(Ordering::Relaxed)) * period + start - u64::from(end)
+    }
+
     #[entry]
     fn main() -> ! {
         let ok = run();
@@ -130,6 +152,21 @@ mod target {
         report!("calibration_instructions: {}", 2 * CALIBRATION_ITERATIONS);
         report!("calibration_ticks: {}", calibration);
         report!("empty_ticks: {}", ticks(|| {}));
+
+        // An image built with a model key verifies the model's signature
+        // first (one long measurement: SysTick's wraps are counted).
+        let mut verdict = Ok(false);
+        let verify = long_ticks(&mut p.SYST, || verdict = model_file::check_signature());
+        match verdict {
+            Ok(true) => {
+                report!("verify_ticks: {}", verify);
+            }
+            Ok(false) => {}
+            Err(e) => {
+                report!("error: the model is refused: {}", e);
+                return false;
+            }
+        }
 
         let Some(config) = trace::config() else {
             return false;
@@ -311,6 +348,10 @@ mod target {
 /// On the host the loop runs once, a check that it builds and decides.
 #[cfg(not(target_os = "none"))]
 fn main() {
+    if let Err(e) = model_file::check_signature() {
+        println!("the model is refused: {e}");
+        return;
+    }
     let config = trace::config();
     let controller = config.and_then(|c| Controller::new(MODEL, &c, trace::obstacles()).ok());
     match controller {

@@ -16,9 +16,14 @@ pub(crate) fn export(
     calibration: u64,
     agreement: u64,
     eval_episodes: u64,
+    sign: Option<&Path>,
 ) -> Result<()> {
     use sha2::Digest;
     check_out_file(out)?;
+    // The key is read before the long work, so a wrong path fails at once.
+    let signer = sign
+        .map(sim_host::policy::model_keys::read_secret_key)
+        .transpose()?;
     let settings = SimConfig::load(&run.join("config.toml"))?;
     let text = std::fs::read_to_string(run.join("checkpoint.json"))
         .with_context(|| format!("{} is not a training run", run.display()))?;
@@ -88,11 +93,19 @@ pub(crate) fn export(
         .map_or("unknown".into(), |o| {
             String::from_utf8_lossy(&o.stdout).trim().to_string()
         });
+    let (bytes, signed_by) = match &signer {
+        Some(key) => (
+            sim_host::policy::model_keys::sign(&bytes, key)?,
+            Some(public_hex(key)?),
+        ),
+        None => (bytes, None),
+    };
     let sha256 = format!("{:x}", sha2::Sha256::digest(&bytes));
     let metadata = serde_json::json!({
         "file": out.file_name().map(|f| f.to_string_lossy().to_string()),
         "format_version": firmware_core::model::FORMAT_VERSION,
         "calibration_episodes": calibration,
+        "signed_by": signed_by,
         "bytes": bytes.len(),
         "sha256": sha256,
         "git_revision": git,
@@ -139,6 +152,75 @@ pub(crate) fn export(
         "wrote {} ({} bytes, sha256 {sha256})",
         out.display(),
         bytes.len()
+    );
+    Ok(())
+}
+
+/// Whether a controller of the default configuration loads `bytes` (at a
+/// 4-byte boundary): the file parses, its digests match and its
+/// self-tests pass.
+fn passes_self_tests(bytes: &[u8]) -> Result<()> {
+    let config = firmware_core::config::Config::default()
+        .validate()
+        .map_err(|e| anyhow::anyhow!("default configuration: {e:?}"))?;
+    firmware_core::controller::Controller::new(
+        bytes,
+        &config,
+        firmware_core::geometry::ObstacleMap::new(),
+    )
+    .map(|_| ())
+    .map_err(|e| anyhow::anyhow!("{e}"))
+}
+
+/// The public key of `key`, as hex.
+fn public_hex(key: &ed25519_dalek::SigningKey) -> Result<String> {
+    let public =
+        firmware_core::model_signature::ModelKey::from_bytes(&key.verifying_key().to_bytes())
+            .map_err(|e| anyhow::anyhow!("the signing key: {e}"))?;
+    Ok(sim_host::policy::model_keys::hex(&public))
+}
+
+/// `keygen`: a new key pair for signing models.
+pub(crate) fn keygen(out: &Path) -> Result<()> {
+    check_out_file(out)?;
+    let public = sim_host::policy::model_keys::generate(out)?;
+    println!(
+        "wrote {} (secret: keep it off the aircraft) and {} (public key {})",
+        out.display(),
+        sim_host::policy::model_keys::public_key_path(out).display(),
+        sim_host::policy::model_keys::hex(&public)
+    );
+    Ok(())
+}
+
+/// `sign-model`: `model` signed with the secret key `key`, written to `out`
+/// once the signed file passes its self-tests and verifies.
+pub(crate) fn sign_model(model: &Path, key: &Path, out: &Path) -> Result<()> {
+    use sha2::Digest;
+    use sim_host::policy::model_bytes::{read_model, ModelBytes};
+    use sim_host::policy::model_keys;
+    if model == out {
+        bail!("--out must differ from --model: the original is kept");
+    }
+    check_out_file(out)?;
+    let secret = model_keys::read_secret_key(key)?;
+    let bytes = read_model(model, "--model")?;
+    let signed = model_keys::sign(&bytes, &secret)
+        .with_context(|| format!("cannot sign {}", model.display()))?;
+    let aligned = ModelBytes::new(&signed);
+    passes_self_tests(aligned.as_bytes())
+        .with_context(|| format!("{} fails its self-tests", model.display()))?;
+    let public =
+        firmware_core::model_signature::ModelKey::from_bytes(&secret.verifying_key().to_bytes())
+            .map_err(|e| anyhow::anyhow!("the signing key: {e}"))?;
+    model_keys::verify(aligned.as_bytes(), &public, out)?;
+    write_atomic(out, |w| Ok(w.write_all(&signed)?))?;
+    println!(
+        "wrote {} ({} bytes, sha256 {:x}), signed by public key {}",
+        out.display(),
+        signed.len(),
+        sha2::Sha256::digest(&signed),
+        model_keys::hex(&public)
     );
     Ok(())
 }
@@ -205,6 +287,9 @@ fn model_summary(meta: &serde_json::Value, out: &Path) -> Result<String> {
          | file | {bytes} bytes, format {format}, sha256 `{sha_head}…{sha_tail}` | |\n",
         bytes = text("/bytes")?,
     );
+    if let Some(key) = meta.get("signed_by").and_then(Value::as_str) {
+        summary += &format!("| signed by | Ed25519 public key `{key}` | |\n");
+    }
     summary += &format!(
         "| parameters / MACs per forward | {params} / {macs} | |\n\
          | weight bytes (int16; int8 in conv1 and conv2) / activation arena | {weights} / {arena} | |\n\
@@ -244,15 +329,7 @@ pub(crate) fn upgrade_model(model: &Path, out: &Path) -> Result<()> {
     let (bytes, old_format) = sim_host::learn::export::upgrade(&old)
         .with_context(|| format!("cannot upgrade {}", model.display()))?;
     let aligned = sim_host::policy::model_bytes::ModelBytes::new(&bytes);
-    let config = firmware_core::config::Config::default()
-        .validate()
-        .map_err(|e| anyhow::anyhow!("default configuration: {e:?}"))?;
-    firmware_core::controller::Controller::new(
-        aligned.as_bytes(),
-        &config,
-        firmware_core::geometry::ObstacleMap::new(),
-    )
-    .map_err(|e| anyhow::anyhow!("the upgraded file fails its self-tests: {e}"))?;
+    passes_self_tests(aligned.as_bytes()).context("the upgraded file fails its self-tests")?;
     let sha256 = format!("{:x}", sha2::Sha256::digest(&bytes));
     let metadata = model.with_extension("json");
     if metadata.exists() {

@@ -375,10 +375,31 @@ impl Staging {
     }
 }
 
+/// The model file `model`, read with its size bound, at a 4-byte boundary
+/// for the life of the process, and checked as the controller will check
+/// it: signed with `model_key` (if given), its self-tests passed.
+pub(crate) fn checked_model(
+    model: &Path,
+    model_key: Option<&Path>,
+    s: &Setting,
+) -> Result<&'static [u8]> {
+    use sim_host::policy::{model_bytes, model_keys};
+    let key = model_key.map(model_keys::read_public_key).transpose()?;
+    let bytes = model_bytes::read_model(model, "--model")?;
+    let bytes = model_bytes::ModelBytes::new(&bytes).leak();
+    if let Some(key) = &key {
+        model_keys::verify(bytes, key, model)?;
+    }
+    firmware_core::controller::Controller::new(bytes, s.settings.core(), Default::default())
+        .map_err(|e| anyhow::anyhow!("{}: invalid model: {e}", model.display()))?;
+    Ok(bytes)
+}
+
 pub(crate) fn fly_one(
     world: &WorldArgs,
     link: &FlyArgs,
     model: &Path,
+    model_key: Option<&Path>,
     seed: u64,
     episode: u64,
     out: &Path,
@@ -396,7 +417,7 @@ pub(crate) fn fly_one(
     let flown = flown_setting(s, link)?;
     let s = &flown;
     if link.pil {
-        return super::pil::fly_pil(s, link, model, seed, episode, out);
+        return super::pil::fly_pil(s, link, model, model_key, seed, episode, out);
     }
     let speedup = link.speedup;
     if !(speedup.is_finite() && (0.1..=1000.0).contains(&speedup)) {
@@ -404,10 +425,7 @@ pub(crate) fn fly_one(
     }
     let mut bridge = bridge_options(link)?;
     // The model is loaded and checked before anything connects or flies.
-    let bytes = sim_host::policy::model_bytes::read_model(model, "--model")?;
-    let bytes = sim_host::policy::model_bytes::ModelBytes::new(&bytes).leak();
-    firmware_core::controller::Controller::new(bytes, s.settings.core(), Default::default())
-        .map_err(|e| anyhow::anyhow!("{}: invalid model: {e}", model.display()))?;
+    let bytes = checked_model(model, model_key, s)?;
     let staging = Staging::new(out)?;
     let tlog_name = "flight.tlog";
     bridge.tlog = match (&link.tlog, link.no_tlog) {

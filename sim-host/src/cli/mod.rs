@@ -146,6 +146,33 @@ pub(crate) enum Command {
         /// Episodes evaluating each of the f32 and int8 policies.
         #[arg(long, default_value_t = 100)]
         eval_episodes: u64,
+        /// Sign the file with this Ed25519 secret key (`sim-host keygen`).
+        #[arg(long)]
+        sign: Option<PathBuf>,
+    },
+    /// Make an Ed25519 key pair for signing models: the secret key in OUT
+    /// (readable by its owner only), the public key in OUT.pub.
+    ///
+    /// A controller built with the public key (`TFDQ_MODEL_KEY=OUT.pub` for
+    /// the Cortex-M4 images, `fly --model-key OUT.pub` on the host) loads
+    /// only models signed with the secret key.
+    Keygen {
+        /// The secret key file to create (never over an existing file).
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Sign a `.tfdq` with an Ed25519 secret key (a signature it carries is
+    /// replaced).
+    SignModel {
+        /// The model to sign.
+        #[arg(long)]
+        model: PathBuf,
+        /// The secret key (`sim-host keygen`).
+        #[arg(long)]
+        key: PathBuf,
+        /// Where to write the signed model (never the input).
+        #[arg(long)]
+        out: PathBuf,
     },
     /// Rewrite a format 2 to 5 `.tfdq` in the current format: the same
     /// network, bit for bit (its self-tests must give the digests they gave;
@@ -172,6 +199,11 @@ pub(crate) enum Command {
         /// The int8 model.
         #[arg(long, default_value = "models/tfddqn.tfdq")]
         model: PathBuf,
+        /// Load only a model signed with this Ed25519 public key (32 raw
+        /// bytes, `sim-host keygen`'s NAME.pub); with --pil the image is
+        /// built with it.
+        #[arg(long)]
+        model_key: Option<PathBuf>,
         /// Seed of the world (obstacles, target path, wind).
         #[arg(long, default_value_t = 7)]
         seed: u64,

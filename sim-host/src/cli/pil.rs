@@ -16,8 +16,6 @@ use sim_host::sitl::pil::{DeviceFigures, PilOptions};
 use sim_host::sitl::vehicle::SitlOptions;
 use std::path::Path;
 
-/// The model the companion image links (its `include_bytes!`).
-const LINKED_MODEL: &str = "models/tfddqn.tfdq";
 /// The host flight's speed-up: a quarter of the default `fly`'s, so that a
 /// loaded machine still decides every step on time.
 const HOST_SPEEDUP: f64 = 5.0;
@@ -66,21 +64,17 @@ pub(crate) fn fly_pil(
     s: &Setting,
     link: &FlyArgs,
     model: &Path,
+    model_key: Option<&Path>,
     seed: u64,
     episode: u64,
     out: &Path,
 ) -> Result<()> {
-    let bytes = sim_host::policy::model_bytes::read_model(model, "--model")?;
+    // The model the image links, checked as the image will check it.
+    let bytes = super::fly::checked_model(model, model_key, s)?;
     let root = std::env::current_dir()?;
-    let linked = root.join(LINKED_MODEL);
-    if std::fs::read(&linked).ok().as_deref() != Some(bytes.as_slice()) {
-        anyhow::bail!(
-            "--pil flies the model linked into the image, {} (run from the repository root); --model {} differs",
-            linked.display(),
-            model.display()
-        );
-    }
-    let bytes = sim_host::policy::model_bytes::ModelBytes::new(&bytes).leak();
+    let absolute = |p: &Path| {
+        std::path::absolute(p).with_context(|| format!("cannot resolve {}", p.display()))
+    };
     let flavour = match link.flavour {
         FlavourArg::Px4 => Flavour::Px4,
         FlavourArg::Ardupilot => Flavour::ArduPilot,
@@ -110,6 +104,8 @@ pub(crate) fn fly_pil(
                 .unwrap_or_else(|| staging.path("flight.tlog"))
         }),
         signing_key: bridge.signing_key.clone(),
+        model: Some(absolute(model)?),
+        model_key: model_key.map(absolute).transpose()?,
     });
     let options = SitlOptions {
         speedup: 1.0,

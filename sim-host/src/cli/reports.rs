@@ -60,7 +60,8 @@ pub(crate) fn filter_check(
 
 pub(crate) fn device_report(out: &Path) -> Result<()> {
     use sim_host::report::device_report::{
-        build_and_run, host_step_us, latency_report, markdown, parse_output, size_report, summary,
+        build_and_run, host_step_us, latency_report, markdown, parse_output, signature_report,
+        size_report, summary,
     };
     let root = std::env::current_dir()?;
     if !root.join("firmware-m4/Cargo.toml").exists() {
@@ -71,14 +72,22 @@ pub(crate) fn device_report(out: &Path) -> Result<()> {
     let model = std::fs::read(root.join("models/tfddqn.tfdq")).context("models/tfddqn.tfdq")?;
     let size = size_report(&elf, &kv, model.len() as u64)?;
     let latency = latency_report(&kv, host_step_us(&model)?)?;
-    let (size_md, latency_md) = markdown(&size, &latency);
+    let signature = signature_report(&root, size.flash_bytes)?;
+    let (size_md, latency_md) = markdown(&size, &latency, &signature);
     write_text(&out.join("size.md"), &size_md)?;
     write_text(
         &out.join("size.json"),
         &serde_json::to_string_pretty(&size)?,
     )?;
     write_text(&out.join("latency.md"), &latency_md)?;
-    write_text(&out.join("device.md"), &summary(&size, &latency))?;
+    write_text(
+        &out.join("device.md"),
+        &summary(&size, &latency, &signature),
+    )?;
+    write_text(
+        &out.join("signature.json"),
+        &serde_json::to_string_pretty(&signature)?,
+    )?;
     write_text(
         &out.join("latency.json"),
         &serde_json::to_string_pretty(&latency)?,

@@ -13,6 +13,7 @@ pub mod belief;
 pub mod estimate;
 pub mod learned;
 pub mod model_bytes;
+pub mod model_keys;
 pub mod pursuit;
 pub mod qnet;
 pub mod quantized;

@@ -246,12 +246,7 @@ pub fn size_report(
     }
     let get = |k: &str| sections.get(k).copied().unwrap_or(0);
     let text = get(".text");
-    let num = |k: &str| -> Result<u64> {
-        kv.get(k)
-            .ok_or_else(|| anyhow!("the image did not print {k}"))?
-            .parse()
-            .with_context(|| format!("{k} is not a number"))
-    };
+    let num = |k: &str| printed::<u64>(kv, k);
     let static_ram = get(".data") + get(".bss") + get(".uninit");
     let stack = num("stack_peak_bytes")?;
     Ok(SizeReport {
@@ -274,12 +269,7 @@ pub fn size_report(
 
 /// Instruction counts from the image's output.
 pub fn latency_report(kv: &BTreeMap<String, String>, host_step_us: f64) -> Result<LatencyReport> {
-    let num = |k: &str| -> Result<f64> {
-        kv.get(k)
-            .ok_or_else(|| anyhow!("the image did not print {k}"))?
-            .parse()
-            .with_context(|| format!("{k} is not a number"))
-    };
+    let num = |k: &str| printed::<f64>(kv, k);
     let per_tick = num("calibration_instructions")? / num("calibration_ticks")?;
     let empty = num("empty_ticks")?;
     let steps = num("steps")?;
@@ -325,6 +315,17 @@ pub fn latency_report(kv: &BTreeMap<String, String>, host_step_us: f64) -> Resul
     })
 }
 
+/// The number the image printed as `k`.
+fn printed<T: std::str::FromStr>(kv: &BTreeMap<String, String>, k: &str) -> Result<T>
+where
+    T::Err: std::error::Error + Send + Sync + 'static,
+{
+    kv.get(k)
+        .ok_or_else(|| anyhow!("the image did not print {k}"))?
+        .parse()
+        .with_context(|| format!("{k} is not a number"))
+}
+
 /// `key: value` lines of the image's output.
 pub fn parse_output(text: &str) -> BTreeMap<String, String> {
     text.lines()
@@ -365,6 +366,16 @@ pub fn build_image(root: &Path, bin: &str, env: &[(&str, &Path)]) -> Result<()> 
 /// the ELF bytes and the image's output.
 pub fn build_and_run(root: &Path) -> Result<(Vec<u8>, String)> {
     build_image(root, "decision-loop", &[])?;
+    let (elf, text, ok) = run_image(root)?;
+    if !ok {
+        bail!("the image failed under QEMU:\n{text}");
+    }
+    Ok((elf, text))
+}
+
+/// Runs the decision-loop image as built under QEMU with `-icount
+/// shift=0`: its ELF bytes, its output and whether it exited with success.
+fn run_image(root: &Path) -> Result<(Vec<u8>, String, bool)> {
     let elf_path = root.join(ELF);
     let elf =
         std::fs::read(&elf_path).with_context(|| format!("cannot read {}", elf_path.display()))?;
@@ -384,14 +395,86 @@ pub fn build_and_run(root: &Path) -> Result<(Vec<u8>, String)> {
         .arg(&elf_path)
         .output()
         .context("cannot run qemu-system-arm (bash .ci/setup installs it)")?;
-    let text = String::from_utf8_lossy(&out.stdout).into_owned();
-    if !out.status.success() {
-        bail!(
-            "the image failed under QEMU:\n{text}{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
+    let text =
+        String::from_utf8_lossy(&out.stdout).into_owned() + &String::from_utf8_lossy(&out.stderr);
+    Ok((elf, text, out.status.success()))
+}
+
+/// What a signed model costs on the Cortex-M4: the decision-loop image
+/// built with a model public key (`TFDQ_MODEL_KEY`) and the shipped model
+/// signed with it, and the same image given the unsigned model.
+#[derive(Clone, Debug, Serialize)]
+pub struct SignatureReport {
+    /// Instructions of `model_signature::verify` on the signed model.
+    pub verify_instructions: f64,
+    /// Flash the keyed image takes beyond the image without a key, less
+    /// the signature trailer's bytes: the verifier's code and constants.
+    pub verify_flash_bytes: i64,
+    /// Peak stack of the keyed image's whole run (the verifier runs before
+    /// the controller exists).
+    pub keyed_stack_peak_bytes: u64,
+    /// What the keyed image printed, given the unsigned model.
+    pub unsigned_refusal: String,
+}
+
+/// Seed of the key the report signs with: fixed, so that every report
+/// measures the same signature (the verifier's work varies with its
+/// digits).
+const MEASUREMENT_KEY_SEED: [u8; 32] = [0x5E; 32];
+
+/// Builds and runs the keyed images of [`SignatureReport`]; `unkeyed_flash`
+/// is the flash of the image without a key. Files go to
+/// `target/model-signature/`.
+pub fn signature_report(root: &Path, unkeyed_flash: u64) -> Result<SignatureReport> {
+    use firmware_core::model_signature::TRAILER_LEN;
+    let dir = root.join("target/model-signature");
+    std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let key = ed25519_dalek::SigningKey::from_bytes(&MEASUREMENT_KEY_SEED);
+    let public = dir.join("measurement.pub");
+    std::fs::write(&public, key.verifying_key().to_bytes())
+        .with_context(|| format!("cannot write {}", public.display()))?;
+    let shipped = root.join("models/tfddqn.tfdq");
+    let model =
+        std::fs::read(&shipped).with_context(|| format!("cannot read {}", shipped.display()))?;
+    let signed = dir.join("signed.tfdq");
+    std::fs::write(&signed, crate::policy::model_keys::sign(&model, &key)?)
+        .with_context(|| format!("cannot write {}", signed.display()))?;
+
+    build_image(
+        root,
+        "decision-loop",
+        &[("TFDQ_MODEL", &signed), ("TFDQ_MODEL_KEY", &public)],
+    )?;
+    let (elf, text, ok) = run_image(root)?;
+    if !ok {
+        bail!("the keyed image failed under QEMU on the signed model:\n{text}");
     }
-    Ok((elf, text))
+    let kv = parse_output(&text);
+    let num = |k: &str| printed::<f64>(&kv, k);
+    let per_tick = num("calibration_instructions")? / num("calibration_ticks")?;
+    let verify_instructions = (num("verify_ticks")? - num("empty_ticks")?) * per_tick;
+    let (keyed_flash, _) = footprint(&elf)?;
+
+    build_image(
+        root,
+        "decision-loop",
+        &[("TFDQ_MODEL", &shipped), ("TFDQ_MODEL_KEY", &public)],
+    )?;
+    let (_, text, ok) = run_image(root)?;
+    let refusal = text
+        .lines()
+        .find(|l| l.contains("refused"))
+        .map(str::trim)
+        .filter(|_| !ok);
+    let Some(refusal) = refusal else {
+        bail!("the keyed image did not refuse the unsigned model:\n{text}");
+    };
+    Ok(SignatureReport {
+        verify_instructions,
+        verify_flash_bytes: keyed_flash as i64 - unkeyed_flash as i64 - TRAILER_LEN as i64,
+        keyed_stack_peak_bytes: num("stack_peak_bytes")? as u64,
+        unsigned_refusal: refusal.trim_start_matches("error: ").to_string(),
+    })
 }
 
 /// Decisions timed on the host, per run.

@@ -2,7 +2,9 @@
 //! and the README summary `reports/device.md`, beside CMSIS-NN on the same
 //! layer shapes.
 
-use crate::report::device_report::{LatencyReport, SizeReport, HOST_RUNS, HOST_STEPS};
+use crate::report::device_report::{
+    LatencyReport, SignatureReport, SizeReport, HOST_RUNS, HOST_STEPS,
+};
 
 /// CMSIS-NN's instructions per MAC on this network's layer shapes, as
 /// measured once (`arm_convolve_s8`, `arm_fully_connected_per_channel_s8`,
@@ -19,7 +21,11 @@ const CMSIS_NN: [(&str, f64); 5] = [
 const CMSIS_NN_FORWARD: f64 = 3.51;
 
 /// The two reports as markdown.
-pub fn markdown(size: &SizeReport, latency: &LatencyReport) -> (String, String) {
+pub fn markdown(
+    size: &SizeReport,
+    latency: &LatencyReport,
+    signature: &SignatureReport,
+) -> (String, String) {
     let kib = |b: u64| b as f64 / 1024.0;
     let mut s = String::from(
         "# Cortex-M4 image: flash and RAM\n\n\
@@ -68,6 +74,11 @@ pub fn markdown(size: &SizeReport, latency: &LatencyReport) -> (String, String) 
         size.stack_peak_bytes, kib(size.stack_peak_bytes),
         size.ram_bytes, kib(size.ram_bytes),
     );
+    s += &format!(
+        "\nAn image built with a model public key (`TFDQ_MODEL_KEY`) adds the Ed25519 verifier: \
+         {} bytes of flash beyond this image (less the signature trailer), peak stack {} B.\n",
+        signature.verify_flash_bytes, signature.keyed_stack_peak_bytes
+    );
     s += "\nCode is attributed by symbol after LTO: a function inlined into another counts in \
           the group of the one it landed in. The static RAM includes the harness's few statics.\n";
     let l = latency;
@@ -84,7 +95,8 @@ pub fn markdown(size: &SizeReport, latency: &LatencyReport) -> (String, String) 
          | instructions per Q-network forward | {:.0} |\n\
          | multiply-accumulates per forward | {} |\n\
          | **instructions per multiply-accumulate, whole forward** | **{:.2}** (CMSIS-NN: {CMSIS_NN_FORWARD}) |\n\
-         | instructions to load the model (parse, 6 layer tests, {} self-test vectors) | {:.0} |\n\
+         | instructions to load the model (parse, header and 6 layer digests, {} self-test vectors) | {:.0} |\n\
+         | instructions to verify the model's Ed25519 signature (an image built with `TFDQ_MODEL_KEY`) | {:.0} |\n\
          | host time per `Controller::step` (x86_64, this run: the fastest of {HOST_RUNS} runs of {HOST_STEPS} decisions) | {:.1} µs |\n\n\
          | stage | instructions | MACs | instructions per MAC | CMSIS-NN |\n|---|---|---|---|---|\n",
         l.instructions_per_tick,
@@ -102,6 +114,7 @@ pub fn markdown(size: &SizeReport, latency: &LatencyReport) -> (String, String) 
         l.instructions_per_mac,
         firmware_core::model::MIN_SELF_TESTS,
         l.instructions_per_load,
+        signature.verify_instructions,
         l.host_step_us,
     );
     for stage in &l.stages {
@@ -127,7 +140,7 @@ pub fn markdown(size: &SizeReport, latency: &LatencyReport) -> (String, String) 
 
 /// The device goals, each with its measured figure: the README's
 /// Cortex-M4 section (pasted by `sim-host readme`).
-pub fn summary(size: &SizeReport, latency: &LatencyReport) -> String {
+pub fn summary(size: &SizeReport, latency: &LatencyReport, signature: &SignatureReport) -> String {
     let met = |ok: bool| if ok { "met" } else { "not met" };
     let worst = latency
         .stages
@@ -144,6 +157,7 @@ pub fn summary(size: &SizeReport, latency: &LatencyReport) -> String {
          | instructions per Q-network forward / per MAC | {:.0} / {:.2} | ≤ 1.5 per MAC: {} (CMSIS-NN on these shapes: {CMSIS_NN_FORWARD}) |\n\
          | most instructions per MAC in one layer | {} {:.2} | ≤ 2.0: {} |\n\
          | instructions to load the model and run its self-tests | {:.0} | |\n\
+         | a signed model (image built with `TFDQ_MODEL_KEY`): instructions to verify / flash of the verifier / the unsigned model | {:.0} / {} B / \"{}\" | |\n\
          | host time per `Controller::step` (x86_64, same run, fastest of {HOST_RUNS}) | {:.1} µs | |\n\
          | controller code (flash) | {} B | ≤ 16 KiB: {} |\n\
          | model in flash / whole image | {} B / {} B | |\n\
@@ -163,6 +177,14 @@ pub fn summary(size: &SizeReport, latency: &LatencyReport) -> String {
         worst.1,
         met(worst.1 <= 2.0),
         latency.instructions_per_load,
+        signature.verify_instructions,
+        signature.verify_flash_bytes,
+        // Its first clause: the whole line is in signature.json.
+        signature
+            .unsigned_refusal
+            .split(',')
+            .next()
+            .unwrap_or_default(),
         latency.host_step_us,
         size.controller_code,
         met(size.controller_code <= 16 * 1024),

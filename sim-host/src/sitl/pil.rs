@@ -11,7 +11,8 @@
 //! transmission is synchronous.
 //!
 //! The image is built for the episode: the mission goes in through
-//! `TFDQ_MISSION` (see the image's `build.rs`).
+//! `TFDQ_MISSION`, the model through `TFDQ_MODEL` and its public key
+//! through `TFDQ_MODEL_KEY` (see the image's `build.rs`).
 
 use crate::report::device_report::{build_image, footprint, parse_output};
 use crate::sitl::companion::CompanionRun;
@@ -54,6 +55,12 @@ pub struct PilOptions {
     /// everything and accepts only frames signed with it); the SITL
     /// vehicle gets the same key.
     pub signing_key: Option<SigningKey>,
+    /// Link this model file into the image (`TFDQ_MODEL`; else the shipped
+    /// one).
+    pub model: Option<PathBuf>,
+    /// Build the image with this model public key (`TFDQ_MODEL_KEY`): it
+    /// then loads only a model signed with it.
+    pub model_key: Option<PathBuf>,
 }
 
 /// What the device measured and the image's footprint.
@@ -117,7 +124,7 @@ impl Pil {
     /// Builds the image for `mission` (bytes), starts QEMU and the tap.
     pub fn start(options: &PilOptions, mission: &[u8]) -> Result<Self> {
         if options.build {
-            build_for_mission(&options.root, mission, options.signing_key.as_ref())?;
+            build_for_mission(options, mission)?;
         }
         let elf_path = options.root.join(IMAGE);
         let elf = std::fs::read(&elf_path)
@@ -388,23 +395,28 @@ fn closed(e: &std::io::Error) -> bool {
 
 /// Builds the companion image with `mission` (and `key`, when signing)
 /// linked in.
-fn build_for_mission(root: &Path, mission: &[u8], key: Option<&SigningKey>) -> Result<()> {
+fn build_for_mission(options: &PilOptions, mission: &[u8]) -> Result<()> {
+    let root = &options.root;
     let dir = root.join("target/pil");
     std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
     let path = dir.join("mission.bin");
     std::fs::write(&path, mission).with_context(|| format!("cannot write {}", path.display()))?;
-    let Some(key) = key else {
-        return build_image(root, "companion", &[("TFDQ_MISSION", &path)]);
+    let mut env: Vec<(&str, &Path)> = vec![("TFDQ_MISSION", &path)];
+    if let Some(model) = &options.model {
+        env.push(("TFDQ_MODEL", model));
+    }
+    if let Some(key) = &options.model_key {
+        env.push(("TFDQ_MODEL_KEY", key));
+    }
+    let Some(key) = &options.signing_key else {
+        return build_image(root, "companion", &env);
     };
     // The key reaches the build as a file, removed once the image holds it.
     let key_path = dir.join("signing.key");
     std::fs::write(&key_path, key.as_bytes())
         .with_context(|| format!("cannot write {}", key_path.display()))?;
-    let built = build_image(
-        root,
-        "companion",
-        &[("TFDQ_MISSION", &path), ("TFDQ_SIGNING_KEY", &key_path)],
-    );
+    env.push(("TFDQ_SIGNING_KEY", &key_path));
+    let built = build_image(root, "companion", &env);
     std::fs::remove_file(&key_path)
         .with_context(|| format!("cannot remove {}", key_path.display()))?;
     built

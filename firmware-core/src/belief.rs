@@ -30,7 +30,7 @@
 
 use crate::geometry::{
     collides_with_any, line_of_sight_clear, FieldOfView, ObstacleMap, Sighting, TargetPosition,
-    UavPosition,
+    UavPosition, Vec2,
 };
 use crate::roads::{RoadGrid, RoadState};
 
@@ -118,6 +118,118 @@ impl TargetRoads {
     /// The probability that a target in view is reported.
     pub fn detection(&self) -> f32 {
         self.detection
+    }
+}
+
+/// A belief's states where they are on the map (east, north) with their
+/// probabilities, in the belief's order: what a camera position is scored
+/// against ([`RoadBelief::placed`]).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct PlacedBelief {
+    states: heapless::Vec<(Vec2, f32), MAX_BELIEF_STATES>,
+    /// Each state's report's east coordinate and index, by east ascending:
+    /// a camera's footprint is a window of it.
+    by_east: heapless::Vec<(f32, u8), MAX_BELIEF_STATES>,
+}
+
+/// Words of a mask of a belief's states.
+const MASK_WORDS: usize = MAX_BELIEF_STATES.div_ceil(32);
+
+/// Metres the east window of [`PlacedBelief::seen_probability`] is widened
+/// by: more than any rounding of a coordinate difference on the map.
+const WINDOW_SLACK_M: f32 = 0.01;
+
+impl PlacedBelief {
+    /// `states` placed, and sorted by east (insertion: at most
+    /// [`MAX_BELIEF_STATES`] states, and no panic path).
+    fn new(states: heapless::Vec<(Vec2, f32), MAX_BELIEF_STATES>) -> Self {
+        let mut by_east: heapless::Vec<(f32, u8), MAX_BELIEF_STATES> = heapless::Vec::new();
+        for (i, (at, _)) in states.iter().enumerate() {
+            let east = TargetPosition::saturating(*at).horizontal().x;
+            // At most MAX_BELIEF_STATES (≤ 128) states: never full, i fits.
+            let _ = by_east.push((east, i as u8));
+            let mut j = by_east.len().saturating_sub(1);
+            while j > 0 {
+                match (by_east.get(j - 1), by_east.get(j)) {
+                    (Some(a), Some(b)) if a.0 > b.0 => by_east.swap(j - 1, j),
+                    _ => break,
+                }
+                j -= 1;
+            }
+        }
+        Self { states, by_east }
+    }
+
+    /// The probability that a camera at `uav` sees the target, and would
+    /// still see it moved by up to `inset_m` (a drift) in any direction.
+    ///
+    /// Only the states in the footprint's east window are tested; the
+    /// probabilities of those in view are summed in the belief's order, so
+    /// the sum is the one over every state, bit for bit.
+    pub fn seen_probability(
+        &self,
+        uav: &UavPosition,
+        obstacles: &ObstacleMap,
+        fov: &FieldOfView,
+        inset_m: f32,
+    ) -> f32 {
+        if collides_with_any(uav, obstacles, 0.0) {
+            return 0.0;
+        }
+        let mut visible = [0u32; MASK_WORDS];
+        let reach = fov.footprint_radius(uav.z()) - inset_m;
+        if reach >= 0.0 {
+            let east = uav.horizontal().x;
+            let (lo, hi) = (
+                east - (reach + WINDOW_SLACK_M),
+                east + (reach + WINDOW_SLACK_M),
+            );
+            let first = self.by_east.partition_point(|(x, _)| *x < lo);
+            let window = self.by_east.get(first..).unwrap_or(&[]);
+            for (_, i) in window.iter().take_while(|(x, _)| *x <= hi) {
+                let i = usize::from(*i);
+                let (Some((at, _)), Some(word)) = (self.states.get(i), visible.get_mut(i / 32))
+                else {
+                    continue;
+                };
+                let at = TargetPosition::saturating(*at);
+                if fov.contains_inset(uav, &at, inset_m) && line_of_sight_clear(uav, &at, obstacles)
+                {
+                    *word |= 1 << (i % 32);
+                }
+            }
+        }
+        // The visible states' probabilities in the belief's order.
+        let mut word = 0;
+        let mut bits = 0u32;
+        core::iter::from_fn(|| {
+            while bits == 0 {
+                bits = *visible.get(word)?;
+                word += 1;
+            }
+            let i = (word - 1) * 32 + bits.trailing_zeros() as usize;
+            bits &= bits - 1;
+            Some(i)
+        })
+        .filter_map(|i| self.states.get(i))
+        .map(|(_, p)| p)
+        .sum()
+    }
+
+    /// The expected horizontal distance from the edge of a camera's
+    /// footprint at `uav` to the target (0 for a target inside it: what the
+    /// UAV still has to close to see it), and the expected horizontal
+    /// distance from `uav` to the target: one distance per state for both.
+    pub fn expected_gap_and_distance(&self, uav: &UavPosition, fov: &FieldOfView) -> (f32, f32) {
+        let radius = fov.footprint_radius(uav.z());
+        // −0.0, the neutral element `Sum` starts from.
+        let (mut gap, mut distance) = (-0.0f32, -0.0f32);
+        for (at, p) in &self.states {
+            let d = (*at - uav.horizontal()).norm();
+            gap += p * (d - radius).max(0.0);
+            distance += p * d;
+        }
+        (gap, distance)
     }
 }
 
@@ -254,49 +366,15 @@ impl RoadBelief {
         !self.is_empty()
     }
 
-    /// The probability that a camera at `uav` sees the target, and would
-    /// still see it moved by up to `inset_m` (a drift) in any direction.
-    pub fn seen_probability(
-        &self,
-        roads: &TargetRoads,
-        uav: &UavPosition,
-        obstacles: &ObstacleMap,
-        fov: &FieldOfView,
-        inset_m: f32,
-    ) -> f32 {
-        if collides_with_any(uav, obstacles, 0.0) {
-            return 0.0;
+    /// The states placed on the map, for the planner to score many camera
+    /// positions against one prediction (each position computed once).
+    pub fn placed(&self, roads: &TargetRoads) -> PlacedBelief {
+        let mut states = heapless::Vec::new();
+        for (state, p) in &self.states {
+            // As many as the belief's states: never full.
+            let _ = states.push((state.position(roads.grid()), *p));
         }
-        self.states
-            .iter()
-            .filter(|(state, _)| {
-                let at = state.report(roads.grid());
-                fov.contains_inset(uav, &at, inset_m) && line_of_sight_clear(uav, &at, obstacles)
-            })
-            .map(|(_, p)| p)
-            .sum()
-    }
-
-    /// The expected horizontal distance from `uav` to the target.
-    pub fn expected_distance(&self, roads: &TargetRoads, uav: &UavPosition) -> f32 {
-        self.states
-            .iter()
-            .map(|(state, p)| p * (state.position(roads.grid()) - uav.horizontal()).norm())
-            .sum()
-    }
-
-    /// The expected horizontal distance from the edge of a camera's
-    /// footprint at `uav` to the target (0 for a target inside it): what
-    /// the UAV still has to close to see it.
-    pub fn expected_gap(&self, roads: &TargetRoads, uav: &UavPosition, fov: &FieldOfView) -> f32 {
-        let radius = fov.footprint_radius(uav.z());
-        self.states
-            .iter()
-            .map(|(state, p)| {
-                let distance = (state.position(roads.grid()) - uav.horizontal()).norm();
-                p * (distance - radius).max(0.0)
-            })
-            .sum()
+        PlacedBelief::new(states)
     }
 
     /// Adds `p` to the state on `state`'s segment within the tolerance, or
@@ -351,6 +429,72 @@ mod tests {
 
     fn no_obstacles() -> ObstacleMap {
         ObstacleMap::from_slice(&[]).unwrap()
+    }
+
+    /// The sum [`PlacedBelief::seen_probability`] must equal: every state
+    /// tested, in the belief's order.
+    fn seen_by_every_state(
+        placed: &PlacedBelief,
+        uav: &UavPosition,
+        obstacles: &ObstacleMap,
+        fov: &FieldOfView,
+        inset_m: f32,
+    ) -> f32 {
+        if collides_with_any(uav, obstacles, 0.0) {
+            return 0.0;
+        }
+        placed
+            .states
+            .iter()
+            .filter(|(at, _)| {
+                let at = TargetPosition::saturating(*at);
+                fov.contains_inset(uav, &at, inset_m) && line_of_sight_clear(uav, &at, obstacles)
+            })
+            .map(|(_, p)| p)
+            .sum()
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(512))]
+
+        /// The east window and the mask give the sum over every state, bit
+        /// for bit, for any belief, camera, footprint, drift and obstacles.
+        #[test]
+        fn the_windowed_sight_sum_is_the_sum_over_every_state(
+            steps in 0usize..6,
+            speed in 1.0f32..12.0,
+            x in -20.0f32..120.0,
+            y in -20.0f32..120.0,
+            z in 0.5f32..60.0,
+            half_angle in 5.0f32..80.0,
+            square in proptest::prelude::any::<bool>(),
+            inset in 0.0f32..6.0,
+            towers in proptest::collection::vec((0.0f32..100.0, 0.0f32..100.0, 1.0f32..8.0, 1.0f32..40.0), 0..5),
+        ) {
+            let roads = TargetRoads::new(RoadGrid::new(100.0, 25.0).unwrap(), speed, 0.01, 1.0).unwrap();
+            let mut belief = RoadBelief::anywhere(&roads);
+            for _ in 0..steps {
+                belief.predict(&roads);
+            }
+            let placed = belief.placed(&roads);
+            let shape = if square { FovShape::Square } else { FovShape::Circle };
+            let fov = FieldOfView::new(half_angle, shape).unwrap();
+            let uav = UavPosition::new(x, y, z).unwrap();
+            let mut obstacles = ObstacleMap::new();
+            for (ox, oy, r, h) in towers {
+                obstacles.push(crate::geometry::Obstacle::new(ox, oy, r, h).unwrap()).unwrap();
+            }
+            let windowed = placed.seen_probability(&uav, &obstacles, &fov, inset);
+            let every = seen_by_every_state(&placed, &uav, &obstacles, &fov, inset);
+            proptest::prop_assert_eq!(windowed.to_bits(), every.to_bits());
+        }
+    }
+
+    #[test]
+    fn sums_start_from_the_neutral_element_the_planner_assumes() {
+        // expected_gap_and_distance starts its sums from −0.0, as `Sum` does.
+        let empty: f32 = core::iter::empty::<f32>().sum();
+        assert_eq!(empty.to_bits(), (-0.0f32).to_bits());
     }
 
     #[test]
@@ -417,13 +561,23 @@ mod tests {
         let mut seen = next.clone();
         assert!(seen.correct(&roads, Some(&east_position), &east, &obstacles, &fov));
         assert_eq!(seen.states().len(), 1);
-        let p = next.seen_probability(&roads, &east, &obstacles, &fov, 0.0);
+        let p = next
+            .placed(&roads)
+            .seen_probability(&east, &obstacles, &fov, 0.0);
         assert!((p - 0.25).abs() < 1e-6);
         // The east state is right below: 2 m inside the 2.9 m footprint it
         // still counts; 3 m inside there is no footprint left.
-        assert!((next.seen_probability(&roads, &east, &obstacles, &fov, 2.0) - 0.25).abs() < 1e-6);
+        assert!(
+            (next
+                .placed(&roads)
+                .seen_probability(&east, &obstacles, &fov, 2.0)
+                - 0.25)
+                .abs()
+                < 1e-6
+        );
         assert_eq!(
-            next.seen_probability(&roads, &east, &obstacles, &fov, 3.0),
+            next.placed(&roads)
+                .seen_probability(&east, &obstacles, &fov, 3.0),
             0.0
         );
         assert!(RoadBelief::seen_at(&roads, &TargetPosition::new(12.0, 12.0).unwrap()).is_none());

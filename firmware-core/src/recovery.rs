@@ -30,6 +30,13 @@
 //! the lattice of moves within `d` of the start (clamped moves stay put), so
 //! depth `d` holds at most `1 + Σ_{k=1..d}(4k² + 2)` states, each kept as
 //! whole steps from the start and a level (16 bytes).
+//!
+//! The work is bounded by the fullest belief: every state is placed once
+//! per depth ([`crate::belief::PlacedBelief`]), a camera position tests
+//! only the states in its footprint's east window, and the lattice finds a
+//! place already reached in a table of offsets instead of a search. Each
+//! of these gives the same scores, bit for bit, as testing every state
+//! (a property test in `belief` holds the window to it).
 
 use crate::action::{Action, Motion, UavState, ACTION_COUNT};
 use crate::belief::{RoadBelief, TargetRoads};
@@ -108,6 +115,59 @@ struct Node {
     children: [u8; ACTION_COUNT],
 }
 
+/// Places a depth holds so far, by their offset from the start: a place
+/// `d` steps on lies within `d` steps east, north and in level, so a
+/// (2·depth + 1)³ table finds one in a step instead of a search of the
+/// depth (the lattice build's inner loop).
+struct Seen {
+    origin: Place,
+    /// 1 + the place's index within its depth; 0 for none yet.
+    slots: [u8; SEEN_SLOTS],
+}
+
+/// Offsets from the start per axis: −[`PLAN_DEPTH`]..=[`PLAN_DEPTH`].
+const SEEN_SIDE: usize = 2 * PLAN_DEPTH + 1;
+/// Slots of [`Seen`].
+const SEEN_SLOTS: usize = SEEN_SIDE * SEEN_SIDE * SEEN_SIDE;
+
+impl Seen {
+    fn new(origin: Place) -> Self {
+        Self {
+            origin,
+            slots: [0; SEEN_SLOTS],
+        }
+    }
+
+    fn clear(&mut self) {
+        self.slots = [0; SEEN_SLOTS];
+    }
+
+    /// The slot of `place`; `None` beyond [`PLAN_DEPTH`] steps.
+    fn slot(&self, place: Place) -> Option<usize> {
+        let axis = |offset: i16| {
+            usize::try_from(offset + PLAN_DEPTH as i16)
+                .ok()
+                .filter(|i| *i < SEEN_SIDE)
+        };
+        let east = axis(i16::from(place.east))?;
+        let north = axis(i16::from(place.north))?;
+        let level = axis(i16::from(place.level) - i16::from(self.origin.level))?;
+        Some((east * SEEN_SIDE + north) * SEEN_SIDE + level)
+    }
+
+    fn get(&self, place: Place) -> Option<u8> {
+        let slot = self.slots.get(self.slot(place)?)?;
+        slot.checked_sub(1)
+    }
+
+    fn insert(&mut self, place: Place, index: u8) -> Result<(), PlanError> {
+        let at = self.slot(place).ok_or(PlanError::TooManyStates)?;
+        let slot = self.slots.get_mut(at).ok_or(PlanError::TooManyStates)?;
+        *slot = index.checked_add(1).ok_or(PlanError::TooManyStates)?;
+        Ok(())
+    }
+}
+
 /// The places of every depth, each depth's slice after the one before.
 struct Lattice {
     nodes: heapless::Vec<Node, MAX_PLAN_NODES>,
@@ -140,18 +200,20 @@ impl Lattice {
             north: 0,
             level: start.level(),
         };
-        let first = lattice.add_children(origin, 0, motion)?;
+        let mut seen = Seen::new(origin);
+        let first = lattice.add_children(origin, 0, motion, &mut seen)?;
         let mut parents = 0..lattice.nodes.len();
         for d in 1..PLAN_DEPTH {
             let begin = lattice.nodes.len();
             if let Some(slot) = lattice.depth_start.get_mut(d) {
                 *slot = begin;
             }
+            seen.clear();
             for parent in parents {
                 let Some(place) = lattice.nodes.get(parent).map(|n| n.place) else {
                     continue;
                 };
-                let children = lattice.add_children(place, begin, motion)?;
+                let children = lattice.add_children(place, begin, motion, &mut seen)?;
                 if let Some(node) = lattice.nodes.get_mut(parent) {
                     node.children = children;
                 }
@@ -165,28 +227,35 @@ impl Lattice {
     }
 
     /// Adds the six successors of `place` to the depth starting at `begin`
-    /// (once each); returns their indices from `begin`.
+    /// (once each: `seen` holds the depth's places so far); returns their
+    /// indices from `begin`.
     fn add_children(
         &mut self,
         place: Place,
         begin: usize,
         motion: &Motion,
+        seen: &mut Seen,
     ) -> Result<[u8; ACTION_COUNT], PlanError> {
         let mut children = [0u8; ACTION_COUNT];
         for (slot, action) in children.iter_mut().zip(Action::ALL) {
             let next = place.after(action, motion);
-            let depth = self.nodes.get(begin..).unwrap_or(&[]);
-            let (found, len) = (depth.iter().position(|n| n.place == next), depth.len());
-            if found.is_none() {
-                self.nodes
-                    .push(Node {
-                        place: next,
-                        value: 0.0,
-                        children: [0; ACTION_COUNT],
-                    })
-                    .map_err(|_| PlanError::TooManyStates)?;
-            }
-            *slot = u8::try_from(found.unwrap_or(len)).map_err(|_| PlanError::TooManyStates)?;
+            let len = self.nodes.len().saturating_sub(begin);
+            let index = match seen.get(next) {
+                Some(found) => found,
+                None => {
+                    self.nodes
+                        .push(Node {
+                            place: next,
+                            value: 0.0,
+                            children: [0; ACTION_COUNT],
+                        })
+                        .map_err(|_| PlanError::TooManyStates)?;
+                    let index = u8::try_from(len).map_err(|_| PlanError::TooManyStates)?;
+                    seen.insert(next, index)?;
+                    index
+                }
+            };
+            *slot = index;
         }
         Ok(children)
     }
@@ -221,15 +290,16 @@ pub fn scores(
     let mut predicted = belief.clone();
     predicted.predict(roads);
     for d in 1..=PLAN_DEPTH {
+        let placed = predicted.placed(roads);
         for index in lattice.depth(d) {
             let Some(node) = lattice.nodes.get_mut(index) else {
                 continue;
             };
             let here = node.place.position(uav, motion);
-            let mut value = predicted.seen_probability(roads, &here, obstacles, fov, inset);
+            let mut value = placed.seen_probability(&here, obstacles, fov, inset);
             if d == PLAN_DEPTH {
-                value -= GAP_WEIGHT * predicted.expected_gap(roads, &here, fov)
-                    + DISTANCE_WEIGHT * predicted.expected_distance(roads, &here);
+                let (gap, distance) = placed.expected_gap_and_distance(&here, fov);
+                value -= GAP_WEIGHT * gap + DISTANCE_WEIGHT * distance;
             }
             node.value = value;
         }
@@ -333,12 +403,11 @@ mod tests {
             let (now, later) = horizon.split_first().unwrap();
             let here = uav.position();
             let fov = config.fov();
-            let seen =
-                now.seen_probability(roads, &here, obstacles, fov, config.safety().drift_m());
+            let now = now.placed(roads);
+            let seen = now.seen_probability(&here, obstacles, fov, config.safety().drift_m());
             if later.is_empty() {
-                return seen
-                    - (GAP_WEIGHT * now.expected_gap(roads, &here, fov)
-                        + DISTANCE_WEIGHT * now.expected_distance(roads, &here));
+                let (gap, distance) = now.expected_gap_and_distance(&here, fov);
+                return seen - (GAP_WEIGHT * gap + DISTANCE_WEIGHT * distance);
             }
             let best = Action::ALL
                 .into_iter()

@@ -114,7 +114,40 @@ impl Vec2 {
 
     /// Euclidean length.
     pub fn norm(self) -> f32 {
-        libm::sqrtf(self.norm_squared())
+        sqrt(self.norm_squared())
+    }
+}
+
+/// `√x`, correctly rounded (IEEE 754), as libm's `sqrtf` is everywhere: on
+/// a hard-float Arm core the FPU's `VSQRT.F32`, one instruction where
+/// libm's bit-by-bit integer loop takes about 60 (the recovery plan takes a
+/// distance per state and camera position).
+#[inline(always)]
+fn sqrt(x: f32) -> f32 {
+    #[cfg(all(target_arch = "arm", target_abi = "eabihf"))]
+    {
+        // Through s0, saved and restored: rustc offers no single-precision
+        // register class to a core without double precision.
+        let root: u32;
+        // SAFETY: FPU and register moves; s0 is pushed and popped, so no
+        // register but the output changes.
+        unsafe {
+            core::arch::asm!(
+                "vpush {{s0}}",
+                "vmov s0, {x}",
+                "vsqrt.f32 s0, s0",
+                "vmov {root}, s0",
+                "vpop {{s0}}",
+                x = in(reg) x.to_bits(),
+                root = lateout(reg) root,
+                options(pure, readonly, preserves_flags)
+            );
+        }
+        f32::from_bits(root)
+    }
+    #[cfg(not(all(target_arch = "arm", target_abi = "eabihf")))]
+    {
+        libm::sqrtf(x)
     }
 }
 

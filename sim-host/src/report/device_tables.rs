@@ -153,7 +153,7 @@ pub fn summary(size: &SizeReport, latency: &LatencyReport, signature: &Signature
          [reports/latency.md](reports/latency.md).\n\n\
          | what | value | goal |\n|---|---|---|\n\
          | instructions per `Controller::step`: network / recovery plan (mean) / largest | {:.0} / {} / {:.0} | |\n\
-         | instructions of one recovery plan on the fullest belief ({} states) | {:.0} | |\n\
+         | instructions of one recovery plan on the fullest belief ({} states) | {:.0} | ≤ 1 M: {} |\n\
          | instructions per Q-network forward / per MAC | {:.0} / {:.2} | ≤ 1.5 per MAC: {} (CMSIS-NN on these shapes: {CMSIS_NN_FORWARD}) |\n\
          | most instructions per MAC in one layer | {} {:.2} | ≤ 2.0: {} |\n\
          | instructions to load the model and run its self-tests | {:.0} | |\n\
@@ -170,6 +170,7 @@ pub fn summary(size: &SizeReport, latency: &LatencyReport, signature: &Signature
         latency.instructions_max_step,
         latency.full_plan_states,
         latency.instructions_full_plan,
+        met(latency.instructions_full_plan <= 1e6),
         latency.instructions_per_forward,
         latency.instructions_per_mac,
         met(latency.instructions_per_mac <= 1.5),

@@ -1072,3 +1072,53 @@ fn config_is_the_same_argument_in_every_command_that_builds_a_world() {
     }
     std::fs::remove_dir_all(&out).unwrap();
 }
+
+#[test]
+fn export_signs_with_a_key_and_refuses_a_bad_key_before_the_work() {
+    let out = scratch("export-sign");
+    std::fs::create_dir_all(&out).unwrap();
+    let key = out.join("k");
+    let keygen = sim_host()
+        .arg("keygen")
+        .arg("--out")
+        .arg(&key)
+        .output()
+        .unwrap();
+    assert!(keygen.status.success());
+    let export = |key: &Path, model: &Path| {
+        sim_host()
+            .current_dir(root())
+            .args(["export", "--run", "reports/training/randomized_dr", "--out"])
+            .arg(model)
+            .args(["--calibration-episodes", "1", "--agreement-episodes", "1"])
+            .args(["--eval-episodes", "1", "--sign"])
+            .arg(key)
+            .output()
+            .unwrap()
+    };
+    let model = out.join("m.tfdq");
+    let r = export(&key, &model);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let bytes = std::fs::read(&model).unwrap();
+    let public = sim_host::policy::model_keys::read_public_key(&out.join("k.pub")).unwrap();
+    let aligned = sim_host::policy::model_bytes::ModelBytes::new(&bytes);
+    sim_host::policy::model_keys::verify(aligned.as_bytes(), &public, &model).unwrap();
+    let hex = sim_host::policy::model_keys::hex(&public);
+    let md = std::fs::read_to_string(out.join("m.md")).unwrap();
+    assert!(md.contains(&format!("Ed25519 public key `{hex}`")), "{md}");
+    let json = std::fs::read_to_string(out.join("m.json")).unwrap();
+    assert!(json.contains(&hex), "{json}");
+    // A key that is not one: refused at once, nothing written.
+    let other = out.join("other.tfdq");
+    let r = export(&root().join("models/tfddqn.tfdq"), &other);
+    let stderr = String::from_utf8_lossy(&r.stderr);
+    assert_eq!(r.status.code(), Some(1), "{stderr}");
+    assert!(stderr.contains("32 raw bytes"), "{stderr}");
+    assert!(
+        r.stdout.is_empty(),
+        "{}",
+        String::from_utf8_lossy(&r.stdout)
+    );
+    assert!(!other.exists());
+    std::fs::remove_dir_all(&out).unwrap();
+}

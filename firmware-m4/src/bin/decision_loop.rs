@@ -134,7 +134,6 @@ mod target {
     }
 
     fn run() -> bool {
-        let painted = stack::paint();
         let Some(mut p) = Peripherals::take() else {
             return false;
         };
@@ -155,8 +154,12 @@ mod target {
 
         // An image built with a model key verifies the model's signature
         // first (one long measurement: SysTick's wraps are counted).
+        // The peak stack is measured phase by phase (each painted afresh,
+        // the printing between phases outside them).
+        let painted = stack::paint();
         let mut verdict = Ok(false);
         let verify = long_ticks(&mut p.SYST, || verdict = model_file::check_signature());
+        let verify_peak = painted.peak_bytes();
         match verdict {
             Ok(true) => {
                 report!("verify_ticks: {}", verify);
@@ -176,6 +179,7 @@ mod target {
         let (arena, slot) = (&raw mut ARENA, &raw mut CONTROLLER);
         let (arena, slot) = unsafe { (&mut *arena, &mut *slot) };
         let mut load = 0;
+        let painted = stack::paint();
         let loaded = ticks(|| {
             load = match Controller::with_arena(MODEL, &config, trace::obstacles(), arena) {
                 Ok(c) => {
@@ -185,6 +189,7 @@ mod target {
                 Err(_) => 0,
             }
         });
+        let load_peak = painted.peak_bytes();
         if load == 0 {
             report!("error: the model does not load");
             return false;
@@ -198,6 +203,7 @@ mod target {
         let mut step_ticks_max = 0u32;
         let (mut recovery_steps, mut recovery_ticks) = (0u64, 0u64);
         let steps = recorded::TRACE_OBSERVATIONS.len();
+        let painted = stack::paint();
         for _ in 0..PASSES {
             controller.set_roads(None);
             controller.reset(0);
@@ -221,14 +227,28 @@ mod target {
             }
         }
         checksum ^= decision_loop(controller);
+        let decide_peak = painted.peak_bytes();
         report!("steps: {}", steps * PASSES);
         report!("step_ticks: {}", step_ticks);
         report!("step_ticks_max: {}", step_ticks_max);
         report!("recovery_steps: {}", recovery_steps);
         report!("recovery_step_ticks: {}", recovery_ticks);
+        let painted = stack::paint();
         checksum ^= time_forwards(controller);
+        let forward_peak = painted.peak_bytes();
+        let painted = stack::paint();
         checksum ^= time_full_plan();
-        report!("stack_peak_bytes: {}", painted.peak_bytes());
+        let plan_peak = painted.peak_bytes();
+        report!("stack_peak_verify_bytes: {}", verify_peak);
+        report!("stack_peak_load_bytes: {}", load_peak);
+        report!("stack_peak_decide_bytes: {}", decide_peak);
+        report!("stack_peak_forward_bytes: {}", forward_peak);
+        report!("stack_peak_plan_bytes: {}", plan_peak);
+        let phases = [verify_peak, load_peak, decide_peak, forward_peak, plan_peak];
+        report!(
+            "stack_peak_bytes: {}",
+            phases.iter().max().copied().unwrap_or(0)
+        );
         report!("checksum: {:#010x}", checksum);
         report!(
             "controller_bytes: {}",

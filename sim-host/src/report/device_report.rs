@@ -45,6 +45,11 @@ pub struct SizeReport {
     /// Peak stack of the whole run (model load with its self-tests, the
     /// decision loop, the timing), measured by painting.
     pub stack_peak_bytes: u64,
+    /// The peak of each phase, each painted afresh (`verify`: the model's
+    /// signature, if the image has a key; `load`: parse and self-tests;
+    /// `decide`: the trace's decisions, recovery among them; `forward`:
+    /// the timed forwards; `plan`: one plan on the fullest belief).
+    pub stack_peak_by_phase: BTreeMap<String, u64>,
     /// Static RAM + peak stack.
     pub ram_bytes: u64,
 }
@@ -262,6 +267,13 @@ pub fn size_report(
         controller_struct_bytes: num("controller_bytes")?,
         arena_bytes: num("arena_bytes")?,
         stack_peak_bytes: stack,
+        stack_peak_by_phase: kv
+            .iter()
+            .filter_map(|(k, v)| {
+                let phase = k.strip_prefix("stack_peak_")?.strip_suffix("_bytes")?;
+                Some((phase.to_string(), v.parse().ok()?))
+            })
+            .collect(),
         ram_bytes: static_ram + stack,
         sections,
     })

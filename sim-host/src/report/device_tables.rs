@@ -74,6 +74,10 @@ pub fn markdown(
         size.stack_peak_bytes, kib(size.stack_peak_bytes),
         size.ram_bytes, kib(size.ram_bytes),
     );
+    s += "\n| phase (painted afresh, measured from the top of RAM) | peak stack, bytes |\n|---|---|\n";
+    for (phase, bytes) in &size.stack_peak_by_phase {
+        s += &format!("| {phase} | {bytes} |\n");
+    }
     s += &format!(
         "\nAn image built with a model public key (`TFDQ_MODEL_KEY`) adds the Ed25519 verifier: \
          {} bytes of flash beyond this image (less the signature trailer), peak stack {} B.\n",

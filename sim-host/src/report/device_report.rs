@@ -382,6 +382,11 @@ pub fn build_and_run(root: &Path) -> Result<(Vec<u8>, String)> {
     if !ok {
         bail!("the image failed under QEMU:\n{text}");
     }
+    // Kept beside the keyed image (signature_report) for tests/run.
+    let dir = root.join("target/model-signature");
+    std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let kept = dir.join("decision-loop-unkeyed");
+    std::fs::write(&kept, &elf).with_context(|| format!("cannot write {}", kept.display()))?;
     Ok((elf, text))
 }
 
@@ -466,6 +471,9 @@ pub fn signature_report(root: &Path, unkeyed_flash: u64) -> Result<SignatureRepo
     let per_tick = num("calibration_instructions")? / num("calibration_ticks")?;
     let verify_instructions = (num("verify_ticks")? - num("empty_ticks")?) * per_tick;
     let (keyed_flash, _) = footprint(&elf)?;
+    // Kept for tests/run's list of the images' panic call sites.
+    let kept = dir.join("decision-loop-keyed");
+    std::fs::write(&kept, &elf).with_context(|| format!("cannot write {}", kept.display()))?;
 
     build_image(
         root,

@@ -427,9 +427,9 @@ pub struct SignatureReport {
     /// Flash the keyed image takes beyond the image without a key, less
     /// the signature trailer's bytes: the verifier's code and constants.
     pub verify_flash_bytes: i64,
-    /// Peak stack of the keyed image's whole run (the verifier runs before
-    /// the controller exists).
-    pub keyed_stack_peak_bytes: u64,
+    /// Peak stack of the keyed image while it verifies (before the
+    /// controller exists; from the top of RAM, the run's frames included).
+    pub verify_stack_peak_bytes: u64,
     /// What the keyed image printed, given the unsigned model.
     pub unsigned_refusal: String,
 }
@@ -492,7 +492,7 @@ pub fn signature_report(root: &Path, unkeyed_flash: u64) -> Result<SignatureRepo
     Ok(SignatureReport {
         verify_instructions,
         verify_flash_bytes: keyed_flash as i64 - unkeyed_flash as i64 - TRAILER_LEN as i64,
-        keyed_stack_peak_bytes: num("stack_peak_bytes")? as u64,
+        verify_stack_peak_bytes: num("stack_peak_verify_bytes")? as u64,
         unsigned_refusal: refusal.trim_start_matches("error: ").to_string(),
     })
 }

@@ -80,8 +80,9 @@ pub fn markdown(
     }
     s += &format!(
         "\nAn image built with a model public key (`TFDQ_MODEL_KEY`) adds the Ed25519 verifier: \
-         {} bytes of flash beyond this image (less the signature trailer), peak stack {} B.\n",
-        signature.verify_flash_bytes, signature.keyed_stack_peak_bytes
+         {} bytes of flash beyond this image (less the signature trailer), and a peak stack of {} B \
+         while it verifies.\n",
+        signature.verify_flash_bytes, signature.verify_stack_peak_bytes
     );
     s += "\nCode is attributed by symbol after LTO: a function inlined into another counts in \
           the group of the one it landed in. The static RAM includes the harness's few statics.\n";

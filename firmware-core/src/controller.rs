@@ -29,7 +29,7 @@
 //! arena in a `static` and the controller wherever it likes.
 
 use crate::action::{UavState, ACTION_COUNT};
-use crate::belief::{RoadBelief, TargetRoads};
+use crate::belief::{ReportFit, RoadBelief, TargetRoads};
 use crate::config::ValidConfig;
 use crate::geometry::{ObstacleMap, Sighting, TargetPosition, UavPosition, WorldError};
 use crate::model::{Model, ModelError};
@@ -40,6 +40,7 @@ use crate::recovery;
 use crate::rng::ChaCha8;
 use crate::safety::{ActionMask, Command};
 use crate::track::TargetTrack;
+use crate::tracker::RoadTracker;
 use core::borrow::BorrowMut;
 use rand_core::{RngCore, SeedableRng};
 
@@ -134,10 +135,7 @@ pub struct Controller<'a, A: BorrowMut<Arena> = Arena> {
     obstacles: ObstacleMap,
     track: TargetTrack,
     roads: Option<TargetRoads>,
-    belief: RoadBelief,
-    /// The decision the belief is about; `None` when it is stale (no
-    /// decision yet, or a step held before the camera was read).
-    belief_step: Option<u32>,
+    tracker: RoadTracker,
     rng: ChaCha8,
     step: u32,
     last_ms: Option<u64>,
@@ -230,8 +228,7 @@ impl<'a, A: BorrowMut<Arena>> Controller<'a, A> {
             obstacles,
             track: TargetTrack::new(),
             roads: None,
-            belief: RoadBelief::default(),
-            belief_step: None,
+            tracker: RoadTracker::new(),
             rng: ChaCha8::seed_from_u64(config.config().exploration.seed),
             step: 0,
             last_ms: None,
@@ -288,19 +285,23 @@ impl<'a, A: BorrowMut<Arena>> Controller<'a, A> {
     /// the network decides every step, as the paper's agent does).
     pub fn set_roads(&mut self, roads: Option<TargetRoads>) {
         self.roads = roads;
-        self.belief_step = None;
+        self.tracker.interrupt();
     }
 
     /// Where the controller believes the target is (empty without roads).
     pub fn belief(&self) -> &RoadBelief {
-        &self.belief
+        self.tracker.belief()
+    }
+
+    /// The belief and the target's speed measured so far.
+    pub fn tracker(&self) -> &RoadTracker {
+        &self.tracker
     }
 
     /// Starts a new episode: forgets the target and reseeds exploration.
     pub fn reset(&mut self, seed: u64) {
         self.track = TargetTrack::new();
-        self.belief = RoadBelief::default();
-        self.belief_step = None;
+        self.tracker = RoadTracker::new();
         self.rng = ChaCha8::seed_from_u64(seed);
         self.step = 0;
         self.last_ms = None;
@@ -308,23 +309,6 @@ impl<'a, A: BorrowMut<Arena>> Controller<'a, A> {
 
     fn hold(&self, reason: HoldReason, setpoint: Option<UavPosition>) -> Decision {
         Decision::without_inference(Command::Hold, Some(reason), setpoint, self.step)
-    }
-
-    /// Step 3 with roads: the belief after this step's camera (`seen`),
-    /// from the last step's when that one is fresh.
-    fn update_belief(
-        &mut self,
-        roads: &TargetRoads,
-        seen: Option<&TargetPosition>,
-        here: &UavPosition,
-    ) {
-        let fresh = self
-            .belief_step
-            .is_some_and(|b| b.checked_add(1) == Some(self.step));
-        let fov = self.config.fov();
-        self.belief
-            .update(fresh, roads, seen, here, &self.obstacles, fov);
-        self.belief_step = Some(self.step);
     }
 
     /// The geofence the UAV flies in, and the world's extent for a target
@@ -340,14 +324,14 @@ impl<'a, A: BorrowMut<Arena>> Controller<'a, A> {
             // Hold for this call only: the next call is measured from here,
             // so one bad stamp (a far-future time) cannot latch the hold.
             self.last_ms = Some(now_ms);
-            self.belief_step = None;
+            self.tracker.interrupt();
             return self.hold(HoldReason::ClockWentBackwards, None);
         }
         let [x, y, z] = observation.uav;
         let position = match UavPosition::new(x, y, z) {
             Ok(p) => p,
             Err(e) => {
-                self.belief_step = None;
+                self.tracker.interrupt();
                 return self.hold(HoldReason::InvalidPosition(e), None);
             }
         };
@@ -357,7 +341,7 @@ impl<'a, A: BorrowMut<Arena>> Controller<'a, A> {
         let state = match UavState::new(x, y, level, levels) {
             Ok(s) => s,
             Err(e) => {
-                self.belief_step = None;
+                self.tracker.interrupt();
                 return self.hold(HoldReason::InvalidPosition(e), None);
             }
         };
@@ -367,16 +351,37 @@ impl<'a, A: BorrowMut<Arena>> Controller<'a, A> {
         if report.is_some_and(|t| !self.config.geofence().contains(t.horizontal())) {
             return self.hold_outside_world(&state);
         }
-        let seen = report.filter(|t| {
+        let mut seen = report.filter(|t| {
             Sighting::assess(&position, t, &self.obstacles, self.config.fov()).visible()
         });
-        self.track.update(self.step, seen);
         let mask = self.config.safety().mask(&state, &self.obstacles);
         if let Some(roads) = self.roads {
-            self.update_belief(&roads, seen.as_ref(), &position);
-            if seen.is_none() && !self.belief.is_empty() {
-                let plan =
-                    recovery::scores(&self.config, &roads, &self.belief, &state, &self.obstacles);
+            let fov = self.config.fov();
+            let fit = self.tracker.update(
+                self.step,
+                &roads,
+                seen.as_ref(),
+                &position,
+                &self.obstacles,
+                fov,
+            );
+            // A report the belief takes for a false one is no sighting for
+            // the network either.
+            if fit == ReportFit::Unexplained {
+                seen = None;
+            }
+        }
+        self.track.update(self.step, seen);
+        if let Some(roads) = self.roads {
+            if seen.is_none() && !self.tracker.belief().is_empty() {
+                let plan = recovery::scores(
+                    &self.config,
+                    &roads,
+                    &self.tracker.motion(&roads),
+                    self.tracker.belief(),
+                    &state,
+                    &self.obstacles,
+                );
                 if let Ok(scores) = plan {
                     // As `SafetyFilter::decide`, on the mask already made.
                     let best = mask.best_by(|a| scores.get(a.index()).copied().unwrap_or(f32::NAN));
@@ -426,7 +431,7 @@ impl<'a, A: BorrowMut<Arena>> Controller<'a, A> {
     /// where a drift could reach an obstacle's margin).
     fn hold_outside_world(&mut self, state: &UavState) -> Decision {
         self.track.update(self.step, None);
-        self.belief_step = None;
+        self.tracker.interrupt();
         let mask = self.config.safety().mask(state, &self.obstacles);
         let command = self.config.safety().fallback(state, &self.obstacles);
         let choice = Choice {

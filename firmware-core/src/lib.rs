@@ -18,6 +18,8 @@
 //! - [`observe`]: the Q-network's input, an egocentric grid and scalars;
 //! - [`roads`]: the road grid and a target's state on it;
 //! - [`belief`]: where a lost target may be on its roads (a Bayes filter);
+//! - [`tracker`]: that belief kept step by step, and the target's speed
+//!   measured from the reports;
 //! - [`recovery`]: the plan that looks for a lost target on that belief;
 //! - [`rng`]: the exploration's ChaCha8 stream, one block at a time;
 //! - [`config`]: the one validated configuration, with the paper's Table 1
@@ -63,3 +65,4 @@ pub mod rng;
 pub mod roads;
 pub mod safety;
 pub mod track;
+pub mod tracker;

@@ -14,7 +14,7 @@
 //! - A decoded mission is checked as the controller would check it: the
 //!   configuration validates and every obstacle is a valid [`Obstacle`].
 
-use crate::belief::TargetRoads;
+use crate::belief::{TargetAssumptions, TargetRoads};
 use crate::config::{Config, ValidConfig};
 use crate::geometry::{Obstacle, ObstacleMap, MAX_OBSTACLES};
 use crate::roads::RoadGrid;
@@ -27,10 +27,11 @@ pub const MAX_MISSION_BYTES: usize = 512;
 /// One obstacle as it travels: east, north, radius, height (m).
 pub type ObstacleRecord = [f32; 4];
 
-/// The target's roads as they travel: road spacing (m), target speed (m a
-/// step), sighting tolerance (m), detection probability; the square is the
-/// configuration's.
-pub type RoadsRecord = [f32; 4];
+/// The target's roads as they travel: road spacing (m), then the
+/// tracker's [`TargetAssumptions`] in their order (largest speed, speed
+/// spread, turn weight, report noise, detection, false reports); the
+/// square is the configuration's.
+pub type RoadsRecord = [f32; 7];
 
 /// One episode for a companion to fly.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -107,11 +108,15 @@ impl Mission {
             steps,
             start_altitude_m,
             roads: roads.map(|r| {
+                let a = r.assumed();
                 [
                     r.grid().spacing(),
-                    r.speed_m(),
-                    r.tolerance_m(),
-                    r.detection(),
+                    a.max_speed_m,
+                    a.speed_spread,
+                    a.turn_weight,
+                    a.report_sigma_m,
+                    a.detection,
+                    a.false_reports,
                 ]
             }),
         }
@@ -146,11 +151,21 @@ impl Mission {
         }
         let roads = match self.roads {
             None => None,
-            Some([spacing, speed, tolerance, detection]) => {
+            Some(
+                [spacing, max_speed_m, speed_spread, turn_weight, report_sigma_m, detection, false_reports],
+            ) => {
                 let grid = RoadGrid::new(self.config.world.side_m, spacing)
                     .map_err(|_| MissionError::InvalidRoads)?;
-                let roads = TargetRoads::new(grid, speed, tolerance, detection)
-                    .map_err(|_| MissionError::InvalidRoads)?;
+                let assumed = TargetAssumptions {
+                    max_speed_m,
+                    speed_spread,
+                    turn_weight,
+                    report_sigma_m,
+                    detection,
+                    false_reports,
+                };
+                let roads =
+                    TargetRoads::new(grid, assumed).map_err(|_| MissionError::InvalidRoads)?;
                 Some(roads)
             }
         };
@@ -177,7 +192,7 @@ mod tests {
         map.push(Obstacle::new(62.5, 37.5, 8.0, 12.0).unwrap())
             .unwrap();
         let grid = RoadGrid::new(100.0, 25.0).unwrap();
-        let roads = TargetRoads::new(grid, 4.0, 0.01, 0.9).unwrap();
+        let roads = TargetRoads::new(grid, TargetAssumptions::DEFAULT).unwrap();
         Mission::new(
             Config::default(),
             &map,
@@ -199,7 +214,8 @@ mod tests {
         assert_eq!(*checked.config.config(), m.config);
         assert_eq!(checked.steps, 500);
         let roads = checked.roads.unwrap();
-        assert_eq!((roads.grid().spacing(), roads.speed_m()), (25.0, 4.0));
+        assert_eq!(roads.grid().spacing(), 25.0);
+        assert_eq!(roads.assumed(), &TargetAssumptions::DEFAULT);
     }
 
     #[test]
@@ -213,21 +229,29 @@ mod tests {
         let mut m = sample();
         m.start_altitude_m = 0.0;
         assert_eq!(m.check(), Err(MissionError::InvalidAltitude));
-        // Roads wider than the square, a target faster than a block, a
-        // grid too large for the belief.
-        for roads in [
-            [150.0, 4.0, 0.01, 0.9],
-            [25.0, 30.0, 0.01, 0.9],
-            [25.0, 4.0, 0.0, 0.9],
-            [25.0, 4.0, 0.01, 0.0],
+        // Roads wider than the square, a target faster than a block, each
+        // assumption out of its range, a grid too large for the belief.
+        let good = [25.0, 8.0, 0.2, 1.0, 1.0, 0.9, 0.05];
+        for (field, bad) in [
+            (0, 150.0),
+            (1, 30.0),
+            (2, -0.5),
+            (3, 0.0),
+            (4, 0.0),
+            (5, 0.0),
+            (6, 1.0),
         ] {
+            let mut roads = good;
+            roads[field] = bad;
             let mut m = sample();
             m.roads = Some(roads);
-            assert_eq!(m.check(), Err(MissionError::InvalidRoads));
+            assert_eq!(m.check(), Err(MissionError::InvalidRoads), "{roads:?}");
         }
         let mut m = sample();
+        m.roads = Some(good);
+        assert!(m.check().is_ok());
         m.config.world.side_m = 200.0;
-        m.roads = Some([20.0, 4.0, 0.01, 0.9]);
+        m.roads = Some([20.0, 8.0, 0.2, 1.0, 1.0, 0.9, 0.05]);
         assert_eq!(m.check(), Err(MissionError::InvalidRoads));
     }
 

@@ -39,7 +39,7 @@
 //! (a property test in `belief` holds the window to it).
 
 use crate::action::{Action, Motion, UavState, ACTION_COUNT};
-use crate::belief::{RoadBelief, TargetRoads};
+use crate::belief::{RoadBelief, TargetMotion, TargetRoads};
 use crate::config::ValidConfig;
 use crate::geometry::{ObstacleMap, UavPosition, Vec2};
 
@@ -49,6 +49,15 @@ use crate::geometry::{ObstacleMap, UavPosition, Vec2};
 pub const PLAN_DEPTH: usize = 4;
 /// States scored at depths 1 to 4: 7 + 25 + 63 + 129.
 pub const MAX_PLAN_NODES: usize = 224;
+/// Most belief states the look-ahead carries: the most probable of the
+/// belief, and of each prediction. The plan's cost is its places times the
+/// states in their footprints; this bounds it whatever the belief.
+pub const PLAN_STATES: usize = 24;
+/// Metres within which the look-ahead merges the states of one road
+/// segment (at their weighted mean): a target whose speed is uncertain
+/// spreads over many nearby states, closer together than a footprint
+/// resolves.
+pub const PLAN_RESOLUTION_M: f32 = 2.0;
 /// Weight of a sighting one step later than another (γ).
 const DISCOUNT: f32 = 0.9;
 /// Sightings a metre of expected gap is worth.
@@ -273,10 +282,13 @@ impl Lattice {
 }
 
 /// The six actions' scores from `uav` (higher is better; see the module
-/// note), for the target `belief` holds now.
+/// note), for the target `belief` holds now, driving at `target`'s speed
+/// (its spread is the belief's to carry: the look-ahead predicts the mean,
+/// which keeps the plan's cost that of one speed).
 pub fn scores(
     config: &ValidConfig,
     roads: &TargetRoads,
+    target: &TargetMotion,
     belief: &RoadBelief,
     uav: &UavState,
     obstacles: &ObstacleMap,
@@ -287,8 +299,12 @@ pub fn scores(
     let fov = config.fov();
     let inset = config.safety().drift_m();
     // Forward: the sighting terms, one predicted belief at a time.
+    let mean = target.mean();
     let mut predicted = belief.clone();
-    predicted.predict(roads);
+    predicted.coarsen(PLAN_RESOLUTION_M);
+    predicted.keep_most_probable(PLAN_STATES);
+    predicted.predict(roads, &mean);
+    predicted.keep_most_probable(PLAN_STATES);
     for d in 1..=PLAN_DEPTH {
         let placed = predicted.placed(roads);
         for index in lattice.depth(d) {
@@ -304,7 +320,8 @@ pub fn scores(
             node.value = value;
         }
         if d < PLAN_DEPTH {
-            predicted.predict(roads);
+            predicted.predict(roads, &mean);
+            predicted.keep_most_probable(PLAN_STATES);
         }
     }
     // Backward: each state's best continuation.
@@ -342,22 +359,32 @@ mod tests {
     use crate::roads::RoadGrid;
     use proptest::prelude::*;
 
-    fn setup() -> (ValidConfig, TargetRoads) {
+    fn setup() -> (ValidConfig, TargetRoads, TargetMotion) {
         let config = Config::default().validate().unwrap();
-        let roads = TargetRoads::new(RoadGrid::new(100.0, 25.0).unwrap(), 4.0, 0.01, 1.0).unwrap();
-        (config, roads)
+        let assumed = crate::belief::TargetAssumptions {
+            report_sigma_m: 0.01,
+            detection: 1.0,
+            false_reports: 0.0,
+            ..crate::belief::TargetAssumptions::DEFAULT
+        };
+        let roads = TargetRoads::new(RoadGrid::new(100.0, 25.0).unwrap(), assumed).unwrap();
+        let motion = TargetMotion {
+            speed_m: 4.0,
+            spread_m: 0.0,
+        };
+        (config, roads, motion)
     }
 
     #[test]
     fn flies_towards_a_target_no_plan_can_see_yet() {
         // Seen 50 m east, beyond what four 5 m steps bring into view: every
         // sequence sees nothing, and the gap to the footprint decides.
-        let (config, roads) = setup();
+        let (config, roads, motion) = setup();
         let uav = UavState::new(25.0, 50.0, 1, config.levels()).unwrap();
         let belief =
             RoadBelief::seen_at(&roads, &TargetPosition::new(75.0, 50.0).unwrap()).unwrap();
         let obstacles = ObstacleMap::new();
-        let s = scores(&config, &roads, &belief, &uav, &obstacles).unwrap();
+        let s = scores(&config, &roads, &motion, &belief, &uav, &obstacles).unwrap();
         let best = ActionMaskAll::best(&s);
         assert_eq!(best, Action::East, "{s:?}");
     }
@@ -376,7 +403,7 @@ mod tests {
     #[test]
     fn matches_the_enumeration_of_every_sequence() {
         // The dynamic programme against the 1 554 sequences it replaces.
-        let (config, roads) = setup();
+        let (config, roads, motion) = setup();
         let obstacles =
             ObstacleMap::from_slice(&[Obstacle::new(40.0, 45.0, 4.0, 20.0).unwrap()]).unwrap();
         let belief =
@@ -390,7 +417,7 @@ mod tests {
         ];
         for d in 0..PLAN_DEPTH {
             for later in horizon.iter_mut().skip(d) {
-                later.predict(&roads);
+                later.predict(&roads, &motion);
             }
         }
         fn value(
@@ -423,7 +450,7 @@ mod tests {
                 .fold(f32::NEG_INFINITY, f32::max);
             seen + DISCOUNT * best
         }
-        let s = scores(&config, &roads, &belief, &uav, &obstacles).unwrap();
+        let s = scores(&config, &roads, &motion, &belief, &uav, &obstacles).unwrap();
         for a in Action::ALL {
             let end = config.motion().apply(&uav, a);
             let expected = value(&config, &roads, &end, &horizon, &obstacles)

@@ -55,21 +55,32 @@ fn the_shipped_model_loads_and_decides() {
     assert!(m.self_test_count() >= firmware_core::model::MIN_SELF_TESTS);
 }
 
+/// Exact reports, none missed or false, on the paper's roads.
+fn exact_roads(detection: f32) -> firmware_core::belief::TargetRoads {
+    use firmware_core::belief::{TargetAssumptions, TargetRoads};
+    use firmware_core::roads::RoadGrid;
+    let assumed = TargetAssumptions {
+        report_sigma_m: 0.01,
+        detection,
+        false_reports: 0.0,
+        ..TargetAssumptions::DEFAULT
+    };
+    TargetRoads::new(RoadGrid::new(100.0, 25.0).unwrap(), assumed).unwrap()
+}
+
 #[test]
 fn with_roads_a_lost_target_is_looked_for_by_the_recovery_plan() {
     use firmware_core::action::{Action, UavState};
-    use firmware_core::belief::TargetRoads;
     use firmware_core::recovery;
-    use firmware_core::roads::RoadGrid;
     use firmware_core::safety::Command;
     let config = Config::default().validate().unwrap();
-    let roads = TargetRoads::new(RoadGrid::new(100.0, 25.0).unwrap(), 4.0, 0.01, 1.0).unwrap();
+    let roads = exact_roads(1.0);
     let seen = Observation {
         uav: [50.0, 50.0, 10.0],
         target: Some([50.0, 50.0]),
     };
-    // 10 m south: the 5.8 m footprint reaches none of the four places the
-    // target can have driven to, so no miss rules one out.
+    // 10 m south: the 5.8 m footprint covers only the places south of the
+    // junction the target can have driven to.
     let lost = Observation {
         uav: [50.0, 40.0, 10.0],
         target: None,
@@ -82,6 +93,9 @@ fn with_roads_a_lost_target_is_looked_for_by_the_recovery_plan() {
     assert_eq!(a, b);
     assert!(!b.recovering);
     assert_eq!(tracker.belief().states().len(), 4);
+    // One sighting measures no speed: the belief drives every speed.
+    assert_eq!(tracker.tracker().speed().speed_m(), None);
+    let motion = roads.motion(None);
     // Lost: only the one with roads plans, on the belief a step on.
     let a = plain.step(1_000, &lost);
     assert!(!a.recovering && a.q.iter().all(|q| q.is_finite()));
@@ -93,15 +107,27 @@ fn with_roads_a_lost_target_is_looked_for_by_the_recovery_plan() {
     let obstacles = ObstacleMap::new();
     let here = state.position();
     let mut expected_belief = before;
-    expected_belief.predict(&roads);
-    assert!(expected_belief.correct(&roads, None, &here, &obstacles, config.fov()));
+    expected_belief.predict(&roads, &motion);
+    assert!(expected_belief
+        .correct(&roads, None, &here, &obstacles, config.fov())
+        .is_some());
     assert_eq!(tracker.belief(), &expected_belief);
-    assert_eq!(expected_belief.states().len(), 4);
-    let scores = recovery::scores(&config, &roads, &expected_belief, &state, &obstacles).unwrap();
+    let scores = recovery::scores(
+        &config,
+        &roads,
+        &motion,
+        &expected_belief,
+        &state,
+        &obstacles,
+    )
+    .unwrap();
     let mask = config.safety().mask(&state, &obstacles);
     assert_eq!(b.command, mask.best_by(|a| scores[a.index()]));
-    // Every road the target may be on lies north: it flies north, or climbs
+    // Every place the target may be lies north: it flies north, or climbs
     // to see farther.
+    for (s, _) in expected_belief.states() {
+        assert!(s.position(roads.grid()).y > 45.0, "{s:?}");
+    }
     assert!(
         matches!(b.command, Command::Move(Action::North | Action::Up)),
         "{b:?}"
@@ -110,32 +136,34 @@ fn with_roads_a_lost_target_is_looked_for_by_the_recovery_plan() {
 
 #[test]
 fn a_report_lost_over_a_target_in_view_keeps_the_belief() {
-    // Seen right below, then no report from the same place: every road it
-    // can have taken is in the 5.8 m footprint. A camera that never misses
-    // would rule all four out and start over from every junction; one that
-    // misses a report in ten keeps the four, as they were.
-    use firmware_core::belief::TargetRoads;
-    use firmware_core::roads::RoadGrid;
+    // Seen driving north 4 m a step to a junction, the camera right above
+    // it, then no report from the same place: every place the target can
+    // have driven to (three roads, 3.2 to 4.8 m on) is in the 5.8 m
+    // footprint. A camera that never misses would rule all nine out and
+    // start over from every junction; one that misses a report in ten
+    // keeps the nine, as they were.
     let config = Config::default().validate().unwrap();
-    let grid = RoadGrid::new(100.0, 25.0).unwrap();
-    let above = Observation {
-        uav: [50.0, 50.0, 10.0],
-        target: Some([50.0, 50.0]),
+    let at = |y: f32| Observation {
+        uav: [50.0, y, 10.0],
+        target: Some([50.0, y]),
     };
     let lost = Observation {
         target: None,
-        ..above
+        ..at(50.0)
     };
     let mut states = Vec::new();
     for detection in [1.0, 0.9] {
         let mut c = Controller::new(MODEL, &config, ObstacleMap::new()).unwrap();
-        c.set_roads(Some(TargetRoads::new(grid, 4.0, 0.01, detection).unwrap()));
-        c.step(0, &above);
-        assert!(c.step(1_000, &lost).recovering);
+        c.set_roads(Some(exact_roads(detection)));
+        for (i, y) in [42.0, 46.0, 50.0].into_iter().enumerate() {
+            c.step(i as u64 * 1_000, &at(y));
+        }
+        assert_eq!(c.tracker().speed().speed_m(), Some(4.0));
+        assert!(c.step(3_000, &lost).recovering);
         states.push(c.belief().states().len());
     }
-    assert!(states[0] > 4, "{states:?}");
-    assert_eq!(states[1], 4);
+    assert!(states[0] > 9, "{states:?}");
+    assert_eq!(states[1], 9);
 }
 
 /// Offsets of the weight bytes in the file: every layer's weights.

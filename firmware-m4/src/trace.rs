@@ -9,7 +9,7 @@
 //! each observation and the decision's words; the image feeds the same
 //! observations to its own controller and compares the words bit for bit.
 
-use firmware_core::belief::TargetRoads;
+use firmware_core::belief::{TargetAssumptions, TargetRoads};
 use firmware_core::config::{Config, ValidConfig};
 use firmware_core::controller::{Controller, Decision, Observation};
 use firmware_core::geometry::{Obstacle, ObstacleMap};
@@ -48,11 +48,12 @@ pub fn obstacles() -> ObstacleMap {
     map
 }
 
-/// The target's roads from [`ROADS_FROM_STEP`] on: the paper's grid,
-/// 4 m a step (the trace's target drives along y = 50 m at that speed).
+/// The target's roads from [`ROADS_FROM_STEP`] on: the paper's grid and
+/// the default assumptions (the trace's target drives along y = 50 m, 4 m
+/// a step, which the tracker measures from its reports).
 pub fn roads() -> Option<TargetRoads> {
     let grid = RoadGrid::new(100.0, 25.0).ok()?;
-    TargetRoads::new(grid, 4.0, 0.01, 0.9).ok()
+    TargetRoads::new(grid, TargetAssumptions::DEFAULT).ok()
 }
 
 /// A decision as words.

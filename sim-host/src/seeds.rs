@@ -45,6 +45,10 @@ pub enum Purpose {
     Relay,
     /// The action walk flown to identify the vehicle model.
     Identify,
+    /// The camera detector's noise, misses and false reports.
+    Detector { episode: u64 },
+    /// The target's speed on each road segment (`roads.target_speed_variation`).
+    TargetSpeed { episode: u64 },
 }
 
 impl Purpose {
@@ -63,6 +67,8 @@ impl Purpose {
             Purpose::Relay => 5 << 40,
             Purpose::Identify => 7 << 40,
             Purpose::Random { episode } => (6 << 40) + episode,
+            Purpose::Detector { episode } => (8 << 40) + episode,
+            Purpose::TargetSpeed { episode } => (9 << 40) + episode,
         }
     }
 }
@@ -93,11 +99,21 @@ mod tests {
                     Purpose::Vision { episode },
                     Purpose::Learned { episode },
                     Purpose::Random { episode },
+                    Purpose::Detector { episode },
+                    Purpose::TargetSpeed { episode },
                 ]
                 .map(Purpose::stream_id),
             );
         }
-        ids.extend([Purpose::Replay, Purpose::Weights, Purpose::Relay].map(Purpose::stream_id));
+        ids.extend(
+            [
+                Purpose::Replay,
+                Purpose::Weights,
+                Purpose::Relay,
+                Purpose::Identify,
+            ]
+            .map(Purpose::stream_id),
+        );
         let count = ids.len();
         ids.sort_unstable();
         ids.dedup();

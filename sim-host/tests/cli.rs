@@ -577,8 +577,8 @@ fn probe_writes_its_table_and_refuses_bad_policies_before_writing() {
             .unwrap();
     assert_eq!(
         json.as_array().unwrap().len(),
-        2 * 16,
-        "two policies × 16 cells"
+        2 * 20,
+        "two policies × 20 cells"
     );
     assert!(results.join("probe.png").exists());
     std::fs::remove_dir_all(&out).unwrap();

@@ -107,6 +107,12 @@ impl RoadGrid {
         4 * b * (b + 1)
     }
 
+    /// Metres of road centre line: `b + 1` roads each way, `b` blocks long.
+    pub fn road_length_m(&self) -> f32 {
+        let b = self.blocks as f32;
+        2.0 * (b + 1.0) * b * self.spacing
+    }
+
     /// Coordinate of road `k`.
     pub fn road(&self, k: i32) -> f32 {
         k as f32 * self.spacing
@@ -169,6 +175,27 @@ impl RoadGrid {
         out
     }
 
+    /// The point of the road centre lines nearest to `p` (a noisy report
+    /// put back on its road).
+    pub fn nearest_on_road(&self, p: Vec2) -> Vec2 {
+        let extent = self.road(self.blocks);
+        let inside = |v: f32| v.max(0.0).min(extent);
+        let line = |v: f32| {
+            libm::roundf(v / self.spacing)
+                .max(0.0)
+                .min(self.blocks as f32)
+                * self.spacing
+        };
+        // On a north-south road (x on a line) or an east-west one.
+        let along_y = Vec2::new(line(p.x), inside(p.y));
+        let along_x = Vec2::new(inside(p.x), line(p.y));
+        if (along_y - p).norm() <= (along_x - p).norm() {
+            along_y
+        } else {
+            along_x
+        }
+    }
+
     /// Horizontal distance from `p` to the nearest road centre line.
     pub fn distance_to_road(&self, p: Vec2) -> f32 {
         // `max`/`min`, not `f32::clamp`: clamp asserts its bounds, and this
@@ -206,6 +233,7 @@ mod tests {
         assert!(!grid.contains(Junction { i: 5, j: 0 }));
         assert_eq!(grid.junctions().count(), 25);
         assert_eq!(grid.directed_segments(), 80);
+        assert_eq!(grid.road_length_m(), 1000.0);
     }
 
     #[test]
@@ -246,5 +274,22 @@ mod tests {
         assert_eq!(grid.distance_to_road(Vec2::new(12.5, 12.5)), 12.5);
         assert_eq!(grid.distance_to_road(Vec2::new(25.0, 3.0)), 0.0);
         assert_eq!(grid.distance_to_road(Vec2::new(110.0, 50.0)), 10.0);
+    }
+
+    #[test]
+    fn nearest_on_road_puts_a_point_back_on_its_road() {
+        let grid = paper();
+        assert_eq!(
+            grid.nearest_on_road(Vec2::new(26.0, 40.0)),
+            Vec2::new(25.0, 40.0)
+        );
+        assert_eq!(
+            grid.nearest_on_road(Vec2::new(60.0, 48.5)),
+            Vec2::new(60.0, 50.0)
+        );
+        assert_eq!(
+            grid.nearest_on_road(Vec2::new(-3.0, 120.0)),
+            Vec2::new(0.0, 100.0)
+        );
     }
 }

@@ -73,6 +73,16 @@ impl RoadState {
         self.heading
     }
 
+    /// Metres driven since the junction it left.
+    pub fn travelled(&self) -> f32 {
+        self.travelled
+    }
+
+    /// The same road and heading, `travelled` metres from the junction.
+    pub(crate) fn with_travelled(self, travelled: f32) -> Self {
+        Self { travelled, ..self }
+    }
+
     /// Where the target is.
     pub fn position(&self, grid: &RoadGrid) -> Vec2 {
         grid.position(self.from) + self.heading.unit() * self.travelled
@@ -124,12 +134,14 @@ impl RoadState {
     }
 
     /// Every state this one can become after driving `speed` metres, with
-    /// its probability: the draws of [`advance`](Self::advance) under a
-    /// uniform choice of exit, enumerated.
+    /// its probability: the draws of [`advance`](Self::advance) enumerated,
+    /// each exit of a junction weighted `turn_weight` against 1 for keeping
+    /// the heading (1: a uniform choice, as the simulator's target makes).
     pub fn branches(
         &self,
         grid: &RoadGrid,
         speed: f32,
+        turn_weight: f32,
     ) -> Result<heapless::Vec<(RoadState, f32), MAX_BRANCHES>, BranchError> {
         let mut out = heapless::Vec::new();
         let mut target = *self;
@@ -138,7 +150,20 @@ impl RoadState {
             return Ok(out);
         };
         let exits = grid.exits(target.from, target.heading);
-        let share = 1.0 / exits.len().max(1) as f32;
+        // A weight that is no positive number counts as 1 (uniform).
+        let turn_weight = if turn_weight > 0.0 && turn_weight.is_finite() {
+            turn_weight
+        } else {
+            1.0
+        };
+        let weight = |exit: Heading| {
+            if exit == target.heading {
+                1.0
+            } else {
+                turn_weight
+            }
+        };
+        let total: f32 = exits.iter().map(|e| weight(*e)).sum();
         for exit in exits {
             let mut next = Self {
                 heading: exit,
@@ -147,7 +172,7 @@ impl RoadState {
             if next.drive(grid, left).is_some() {
                 return Err(BranchError::StepLongerThanBlock);
             }
-            out.push((next, share))
+            out.push((next, weight(exit) / total))
                 .map_err(|_| BranchError::StepLongerThanBlock)?;
         }
         Ok(out)
@@ -211,7 +236,7 @@ mod tests {
         let grid = paper();
         let mut state = RoadState::leaving(Junction { i: 2, j: 1 }, Heading::North);
         state.travelled = 24.0;
-        let branches = state.branches(&grid, 2.0).unwrap();
+        let branches = state.branches(&grid, 2.0, 1.0).unwrap();
         assert_eq!(branches.len(), 3);
         for (next, p) in &branches {
             assert_eq!(next.from(), Junction { i: 2, j: 2 });
@@ -219,10 +244,20 @@ mod tests {
             assert_eq!(next.travelled, 1.0);
             assert!((p - 1.0 / 3.0).abs() < 1e-7);
         }
+        // Turns weighted half of going straight: 1/2 straight, 1/4 each turn.
+        let weighted = state.branches(&grid, 2.0, 0.5).unwrap();
+        for (next, p) in &weighted {
+            let expected = if next.heading() == Heading::North {
+                0.5
+            } else {
+                0.25
+            };
+            assert_eq!(*p, expected);
+        }
         let along = RoadState::leaving(Junction { i: 0, j: 0 }, Heading::East);
-        assert_eq!(along.branches(&grid, 4.0).unwrap().len(), 1);
+        assert_eq!(along.branches(&grid, 4.0, 1.0).unwrap().len(), 1);
         assert_eq!(
-            along.branches(&grid, 60.0),
+            along.branches(&grid, 60.0, 1.0),
             Err(BranchError::StepLongerThanBlock)
         );
     }
@@ -267,7 +302,7 @@ mod tests {
             };
             let mut state = RoadState::leaving(Junction { i: 0, j: 0 }, Heading::North);
             for _ in 0..steps {
-                let branches = state.branches(&grid, speed).unwrap();
+                let branches = state.branches(&grid, speed, 1.0).unwrap();
                 let total: f32 = branches.iter().map(|(_, p)| p).sum();
                 prop_assert!((total - 1.0).abs() < 1e-6);
                 state.advance(&grid, speed, &mut pick);

@@ -202,6 +202,8 @@ mod target {
         let mut step_ticks = 0u64;
         let mut step_ticks_max = 0u32;
         let (mut recovery_steps, mut recovery_ticks) = (0u64, 0u64);
+        // The costliest of the trace's plans, timed again alone.
+        let mut trace_plan = (0u32, 0usize);
         let steps = recorded::TRACE_OBSERVATIONS.len();
         let painted = stack::paint();
         for _ in 0..PASSES {
@@ -223,6 +225,10 @@ mod target {
                 if recovering {
                     recovery_steps += 1;
                     recovery_ticks += u64::from(t);
+                    let plan = time_trace_plan(controller, &observation);
+                    if plan > trace_plan.0 {
+                        trace_plan = (plan, controller.belief().states().len());
+                    }
                 }
             }
         }
@@ -237,7 +243,7 @@ mod target {
         checksum ^= time_forwards(controller);
         let forward_peak = painted.peak_bytes();
         let painted = stack::paint();
-        checksum ^= time_full_plan();
+        checksum ^= time_full_plan(trace_plan);
         let plan_peak = painted.peak_bytes();
         report!("stack_peak_verify_bytes: {}", verify_peak);
         report!("stack_peak_load_bytes: {}", load_peak);
@@ -293,31 +299,88 @@ mod target {
         }
     }
 
-    /// Times one recovery plan on the fullest belief there is, every
-    /// junction's every way out (80 states on the trace's roads): the
-    /// trace's own plans run on the few states a lost target leaves.
+    /// Times the costliest recovery plan of two beliefs, from every
+    /// altitude level: the fullest there is, every junction's every way out
+    /// (80 states on the trace's roads), and one gathered right under the
+    /// UAV (a target seen at a junction, its speed unknown, four steps on:
+    /// the look-ahead keeps its most probable states, in the footprints of
+    /// most places it scores). The trace's own plans run on the beliefs a
+    /// lost target leaves.
+    /// The plan of the step just taken, from the belief it left and the
+    /// UAV's place at that step.
     #[inline(never)]
-    fn time_full_plan() -> u32 {
+    fn time_trace_plan(
+        controller: &Controller<'static, &'static mut Arena>,
+        observation: &firmware_core::controller::Observation,
+    ) -> u32 {
         use firmware_core::action::UavState;
-        use firmware_core::belief::RoadBelief;
         let (Some(config), Some(roads)) = (trace::config(), trace::roads()) else {
             return 0;
         };
-        let Ok(uav) = UavState::new(50.0, 50.0, 2, config.levels()) else {
+        let [x, y, z] = observation.uav;
+        let level = config.levels().nearest_level(z);
+        let Ok(uav) = UavState::new(x, y, level, config.levels()) else {
             return 0;
         };
-        let belief = RoadBelief::anywhere(&roads);
         let obstacles = trace::obstacles();
+        let motion = controller.tracker().motion(&roads);
+        ticks(|| {
+            let _ = firmware_core::recovery::scores(
+                &config,
+                &roads,
+                &motion,
+                controller.belief(),
+                &uav,
+                &obstacles,
+            );
+        })
+    }
+
+    /// Also counts `trace`, the costliest of the trace's own plans (ticks,
+    /// states).
+    #[inline(never)]
+    fn time_full_plan(trace: (u32, usize)) -> u32 {
+        use firmware_core::action::UavState;
+        use firmware_core::belief::RoadBelief;
+        use firmware_core::geometry::{TargetPosition, UavPosition};
+        let (Some(config), Some(roads)) = (trace::config(), trace::roads()) else {
+            return 0;
+        };
+        let levels = config.levels();
+        let obstacles = trace::obstacles();
+        let fullest = RoadBelief::anywhere(&roads);
+        let mut gathered = TargetPosition::new(50.0, 50.0)
+            .ok()
+            .and_then(|p| RoadBelief::seen_at(&roads, &p))
+            .unwrap_or_default();
+        let unknown = roads.motion(None);
+        let far = UavPosition::saturating(firmware_core::geometry::Vec2::new(0.0, 0.0), 1.0);
+        for _ in 0..4 {
+            gathered.predict(&roads, &unknown);
+            let _ = gathered.correct(&roads, None, &far, &obstacles, config.fov());
+        }
         let mut checksum = 0;
-        let t = ticks(|| {
-            if let Ok(scores) =
-                firmware_core::recovery::scores(&config, &roads, &belief, &uav, &obstacles)
-            {
-                checksum = scores.iter().fold(0, |c, s| c ^ s.to_bits());
+        let mut worst = trace;
+        let fullest_motion = roads.motion(Some(4.0));
+        for level in 0..=levels.top() {
+            let Ok(uav) = UavState::new(50.0, 50.0, level, levels) else {
+                continue;
+            };
+            for (belief, motion) in [(&fullest, &fullest_motion), (&gathered, &unknown)] {
+                let t = ticks(|| {
+                    if let Ok(scores) = firmware_core::recovery::scores(
+                        &config, &roads, motion, belief, &uav, &obstacles,
+                    ) {
+                        checksum ^= scores.iter().fold(0, |c, s| c ^ s.to_bits());
+                    }
+                });
+                if t > worst.0 {
+                    worst = (t, belief.states().len());
+                }
             }
-        });
-        report!("full_plan_states: {}", belief.states().len());
-        report!("full_plan_ticks: {}", t);
+        }
+        report!("full_plan_states: {}", worst.1);
+        report!("full_plan_ticks: {}", worst.0);
         checksum
     }
 

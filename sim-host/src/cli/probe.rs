@@ -1,10 +1,10 @@
-//! `probe`: policies over the probe grid of settings (issue 14's table);
-//! `bound`: the clairvoyant bound over the same grid.
+//! `probe`: policies over the probe grid of settings;
+//! `bound`: the clairvoyant bound over its world cells.
 
 use super::*;
 use anyhow::{bail, Result};
 use sim_host::eval::clairvoyant::{self, cell_bounds};
-use sim_host::eval::probe::{grid, markdown, run, EVERY_CELL_TIME_PCT};
+use sim_host::eval::probe::{grid, markdown, run, world_grid, EVERY_CELL_TIME_PCT};
 use sim_host::output::write_text;
 use sim_host::policy::{by_name, Policy};
 use sim_host::report::figures::render_bars;
@@ -132,7 +132,7 @@ pub(crate) fn bound(
         None => std::thread::available_parallelism().map_or(1, |n| n.get()),
     };
     let base = config_or_default(config)?;
-    let cells = grid();
+    let cells = world_grid();
     let bar = progress(cells.len() as u64 * episodes);
     bar.set_message("clairvoyant bound");
     let bounds = cell_bounds(&base, &cells, seed, episodes, threads, || bar.inc(1))?;

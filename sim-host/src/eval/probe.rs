@@ -1,8 +1,10 @@
 //! The probe grid: policies tried in every setting a user will fly, one
 //! value changed at a time from the trained world (obstacle count, wind,
 //! camera half-angle, target speed, road spacing) plus wind 0/2/4 at
-//! n = 3 and 7 and the two hardest cells started at the top level, with
-//! the generalization goals checked on the result.
+//! n = 3 and 7 and the two hardest cells started at the top level; then
+//! the cells of a real target and camera (a speed that changes from road
+//! to road, noisy reports, false reports, and all three), with the
+//! generalization goals checked on the result.
 
 use crate::eval::aggregate::Estimate;
 use crate::eval::evaluate::{evaluate, Records};
@@ -31,6 +33,12 @@ pub struct ProbeCell {
     /// `run.start_level`: the altitude level the UAV starts at, above the
     /// target.
     pub start_level: u8,
+    /// `roads.target_speed_variation`.
+    pub speed_variation: f32,
+    /// `detector.noise_m`.
+    pub report_noise_m: f32,
+    /// `detector.false_report_probability`.
+    pub false_reports: f32,
 }
 
 /// The world the n = 3 specialist was trained in (the paper's defaults).
@@ -42,10 +50,51 @@ pub const TRAINED: ProbeCell = ProbeCell {
     target_speed_m: 4.0,
     road_spacing_m: 25.0,
     start_level: 1,
+    speed_variation: 0.0,
+    report_noise_m: 0.0,
+    false_reports: 0.0,
 };
 
 /// Every cell, the trained world first.
 pub fn grid() -> Vec<ProbeCell> {
+    let mut cells = world_grid();
+    cells.extend(detector_grid());
+    cells
+}
+
+/// The cells of a real target and camera: what the clairvoyant bound does
+/// not cover (it knows the truth, so a detector changes nothing for it).
+pub fn detector_grid() -> Vec<ProbeCell> {
+    let t = TRAINED;
+    vec![
+        ProbeCell {
+            speed_variation: 0.3,
+            label: "target speed ± 30 % by road",
+            ..t
+        },
+        ProbeCell {
+            report_noise_m: 1.0,
+            label: "report noise σ 1 m",
+            ..t
+        },
+        ProbeCell {
+            false_reports: 0.1,
+            label: "10 % false reports",
+            ..t
+        },
+        ProbeCell {
+            speed_variation: 0.3,
+            report_noise_m: 1.0,
+            false_reports: 0.1,
+            label: "all three",
+            ..t
+        },
+    ]
+}
+
+/// The cells of the world's own settings, which the clairvoyant bound
+/// covers.
+pub fn world_grid() -> Vec<ProbeCell> {
     let t = TRAINED;
     vec![
         t,
@@ -145,6 +194,9 @@ impl ProbeCell {
         c.roads.target_speed_m = self.target_speed_m;
         c.roads.spacing_m = self.road_spacing_m;
         c.run.start_level = self.start_level;
+        c.roads.target_speed_variation = self.speed_variation;
+        c.detector.noise_m = self.report_noise_m;
+        c.detector.false_report_probability = self.false_reports;
         c.validate()
             .with_context(|| format!("probe cell {:?}", self.label))
     }
@@ -232,6 +284,8 @@ pub fn goals(results: &[ProbeResult], policy: &str, pursuit: Option<&str>) -> Ve
         .filter(|r| r.cell.wind == 2.0 && [3, 5, 7].contains(&r.cell.obstacles))
         .filter(|r| r.cell.fov_deg == 30.0 && r.cell.target_speed_m == 4.0)
         .filter(|r| r.cell.road_spacing_m == 25.0 && r.cell.start_level == TRAINED.start_level)
+        .filter(|r| r.cell.speed_variation == 0.0 && r.cell.report_noise_m == 0.0)
+        .filter(|r| r.cell.false_reports == 0.0)
         .collect();
     let low = wind_2
         .iter()
@@ -286,7 +340,9 @@ pub fn markdown(
     let _ = writeln!(
         out,
         "`{command}`: {episodes} episodes per cell on seed {seed} (used nowhere else), \
-         each cell one change from the trained world (the two started at 30 m: two changes). TIME % ± 95 % CI, DIS m (3-D) in brackets.\n"
+         each cell one change from the trained world (the two started at 30 m: two changes; \
+         \"all three\": the three of a real target and camera). The controller measures the \
+         target's speed from its reports; none is given it. TIME % ± 95 % CI, DIS m (3-D) in brackets.\n"
     );
     let _ = writeln!(out, "| setting | {} |", policies.join(" | "));
     let _ = writeln!(out, "|---|{}", "---|".repeat(policies.len()));

@@ -10,26 +10,26 @@
 //! in that module's note). The int8 controller with `roads.recovery` flies
 //! the same plan only while the target is out of view.
 //!
-//! It knows the obstacle map, the road grid and the target's speed (as
-//! `pursuit` knows the speed), but not the wind: it plans without drift.
+//! It knows the obstacle map and the road grid, and measures the target's
+//! speed from its reports as the controller does (firmware-core's
+//! [`RoadTracker`]); it does not know the wind: it plans without drift.
 
 use super::Policy;
 use crate::world::percept::Percept;
 use crate::world::settings::ValidSettings;
 use anyhow::{Context, Result};
-use firmware_core::belief::{RoadBelief, TargetRoads};
+use firmware_core::belief::TargetRoads;
 use firmware_core::config::ValidConfig;
 use firmware_core::recovery;
 use firmware_core::safety::Command;
+use firmware_core::tracker::RoadTracker;
 
 /// The tracker.
 #[derive(Clone, Debug)]
 pub struct BeliefTracker {
     config: ValidConfig,
     roads: TargetRoads,
-    belief: RoadBelief,
-    /// The step the belief is about; `None` before the episode's first.
-    belief_step: Option<u32>,
+    tracker: RoadTracker,
 }
 
 impl BeliefTracker {
@@ -43,8 +43,7 @@ impl BeliefTracker {
         Ok(Self {
             config: *world.core(),
             roads,
-            belief: RoadBelief::default(),
-            belief_step: None,
+            tracker: RoadTracker::new(),
         })
     }
 }
@@ -61,28 +60,24 @@ impl Policy for BeliefTracker {
         if let Some(roads) = world.target_roads() {
             self.roads = *roads;
         }
-        self.belief = RoadBelief::default();
-        self.belief_step = None;
+        self.tracker = RoadTracker::new();
     }
 
     fn act(&mut self, percept: &Percept<'_>) -> Command {
         let here = percept.uav.position();
-        let fresh = self
-            .belief_step
-            .is_some_and(|step| step.checked_add(1) == Some(percept.step));
-        self.belief.update(
-            fresh,
+        self.tracker.update(
+            percept.step,
             &self.roads,
             percept.target_report.as_ref(),
             &here,
             percept.obstacles,
             self.config.fov(),
         );
-        self.belief_step = Some(percept.step);
         let plan = recovery::scores(
             &self.config,
             &self.roads,
-            &self.belief,
+            &self.tracker.motion(&self.roads),
+            self.tracker.belief(),
             &percept.uav,
             percept.obstacles,
         );
@@ -115,12 +110,20 @@ mod tests {
         // that sees 5 m around a point that wanders: whatever it sees or
         // misses, the belief keeps the true state and stays small.
         let grid = RoadGrid::new(100.0, 25.0).expect("valid grid");
-        let roads = TargetRoads::new(grid, 4.0, 0.01, 1.0).expect("fits");
+        let exact = firmware_core::belief::TargetAssumptions {
+            report_sigma_m: 0.01,
+            detection: 1.0,
+            false_reports: 0.0,
+            ..firmware_core::belief::TargetAssumptions::DEFAULT
+        };
+        let roads = TargetRoads::new(grid, exact).expect("fits");
+        let motion = roads.motion(Some(4.0)).mean();
         let fov = FieldOfView::new(15.0, FovShape::Circle).expect("valid");
         let obstacles = ObstacleMap::new();
         let mut rng = ChaCha8Rng::seed_from_u64(5);
         let mut target = Target::random_start(&grid, &mut rng);
-        let mut belief = RoadBelief::seen_at(&roads, &target.report(&grid)).expect("on a road");
+        let mut belief = firmware_core::belief::RoadBelief::seen_at(&roads, &target.report(&grid))
+            .expect("on a road");
         for step in 0..400 {
             target.advance(&grid, 4.0, &mut rng);
             let centre = target.position(&grid) + Vec2::new((step % 7) as f32, 3.0);
@@ -129,9 +132,11 @@ mod tests {
             let report = Sighting::assess(&uav, &truth, &obstacles, &fov)
                 .visible()
                 .then_some(truth);
-            belief.predict(&roads);
+            belief.predict(&roads, &motion);
             assert!(
-                belief.correct(&roads, report.as_ref(), &uav, &obstacles, &fov),
+                belief
+                    .correct(&roads, report.as_ref(), &uav, &obstacles, &fov)
+                    .is_some(),
                 "the truth is consistent"
             );
             let near = |s: &firmware_core::roads::RoadState| {

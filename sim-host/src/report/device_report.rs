@@ -48,7 +48,7 @@ pub struct SizeReport {
     /// The peak of each phase, each painted afresh (`verify`: the model's
     /// signature, if the image has a key; `load`: parse and self-tests;
     /// `decide`: the trace's decisions, recovery among them; `forward`:
-    /// the timed forwards; `plan`: one plan on the fullest belief).
+    /// the timed forwards; `plan`: the costliest plans timed alone).
     pub stack_peak_by_phase: BTreeMap<String, u64>,
     /// Static RAM + peak stack.
     pub ram_bytes: u64,
@@ -83,10 +83,11 @@ pub struct LatencyReport {
     pub recovery_steps: u64,
     /// The largest single step.
     pub instructions_max_step: f64,
-    /// One recovery plan on the fullest belief (every junction's every way
-    /// out), the plan's worst case.
+    /// The costliest recovery plan measured: of every plan of the trace
+    /// (timed again alone), and of the fullest belief (every junction's
+    /// every way out) and one gathered under the UAV, from every level.
     pub instructions_full_plan: f64,
-    /// The states of that belief.
+    /// The states of its belief (before the look-ahead's merge and cut).
     pub full_plan_states: u64,
     /// Instructions per Q-network forward.
     pub instructions_per_forward: f64,

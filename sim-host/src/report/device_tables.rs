@@ -96,7 +96,7 @@ pub fn markdown(
          | what | value |\n|---|---|\n\
          | instructions per `Controller::step` (mean of {} decisions of the trace) | {:.0} |\n\
          | of which the network's steps / the recovery plan's ({} steps, roads known from the trace's middle) / the largest | {:.0} / {} / {:.0} |\n\
-         | one recovery plan on the fullest belief ({} states: every junction's every way out) | {:.0} |\n\
+         | the costliest recovery plan measured (belief of {} states; of the trace's plans and, from every level, the fullest belief and one gathered under the UAV) | {:.0} |\n\
          | instructions per Q-network forward | {:.0} |\n\
          | multiply-accumulates per forward | {} |\n\
          | **instructions per multiply-accumulate, whole forward** | **{:.2}** (CMSIS-NN: {CMSIS_NN_FORWARD}) |\n\
@@ -158,7 +158,7 @@ pub fn summary(size: &SizeReport, latency: &LatencyReport, signature: &Signature
          [reports/latency.md](reports/latency.md).\n\n\
          | what | value | goal |\n|---|---|---|\n\
          | instructions per `Controller::step`: network / recovery plan (mean) / largest | {:.0} / {} / {:.0} | |\n\
-         | instructions of one recovery plan on the fullest belief ({} states) | {:.0} | ≤ 1 M: {} |\n\
+         | instructions of the costliest recovery plan measured (belief of {} states) | {:.0} | ≤ 1 M: {} |\n\
          | instructions per Q-network forward / per MAC | {:.0} / {:.2} | ≤ 1.5 per MAC: {} (CMSIS-NN on these shapes: {CMSIS_NN_FORWARD}) |\n\
          | most instructions per MAC in one layer | {} {:.2} | ≤ 2.0: {} |\n\
          | instructions to load the model and run its self-tests | {:.0} | |\n\

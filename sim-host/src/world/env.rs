@@ -19,6 +19,7 @@
 //! streams do not disturb each other.
 
 use crate::seeds::{stream, Purpose};
+use crate::world::detector::Detector;
 use crate::world::dynamics::Vehicle;
 use crate::world::obstacles::{obstacle_map, ObstacleError};
 use crate::world::percept::Percept;
@@ -161,6 +162,16 @@ pub fn inside_an_obstacle(position: [f32; 3], obstacles: &ObstacleMap) -> bool {
     collides_with_any(&UavPosition::saturating(Vec2::new(x, y), z), obstacles, 0.0)
 }
 
+/// A segment's speed as a multiple of the configured one: uniform within
+/// `± variation` (exactly 1, drawing nothing, with none).
+fn speed_factor(variation: f32, rng: &mut ChaCha8Rng) -> f32 {
+    if variation == 0.0 {
+        return 1.0;
+    }
+    use rand::Rng;
+    1.0 + variation * (2.0 * rng.random::<f32>() - 1.0)
+}
+
 /// One decision period, vehicle ms (the bridge's default `period_ms`).
 pub const STEP_MS: u64 = 1000;
 /// The bridge's setpoint period, ms.
@@ -194,6 +205,14 @@ pub struct Env {
     obstacles: ObstacleMap,
     target: Target,
     target_rng: ChaCha8Rng,
+    /// This segment's speed as a multiple of `roads.target_speed_m`.
+    target_speed_factor: f32,
+    target_speed_rng: ChaCha8Rng,
+    detector: Detector,
+    /// This step's report of the target, as the camera's detector gives it.
+    report: Option<TargetPosition>,
+    /// The reports so far, as the device keeps them.
+    report_track: TargetTrack,
     wind: Wind,
     wind_rng: ChaCha8Rng,
     uav: UavState,
@@ -241,6 +260,10 @@ impl Env {
         let target = Target::random_start(&grid, &mut target_rng);
         let mut wind_rng = stream(seed, Purpose::Wind { episode });
         let wind = Wind::new(&raw.wind, &mut wind_rng);
+        let mut target_speed_rng = stream(seed, Purpose::TargetSpeed { episode });
+        let target_speed_factor =
+            speed_factor(raw.roads.target_speed_variation, &mut target_speed_rng);
+        let detector = Detector::new(raw.detector, stream(seed, Purpose::Detector { episode }));
         let start = target.position(&grid);
         let uav = UavState::new(
             start.x,
@@ -260,6 +283,11 @@ impl Env {
             obstacles,
             target,
             target_rng,
+            target_speed_factor,
+            target_speed_rng,
+            detector,
+            report: None,
+            report_track: TargetTrack::new(),
             wind,
             wind_rng,
             uav,
@@ -275,6 +303,7 @@ impl Env {
         env.sighting = env.look();
         let seen = env.sighting.visible().then(|| env.target_position());
         env.track.update(0, seen);
+        env.detect(env.sighting.visible());
         Ok(env)
     }
 
@@ -288,18 +317,26 @@ impl Env {
         )
     }
 
-    /// What the UAV knows now: the input of every policy.
+    /// This step's report from the camera's detector (the target in view:
+    /// `in_view`), into the reports' track.
+    fn detect(&mut self, in_view: bool) {
+        let fov = self.settings.core().fov();
+        let target = self.target_position();
+        self.report = self
+            .detector
+            .report(in_view, &target, &self.uav_position(), fov);
+        self.report_track.update(self.step, self.report);
+    }
+
+    /// What the UAV knows now: the input of every policy (the detector's
+    /// reports, not the truth Algorithm 1 judges by).
     pub fn percept(&self) -> Percept<'_> {
         Percept {
             step: self.step,
             uav: self.uav,
             obstacles: &self.obstacles,
-            target_report: self
-                .track
-                .last()
-                .filter(|r| r.step == self.step)
-                .map(|r| r.position),
-            track: self.track,
+            target_report: self.report,
+            track: self.report_track,
         }
     }
 
@@ -346,6 +383,7 @@ impl Env {
             passed_through,
         );
         self.sighting = judged.sighting;
+        self.detect(judged.kind.sees_target());
         let raw = self.settings.raw();
         self.done =
             self.step >= raw.episode.max_steps || judged.collision && raw.run.end_on_collision;
@@ -365,10 +403,17 @@ impl Env {
         self.wind.drift(&mut self.wind_rng)
     }
 
-    /// Drives the target one step on.
+    /// Drives the target one step on, at this segment's speed; a junction
+    /// passed draws the next segment's.
     pub fn advance_target(&mut self) -> Option<JunctionEvent> {
-        let speed = self.settings.raw().roads.target_speed_m;
-        self.target.advance(&self.grid, speed, &mut self.target_rng)
+        let roads = &self.settings.raw().roads;
+        let speed = roads.target_speed_m * self.target_speed_factor;
+        let passed = self.target.advance(&self.grid, speed, &mut self.target_rng);
+        if passed.is_some() {
+            self.target_speed_factor =
+                speed_factor(roads.target_speed_variation, &mut self.target_speed_rng);
+        }
+        passed
     }
 
     /// Whether the episode is over.

@@ -6,11 +6,14 @@
 //! - [`target`]: the target driving on it;
 //! - [`obstacles`]: obstacle maps in the blocks;
 //! - [`wind`]: the drift;
+//! - [`detector`]: the camera's reports of the target (noise, misses,
+//!   false reports);
 //! - [`dynamics`]: how the vehicle flies a setpoint (ideal, PX4, ArduPilot);
 //! - [`reward`]: Algorithm 1;
 //! - [`percept`]: what the UAV knows;
 //! - [`env`]: one episode, step by step.
 
+pub mod detector;
 pub mod dynamics;
 pub mod env;
 pub mod obstacles;

@@ -8,7 +8,7 @@
 
 use crate::world::dynamics::VehicleModel;
 use crate::world::randomize::Randomization;
-use firmware_core::belief::{TargetRoads, TargetRoadsError};
+use firmware_core::belief::{TargetAssumptions, TargetRoads, TargetRoadsError};
 use firmware_core::config::{
     Config, ConfigError, EpisodeConfig, ExplorationConfig, RewardConfig, ValidConfig,
     VehicleConfig, WorldConfig,
@@ -60,7 +60,8 @@ impl WindSettings {
     }
 }
 
-/// The road grid and the target on it.
+/// The road grid, the target on it, and what the int8 controller assumes
+/// of the target when it looks for it (`roads.recovery`).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RoadSettings {
@@ -69,34 +70,94 @@ pub struct RoadSettings {
     pub spacing_m: f32,
     /// Target speed along the road, metres per step. At most the UAV's step.
     pub target_speed_m: f32,
+    /// How much the target's speed changes from one road to the next: each
+    /// segment's speed is drawn uniformly within ± this fraction of
+    /// `target_speed_m` (0: the paper's constant speed).
+    pub target_speed_variation: f32,
     /// Least gap between an obstacle's wall and a road's centre line, metres.
     pub obstacle_clearance_m: f32,
-    /// Whether the int8 controller knows these roads and the target's
-    /// speed, and flies firmware-core's recovery plan on a belief over
-    /// them while the target is out of view (not in the paper; `false` is
-    /// the paper's agent, the network every step).
+    /// Whether the int8 controller knows these roads and flies
+    /// firmware-core's recovery plan on a belief over them while the target
+    /// is out of view (not in the paper; `false` is the paper's agent, the
+    /// network every step). The belief measures the target's speed from
+    /// its reports; the fields below are what it assumes.
     pub recovery: bool,
-    /// Metres within which a report and a road state are the same place,
-    /// for that belief. The simulator's reports are exact; a real camera's
-    /// are not.
-    pub sighting_tolerance_m: f32,
-    /// The probability that the belief gives a report of a target in view:
-    /// below 1, a step without a report only weighs down the places the
-    /// camera covers, so a report lost on the link does not rule out where
-    /// the target is.
+    /// The most metres a step the controller assumes the target drives (a
+    /// bound, like a speed limit; at most `spacing_m`).
+    pub max_target_speed_m: f32,
+    /// How far the controller assumes the speed may be off its estimate in
+    /// a step, as a fraction of it.
+    pub speed_spread: f32,
+    /// The weight the controller gives each turn at a junction against 1
+    /// for driving on (1: every exit alike).
+    pub turn_weight: f32,
+    /// σ of a report's position error the controller assumes, metres
+    /// (below a twelfth of `spacing_m`).
+    #[serde(alias = "sighting_tolerance_m")]
+    pub report_sigma_m: f32,
+    /// The probability the controller assumes that a target in view is
+    /// reported: below 1, a step without a report only weighs down the
+    /// places the camera covers, so a report lost on the link does not rule
+    /// out where the target is.
     pub detection_probability: f32,
+    /// The probability the controller assumes that a report is false.
+    pub false_report_probability: f32,
 }
 
 impl Default for RoadSettings {
     fn default() -> Self {
+        let assumed = TargetAssumptions::DEFAULT;
         Self {
             spacing_m: 25.0,
             target_speed_m: 4.0,
+            target_speed_variation: 0.0,
             obstacle_clearance_m: 1.0,
             recovery: true,
-            sighting_tolerance_m: 0.01,
-            detection_probability: 0.9,
+            max_target_speed_m: assumed.max_speed_m,
+            speed_spread: assumed.speed_spread,
+            turn_weight: assumed.turn_weight,
+            report_sigma_m: assumed.report_sigma_m,
+            detection_probability: assumed.detection,
+            false_report_probability: assumed.false_reports,
         }
+    }
+}
+
+impl RoadSettings {
+    /// What the controller assumes of the target (none of it the
+    /// simulator's target speed).
+    pub fn assumed(&self) -> TargetAssumptions {
+        TargetAssumptions {
+            max_speed_m: self.max_target_speed_m,
+            speed_spread: self.speed_spread,
+            turn_weight: self.turn_weight,
+            report_sigma_m: self.report_sigma_m,
+            detection: self.detection_probability,
+            false_reports: self.false_report_probability,
+        }
+    }
+}
+
+/// The camera's target detector: how its reports differ from the truth
+/// (not in the paper, whose reports are exact). The device does not know
+/// these; it assumes its own values (`roads`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DetectorSettings {
+    /// σ of a report's position error on each axis, metres.
+    pub noise_m: f32,
+    /// The probability that a target in view is not reported.
+    pub miss_probability: f32,
+    /// The probability that a step's report is false: a point drawn
+    /// uniformly in the camera's footprint, whether the target is in view
+    /// or not.
+    pub false_report_probability: f32,
+}
+
+impl DetectorSettings {
+    /// Whether reports are the truth (the paper's).
+    pub fn is_exact(&self) -> bool {
+        *self == Self::default()
     }
 }
 
@@ -194,6 +255,8 @@ pub struct SimConfig {
     pub roads: RoadSettings,
     /// Wind.
     pub wind: WindSettings,
+    /// The camera's target detector.
+    pub detector: DetectorSettings,
     /// How the vehicle flies a decision.
     pub dynamics: DynamicsSettings,
     /// Episode options.
@@ -234,10 +297,11 @@ pub enum SettingsError {
     /// `roads.recovery` asks for a belief the core cannot keep.
     #[error(
         "roads.recovery = true, but the controller's belief cannot hold these roads ({0:?}): \
-         at most 80 directed road segments (4 × 4 blocks), roads.target_speed_m at most \
-         roads.spacing_m, roads.sighting_tolerance_m above 0 and below a quarter of \
-         roads.spacing_m, roads.detection_probability in (0, 1]; or set roads.recovery = false \
-         (the network decides every step)"
+         at most 80 directed road segments (4 × 4 blocks), roads.max_target_speed_m above 0 \
+         and at most roads.spacing_m, roads.speed_spread in [0, 1], roads.turn_weight above \
+         0, roads.report_sigma_m above 0 and below a twelfth of roads.spacing_m, \
+         roads.detection_probability in (0, 1], roads.false_report_probability in [0, 1); \
+         or set roads.recovery = false (the network decides every step)"
     )]
     NoRecovery(TargetRoadsError),
     /// The wind drifts the UAV more per step than the safety filter can
@@ -384,6 +448,26 @@ impl SimConfig {
             self.vehicle.step_m.into(),
         )?;
         check(
+            "roads.target_speed_variation",
+            r.target_speed_variation.into(),
+            0.0,
+            0.9,
+        )?;
+        let d = &self.detector;
+        check("detector.noise_m", d.noise_m.into(), 0.0, 5.0)?;
+        check(
+            "detector.miss_probability",
+            d.miss_probability.into(),
+            0.0,
+            0.99,
+        )?;
+        check(
+            "detector.false_report_probability",
+            d.false_report_probability.into(),
+            0.0,
+            0.99,
+        )?;
+        check(
             "roads.obstacle_clearance_m",
             r.obstacle_clearance_m.into(),
             0.0,
@@ -450,12 +534,7 @@ impl SimConfig {
                 allowed: format!("[1, {}]", self.world.side_m),
             }
         })?;
-        let target_roads = TargetRoads::new(
-            grid,
-            r.target_speed_m,
-            r.sighting_tolerance_m,
-            r.detection_probability,
-        );
+        let target_roads = TargetRoads::new(grid, r.assumed());
         if let (true, Err(e)) = (r.recovery, target_roads) {
             return Err(SettingsError::NoRecovery(e));
         }
@@ -479,9 +558,9 @@ impl ValidSettings {
         &self.grid
     }
 
-    /// The roads and speed a belief over the target's state assumes;
-    /// `None` where the grid is too large for the core's belief or the
-    /// target passes more than one junction a step.
+    /// The roads and what a belief over the target's state assumes;
+    /// `None` where the grid is too large for the core's belief or an
+    /// assumption is out of its range.
     pub fn target_roads(&self) -> Option<&TargetRoads> {
         self.target_roads.as_ref()
     }
@@ -551,6 +630,22 @@ mod tests {
         let settings = c.validate().unwrap();
         assert!(settings.recovery_roads().is_none());
         assert!(settings.target_roads().is_none());
+    }
+
+    #[test]
+    fn the_controller_is_not_told_the_simulators_target_speed() {
+        // Whatever the target's speed or how it varies, the controller is
+        // handed the same roads and assumptions: it measures the speed.
+        let base = SimConfig::default().validate().unwrap().recovery_roads();
+        for (speed, variation) in [(1.0, 0.0), (2.5, 0.3), (5.0, 0.9)] {
+            let mut c = SimConfig::default();
+            c.roads.target_speed_m = speed;
+            c.roads.target_speed_variation = variation;
+            assert_eq!(c.validate().unwrap().recovery_roads(), base);
+        }
+        // An old file's sighting tolerance reads as the report noise.
+        let old = SimConfig::from_toml("[roads]\nsighting_tolerance_m = 0.01", "t").unwrap();
+        assert_eq!(old.roads.report_sigma_m, 0.01);
     }
 
     #[test]

@@ -184,7 +184,7 @@ mod tests {
         for step in 0..300 {
             let branches = target
                 .state()
-                .branches(&grid, 4.5)
+                .branches(&grid, 4.5, 1.0)
                 .expect("one junction at most");
             let total: f32 = branches.iter().map(|(_, p)| p).sum();
             assert!((total - 1.0).abs() < 1e-6, "step {step}: {total}");

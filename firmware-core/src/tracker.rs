@@ -10,6 +10,11 @@
 //! a target whose speed changes from one road to the next. A pair further
 //! apart than the largest speed plus two gates is dropped as a mismatch.
 //!
+//! Two steps in a row with a report the belief does not explain start it
+//! over from the report, the speed forgotten ([`START_OVER_AFTER_UNEXPLAINED`]):
+//! a wrong speed estimate would otherwise leave every later report
+//! unexplained, and the controller blind to a target in view.
+//!
 //! ## Guarantees
 //!
 //! - Fixed memory, no panics; a step that is not the one after the last
@@ -22,6 +27,12 @@ use crate::geometry::{FieldOfView, ObstacleMap, TargetPosition, UavPosition, Vec
 /// Report pairs the speed's mean weighs alike before it forgets the oldest
 /// (an exponential mean with weight `1 / SPEED_MEMORY_PAIRS`).
 pub const SPEED_MEMORY_PAIRS: u32 = 4;
+/// Steps in a row with a report the belief does not explain after which
+/// the tracker starts over from the report and forgets the speed: the
+/// belief, or the speed it predicts by, is wrong (a false report rarely
+/// comes twice in a row, and a wrong speed would keep every report of the
+/// target unexplained).
+pub const START_OVER_AFTER_UNEXPLAINED: u8 = 2;
 
 /// The target's speed from consecutive reports.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -83,6 +94,8 @@ pub struct RoadTracker {
     /// The decision the belief is about; `None` when it is stale (no
     /// decision yet, or a step held before the camera was read).
     step: Option<u32>,
+    /// Steps in a row whose report the belief did not explain.
+    unexplained: u8,
 }
 
 impl RoadTracker {
@@ -127,9 +140,19 @@ impl RoadTracker {
     ) -> ReportFit {
         let fresh = self.step.is_some_and(|b| b.checked_add(1) == Some(step));
         let motion = self.motion(roads);
-        let fit = self
+        let mut fit = self
             .belief
             .update(fresh, roads, &motion, seen, uav, obstacles, fov);
+        self.unexplained = match fit {
+            ReportFit::Unexplained => self.unexplained.saturating_add(1),
+            _ => 0,
+        };
+        if let Some(report) = seen.filter(|_| self.unexplained >= START_OVER_AFTER_UNEXPLAINED) {
+            self.belief = RoadBelief::seen_at(roads, report).unwrap_or_default();
+            self.speed = SpeedEstimate::default();
+            self.unexplained = 0;
+            fit = ReportFit::StartedOver;
+        }
         self.speed.observe(roads, step, seen, fit);
         self.step = Some(step);
         fit
@@ -204,5 +227,37 @@ mod tests {
         let motion = tracker.motion(&roads);
         assert_eq!(motion.speed_m - motion.spread_m, 0.0);
         assert_eq!(motion.speed_m + motion.spread_m, 8.0);
+    }
+
+    #[test]
+    fn a_wrong_speed_does_not_lock_the_target_out() {
+        // Measured at 1 m a step, the target then drives 4 m: its reports
+        // fall outside every predicted state. The second such report in a
+        // row starts the belief over there, the speed forgotten, and the
+        // reports after it are explained again.
+        let roads = roads();
+        let fov = FieldOfView::new(30.0, crate::geometry::FovShape::Circle).unwrap();
+        let obstacles = ObstacleMap::new();
+        let mut tracker = RoadTracker::new();
+        let mut fits = heapless::Vec::<ReportFit, 16>::new();
+        let mut x = 2.0;
+        for step in 0..12u32 {
+            x += if step < 5 { 1.0 } else { 4.0 };
+            let report = TargetPosition::new(x, 50.0).unwrap();
+            let uav = UavPosition::new(x, 50.0, 20.0).unwrap();
+            let fit = tracker.update(step, &roads, Some(&report), &uav, &obstacles, &fov);
+            fits.push(fit).unwrap();
+        }
+        assert_eq!(fits[4], ReportFit::Explained);
+        assert_eq!(
+            &fits[5..7],
+            &[ReportFit::Unexplained, ReportFit::StartedOver]
+        );
+        assert!(
+            fits[8..].iter().all(|f| *f == ReportFit::Explained),
+            "{fits:?}"
+        );
+        let v = tracker.speed().speed_m().unwrap();
+        assert!((v - 4.0).abs() < 1e-3, "{v}");
     }
 }

@@ -386,11 +386,13 @@ pub(crate) enum Command {
         out: PathBuf,
     },
     /// Policies over the probe grid: the trained world and one change at a
-    /// time (obstacles, wind, camera, target speed, roads); writes
-    /// probe.md (the README's table), probe.json, probe.png.
+    /// time (obstacles, wind, camera, target speed, roads), then a real
+    /// target and camera (speed by road, report noise, false reports);
+    /// writes probe.md (the README's table), probe.json, probe.png.
     ///
     /// The cells change `--config`'s world, without its `[randomize]`
-    /// ranges.
+    /// ranges. One policy a thread, the machine's cores at a time (the
+    /// results do not depend on it).
     Probe {
         #[command(flatten)]
         config: ConfigArg,

@@ -4,7 +4,7 @@
 use super::*;
 use anyhow::{bail, Result};
 use sim_host::eval::clairvoyant::{self, cell_bounds};
-use sim_host::eval::probe::{grid, markdown, run, world_grid, EVERY_CELL_TIME_PCT};
+use sim_host::eval::probe::{grid, markdown, run, world_grid, ProbeResult, EVERY_CELL_TIME_PCT};
 use sim_host::output::write_text;
 use sim_host::policy::{by_name, Policy};
 use sim_host::report::figures::render_bars;
@@ -42,30 +42,63 @@ pub(crate) fn probe(
         sim_host::world::env::Env::new(&cell.settings(&base)?, seed, 0)
             .with_context(|| format!("probe cell {:?}", cell.label))?;
     }
-    let mut loaded: Vec<(String, Box<dyn Policy>)> = Vec::new();
+    let mut labels: Vec<String> = Vec::new();
     for arg in policies {
         let (label, spec) = labelled(arg);
-        if loaded.iter().any(|(l, _)| *l == label) {
+        if labels.contains(&label) {
             bail!("--policy: the label {label:?} is given twice");
         }
-        let policy = by_name(&spec, &first).with_context(|| format!("--policy {arg}"))?;
-        loaded.push((label, policy));
+        by_name(&spec, &first).with_context(|| format!("--policy {arg}"))?;
+        labels.push(label);
     }
-    let labels: Vec<String> = loaded.iter().map(|(l, _)| l.clone()).collect();
     let pursuit = policies
         .iter()
         .map(|a| labelled(a))
         .find(|(_, spec)| spec == "pursuit")
         .map(|(label, _)| label);
-    let bar = progress((cells.len() * loaded.len()) as u64);
+    let bar = progress((cells.len() * labels.len()) as u64);
     bar.set_message("cells × policies");
-    let results = run(&base, &cells, &mut loaded, seed, episodes, |r| {
-        bar.set_message(format!(
-            "{}: {} TIME {:.1} %",
-            r.cell.label, r.policy, r.time_pct.mean
-        ));
-        bar.inc(1);
-    })?;
+    // One policy a thread, the machine's cores at a time: each evaluation
+    // is seeded on its own, so the results are the same as in one thread.
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let mut by_policy: Vec<Vec<ProbeResult>> = Vec::new();
+    for chunk in policies.chunks(threads.max(1)) {
+        let done = std::thread::scope(|scope| {
+            let handles: Vec<_> = chunk
+                .iter()
+                .map(|arg| {
+                    let (bar, base, cells, first) = (&bar, &base, &cells, &first);
+                    scope.spawn(move || -> Result<Vec<ProbeResult>> {
+                        let (label, spec) = labelled(arg);
+                        let policy: Box<dyn Policy> = by_name(&spec, first)?;
+                        let mut one = [(label, policy)];
+                        run(base, cells, &mut one, seed, episodes, |r| {
+                            bar.set_message(format!(
+                                "{}: {} TIME {:.1} %",
+                                r.cell.label, r.policy, r.time_pct.mean
+                            ));
+                            bar.inc(1);
+                        })
+                    })
+                })
+                .collect();
+            handles
+                .into_iter()
+                .map(|h| {
+                    h.join()
+                        .map_err(|_| anyhow::anyhow!("a probe thread panicked"))?
+                })
+                .collect::<Result<Vec<_>>>()
+        })?;
+        by_policy.extend(done);
+    }
+    // Cell by cell, the policies in their order (as one thread gives them).
+    let mut results = Vec::new();
+    for i in 0..cells.len() {
+        for one in &by_policy {
+            results.extend(one.get(i).cloned());
+        }
+    }
     bar.finish_and_clear();
     let command = format!(
         "sim-host probe --policy {} --episodes {episodes} --seed {seed}",

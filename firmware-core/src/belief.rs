@@ -713,7 +713,9 @@ impl RoadBelief {
             // Swapped to the end one place at a time, not `remove`d: the
             // shift `remove` makes pulls a 1.5 KB `memmove` into the image.
             for k in i..self.states.len().saturating_sub(1) {
-                self.states.swap(k, k + 1);
+                if let Some([a, b]) = self.states.get_mut(k..=k + 1) {
+                    core::mem::swap(a, b);
+                }
             }
             self.states.pop();
         }

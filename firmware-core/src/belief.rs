@@ -457,6 +457,15 @@ impl SegmentIndex {
     }
 }
 
+/// Adds `state` with probability `p` into `kept` of probability `mass`: the
+/// masses summed, the place their weighted mean (every merge of a belief).
+fn merge(kept: &mut RoadState, mass: &mut f32, state: &RoadState, p: f32) {
+    let total = *mass + p;
+    let travelled = (kept.travelled() * *mass + state.travelled() * p) / total;
+    *kept = kept.with_travelled(travelled);
+    *mass = total;
+}
+
 /// The belief: states with their probabilities, in a fixed order.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct RoadBelief {
@@ -674,18 +683,11 @@ impl RoadBelief {
                 break;
             };
             let head = self.states.get_mut(..kept).unwrap_or(&mut []);
-            let same = head.iter_mut().find(|(s, _)| {
-                s.from() == state.from()
-                    && s.heading() == state.heading()
-                    && (s.travelled() - state.travelled()).abs() <= merge_m
-            });
+            let same = head
+                .iter_mut()
+                .find(|(s, _)| s.merges_with(&state, merge_m));
             match same {
-                Some((into, mass)) => {
-                    let total = *mass + p;
-                    let travelled = (into.travelled() * *mass + state.travelled() * p) / total;
-                    *into = into.with_travelled(travelled);
-                    *mass = total;
-                }
+                Some((into, mass)) => merge(into, mass, &state, p),
                 None => {
                     if let Some(slot) = self.states.get_mut(kept) {
                         *slot = (state, p);
@@ -739,16 +741,12 @@ impl RoadBelief {
         if p.is_nan() || p <= 0.0 {
             return;
         }
-        let same = self.states.iter_mut().find(|(s, _)| {
-            s.from() == state.from()
-                && s.heading() == state.heading()
-                && (s.travelled() - state.travelled()).abs() <= merge_m
-        });
+        let same = self
+            .states
+            .iter_mut()
+            .find(|(s, _)| s.merges_with(&state, merge_m));
         if let Some((kept, mass)) = same {
-            let total = *mass + p;
-            let travelled = (kept.travelled() * *mass + state.travelled() * p) / total;
-            *kept = kept.with_travelled(travelled);
-            *mass = total;
+            merge(kept, mass, &state, p);
             return;
         }
         if self.states.push((state, p)).is_ok() {
@@ -790,17 +788,12 @@ impl RoadBelief {
             return self.insert(state, p, merge_m);
         };
         let same = index.chain(key).find(|i| {
-            self.states.get(*i).is_some_and(|(s, _)| {
-                s.from() == state.from()
-                    && s.heading() == state.heading()
-                    && (s.travelled() - state.travelled()).abs() <= merge_m
-            })
+            self.states
+                .get(*i)
+                .is_some_and(|(s, _)| s.merges_with(&state, merge_m))
         });
         if let Some((kept, mass)) = same.and_then(|i| self.states.get_mut(i)) {
-            let total = *mass + p;
-            let travelled = (kept.travelled() * *mass + state.travelled() * p) / total;
-            *kept = kept.with_travelled(travelled);
-            *mass = total;
+            merge(kept, mass, &state, p);
             if *least == same {
                 *least = None;
             }

@@ -83,6 +83,14 @@ impl RoadState {
         Self { travelled, ..self }
     }
 
+    /// Whether `other` is on the same road and heading within `merge_m`
+    /// metres (a belief keeps the two as one state).
+    pub(crate) fn merges_with(&self, other: &RoadState, merge_m: f32) -> bool {
+        self.from == other.from
+            && self.heading == other.heading
+            && (self.travelled - other.travelled).abs() <= merge_m
+    }
+
     /// Where the target is.
     pub fn position(&self, grid: &RoadGrid) -> Vec2 {
         grid.position(self.from) + self.heading.unit() * self.travelled

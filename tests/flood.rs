@@ -1,6 +1,6 @@
 //! A flood on the bridge's own UDP port does not slow the setpoint stream:
 //! a peer on another port sends 10⁵ `COMMAND_ACK`s in the vehicle's name in
-//! bursts of [`BURST`] (about 20 000 a second, the whole flight long). The
+//! bursts of [`BURST`] (about 20 000 a second, most of the flight long). The
 //! route is checked from each frame's header before its payload is decoded,
 //! and the driver never waits for frames past the next setpoint, so the
 //! stream keeps its rate.
@@ -19,6 +19,12 @@ use std::sync::Arc;
 const AFTER_THE_VEHICLE: std::time::Duration = std::time::Duration::from_millis(500);
 /// Frames the flood sends.
 const FLOOD_FRAMES: u64 = 100_000;
+/// Decisions of the flight: about 9.5 s at the tests' speed-up, so
+/// that the flood (5–7 s, longer on a busy machine) ends seconds before
+/// the flight does and the bridge reads every frame the kernel queued (a
+/// frame still queued when the flight ends is neither refused nor
+/// dropped).
+const FLIGHT_STEPS: u32 = 40;
 /// Frames sent back to back, then [`PAUSE`].
 const BURST: u64 = 100;
 const PAUSE: std::time::Duration = std::time::Duration::from_millis(5);
@@ -83,7 +89,7 @@ fn a_flood_from_another_port_neither_slows_the_stream_nor_goes_uncounted() {
     });
     let drops0 = receive_buffer_drops();
     let vehicle = sitl_to_link(link, port, test_options());
-    let report = fly_vehicle(30, vehicle);
+    let report = fly_vehicle(FLIGHT_STEPS, vehicle);
     let flown = started.elapsed();
     stop.store(true, Ordering::Relaxed);
     let (sent, flooded) = flood.join().unwrap();

@@ -125,3 +125,140 @@ dispatched! {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    /// A random convolution-like problem: `samples` samples of `stride`
+    /// inputs, `positions` rows each reading `columns` taps, about one in
+    /// six on the padding.
+    struct Problem {
+        offsets: Vec<u32>,
+        columns: usize,
+        input: Vec<f32>,
+        stride: usize,
+    }
+
+    fn problem(samples: usize, positions: usize, columns: usize, rng: &mut ChaCha8Rng) -> Problem {
+        let stride = 50;
+        let offsets = (0..positions * columns)
+            .map(|_| {
+                if rng.random_range(0..6) == 0 {
+                    PADDING
+                } else {
+                    rng.random_range(0..stride as u32)
+                }
+            })
+            .collect();
+        let input = (0..samples * stride)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
+        Problem {
+            offsets,
+            columns,
+            input,
+            stride,
+        }
+    }
+
+    fn random_rows<const O: usize>(n: usize, rng: &mut ChaCha8Rng) -> Vec<[f32; O]> {
+        (0..n)
+            .map(|_| std::array::from_fn(|_| rng.random_range(-1.0..1.0)))
+            .collect()
+    }
+
+    /// The forward one row and one channel at a time, in the order its doc
+    /// states.
+    fn forward_by_its_order<const O: usize>(
+        p: &Problem,
+        w_t: &[[f32; O]],
+        bias: &[f32; O],
+        rows: usize,
+    ) -> Vec<[f32; O]> {
+        let positions = p.offsets.len() / p.columns;
+        (0..rows)
+            .map(|row| {
+                std::array::from_fn(|o| {
+                    let mut sums = [0.0f32; LANES];
+                    for k in 0..p.columns {
+                        let tap = p.offsets[(row % positions) * p.columns + k];
+                        if tap != PADDING {
+                            let x = p.input[(row / positions) * p.stride + tap as usize];
+                            sums[k % LANES] = x.mul_add(w_t[k][o], sums[k % LANES]);
+                        }
+                    }
+                    bias[o] + ((sums[0] + sums[1]) + (sums[2] + sums[3]))
+                })
+            })
+            .collect()
+    }
+
+    fn check_forward<const O: usize>(positions: usize, columns: usize, seed: u64) {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let samples = 3;
+        let p = problem(samples, positions, columns, &mut rng);
+        let w_t = random_rows::<O>(columns, &mut rng);
+        let bias = random_rows::<O>(1, &mut rng)[0];
+        let mut out = vec![[0.0f32; O]; samples * positions];
+        forward::<O>(
+            &p.offsets, columns, &p.input, p.stride, &w_t, &bias, &mut out,
+        );
+        let expected = forward_by_its_order(&p, &w_t, &bias, out.len());
+        for (row, (a, b)) in out.iter().zip(&expected).enumerate() {
+            for o in 0..O {
+                assert_eq!(a[o].to_bits(), b[o].to_bits(), "row {row}, channel {o}");
+            }
+        }
+    }
+
+    #[test]
+    fn the_forward_adds_in_its_stated_order_bit_for_bit() {
+        // Even and odd positions (a pair's remainder), whole and partial
+        // lane blocks.
+        for (seed, (positions, columns)) in [(144, 36), (9, 144), (7, 37), (1, 5)]
+            .into_iter()
+            .enumerate()
+        {
+            check_forward::<8>(positions, columns, seed as u64);
+            check_forward::<16>(positions, columns, seed as u64 + 10);
+        }
+    }
+
+    fn check_weight_gradient<const O: usize>(positions: usize, columns: usize, seed: u64) {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let samples = 3;
+        let p = problem(samples, positions, columns, &mut rng);
+        let d_out = random_rows::<O>(samples * positions, &mut rng);
+        let mut d_w_t = random_rows::<O>(columns, &mut rng);
+        weight_gradient::<O>(&p.offsets, columns, &p.input, p.stride, &d_out, &mut d_w_t);
+        for (k, column) in d_w_t.iter().enumerate() {
+            for o in 0..O {
+                // Every row in order, from zero.
+                let mut sum = 0.0f32;
+                for (row, d) in d_out.iter().enumerate() {
+                    let tap = p.offsets[(row % positions) * columns + k];
+                    if tap != PADDING {
+                        let x = p.input[(row / positions) * p.stride + tap as usize];
+                        sum = x.mul_add(d[o], sum);
+                    }
+                }
+                assert_eq!(
+                    column[o].to_bits(),
+                    sum.to_bits(),
+                    "column {k}, channel {o}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn the_weight_gradient_adds_rows_in_order_bit_for_bit() {
+        for (seed, (positions, columns)) in [(144, 36), (9, 144), (7, 37)].into_iter().enumerate() {
+            check_weight_gradient::<8>(positions, columns, seed as u64);
+            check_weight_gradient::<16>(positions, columns, seed as u64 + 10);
+        }
+    }
+}

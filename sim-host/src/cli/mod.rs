@@ -466,6 +466,14 @@ pub(crate) enum SweepAction {
         /// The manifest.
         #[arg(long, default_value = "sweeps/paper/manifest.json")]
         manifest: PathBuf,
+        /// Another sweep's manifest whose finished cells join the same
+        /// groups (e.g. further seeds of the same cells); repeatable.
+        #[arg(long)]
+        also: Vec<PathBuf>,
+        /// Where report.md, report.json and comparison.md go (default:
+        /// beside the manifest).
+        #[arg(long)]
+        out: Option<PathBuf>,
         /// An earlier `report.json` of the same sweep: also write
         /// comparison.md, TIME and CPU hours before and now.
         #[arg(long)]

@@ -3,7 +3,7 @@
 use super::*;
 use anyhow::{bail, Context, Result};
 use sim_host::output::write_text;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 pub(crate) fn sweep(action: SweepAction) -> Result<()> {
     use sim_host::learn::sweep;
@@ -75,13 +75,21 @@ pub(crate) fn sweep(action: SweepAction) -> Result<()> {
         }
         SweepAction::Report {
             manifest,
+            also,
+            out,
             baseline,
             baseline_label,
         } => {
-            let plan = sweep::load(&manifest)?;
-            let groups = sweep::report(&manifest)?;
-            let md = sweep::markdown(&plan, &groups);
-            let dir = manifest.parent().unwrap_or(Path::new("."));
+            let paths: Vec<PathBuf> = std::iter::once(manifest.clone()).chain(also).collect();
+            let plans = paths
+                .iter()
+                .map(|p| sweep::load(p))
+                .collect::<Result<Vec<_>>>()?;
+            let groups = sweep::pooled_report(&paths)?;
+            let md = sweep::markdown(&sweep::Manifest::pooled(&plans), &groups);
+            let dir = out
+                .as_deref()
+                .unwrap_or(manifest.parent().unwrap_or(Path::new(".")));
             if let Some(path) = &baseline {
                 let before = sweep::load_report(path)?;
                 let comparison = sweep::comparison(&before, &groups, &baseline_label);

@@ -50,6 +50,21 @@ pub struct Manifest {
     pub cells: Vec<Cell>,
 }
 
+impl Manifest {
+    /// Several sweeps as one, for a pooled report's table: the
+    /// descriptions joined, the cells one after another.
+    pub fn pooled(manifests: &[Manifest]) -> Manifest {
+        Manifest {
+            description: manifests
+                .iter()
+                .map(|m| m.description.as_str())
+                .collect::<Vec<_>>()
+                .join("; and "),
+            cells: manifests.iter().flat_map(|m| m.cells.clone()).collect(),
+        }
+    }
+}
+
 /// Where a manifest keeps its cells: beside it.
 pub fn cell_dir(manifest_path: &Path, cell: &Cell) -> PathBuf {
     manifest_path
@@ -263,11 +278,24 @@ fn summary_mean(summary: &serde_json::Value, field: &str) -> Result<f64> {
 /// Aggregates the finished cells of the manifest at `manifest_path`, by
 /// group in manifest order.
 pub fn report(manifest_path: &Path) -> Result<Vec<GroupResult>> {
-    let manifest = load(manifest_path)?;
+    pooled_report(&[manifest_path.to_path_buf()])
+}
+
+/// Aggregates the finished cells of several manifests (e.g. a sweep and
+/// the same cells' further seeds), pooled by group: groups in the order
+/// they first appear, a group's cells in manifest order. A seed may appear
+/// in a group once.
+pub fn pooled_report(manifest_paths: &[PathBuf]) -> Result<Vec<GroupResult>> {
+    let mut sweeps = Vec::new();
+    for path in manifest_paths {
+        sweeps.push((path.as_path(), load(path)?));
+    }
     let mut groups: Vec<String> = Vec::new();
-    for c in &manifest.cells {
-        if !groups.contains(&c.group) {
-            groups.push(c.group.clone());
+    for (_, manifest) in &sweeps {
+        for c in &manifest.cells {
+            if !groups.contains(&c.group) {
+                groups.push(c.group.clone());
+            }
         }
     }
     let mut results = Vec::new();
@@ -275,9 +303,23 @@ pub fn report(manifest_path: &Path) -> Result<Vec<GroupResult>> {
         let (mut seeds, mut time, mut dis, mut rew, mut episodes, mut cpu, mut wall) =
             (vec![], vec![], vec![], vec![], vec![], vec![], vec![]);
         let (mut success, mut rmse) = (vec![], vec![]);
-        for c in manifest.cells.iter().filter(|c| c.group == group) {
+        let cells = sweeps.iter().flat_map(|(path, manifest)| {
+            manifest
+                .cells
+                .iter()
+                .filter(|c| c.group == group)
+                .map(move |c| (*path, c))
+        });
+        for (manifest_path, c) in cells {
             if !is_done(manifest_path, c) {
                 continue;
+            }
+            if seeds.contains(&c.seed) {
+                bail!(
+                    "group {group} has seed {} twice (again in {})",
+                    c.seed,
+                    manifest_path.display()
+                );
             }
             let dir = cell_dir(manifest_path, c);
             let path = dir.join("eval/summary.json");
@@ -474,6 +516,65 @@ mod tests {
             md.contains("**1.80 CPU-hours before, 0.18 now** (10.0× less)"),
             "{md}"
         );
+    }
+
+    /// Finished cell `id` of `group` and `seed` in the sweep at `dir`: its
+    /// evaluation's summary (TIME `time`) and one episode.
+    fn finished_cell(dir: &Path, id: usize, group: &str, seed: u64, time: f64) -> Cell {
+        let cell = Cell {
+            id,
+            name: format!("{group}_s{seed}"),
+            group: group.into(),
+            seed,
+            episodes: 1,
+            train_args: vec![],
+            after: vec![],
+        };
+        let eval = dir.join(&cell.name).join("eval");
+        std::fs::create_dir_all(&eval).unwrap();
+        let mean = |v: f64| serde_json::json!({ "mean": v });
+        let summary = serde_json::json!({
+            "summary": {
+                "time_pct": mean(time), "dis": mean(20.0), "rew": mean(500.0),
+                "tracking_success_pct": mean(90.0), "rmse": mean(10.0),
+            },
+            "training": { "training_seconds": 60.0, "cpu_seconds": 50.0 },
+        });
+        std::fs::write(eval.join("summary.json"), summary.to_string()).unwrap();
+        std::fs::write(eval.join("episodes.csv"), format!("time_pct\n{time}\n")).unwrap();
+        cell
+    }
+
+    #[test]
+    fn a_pooled_report_joins_the_seeds_of_several_sweeps_and_refuses_a_seed_twice() {
+        let root = std::env::temp_dir().join(format!("sim-host-pool-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&root);
+        let sweep = |name: &str, seeds: &[(u64, f64)]| {
+            let dir = root.join(name);
+            let cells = seeds
+                .iter()
+                .enumerate()
+                .map(|(id, &(seed, time))| finished_cell(&dir, id, "ddqn_n7", seed, time))
+                .collect();
+            let manifest = Manifest {
+                description: name.into(),
+                cells,
+            };
+            let path = dir.join("manifest.json");
+            std::fs::write(&path, serde_json::to_string(&manifest).unwrap()).unwrap();
+            path
+        };
+        let first = sweep("first", &[(1, 80.0), (2, 90.0)]);
+        let more = sweep("more", &[(3, 70.0)]);
+        let groups = pooled_report(&[first.clone(), more]).unwrap();
+        assert_eq!(groups.len(), 1);
+        assert_eq!(groups[0].seeds, [1, 2, 3]);
+        assert!((groups[0].time_pct_across_seeds.mean - 80.0).abs() < 1e-9);
+        assert_eq!(groups[0].time_pct_over_episodes.n, 3);
+        let again = sweep("again", &[(2, 60.0)]);
+        let error = pooled_report(&[first, again]).unwrap_err().to_string();
+        assert!(error.contains("seed 2 twice"), "{error}");
+        let _ = std::fs::remove_dir_all(&root);
     }
 
     #[test]

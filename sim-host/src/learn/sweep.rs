@@ -426,15 +426,40 @@ pub fn total_cpu_hours(groups: &[GroupResult]) -> f64 {
         .sum()
 }
 
+/// `after.mean − before.mean` with the half-width of its 95 % interval by
+/// Welch's t (unequal variances), each side's standard error recovered
+/// from its Student's t interval over `n` seeds; `None` below two seeds a
+/// side.
+fn welch_difference(before: &Estimate, after: &Estimate) -> Option<Estimate> {
+    use statrs::distribution::{ContinuousCDF, StudentsT};
+    let standard_error = |e: &Estimate| -> Option<(f64, f64)> {
+        let df = e.n.checked_sub(1).filter(|df| *df > 0)? as f64;
+        let t = StudentsT::new(0.0, 1.0, df).ok()?.inverse_cdf(0.975);
+        Some((e.ci95 / t, df))
+    };
+    let (se_b, df_b) = standard_error(before)?;
+    let (se_a, df_a) = standard_error(after)?;
+    let (vb, va) = (se_b * se_b, se_a * se_a);
+    let df = (vb + va).powi(2) / (vb * vb / df_b + va * va / df_a);
+    let t = StudentsT::new(0.0, 1.0, df).ok()?.inverse_cdf(0.975);
+    Some(Estimate {
+        mean: after.mean - before.mean,
+        ci95: t * (vb + va).sqrt(),
+        n: before.n + after.n,
+    })
+}
+
 /// The same sweep before and after (`before`: an earlier `report.json`,
 /// e.g. of another trainer): TIME across seeds per group, whether the
 /// later mean lies inside the earlier 95 % interval, and the training
 /// CPU hours.
 pub fn comparison(before: &[GroupResult], after: &[GroupResult], label: &str) -> String {
     let mut md = format!(
-        "Against {label} (`sweep report --baseline`): TIME % across training seeds, mean ± 95 % CI.\n\n\
-         | group | TIME % before | TIME % now | now inside the earlier CI | training CPU h before | now |\n\
-         |---|---|---|---|---|---|\n"
+        "Against {label} (`sweep report --baseline`): TIME % across training seeds, mean ± 95 % CI; \
+         the difference of the means with its 95 % CI (Welch's t, from each side's seeds).\n\n\
+         | group | TIME % before | TIME % now | now inside the earlier CI | difference now − before | \
+         training CPU h before | now |\n\
+         |---|---|---|---|---|---|---|\n"
     );
     for a in after {
         let Some(b) = before.iter().find(|b| b.group == a.group) else {
@@ -448,8 +473,19 @@ pub fn comparison(before: &[GroupResult], after: &[GroupResult], label: &str) ->
         } else {
             "**no**".to_string()
         };
+        let difference = match welch_difference(tb, ta) {
+            Some(d) if d.ci95.is_finite() => {
+                let within = if d.mean.abs() <= d.ci95 {
+                    ""
+                } else {
+                    " (**beyond noise**)"
+                };
+                format!("{}{within}", d.display(1))
+            }
+            _ => "no interval".to_string(),
+        };
         md.push_str(&format!(
-            "| {} | {} | {} | {inside} | {:.3} | {:.3} |\n",
+            "| {} | {} | {} | {inside} | {difference} | {:.3} | {:.3} |\n",
             a.group,
             across(tb, 1),
             across(ta, 1),
@@ -510,6 +546,17 @@ mod tests {
         );
         assert!(
             md.contains("| b | 81.0 ± 2.5 | 91.0 ± 2.5 | **no** |"),
+            "{md}"
+        );
+        // Welch: a's difference 3 is inside its interval (a wide earlier
+        // spread); b's is 10 ± t(4) · √(1/3 + 1/3) = 10 ± 2.3.
+        let row_a = md.lines().find(|l| l.starts_with("| a |")).unwrap();
+        assert!(
+            row_a.contains("| yes | 3.0 ± ") && !row_a.contains("beyond"),
+            "{md}"
+        );
+        assert!(
+            md.contains("| **no** | 10.0 ± 2.3 (**beyond noise**) |"),
             "{md}"
         );
         assert!(

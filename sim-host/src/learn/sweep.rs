@@ -493,17 +493,21 @@ pub fn comparison(before: &[GroupResult], after: &[GroupResult], label: &str) ->
             a.train_cpu_hours.mean,
         ));
     }
-    // Like for like: the earlier sweep's mean cell, as many times as cells
-    // have finished now.
-    let cells: usize = after.iter().map(|g| g.train_cpu_hours.n).sum();
-    let same_cells: f64 = after
+    // Like for like: the groups both have, the earlier sweep's mean cell
+    // as many times as cells have finished now.
+    let matched: Vec<(&GroupResult, &GroupResult)> = after
         .iter()
-        .filter_map(|a| {
-            let b = before.iter().find(|b| b.group == a.group)?;
-            Some(b.train_cpu_hours.mean * a.train_cpu_hours.n as f64)
-        })
+        .filter_map(|a| Some((before.iter().find(|b| b.group == a.group)?, a)))
+        .collect();
+    let cells: usize = matched.iter().map(|(_, a)| a.train_cpu_hours.n).sum();
+    let same_cells: f64 = matched
+        .iter()
+        .map(|(b, a)| b.train_cpu_hours.mean * a.train_cpu_hours.n as f64)
         .sum();
-    let now = total_cpu_hours(after);
+    let now: f64 = matched
+        .iter()
+        .map(|(_, a)| a.train_cpu_hours.mean * a.train_cpu_hours.n as f64)
+        .sum();
     md.push_str(&format!(
         "\nTraining the {cells} cells finished now: **{same_cells:.2} CPU-hours before, \
          {now:.2} now** ({:.1}× less); the whole earlier sweep took {:.2}.\n",
@@ -561,6 +565,12 @@ mod tests {
         );
         assert!(
             md.contains("**1.80 CPU-hours before, 0.18 now** (10.0× less)"),
+            "{md}"
+        );
+        // A baseline of one group: the hours compare that group's cells.
+        let md = comparison(&before[..1], &after, "a's seeds");
+        assert!(
+            md.contains("Training the 3 cells finished now: **0.60 CPU-hours before, 0.06 now**"),
             "{md}"
         );
     }

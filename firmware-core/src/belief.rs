@@ -856,6 +856,16 @@ mod tests {
         ..TargetAssumptions::DEFAULT
     };
 
+    /// The probability `belief` gives the states heading `heading`.
+    fn mass_heading(belief: &RoadBelief, heading: Heading) -> f32 {
+        belief
+            .states()
+            .iter()
+            .filter(|(s, _)| s.heading() == heading)
+            .map(|(_, p)| p)
+            .sum()
+    }
+
     /// 4 m a step, no spread.
     const FOUR: TargetMotion = TargetMotion {
         speed_m: 4.0,
@@ -1123,12 +1133,7 @@ mod tests {
         assert!(weighed
             .correct(&unsure, None, &east, &obstacles, &fov)
             .is_some());
-        let east_mass: f32 = weighed
-            .states()
-            .iter()
-            .filter(|(s, _)| s.heading() == Heading::East)
-            .map(|(_, p)| p)
-            .sum();
+        let east_mass = mass_heading(&weighed, Heading::East);
         assert!((east_mass - 0.1 / 3.1).abs() < 1e-6, "{east_mass}");
     }
 
@@ -1218,12 +1223,7 @@ mod tests {
             seen.correct(&roads, Some(&noisy), &uav, &obstacles, &fov),
             Some(ReportFit::Explained)
         );
-        let east: f32 = seen
-            .states()
-            .iter()
-            .filter(|(s, _)| s.heading() == Heading::East)
-            .map(|(_, p)| p)
-            .sum();
+        let east = mass_heading(&seen, Heading::East);
         // The three other roads are each as likely as the east one before;
         // each keeps only the false report's weight.
         assert!(east > 0.98, "{east}");

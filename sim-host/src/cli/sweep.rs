@@ -80,12 +80,12 @@ pub(crate) fn sweep(action: SweepAction) -> Result<()> {
             baseline,
             baseline_label,
         } => {
-            let paths: Vec<PathBuf> = std::iter::once(manifest.clone()).chain(also).collect();
-            let plans = paths
-                .iter()
-                .map(|p| sweep::load(p))
-                .collect::<Result<Vec<_>>>()?;
-            let groups = sweep::pooled_report(&paths)?;
+            let sweeps = std::iter::once(manifest.clone())
+                .chain(also)
+                .map(|path| Ok((path.clone(), sweep::load(&path)?)))
+                .collect::<Result<Vec<(PathBuf, sweep::Manifest)>>>()?;
+            let groups = sweep::pooled_report(&sweeps)?;
+            let plans: Vec<sweep::Manifest> = sweeps.into_iter().map(|(_, m)| m).collect();
             let md = sweep::markdown(&sweep::Manifest::pooled(&plans), &groups);
             let dir = out
                 .as_deref()

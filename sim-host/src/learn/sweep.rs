@@ -278,20 +278,16 @@ fn summary_mean(summary: &serde_json::Value, field: &str) -> Result<f64> {
 /// Aggregates the finished cells of the manifest at `manifest_path`, by
 /// group in manifest order.
 pub fn report(manifest_path: &Path) -> Result<Vec<GroupResult>> {
-    pooled_report(&[manifest_path.to_path_buf()])
+    pooled_report(&[(manifest_path.to_path_buf(), load(manifest_path)?)])
 }
 
 /// Aggregates the finished cells of several manifests (e.g. a sweep and
 /// the same cells' further seeds), pooled by group: groups in the order
 /// they first appear, a group's cells in manifest order. A seed may appear
-/// in a group once.
-pub fn pooled_report(manifest_paths: &[PathBuf]) -> Result<Vec<GroupResult>> {
-    let mut sweeps = Vec::new();
-    for path in manifest_paths {
-        sweeps.push((path.as_path(), load(path)?));
-    }
+/// in a group once. Each sweep is its manifest's path and the manifest.
+pub fn pooled_report(sweeps: &[(PathBuf, Manifest)]) -> Result<Vec<GroupResult>> {
     let mut groups: Vec<String> = Vec::new();
-    for (_, manifest) in &sweeps {
+    for (_, manifest) in sweeps {
         for c in &manifest.cells {
             if !groups.contains(&c.group) {
                 groups.push(c.group.clone());
@@ -308,7 +304,7 @@ pub fn pooled_report(manifest_paths: &[PathBuf]) -> Result<Vec<GroupResult>> {
                 .cells
                 .iter()
                 .filter(|c| c.group == group)
-                .map(move |c| (*path, c))
+                .map(move |c| (path.as_path(), c))
         });
         for (manifest_path, c) in cells {
             if !is_done(manifest_path, c) {
@@ -623,13 +619,16 @@ mod tests {
         };
         let first = sweep("first", &[(1, 80.0), (2, 90.0)]);
         let more = sweep("more", &[(3, 70.0)]);
-        let groups = pooled_report(&[first.clone(), more]).unwrap();
+        let loaded = |path: &PathBuf| (path.clone(), load(path).unwrap());
+        let groups = pooled_report(&[loaded(&first), loaded(&more)]).unwrap();
         assert_eq!(groups.len(), 1);
         assert_eq!(groups[0].seeds, [1, 2, 3]);
         assert!((groups[0].time_pct_across_seeds.mean - 80.0).abs() < 1e-9);
         assert_eq!(groups[0].time_pct_over_episodes.n, 3);
         let again = sweep("again", &[(2, 60.0)]);
-        let error = pooled_report(&[first, again]).unwrap_err().to_string();
+        let error = pooled_report(&[loaded(&first), loaded(&again)])
+            .unwrap_err()
+            .to_string();
         assert!(error.contains("seed 2 twice"), "{error}");
         let _ = std::fs::remove_dir_all(&root);
     }

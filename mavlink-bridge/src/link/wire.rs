@@ -29,7 +29,6 @@ const MAX_PAYLOAD_LEN: usize = 255;
 /// feature only these are decoded and encoded, so the image links their
 /// code alone (the common dialect's parser and serialisers are ~170 KB of
 /// flash).
-#[cfg(feature = "companion-subset")]
 macro_rules! companion_messages {
     ($m:ident) => {
         $m!(
@@ -47,22 +46,23 @@ macro_rules! companion_messages {
     };
 }
 
-/// A payload as a message (`None`: not one this build reads).
-#[cfg(not(feature = "companion-subset"))]
-fn read(
-    version: MavlinkVersion,
-    id: u32,
-    payload: &[u8],
-) -> Result<Option<MavMessage>, mavlink::error::ParserError> {
-    MavMessage::parse(version, id, payload).map(Some)
-}
+/// Whether this build reads and sends the companion's messages only (the
+/// `companion-subset` feature) rather than the whole common dialect: the
+/// default of [`Deframer`]'s `SUBSET` and what [`encode`] frames. Both
+/// readers are compiled into the host's tests, so one test build checks
+/// the framing with each.
+pub const COMPANION_SUBSET: bool = cfg!(feature = "companion-subset");
 
-#[cfg(feature = "companion-subset")]
-fn read(
+/// A payload as a message (`None`: not one the reader reads). `SUBSET` is a
+/// constant, so an image built with the subset links its parsers alone.
+fn read<const SUBSET: bool>(
     version: MavlinkVersion,
     id: u32,
     payload: &[u8],
 ) -> Result<Option<MavMessage>, mavlink::error::ParserError> {
+    if !SUBSET {
+        return MavMessage::parse(version, id, payload).map(Some);
+    }
     use mavlink::dialects::common::*;
     use mavlink::MessageData;
     macro_rules! by_id {
@@ -77,14 +77,14 @@ fn read(
 }
 
 /// A message's MAVLink 2 payload in `out`; its length (`None`: not one
-/// this build sends).
-#[cfg(not(feature = "companion-subset"))]
-fn write(message: &MavMessage, out: &mut [u8; MAX_PAYLOAD_LEN]) -> Option<usize> {
-    Some(message.ser(MavlinkVersion::V2, out))
-}
-
-#[cfg(feature = "companion-subset")]
-fn write(message: &MavMessage, out: &mut [u8; MAX_PAYLOAD_LEN]) -> Option<usize> {
+/// this reader sends).
+fn write<const SUBSET: bool>(
+    message: &MavMessage,
+    out: &mut [u8; MAX_PAYLOAD_LEN],
+) -> Option<usize> {
+    if !SUBSET {
+        return Some(message.ser(MavlinkVersion::V2, out));
+    }
     use mavlink::MessageData;
     macro_rules! by_variant {
         ($($variant:ident => $data:ident),*) => {
@@ -116,11 +116,21 @@ pub(crate) fn encode_flagged(
     incompat: u8,
     out: &mut [u8; MAX_FRAME_LEN],
 ) -> usize {
+    encode_with::<COMPANION_SUBSET>(header, message, incompat, out)
+}
+
+/// [`encode_flagged`] with the messages of the `SUBSET` reader.
+fn encode_with<const SUBSET: bool>(
+    header: MavHeader,
+    message: &MavMessage,
+    incompat: u8,
+    out: &mut [u8; MAX_FRAME_LEN],
+) -> usize {
     let Ok(system) = u8::try_from(header.system_id) else {
         return 0;
     };
     let mut payload = [0u8; MAX_PAYLOAD_LEN];
-    let Some(len) = write(message, &mut payload) else {
+    let Some(len) = write::<SUBSET>(message, &mut payload) else {
         return 0;
     };
     let len = len.min(MAX_PAYLOAD_LEN);
@@ -224,8 +234,12 @@ impl WireStats {
 /// a corrupted length byte costs that frame only, not the frames it seemed
 /// to swallow. Feeding one byte may complete several frames, so callers take
 /// results with [`Deframer::next`] until it returns `None`.
+///
+/// `SUBSET`: whether it reads the companion's messages only (a frame of
+/// another is counted as not read); the build's [`COMPANION_SUBSET`] unless
+/// named.
 #[derive(Clone, Debug)]
-pub struct Deframer {
+pub struct Deframer<const SUBSET: bool = COMPANION_SUBSET> {
     buf: [u8; MAX_FRAME_LEN],
     len: usize,
     /// The last frame decoded, as it was on the wire (for signature checks
@@ -252,8 +266,15 @@ enum Front {
 }
 
 impl Deframer {
-    /// An empty deframer.
+    /// An empty deframer reading what this build reads.
     pub const fn new() -> Self {
+        Self::empty()
+    }
+}
+
+impl<const SUBSET: bool> Deframer<SUBSET> {
+    /// An empty deframer.
+    pub const fn empty() -> Self {
         Self {
             buf: [0; MAX_FRAME_LEN],
             len: 0,
@@ -386,6 +407,10 @@ impl Deframer {
         }
     }
 
+    // Never inlined: inlined into the deframer's generic callers, the loop
+    // below became a call to `memmove`, which links compiler_builtins'
+    // 1.5 KB one into the companion image.
+    #[inline(never)]
     fn discard(&mut self, n: usize) {
         let len = self.len.min(self.buf.len());
         let n = n.min(len);
@@ -488,7 +513,7 @@ impl Deframer {
             .buf
             .get(intact.payload.clone())
             .ok_or(WireError::Malformed)?;
-        let message = read(intact.version, message_id, payload)
+        let message = read::<SUBSET>(intact.version, message_id, payload)
             .map_err(|_| WireError::Unparsable { message_id })?
             .ok_or(WireError::NotRead { message_id })?;
         Ok(Frame {
@@ -506,315 +531,16 @@ struct Intact {
     payload: core::ops::Range<usize>,
 }
 
+/// The tests with the whole dialect's reader.
 #[cfg(test)]
-mod tests {
-    use super::*;
-    use mavlink::dialects::common::{MavAutopilot, MavModeFlag, MavState, MavType, HEARTBEAT_DATA};
-    use proptest::prelude::*;
+mod whole_dialect_tests {
+    const SUBSET: bool = false;
+    include!("wire_tests.rs");
+}
 
-    /// The `mavlink` crate's own MAVLink 2 framing, for comparison.
-    fn crate_frame(header: MavHeader, message: &MavMessage) -> Vec<u8> {
-        let mut raw = mavlink::MAVLinkV2MessageRaw::new();
-        raw.serialize_message(header, message);
-        raw.raw_bytes().to_vec()
-    }
-
-    proptest! {
-        /// Our framing is the crate's, byte for byte, trailing-zero
-        /// truncation of MAVLink 2 included.
-        #[test]
-        fn encode_frames_as_the_mavlink_crate_does(
-            x in any::<f32>(), z in prop_oneof![Just(0.0f32), any::<f32>()],
-            seq in any::<u8>(), sys in 1u8..=255, comp in any::<u8>(), bytes in any::<[i8; 32]>(),
-        ) {
-            let header = MavHeader { system_id: u32::from(sys), component_id: comp, sequence: seq };
-            let messages = [
-                heartbeat(),
-                MavMessage::SET_POSITION_TARGET_LOCAL_NED(
-                    mavlink::dialects::common::SET_POSITION_TARGET_LOCAL_NED_DATA {
-                        time_boot_ms: 1234, target_system: 1, target_component: 1, x, z,
-                        ..Default::default()
-                    },
-                ),
-                MavMessage::COMMAND_LONG(mavlink::dialects::common::COMMAND_LONG_DATA {
-                    target_system: sys, target_component: 1, param1: 1.0,
-                    command: mavlink::dialects::common::MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
-                    ..Default::default()
-                }),
-                MavMessage::MEMORY_VECT(mavlink::dialects::common::MEMORY_VECT_DATA {
-                    address: 7, ver: 1, mavtype: 0, value: bytes,
-                }),
-            ];
-            for m in &messages {
-                let mut out = [0u8; MAX_FRAME_LEN];
-                let n = encode(header, m, &mut out);
-                let theirs = crate_frame(header, m);
-                prop_assert_eq!(&out[..n], theirs.as_slice());
-            }
-        }
-    }
-
-    /// With the companion's subset, a good frame of another message is
-    /// counted as not read — not dropped, not decoded.
-    #[cfg(feature = "companion-subset")]
-    #[test]
-    fn the_companion_subset_reads_its_messages_and_counts_the_others() {
-        let header = MavHeader {
-            system_id: 1,
-            component_id: 1,
-            sequence: 0,
-        };
-        let attitude = MavMessage::ATTITUDE(mavlink::dialects::common::ATTITUDE_DATA::default());
-        let mut out = [0u8; MAX_FRAME_LEN];
-        assert_eq!(
-            encode(header, &attitude, &mut out),
-            0,
-            "not one the companion sends"
-        );
-        let mut d = Deframer::new();
-        let mut results = Vec::new();
-        for b in crate_frame(header, &attitude)
-            .into_iter()
-            .chain(crate_frame(header, &heartbeat()))
-        {
-            results.extend(d.push(b));
-            while let Some(r) = d.next() {
-                results.push(r);
-            }
-        }
-        assert_eq!(results.len(), 2);
-        assert!(matches!(
-            results[0],
-            Err(WireError::NotRead { message_id: 30 })
-        ));
-        assert_eq!(
-            results[1].as_ref().map(|f| f.message.clone()),
-            Ok(heartbeat())
-        );
-        let stats = d.stats();
-        assert_eq!((stats.frames, stats.not_read, stats.dropped()), (1, 1, 0));
-    }
-
-    /// A good frame that is not read leaves whole: start markers in its
-    /// payload are not scanned as frames (they were: 30 drops in a 500 s
-    /// PIL flight, from GPS_RAW_INT).
-    #[cfg(feature = "companion-subset")]
-    #[test]
-    fn a_frame_not_read_is_not_rescanned() {
-        let header = MavHeader {
-            system_id: 1,
-            component_id: 1,
-            sequence: 0,
-        };
-        let marked = MavMessage::ATTITUDE(mavlink::dialects::common::ATTITUDE_DATA {
-            roll: f32::from_le_bytes([0xFD, 0x09, 0x00, 0xFD]),
-            pitch: f32::from_le_bytes([0xFE, 0x05, 0xFD, 0x01]),
-            ..Default::default()
-        });
-        let mut d = Deframer::new();
-        let mut results = Vec::new();
-        let bytes = crate_frame(header, &marked)
-            .into_iter()
-            .chain(crate_frame(header, &heartbeat()))
-            .chain(crate_frame(header, &heartbeat()));
-        for b in bytes {
-            results.extend(d.push(b));
-            while let Some(r) = d.next() {
-                results.push(r);
-            }
-        }
-        assert_eq!(results.len(), 3, "{results:?}");
-        assert!(results[1..]
-            .iter()
-            .all(|r| r.as_ref().map(|f| f.message.clone()) == Ok(heartbeat())));
-        assert_eq!((d.stats().not_read, d.stats().dropped()), (1, 0));
-    }
-
-    #[test]
-    fn a_32_bit_system_id_is_not_framed() {
-        let header = MavHeader {
-            system_id: 256,
-            component_id: 1,
-            sequence: 0,
-        };
-        assert_eq!(encode(header, &heartbeat(), &mut [0; MAX_FRAME_LEN]), 0);
-    }
-
-    fn heartbeat() -> MavMessage {
-        MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-            custom_mode: 6 << 16,
-            mavtype: MavType::MAV_TYPE_QUADROTOR,
-            autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
-            base_mode: MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-            system_status: MavState::MAV_STATE_ACTIVE,
-            mavlink_version: 3,
-        })
-    }
-
-    fn frame_bytes(seq: u8) -> ([u8; MAX_FRAME_LEN], usize) {
-        let mut out = [0; MAX_FRAME_LEN];
-        let header = MavHeader {
-            system_id: 1,
-            component_id: 1,
-            sequence: seq,
-        };
-        let n = encode(header, &heartbeat(), &mut out);
-        (out, n)
-    }
-
-    fn feed(d: &mut Deframer, bytes: &[u8]) -> Vec<Result<Frame, WireError>> {
-        let mut out = Vec::new();
-        for &b in bytes {
-            out.extend(d.push(b));
-            while let Some(r) = d.next() {
-                out.push(r);
-            }
-        }
-        out
-    }
-
-    fn finish(d: &mut Deframer) -> Vec<Result<Frame, WireError>> {
-        std::iter::from_fn(|| d.end_of_datagram(&mut |_, _| true)).collect()
-    }
-
-    /// `count` heartbeats with sequence numbers 0, 1, …, back to back.
-    fn stream_of(count: u8) -> (Vec<u8>, Vec<usize>) {
-        let mut stream = Vec::new();
-        let mut starts = Vec::new();
-        for seq in 0..count {
-            let (bytes, n) = frame_bytes(seq);
-            starts.push(stream.len());
-            stream.extend_from_slice(&bytes[..n]);
-        }
-        (stream, starts)
-    }
-
-    fn sequences(out: &[Result<Frame, WireError>]) -> Vec<u8> {
-        out.iter()
-            .filter_map(|r| r.as_ref().ok())
-            .map(|f| f.header.sequence)
-            .collect()
-    }
-
-    #[test]
-    fn a_frame_round_trips_with_garbage_around_it() {
-        let (bytes, n) = frame_bytes(7);
-        let mut stream = vec![0x00, 0x55, 0x13];
-        stream.extend_from_slice(&bytes[..n]);
-        stream.extend_from_slice(&bytes[..n]);
-        let mut d = Deframer::new();
-        let out = feed(&mut d, &stream);
-        assert_eq!(out.len(), 2);
-        let frame = out[0].clone().unwrap();
-        assert_eq!(frame.message, heartbeat());
-        assert_eq!(frame.header.sequence, 7);
-        assert_eq!(d.last_frame(), &bytes[..n]);
-        assert_eq!(d.stats().frames, 2);
-        assert_eq!(d.stats().skipped_bytes, 3);
-    }
-
-    #[test]
-    fn a_flipped_payload_bit_is_a_counted_bad_crc() {
-        let (mut bytes, n) = frame_bytes(1);
-        bytes[HEADER_V2 + 1] ^= 0x04;
-        let mut d = Deframer::new();
-        let out = feed(&mut d, &bytes[..n]);
-        assert_eq!(out, vec![Err(WireError::BadCrc { message_id: 0 })]);
-        assert_eq!(d.stats().bad_crc, 1);
-        // The next good frame still decodes.
-        let (good, n) = frame_bytes(2);
-        assert!(feed(&mut d, &good[..n])[0].is_ok());
-    }
-
-    #[test]
-    fn a_datagram_cut_short_is_malformed() {
-        let (bytes, n) = frame_bytes(1);
-        let mut d = Deframer::new();
-        assert!(feed(&mut d, &bytes[..n - 3]).is_empty());
-        assert_eq!(finish(&mut d), vec![Err(WireError::Malformed)]);
-        assert_eq!(d.stats().malformed, 1);
-    }
-
-    #[test]
-    fn unknown_incompatibility_flags_are_refused() {
-        let (mut bytes, n) = frame_bytes(1);
-        bytes[2] = 0x80;
-        let mut d = Deframer::new();
-        let out = feed(&mut d, &bytes[..n]);
-        assert_eq!(out.first(), Some(&Err(WireError::Malformed)));
-        assert!(out.iter().all(|r| r.is_err()), "{out:?}");
-    }
-
-    #[test]
-    fn a_length_byte_grown_by_corruption_costs_only_its_own_frame() {
-        let (mut stream, starts) = stream_of(5);
-        // Frame 1 now claims 255 bytes of payload: it swallows frames 2..4
-        // until its CRC fails, then the scan resumes after its start marker.
-        stream[starts[1] + 1] = 0xFF;
-        let mut d = Deframer::new();
-        let mut out = feed(&mut d, &stream);
-        out.extend(finish(&mut d));
-        assert_eq!(sequences(&out), vec![0, 2, 3, 4]);
-    }
-
-    #[test]
-    fn a_datagram_whose_first_frame_is_cut_still_yields_the_rest() {
-        let (stream, starts) = stream_of(3);
-        // The first frame loses its last byte; the two after it are whole.
-        let mut datagram = stream[..starts[1] - 1].to_vec();
-        datagram.extend_from_slice(&stream[starts[1]..]);
-        let mut d = Deframer::new();
-        let mut out = feed(&mut d, &datagram);
-        out.extend(finish(&mut d));
-        assert_eq!(sequences(&out), vec![1, 2]);
-        assert_eq!(d.len, 0);
-    }
-
-    proptest! {
-        /// Any bytes: no panic, and every frame reported is counted as
-        /// decoded, dropped or (a good frame of a message this build does
-        /// not read: random bytes pass a CRC now and then) not read.
-        #[test]
-        fn random_bytes_never_panic(bytes in proptest::collection::vec(any::<u8>(), 0..2000)) {
-            let mut d = Deframer::new();
-            let mut out = feed(&mut d, &bytes);
-            out.extend(finish(&mut d));
-            let s = d.stats();
-            prop_assert_eq!(out.len() as u64, s.frames + s.dropped() + s.not_read);
-        }
-    }
-
-    proptest! {
-        // A fixed seed: a corrupted frame passes its CRC by chance once in
-        // 65 536, which would make the property below flaky, not false.
-        #![proptest_config(ProptestConfig {
-            cases: 2048,
-            rng_seed: proptest::test_runner::RngSeed::Fixed(0x7F_DD_01),
-            failure_persistence: None,
-            ..ProptestConfig::default()
-        })]
-
-        /// One corrupted byte anywhere in a header (length, flags, ids) or a
-        /// payload loses at most the frame it is in.
-        #[test]
-        fn one_corrupted_byte_loses_at_most_its_frame(
-            victim in 0usize..8,
-            offset in 0usize..21,
-            value in any::<u8>(),
-        ) {
-            let (mut stream, starts) = stream_of(8);
-            let at = starts[victim] + offset;
-            prop_assume!(stream[at] != value);
-            stream[at] = value;
-            let mut d = Deframer::new();
-            let mut out = feed(&mut d, &stream);
-            out.extend(finish(&mut d));
-            let expected: Vec<u8> = (0..8u8).filter(|&s| usize::from(s) != victim).collect();
-            let got: Vec<u8> = sequences(&out)
-                .into_iter()
-                .filter(|&s| usize::from(s) != victim)
-                .collect();
-            prop_assert_eq!(got, expected);
-        }
-    }
+/// The same tests with the companion's subset.
+#[cfg(test)]
+mod companion_subset_tests {
+    const SUBSET: bool = true;
+    include!("wire_tests.rs");
 }

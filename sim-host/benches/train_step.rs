@@ -1,7 +1,7 @@
 //! One TF-DDQN gradient step at the default batch size (on one thread and
 //! on two) and one acting forward pass, each on the hand-written network
 //! and on the candle reference, in the same run:
-//! `cargo bench -p sim-host --bench train_step`.
+//! `cargo bench -p sim-host --features reference --bench train_step`.
 
 use candle_core::{Device, Tensor};
 use clap::Parser;

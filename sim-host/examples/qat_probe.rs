@@ -1,7 +1,7 @@
 //! Does quantization-aware fine-tuning reach the agreement goal? A first
 //! attempt, kept so the next one starts from it.
 //!
-//! `cargo run --release -p sim-host --example qat_probe -- [EPOCHS [LR]]`
+//! `cargo run --release -p sim-host --features reference --example qat_probe -- [EPOCHS [LR]]`
 //!
 //! Fine-tunes the shipped run's folded network (batch norm folded, as the
 //! export sees it) on the export's calibration states with the export's

@@ -145,47 +145,25 @@ impl Adam {
 mod tests {
     use super::*;
 
-    const TARGET: [f32; 3] = [1.0, -2.0, 3.0];
+    const TARGET: [f32; 3] = crate::learn::reference_cases::ADAM_TARGET;
 
     /// ∂/∂x of Σ (x − target)².
     fn gradient(x: &[f32]) -> Vec<f32> {
         x.iter().zip(TARGET).map(|(x, t)| 2.0 * (x - t)).collect()
     }
 
-    #[cfg(feature = "reference")]
+    /// Bit for bit candle's AdamW without weight decay (recorded:
+    /// `learn::reference_cases`).
     #[test]
     fn matches_candle_adamw_without_weight_decay() {
-        use candle_core::{DType, Device, Tensor};
-        use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarMap};
-        let vars = VarMap::new();
-        let x = vars
-            .get(
-                (3,),
-                "x",
-                candle_nn::Init::Const(0.5),
-                DType::F32,
-                &Device::Cpu,
-            )
-            .unwrap();
-        let mut reference = AdamW::new(
-            vars.all_vars(),
-            ParamsAdamW {
-                lr: 0.1,
-                weight_decay: 0.0,
-                ..Default::default()
-            },
-        )
-        .unwrap();
-        let target = Tensor::new(&TARGET, &Device::Cpu).unwrap();
+        use crate::learn::reference_cases::{Recording, ADAM_STEPS};
         let mut ours = Adam::new(3, AdamParams::with_lr(0.1));
         let mut theta = vec![0.5f32; 3];
-        for _ in 0..20 {
-            let loss = (&x - &target).unwrap().sqr().unwrap().sum_all().unwrap();
-            reference.backward_step(&loss).unwrap();
+        for _ in 0..ADAM_STEPS {
             let g = gradient(&theta);
             ours.step(&mut theta, &g);
         }
-        assert_eq!(theta, x.to_vec1::<f32>().unwrap());
+        assert_eq!(theta, Recording::committed().get("adam.theta"));
     }
 
     #[test]

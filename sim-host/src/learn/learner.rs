@@ -2,8 +2,9 @@
 //! TF-DQN / TF-DDQN bootstrap target (paper, Eqs. q_learning_target and
 //! target_ddqn) under the safety mask, the Huber loss, one Adam step.
 //!
-//! The arithmetic is [`crate::net`]'s; [`crate::learn::reference`] takes the
-//! same step in candle, and a test holds the two together.
+//! The arithmetic is [`crate::net`]'s; `learn::reference` takes the same
+//! step in candle, and a test holds the two together (against candle's
+//! recorded steps, `learn::reference_cases`).
 
 use crate::learn::adam::{Adam, AdamParams};
 use crate::learn::checkpoint::RunFiles;
@@ -261,6 +262,30 @@ fn atomically(path: &Path, write: impl FnOnce(&Path) -> Result<()>) -> Result<()
 mod tests {
     use super::*;
     use crate::learn::replay::MASKED_Q;
+
+    /// One step from the same weights on each of several random batches
+    /// agrees with candle's (recorded: `learn::reference_cases`). Steps are
+    /// compared one at a time: over several, the two sides' rounding-level
+    /// differences move the running statistics apart and, through Double
+    /// DQN's argmax, can change a bootstrap target outright.
+    #[test]
+    fn loss_and_adam_steps_agree_with_candle() {
+        use crate::learn::reference_cases::{
+            assert_step_close, learner_cases, Recording, GAMMA, LEARNING_RATE,
+        };
+        let recorded = Recording::committed();
+        for (name, algo, start, batch) in learner_cases() {
+            let mut ours = Learner::from_weights(start, LEARNING_RATE, 1).unwrap();
+            let loss = ours.step_on(algo, GAMMA, &batch).unwrap();
+            assert_step_close(
+                &name,
+                loss,
+                &ours.online().values,
+                recorded.get(&format!("{name}.loss"))[0],
+                recorded.get(&format!("{name}.online")),
+            );
+        }
+    }
 
     #[test]
     fn dqn_and_ddqn_targets_by_hand() {

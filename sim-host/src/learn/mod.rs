@@ -6,6 +6,8 @@
 //! - [`learner`]: the networks, the bootstrap target, the loss, a step;
 //! - `reference`, `reference_net` (feature `reference`): the same step and
 //!   network in candle, the reference;
+//! - `reference_cases` (tests): the cases held to the reference, and its
+//!   recorded answers;
 //! - [`train`]: the training loop, from scratch or resumed exactly;
 //! - [`rounding`]: adaptive rounding of the int8 weights;
 //! - [`fold`]: batch norm folded, the f32 reference network;
@@ -22,6 +24,8 @@ pub mod fold;
 pub mod learner;
 #[cfg(feature = "reference")]
 pub mod reference;
+#[cfg(test)]
+pub mod reference_cases;
 #[cfg(feature = "reference")]
 pub mod reference_net;
 pub mod replay;

@@ -1,7 +1,7 @@
 //! The gradient step in candle: candle-nn's network and `AdamW` (weight
 //! decay 0), autodiff through tensors. It is the reference the
 //! hand-written [`crate::learn::learner::Learner`] is held to (a test here)
-//! and measured against (`cargo bench -p sim-host --bench train_step`).
+//! and measured against (`cargo bench -p sim-host --features reference --bench train_step`).
 
 use crate::learn::reference_net::{read_weights, write_weights, QNet};
 use crate::learn::replay::Batch;
@@ -120,78 +120,5 @@ impl ReferenceLearner {
         let loss = huber(&(q_taken - y)?)?;
         self.optimizer.backward_step(&loss)?;
         Ok(loss.to_scalar::<f32>()?)
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::learn::learner::Learner;
-    use crate::learn::replay::MASKED_Q;
-    use rand::{Rng, SeedableRng};
-    use rand_chacha::ChaCha8Rng;
-
-    /// A batch of random transitions, a third of the next actions masked,
-    /// a tenth terminal.
-    fn batch(samples: usize, rng: &mut ChaCha8Rng) -> Batch {
-        let obs = |rng: &mut ChaCha8Rng| -> Vec<f32> {
-            (0..samples * OBSERVATION_LEN)
-                .map(|_| rng.random_range(0.0..1.0))
-                .collect()
-        };
-        Batch {
-            observations: obs(rng),
-            next_observations: obs(rng),
-            actions: (0..samples).map(|_| rng.random_range(0..6)).collect(),
-            rewards: (0..samples).map(|_| rng.random_range(-2.0..2.0)).collect(),
-            next_mask: (0..samples * OUTPUTS)
-                .map(|_| if rng.random_bool(0.3) { MASKED_Q } else { 0.0 })
-                .collect(),
-            terminal: (0..samples)
-                .map(|_| f32::from(rng.random_bool(0.1)))
-                .collect(),
-        }
-    }
-
-    /// One step from the same weights on each of several random batches.
-    /// Steps are compared one at a time: over several, the two sides'
-    /// rounding-level differences (below) move the running statistics
-    /// apart and, through Double DQN's argmax, can change a bootstrap
-    /// target outright.
-    #[test]
-    fn loss_and_adam_steps_agree_with_candle() {
-        let mut rng = ChaCha8Rng::seed_from_u64(11);
-        let lr = 1e-3;
-        for algo in [Algorithm::Ddqn, Algorithm::Dqn] {
-            for _ in 0..4 {
-                let start = Weights::initial(&mut rng).unwrap();
-                let mut ours = Learner::from_weights(start.clone(), lr, 1).unwrap();
-                let mut theirs = ReferenceLearner::new(&start, &start, lr).unwrap();
-                let b = batch(32, &mut rng);
-                let a = ours.step_on(algo, 0.9, &b).unwrap();
-                let r = theirs.step_on(algo, 0.9, &b).unwrap();
-                assert!(
-                    (a - r).abs() <= 1e-5 * r.abs().max(1.0),
-                    "{algo:?}: loss {a} vs {r}"
-                );
-                // Adam's first step moves each parameter by lr along its
-                // gradient's sign. Where a gradient is rounding noise (the
-                // convolutions' biases, which batch norm cancels, and a few
-                // near-zero others) the two sides may step apart: every
-                // parameter stays within two steps of the reference's, and
-                // all but 1 % within a hundredth of one.
-                let (a, r) = (ours.online(), theirs.online().unwrap());
-                let mut close = 0;
-                for (i, (x, y)) in a.values.iter().zip(&r.values).enumerate() {
-                    assert!(
-                        (x - y).abs() <= 2.1 * lr as f32,
-                        "{algo:?} parameter {i}: {x} vs {y}"
-                    );
-                    close += usize::from((x - y).abs() <= 1e-5);
-                }
-                let share = close as f64 / a.values.len() as f64;
-                assert!(share >= 0.99, "{algo:?}: {share:.4} within 1e-5");
-            }
-        }
     }
 }

@@ -273,10 +273,12 @@ mod tests {
     use candle_nn::Conv2d;
 
     use crate::policy::qnet::parameter_count;
-    use rand::SeedableRng;
 
+    /// candle-nn's network has our shapes and parameter count (its
+    /// initial weights and files are ours: `net::weights`' tests, against
+    /// the recording `the_recording_is_candles` checks).
     #[test]
-    fn candles_network_has_the_shapes_parameter_count_and_initial_weights() {
+    fn candles_network_has_the_shapes_and_parameter_count() {
         let varmap = VarMap::new();
         let net = QNet::new(&varmap, &Device::Cpu).unwrap();
         let batch = Tensor::zeros((5, OBSERVATION_LEN), DType::F32, &Device::Cpu).unwrap();
@@ -290,34 +292,6 @@ mod tests {
             .map(|(_, v)| v.elem_count())
             .sum();
         assert_eq!(learnable, parameter_count());
-        // `Weights::initial` draws what `initialize` draws, and batch
-        // norm's constants are candle-nn's.
-        for seed in [1, 7] {
-            let vars = VarMap::new();
-            QNet::new(&vars, &Device::Cpu).unwrap();
-            initialize(&vars, &mut ChaCha8Rng::seed_from_u64(seed)).unwrap();
-            let ours = Weights::initial(&mut ChaCha8Rng::seed_from_u64(seed)).unwrap();
-            assert_eq!(read_weights(&vars).unwrap(), ours, "seed {seed}");
-            write_weights(&ours, &vars).unwrap();
-            assert_eq!(read_weights(&vars).unwrap(), ours, "seed {seed}");
-        }
-    }
-
-    #[test]
-    fn our_files_are_candles_byte_for_byte() {
-        let dir = std::env::temp_dir().join(format!("reference-net-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let weights = Weights::initial(&mut ChaCha8Rng::seed_from_u64(3)).unwrap();
-        weights.save(&dir.join("ours.safetensors")).unwrap();
-        let vars = VarMap::new();
-        QNet::new(&vars, &Device::Cpu).unwrap();
-        write_weights(&weights, &vars).unwrap();
-        vars.save(dir.join("candle.safetensors")).unwrap();
-        assert_eq!(
-            std::fs::read(dir.join("ours.safetensors")).unwrap(),
-            std::fs::read(dir.join("candle.safetensors")).unwrap()
-        );
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

@@ -587,159 +587,39 @@ fn disjoint<'a>(
 #[cfg(test)]
 mod tests {
     use super::*;
-    #[cfg(feature = "reference")]
-    use crate::learn::reference_net::{read_weights, write_weights, QNet};
-    #[cfg(feature = "reference")]
-    use candle_core::{Device, Tensor};
-    #[cfg(feature = "reference")]
-    use candle_nn::VarMap;
-    use rand::{Rng, SeedableRng};
+    use crate::learn::reference_cases::{
+        assert_close, assert_training_close, evaluation_case, observations, training_case,
+        varied_weights, Recording,
+    };
+    use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
 
-    /// Initial weights with batch norm's parameters and statistics moved off
-    /// their constants, so every term of the passes matters.
-    fn weights(seed: u64) -> Weights {
-        let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let mut w = Weights::initial(&mut rng).unwrap();
-        for p in &Layout::new().convs {
-            for i in p
-                .scale
-                .clone()
-                .chain(p.shift.clone())
-                .chain(p.running_mean.clone())
-            {
-                w.values[i] += rng.random_range(-0.3..0.3);
-            }
-            for i in p.running_var.clone() {
-                w.values[i] = rng.random_range(0.5..2.0);
-            }
-        }
-        w
-    }
-
-    fn observations(samples: usize, rng: &mut ChaCha8Rng) -> Vec<f32> {
-        (0..samples * OBSERVATION_LEN)
-            .map(|_| rng.random_range(-1.0..1.0))
-            .collect()
-    }
-
-    /// The reference network holding `w`.
-    #[cfg(feature = "reference")]
-    fn reference(w: &Weights) -> (VarMap, QNet) {
-        let vars = VarMap::new();
-        let net = QNet::new(&vars, &Device::Cpu).unwrap();
-        write_weights(w, &vars).unwrap();
-        (vars, net)
-    }
-
-    #[cfg(feature = "reference")]
-    fn largest(x: &[f32]) -> f32 {
-        x.iter().fold(0.0f32, |m, x| m.max(x.abs()))
-    }
-
-    /// Each value within `tolerance` of the reference's, relative to the
-    /// largest of the reference's values or `floor`.
-    #[cfg(feature = "reference")]
-    fn assert_close(ours: &[f32], theirs: &[f32], tolerance: f32, floor: f32, what: &str) {
-        assert_eq!(ours.len(), theirs.len(), "{what}");
-        let scale = largest(theirs).max(floor);
-        for (i, (a, b)) in ours.iter().zip(theirs).enumerate() {
-            assert!(
-                (a - b).abs() <= tolerance * scale,
-                "{what}[{i}]: {a} vs the reference's {b} (largest {scale})"
-            );
-        }
-    }
-
-    #[cfg(feature = "reference")]
     #[test]
     fn evaluation_forward_matches_the_reference() {
-        let w = weights(1);
-        let (_, reference) = reference(&w);
-        let obs = observations(7, &mut ChaCha8Rng::seed_from_u64(2));
+        let (w, obs) = evaluation_case();
         let net = Network::new();
         let mut ws = Workspace::default();
         let ours = net.forward_eval(&w, &obs, &mut ws, None).to_vec();
-        let input = Tensor::from_slice(&obs, (7, OBSERVATION_LEN), &Device::Cpu).unwrap();
-        let theirs: Vec<f32> = reference
-            .forward_t(&input, false)
-            .unwrap()
-            .flatten_all()
-            .unwrap()
-            .to_vec1()
-            .unwrap();
-        assert_close(&ours, &theirs, 1e-5, 1e-3, "Q");
+        assert_close(&ours, Recording::committed().get("eval.q"), 1e-5, 1e-3, "Q");
     }
 
-    #[cfg(feature = "reference")]
     #[test]
     fn training_forward_backward_and_statistics_match_the_reference() {
-        let mut w = weights(3);
-        let (vars, reference) = reference(&w);
-        let mut rng = ChaCha8Rng::seed_from_u64(4);
-        let samples = 16;
-        let obs = observations(samples, &mut rng);
-        let upstream: Vec<f32> = (0..samples * OUTPUTS)
-            .map(|_| rng.random_range(-1.0..1.0))
-            .collect();
-
+        let (mut w, obs, upstream) = training_case();
         let net = Network::new();
         let mut ws = Workspace::default();
         let ours = net.forward_train(&mut w, &obs, &mut ws, None).to_vec();
         ws.d_q_mut().copy_from_slice(&upstream);
         let mut grads = vec![0.0; net.layout().learned];
         net.backward(&w, &obs, &mut ws, &mut grads, None);
-
-        // The reference: L = Σ Q ⊙ upstream, so ∂L/∂Q = upstream.
-        let d = &Device::Cpu;
-        let input = Tensor::from_slice(&obs, (samples, OBSERVATION_LEN), d).unwrap();
-        let q = reference.forward_t(&input, true).unwrap();
-        let up = Tensor::from_slice(&upstream, (samples, OUTPUTS), d).unwrap();
-        let loss = (&q * &up).unwrap().sum_all().unwrap();
-        let store = loss.backward().unwrap();
-        let theirs_q: Vec<f32> = q.flatten_all().unwrap().to_vec1().unwrap();
-        assert_close(&ours, &theirs_q, 1e-5, 1e-3, "Q");
-
-        let after = read_weights(&vars).unwrap();
-        let data = vars.data().lock().unwrap();
-        let mut theirs_grads = vec![0.0; grads.len()];
-        for part in Layout::new().parts().iter().filter(|p| p.learned) {
-            let g: Vec<f32> = store
-                .get(data[&part.name].as_tensor())
-                .unwrap()
-                .flatten_all()
-                .unwrap()
-                .to_vec1()
-                .unwrap();
-            theirs_grads[part.range.clone()].copy_from_slice(&g);
-        }
-        // A convolution's bias cancels in batch norm: its gradient is zero
-        // but for rounding (both sides' within 1e-3 of the largest
-        // gradient), so it is judged against that.
-        let floor = largest(&theirs_grads);
-        for part in Layout::new().parts() {
-            if part.learned {
-                let r = part.range.clone();
-                let cancelled = part.name.starts_with("conv") && part.name.ends_with("bias");
-                let tolerance = if cancelled { 1e-3 } else { 1e-4 };
-                let floor = if cancelled { floor } else { 1e-3 * floor };
-                assert_close(
-                    &grads[r.clone()],
-                    &theirs_grads[r],
-                    tolerance,
-                    floor,
-                    &part.name,
-                );
-            } else {
-                assert_close(
-                    &w.values[part.range.clone()],
-                    &after.values[part.range.clone()],
-                    1e-6,
-                    1e-3,
-                    &part.name,
-                );
-            }
-        }
+        let recorded = Recording::committed();
+        assert_close(&ours, recorded.get("train.q"), 1e-5, 1e-3, "Q");
+        assert_training_close(
+            &grads,
+            &w.values,
+            recorded.get("train.grads"),
+            recorded.get("train.after"),
+        );
     }
 
     #[test]
@@ -752,7 +632,7 @@ mod tests {
         for samples in [64, 13] {
             let obs = observations(samples, &mut ChaCha8Rng::seed_from_u64(5));
             let run = |pool: Option<&ThreadPool>| {
-                let mut w = weights(6);
+                let mut w = varied_weights(6);
                 let mut ws = Workspace::default();
                 let eval = net.forward_eval(&w, &obs, &mut ws, pool).to_vec();
                 net.forward_train(&mut w, &obs, &mut ws, pool);

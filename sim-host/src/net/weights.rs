@@ -121,6 +121,7 @@ impl Weights {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::learn::reference_cases::{candle_file_path, Recording, FILE_SEED, INIT_SEEDS};
     use rand::SeedableRng;
 
     #[test]
@@ -150,5 +151,37 @@ mod tests {
         let err = Weights::load(&path).unwrap_err().to_string();
         assert!(err.contains("conv0.weight has shape [3]"), "{err}");
         let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    /// `initial` draws what candle-nn's initialisation draws from the same
+    /// stream, bit for bit (recorded: `learn::reference_cases`), so a run's
+    /// first weights are the candle network's.
+    #[test]
+    fn initial_weights_are_candles() {
+        let recorded = Recording::committed();
+        for seed in INIT_SEEDS {
+            let ours = Weights::initial(&mut ChaCha8Rng::seed_from_u64(seed)).unwrap();
+            assert_eq!(
+                ours.values,
+                recorded.get(&format!("init.{seed}")),
+                "seed {seed}"
+            );
+        }
+    }
+
+    /// A weights file is the one candle-nn's `VarMap::save` writes, byte
+    /// for byte.
+    #[test]
+    fn our_files_are_candles_byte_for_byte() {
+        let dir = std::env::temp_dir().join(format!("weights-file-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("ours.safetensors");
+        Weights::initial(&mut ChaCha8Rng::seed_from_u64(FILE_SEED))
+            .unwrap()
+            .save(&path)
+            .unwrap();
+        let ours = std::fs::read(&path).unwrap();
+        std::fs::remove_dir_all(&dir).unwrap();
+        assert!(ours == std::fs::read(candle_file_path()).unwrap());
     }
 }

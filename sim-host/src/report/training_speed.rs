@@ -4,7 +4,7 @@
 //! beside the same command's run on another trainer.
 //!
 //! ```sh
-//! cargo bench -p sim-host --bench train_step
+//! cargo bench -p sim-host --features reference --bench train_step
 //! cargo run --release -p sim-host -- training-speed --run RUN --baseline-run OLD --out reports
 //! ```
 
@@ -28,7 +28,7 @@ pub fn criterion_mean_s(criterion: &Path, name: &str) -> Result<f64> {
     let path = criterion.join(name).join("new/estimates.json");
     let text = std::fs::read_to_string(&path).with_context(|| {
         format!(
-            "cannot read {}: run `cargo bench -p sim-host --bench train_step` first",
+            "cannot read {}: run `cargo bench -p sim-host --features reference --bench train_step` first",
             path.display()
         )
     })?;
@@ -59,7 +59,7 @@ pub fn markdown(criterion: &Path, run: Option<&Path>, baseline: Option<&Path>) -
     let mut md = String::new();
     writeln!(
         md,
-        "`cargo bench -p sim-host --bench train_step` (one thread, both paths in the same run):\n"
+        "`cargo bench -p sim-host --features reference --bench train_step` (one thread, both paths in the same run):\n"
     )?;
     writeln!(
         md,

@@ -63,9 +63,18 @@ pub fn fly_sitl(steps: u32, options: SitlOptions) -> FlightReport {
 
 /// As [`fly_sitl`], with the bridge configured by `bridge`.
 pub fn fly_sitl_with(steps: u32, options: SitlOptions, bridge: &BridgeOptions) -> FlightReport {
+    fly_settings_with(&settings(steps), options, bridge)
+}
+
+/// Flies episode 0 of seed 7 of `settings` on the SITL vehicle over
+/// loopback UDP, the bridge configured by `bridge`.
+pub fn fly_settings_with(
+    settings: &ValidSettings,
+    options: SitlOptions,
+    bridge: &BridgeOptions,
+) -> FlightReport {
     let vehicle = Vehicle::sitl_over_udp(options).unwrap_or_else(|e| panic!("{e}"));
-    fly(&settings(steps), shipped_model(), 7, 0, vehicle, bridge)
-        .unwrap_or_else(|e| panic!("{e:#}"))
+    fly(settings, shipped_model(), 7, 0, vehicle, bridge).unwrap_or_else(|e| panic!("{e:#}"))
 }
 
 /// Flies episode 0 of seed 7 for `steps` steps against `vehicle`, the

@@ -358,11 +358,30 @@ fn a_sweep_on_slurm_reports_what_sweep_run_reports() {
             "{group} in {text}"
         );
     }
+    // The same results; the time columns say how long each engine took.
+    let results = |dir: &str| without_times(&String::from_utf8(report(dir)).unwrap());
     assert_eq!(
-        String::from_utf8(report("on-slurm")).unwrap(),
-        String::from_utf8(report("here")).unwrap(),
+        results("on-slurm"),
+        results("here"),
         "sweep report after Slurm and after sweep run"
     );
     drop(cluster);
     let _ = std::fs::remove_dir_all(&root);
+}
+
+/// A report with its tables' last two columns (training CPU hours and wall
+/// hours) cut off.
+fn without_times(report: &str) -> String {
+    report
+        .lines()
+        .map(|line| {
+            if !line.starts_with('|') {
+                return line.to_string();
+            }
+            let cells: Vec<&str> = line.split('|').collect();
+            let keep = cells.len().saturating_sub(3);
+            cells[..keep].join("|")
+        })
+        .collect::<Vec<_>>()
+        .join("\n")
 }

@@ -207,18 +207,24 @@ pub(crate) fn append_validation(path: &Path, row: &Validation) -> Result<()> {
 mod tests {
     use super::*;
     use std::time::Instant;
+    /// Work shows as processor time. The test spins until 50 ms of it
+    /// have shown or 10 s have passed: on a loaded machine 100 ms of wall
+    /// time gave a niced test binary less than 50 ms of processor.
     #[test]
     fn cpu_time_grows_with_work() {
         let Some(before) = process_cpu_seconds() else {
             return; // not Linux
         };
         let started = Instant::now();
+        let mut after = before;
         let mut x = 0u64;
-        while started.elapsed().as_secs_f64() < 0.1 {
-            x = x.wrapping_mul(6364136223846793005).wrapping_add(1);
+        while after - before < 0.05 && started.elapsed().as_secs() < 10 {
+            for _ in 0..100_000 {
+                x = x.wrapping_mul(6364136223846793005).wrapping_add(1);
+            }
+            std::hint::black_box(x);
+            after = process_cpu_seconds().unwrap();
         }
-        std::hint::black_box(x);
-        let after = process_cpu_seconds().unwrap();
         assert!(after - before >= 0.05, "{before} → {after}");
     }
 }

@@ -278,24 +278,12 @@ const MASK_WORDS: usize = MAX_BELIEF_STATES.div_ceil(32);
 const WINDOW_SLACK_M: f32 = 0.01;
 
 impl PlacedBelief {
-    /// `states` placed, and sorted by east (insertion: at most
-    /// [`MAX_BELIEF_STATES`] states, and no panic path).
-    fn new(states: heapless::Vec<(Vec2, f32), MAX_BELIEF_STATES>) -> Self {
-        let mut by_east: heapless::Vec<(f32, u8), MAX_BELIEF_STATES> = heapless::Vec::new();
-        for (i, (at, _)) in states.iter().enumerate() {
-            let east = TargetPosition::saturating(*at).horizontal().x;
-            // At most MAX_BELIEF_STATES (≤ 128) states: never full, i fits.
-            let _ = by_east.push((east, i as u8));
-            let mut j = by_east.len().saturating_sub(1);
-            while j > 0 {
-                match (by_east.get(j - 1), by_east.get(j)) {
-                    (Some(a), Some(b)) if a.0 > b.0 => by_east.swap(j - 1, j),
-                    _ => break,
-                }
-                j -= 1;
-            }
+    /// No states.
+    pub const fn new() -> Self {
+        Self {
+            states: heapless::Vec::new(),
+            by_east: heapless::Vec::new(),
         }
-        Self { states, by_east }
     }
 
     /// The probability that a camera at `uav` sees the target, and would
@@ -473,31 +461,52 @@ pub struct RoadBelief {
 }
 
 impl RoadBelief {
+    /// No states.
+    pub const fn new() -> Self {
+        Self {
+            states: heapless::Vec::new(),
+        }
+    }
+
     /// Knowledge of nothing but the rules: a target on any junction,
     /// leaving it by any road, every junction alike.
     pub fn anywhere(roads: &TargetRoads) -> Self {
-        let grid = roads.grid();
         let mut belief = Self::default();
+        belief.start_anywhere(roads);
+        belief
+    }
+
+    /// Starts over as [`RoadBelief::anywhere`], in place (a belief is
+    /// 1.6 KB: a device keeps no second one on its stack).
+    pub fn start_anywhere(&mut self, roads: &TargetRoads) {
+        let grid = roads.grid();
+        self.states.clear();
         for from in grid.junctions() {
             let ways = grid.leaving(from);
             let share = 1.0 / ways.len().max(1) as f32;
             for heading in ways {
-                belief.insert(RoadState::leaving(from, heading), share, MIN_MERGE_M);
+                self.insert(RoadState::leaving(from, heading), share, MIN_MERGE_M);
             }
         }
-        belief.normalise();
-        belief
+        self.normalise();
     }
 
     /// A target seen at `p` with no history: every state within the
     /// report's gate, alike; `None` when no road passes within it.
     pub fn seen_at(roads: &TargetRoads, p: &TargetPosition) -> Option<Self> {
         let mut belief = Self::default();
-        for state in RoadState::placements(roads.grid(), p.horizontal(), roads.gate_m()) {
-            belief.insert(state, 1.0, MIN_MERGE_M);
-        }
-        belief.normalise();
+        belief.start_seen_at(roads, p);
         (!belief.is_empty()).then_some(belief)
+    }
+
+    /// Starts over as [`RoadBelief::seen_at`], in place; empty when no road
+    /// passes within the gate.
+    pub fn start_seen_at(&mut self, roads: &TargetRoads, p: &TargetPosition) {
+        self.states.clear();
+        for state in RoadState::placements(roads.grid(), p.horizontal(), roads.gate_m()) {
+            self.insert(state, 1.0, MIN_MERGE_M);
+        }
+        self.normalise();
     }
 
     /// This step's camera (`seen`, from `uav`) on the belief: predicted
@@ -525,15 +534,14 @@ impl RoadBelief {
         }
         match seen {
             Some(p) => {
-                *self = Self::seen_at(roads, p).unwrap_or_default();
+                self.start_seen_at(roads, p);
                 ReportFit::StartedOver
             }
             None => {
-                let mut rest = Self::anywhere(roads);
-                if rest.correct(roads, None, uav, obstacles, fov).is_none() {
-                    rest = Self::anywhere(roads);
+                self.start_anywhere(roads);
+                if self.correct(roads, None, uav, obstacles, fov).is_none() {
+                    self.start_anywhere(roads);
                 }
-                *self = rest;
                 ReportFit::NoReport
             }
         }
@@ -726,12 +734,39 @@ impl RoadBelief {
     /// The states placed on the map, for the planner to score many camera
     /// positions against one prediction (each position computed once).
     pub fn placed(&self, roads: &TargetRoads) -> PlacedBelief {
-        let mut states = heapless::Vec::new();
-        for (state, p) in &self.states {
-            // As many as the belief's states: never full.
-            let _ = states.push((state.position(roads.grid()), *p));
+        let mut placed = PlacedBelief::new();
+        self.place_into(roads, &mut placed);
+        placed
+    }
+
+    /// [`RoadBelief::placed`] into `placed`, in place, sorted by east
+    /// (insertion: at most [`MAX_BELIEF_STATES`] states, and no panic path).
+    pub fn place_into(&self, roads: &TargetRoads, placed: &mut PlacedBelief) {
+        placed.states.clear();
+        placed.by_east.clear();
+        for (i, (state, p)) in self.states.iter().enumerate() {
+            let at = state.position(roads.grid());
+            // As many as the belief's states (≤ 128): never full, i fits.
+            let _ = placed.states.push((at, *p));
+            let east = TargetPosition::saturating(at).horizontal().x;
+            let _ = placed.by_east.push((east, i as u8));
+            let mut j = placed.by_east.len().saturating_sub(1);
+            while j > 0 {
+                match (placed.by_east.get(j - 1), placed.by_east.get(j)) {
+                    (Some(a), Some(b)) if a.0 > b.0 => placed.by_east.swap(j - 1, j),
+                    _ => break,
+                }
+                j -= 1;
+            }
         }
-        PlacedBelief::new(states)
+    }
+
+    /// Becomes a copy of `other`, in place (`clone_from` would build the
+    /// copy on the stack first).
+    pub fn copy_from(&mut self, other: &RoadBelief) {
+        self.states.clear();
+        // The same capacity: never full.
+        let _ = self.states.extend_from_slice(&other.states);
     }
 
     /// Adds `p` to a state on `state`'s segment within `merge_m` (moved to

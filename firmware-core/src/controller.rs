@@ -5,7 +5,7 @@
 //!   1. validate: finite, in range, clock not going back      else Hold(reason)
 //!   2. own state: position, nearest altitude level
 //!   3. target report gated by the own visibility check (FOV ∧ line of sight); t_nv
-//!   4. encode the observation (observe::encode, the target placed as the model says)
+//!   4. encode the observation into the network's arena (observe::encode_into)
 //!   5. int8 Q-network → 6 Q-values
 //!   6. safety mask; search-space exploration (p_SS, ChaCha8) once t_nv > threshold,
 //!      else the allowed action of highest Q (lowest index on ties); if none is
@@ -24,24 +24,26 @@
 //! [`recovery`]: crate::recovery
 //!
 //! The controller reads no clock and allocates nothing; its size is fixed
-//! (`core::mem::size_of::<Controller>()`). The activation arena is its own
-//! or borrowed ([`Controller::with_arena`]), so firmware can keep the 8 KiB
-//! arena in a `static` and the controller wherever it likes.
+//! (`core::mem::size_of::<Controller>()`). Its [`Workspace`] (the network's
+//! arena, or the plan's scratch) is its own or borrowed
+//! ([`Controller::with_workspace`]), so firmware can keep the 7.5 KB
+//! workspace in a `static` and the controller wherever it likes.
 
 use crate::action::{UavState, ACTION_COUNT};
 use crate::belief::{ReportFit, RoadBelief, TargetRoads};
 use crate::config::ValidConfig;
 use crate::geometry::{ObstacleMap, Sighting, TargetPosition, UavPosition, WorldError};
 use crate::model::{Model, ModelError};
-use crate::observe::encode;
-use crate::observe::OBSERVATION_LEN;
-use crate::qnet::{Arena, QNet};
-use crate::recovery;
+use crate::observe::encode_into;
+use crate::qnet::QNet;
+use crate::recovery::{self, PlanError};
 use crate::rng::ChaCha8;
 use crate::safety::{ActionMask, Command};
 use crate::track::TargetTrack;
 use crate::tracker::RoadTracker;
+use crate::workspace::Workspace;
 use core::borrow::BorrowMut;
+use core::mem::MaybeUninit;
 use rand_core::{RngCore, SeedableRng};
 
 /// What the controller is told each step, in ENU metres.
@@ -125,13 +127,13 @@ impl Decision {
     }
 }
 
-/// The TF-DDQN controller over a model in `&'a [u8]`, with its activation
-/// arena `A` (owned by default, or `&mut Arena`).
+/// The TF-DDQN controller over a model in `&'a [u8]`, with its workspace
+/// `W` (owned by default, or `&mut Workspace`).
 #[derive(Clone, Debug)]
-pub struct Controller<'a, A: BorrowMut<Arena> = Arena> {
+pub struct Controller<'a, W: BorrowMut<Workspace> = Workspace> {
     config: ValidConfig,
     net: QNet<'a>,
-    arena: A,
+    workspace: W,
     obstacles: ObstacleMap,
     track: TargetTrack,
     roads: Option<TargetRoads>,
@@ -201,30 +203,56 @@ fn choose(
 
 impl<'a> Controller<'a> {
     /// Parses and self-tests the model; the obstacle map is the one the
-    /// controller plans against. The controller owns its arena.
+    /// controller plans against. The controller owns its workspace.
     pub fn new(
         model_bytes: &'a [u8],
         config: &ValidConfig,
         obstacles: ObstacleMap,
     ) -> Result<Self, ModelError> {
-        Self::with_arena(model_bytes, config, obstacles, Arena::new())
+        Self::with_workspace(model_bytes, config, obstacles, Workspace::new())
     }
 }
 
-impl<'a, A: BorrowMut<Arena>> Controller<'a, A> {
-    /// As [`Controller::new`], with the arena given (e.g. a `&'static mut
-    /// Arena` in a firmware's statics).
-    #[inline(never)]
-    pub fn with_arena(
+impl<'a, W: BorrowMut<Workspace>> Controller<'a, W> {
+    /// As [`Controller::new`], with the workspace given (e.g. a `&'static
+    /// mut Workspace` in a firmware's statics).
+    pub fn with_workspace(
         model_bytes: &'a [u8],
         config: &ValidConfig,
         obstacles: ObstacleMap,
-        arena: A,
+        workspace: W,
     ) -> Result<Self, ModelError> {
-        let mut controller = Self {
+        let net = QNet::new(Model::parse(model_bytes)?);
+        let mut controller = Self::fresh(net, config, obstacles, workspace);
+        controller.self_test()?;
+        Ok(controller)
+    }
+
+    /// As [`Controller::with_workspace`], built in `slot` (e.g. a
+    /// firmware's static): a device builds no 2.6 KB controller on its
+    /// stack to copy it there. On an error the slot holds a controller
+    /// whose model failed: use only the one `Ok` returns.
+    #[inline(never)]
+    pub fn init_in<'s>(
+        slot: &'s mut MaybeUninit<Self>,
+        model_bytes: &'a [u8],
+        config: &ValidConfig,
+        obstacles: ObstacleMap,
+        workspace: W,
+    ) -> Result<&'s mut Self, ModelError> {
+        let net = QNet::new(Model::parse(model_bytes)?);
+        let controller = slot.write(Self::fresh(net, config, obstacles, workspace));
+        controller.self_test()?;
+        Ok(controller)
+    }
+
+    /// A controller of `net` that has decided nothing yet.
+    #[inline(always)]
+    fn fresh(net: QNet<'a>, config: &ValidConfig, obstacles: ObstacleMap, workspace: W) -> Self {
+        Self {
             config: *config,
-            net: QNet::new(Model::parse(model_bytes)?),
-            arena,
+            net,
+            workspace,
             obstacles,
             track: TargetTrack::new(),
             roads: None,
@@ -232,31 +260,33 @@ impl<'a, A: BorrowMut<Arena>> Controller<'a, A> {
             rng: ChaCha8::seed_from_u64(config.config().exploration.seed),
             step: 0,
             last_ms: None,
-        };
-        // The self-tests run in the controller's own arena: no second arena
-        // on the stack of a small device.
-        let model = *controller.net.model();
+        }
+    }
+
+    /// The model's digests and self-tests, run in the controller's own
+    /// workspace: no second arena on the stack of a small device.
+    #[inline(never)]
+    fn self_test(&mut self) -> Result<(), ModelError> {
+        let model = self.net.model();
         if model.header_digest() != model.expected_header_digest() {
             return Err(ModelError::HeaderDigestMismatch);
         }
-        let digests = controller.net.layer_digests();
+        let digests = self.net.layer_digests();
         for (n, (got, expected)) in digests.iter().zip(&model.layer_digests).enumerate() {
             if got != expected {
                 return Err(ModelError::LayerDigestMismatch(n as u8));
             }
         }
-        let mut input = [0.0f32; OBSERVATION_LEN];
         for n in 0..model.self_test_count() {
             let failed = ModelError::SelfTestFailed(n as u8);
-            let expected = model.self_test(n, &mut input).ok_or(failed)?;
-            let (_, got) = controller
-                .net
-                .forward_digest(&input, controller.arena.borrow_mut());
+            let arena = self.workspace.borrow_mut().network().ok_or(failed)?;
+            let expected = model.self_test(n, arena.input_mut()).ok_or(failed)?;
+            let (_, got) = self.net.run_digest(arena);
             if got != expected {
                 return Err(failed);
             }
         }
-        Ok(controller)
+        Ok(())
     }
 
     /// The network.
@@ -264,10 +294,35 @@ impl<'a, A: BorrowMut<Arena>> Controller<'a, A> {
         &self.net
     }
 
-    /// The network and the arena it runs in (to run it outside `step`, as
-    /// the Cortex-M4 report does to time it).
-    pub fn net_and_arena(&mut self) -> (&QNet<'a>, &mut Arena) {
-        (&self.net, self.arena.borrow_mut())
+    /// The network and the workspace it runs in (to run it, or a plan,
+    /// outside `step`, as the Cortex-M4 report does to time them).
+    pub fn net_and_workspace(&mut self) -> (&QNet<'a>, &mut Workspace) {
+        (&self.net, self.workspace.borrow_mut())
+    }
+
+    /// The recovery plan's scores from `state` on the belief as it stands
+    /// (what a step without a sighting flies), worked out in the
+    /// controller's workspace; `None` without roads or with an empty
+    /// belief.
+    pub fn plan_scores(
+        &mut self,
+        state: &UavState,
+    ) -> Option<Result<[f32; ACTION_COUNT], PlanError>> {
+        let roads = self.roads.as_ref()?;
+        let belief = self.tracker.belief();
+        if belief.is_empty() {
+            return None;
+        }
+        let scratch = self.workspace.borrow_mut().plan()?;
+        Some(recovery::scores(
+            &self.config,
+            roads,
+            &self.tracker.motion(roads),
+            belief,
+            state,
+            &self.obstacles,
+            scratch,
+        ))
     }
 
     /// Replaces the configuration (a new mission's camera, altitude band,
@@ -372,49 +427,39 @@ impl<'a, A: BorrowMut<Arena>> Controller<'a, A> {
             }
         }
         self.track.update(self.step, seen);
-        if let Some(roads) = self.roads {
-            if seen.is_none() && !self.tracker.belief().is_empty() {
-                let plan = recovery::scores(
-                    &self.config,
-                    &roads,
-                    &self.tracker.motion(&roads),
-                    self.tracker.belief(),
-                    &state,
-                    &self.obstacles,
-                );
-                if let Ok(scores) = plan {
-                    // As `SafetyFilter::decide`, on the mask already made.
-                    let best = mask.best_by(|a| scores.get(a.index()).copied().unwrap_or(f32::NAN));
-                    let command = match best {
-                        Command::Hold => self.config.safety().fallback(&state, &self.obstacles),
-                        moving => moving,
-                    };
-                    let choice = Choice {
-                        command,
-                        exploring: false,
-                        escaping: mask.is_empty() && command != Command::Hold,
-                        hold_reason: (command == Command::Hold).then_some(HoldReason::NoSafeAction),
-                    };
-                    return self.decide(
-                        &state,
-                        choice,
-                        [f32::NAN; ACTION_COUNT],
-                        mask,
-                        false,
-                        true,
-                    );
-                }
+        if seen.is_none() {
+            if let Some(Ok(scores)) = self.plan_scores(&state) {
+                // As `SafetyFilter::decide`, on the mask already made.
+                let best = mask.best_by(|a| scores.get(a.index()).copied().unwrap_or(f32::NAN));
+                let command = match best {
+                    Command::Hold => self.config.safety().fallback(&state, &self.obstacles),
+                    moving => moving,
+                };
+                let choice = Choice {
+                    command,
+                    exploring: false,
+                    escaping: mask.is_empty() && command != Command::Hold,
+                    hold_reason: (command == Command::Hold).then_some(HoldReason::NoSafeAction),
+                };
+                return self.decide(&state, choice, [f32::NAN; ACTION_COUNT], mask, false, true);
             }
         }
-        let input = encode(
-            &self.config,
-            &state,
-            &self.obstacles,
-            &self.track,
-            self.step,
-            self.net.model().target_estimate,
-        );
-        let q = self.net.forward(&input, self.arena.borrow_mut());
+        // No arena (never: see `Workspace`) is the broken network's case.
+        let q = match self.workspace.borrow_mut().network() {
+            Some(arena) => {
+                encode_into(
+                    arena.input_mut(),
+                    &self.config,
+                    &state,
+                    &self.obstacles,
+                    &self.track,
+                    self.step,
+                    self.net.model().target_estimate,
+                );
+                self.net.run(arena)
+            }
+            None => [f32::NAN; ACTION_COUNT],
+        };
         let e = &self.config.config().exploration;
         let lost = self.track.steps_not_visible() > u32::from(e.search_space_threshold_steps);
         let p_explore = if lost { e.p_search_space } else { 0.0 };

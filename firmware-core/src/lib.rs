@@ -21,6 +21,7 @@
 //! - [`tracker`]: that belief kept step by step, and the target's speed
 //!   measured from the reports;
 //! - [`recovery`]: the plan that looks for a lost target on that belief;
+//! - [`workspace`]: the memory the network and the plan take turns in;
 //! - [`rng`]: the exploration's ChaCha8 stream, one block at a time;
 //! - [`config`]: the one validated configuration, with the paper's Table 1
 //!   defaults;
@@ -66,3 +67,4 @@ pub mod roads;
 pub mod safety;
 pub mod track;
 pub mod tracker;
+pub mod workspace;

@@ -716,9 +716,10 @@ impl<'a> Model<'a> {
         self.self_tests.len() / SELF_TEST_LEN
     }
 
-    /// Self-test vector `n`: fills `input` with its observation and returns
-    /// the digest its forward pass must give (`None` past the last).
-    pub fn self_test(&self, n: usize, input: &mut [f32; OBSERVATION_LEN]) -> Option<u32> {
+    /// Self-test vector `n`: fills `input` (its first [`OBSERVATION_LEN`]
+    /// values) with its observation and returns the digest its forward pass
+    /// must give (`None` past the last).
+    pub fn self_test(&self, n: usize, input: &mut [f32]) -> Option<u32> {
         let start = n.checked_mul(SELF_TEST_LEN)?;
         let vector = self
             .self_tests

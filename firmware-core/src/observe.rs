@@ -104,7 +104,7 @@ impl TargetEstimate {
     }
 }
 
-fn set(obs: &mut NetworkInput, channel: usize, row: usize, col: usize, value: f32) {
+fn set(obs: &mut [f32], channel: usize, row: usize, col: usize, value: f32) {
     if let Some(v) = obs.get_mut((channel * GRID_SIZE + row) * GRID_SIZE + col) {
         *v = value;
     }
@@ -145,6 +145,23 @@ pub fn encode(
     estimate: TargetEstimate,
 ) -> NetworkInput {
     let mut obs = [0.0f32; OBSERVATION_LEN];
+    encode_into(&mut obs, config, state, obstacles, track, step, estimate);
+    obs
+}
+
+/// [`encode`] into `obs` (its first [`OBSERVATION_LEN`] values; the
+/// controller writes the network's arena, see
+/// [`crate::qnet::Arena::input_mut`]).
+pub fn encode_into(
+    obs: &mut [f32],
+    config: &ValidConfig,
+    state: &UavState,
+    obstacles: &ObstacleMap,
+    track: &TargetTrack,
+    step: u32,
+    estimate: TargetEstimate,
+) {
+    obs.fill(0.0);
     let uav = state.position();
     let z = uav.z();
     let margin = config.safety().margin_m();
@@ -157,7 +174,7 @@ pub fn encode(
             let outside = !config.geofence().contains(centre);
             let collides = crate::geometry::collides_with_any(&cell, obstacles, margin);
             if outside || collides {
-                set(&mut obs, BLOCKED, row, col, 1.0);
+                set(obs, BLOCKED, row, col, 1.0);
             }
             let tallest = obstacles
                 .as_slice()
@@ -167,10 +184,10 @@ pub fn encode(
                 .fold(None, |m: Option<f32>, h| Some(m.map_or(h, |m| m.max(h))));
             if let Some(h) = tallest {
                 let value = (0.5 + (h - z) / (4.0 * spacing)).clamp(0.05, 1.0);
-                set(&mut obs, HEIGHT, row, col, value);
+                set(obs, HEIGHT, row, col, value);
             }
             if (centre - uav.horizontal()).norm_squared() <= footprint * footprint {
-                set(&mut obs, FOOTPRINT, row, col, 1.0);
+                set(obs, FOOTPRINT, row, col, 1.0);
             }
         }
     }
@@ -185,7 +202,7 @@ pub fn encode(
         let offset = estimate.position(report.position.horizontal(), track, age) - uav.horizontal();
         let (row, col) = cell_of(offset);
         set(
-            &mut obs,
+            obs,
             TARGET,
             row,
             col,
@@ -201,7 +218,6 @@ pub fn encode(
     for (slot, value) in obs.iter_mut().skip(GRID_LEN).zip(scalars) {
         *slot = value;
     }
-    obs
 }
 
 #[cfg(test)]

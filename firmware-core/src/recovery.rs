@@ -39,7 +39,7 @@
 //! (a property test in `belief` holds the window to it).
 
 use crate::action::{Action, Motion, UavState, ACTION_COUNT};
-use crate::belief::{RoadBelief, TargetMotion, TargetRoads};
+use crate::belief::{PlacedBelief, RoadBelief, TargetMotion, TargetRoads};
 use crate::config::ValidConfig;
 use crate::geometry::{ObstacleMap, UavPosition, Vec2};
 
@@ -128,10 +128,11 @@ struct Node {
 /// `d` steps on lies within `d` steps east, north and in level, so a
 /// (2·depth + 1)³ table finds one in a step instead of a search of the
 /// depth (the lattice build's inner loop).
+#[derive(Clone, Debug)]
 struct Seen {
     origin: Place,
     /// 1 + the place's index within its depth; 0 for none yet.
-    slots: [u8; SEEN_SLOTS],
+    slots: heapless::Vec<u8, SEEN_SLOTS>,
 }
 
 /// Offsets from the start per axis: −[`PLAN_DEPTH`]..=[`PLAN_DEPTH`].
@@ -140,15 +141,23 @@ const SEEN_SIDE: usize = 2 * PLAN_DEPTH + 1;
 const SEEN_SLOTS: usize = SEEN_SIDE * SEEN_SIDE * SEEN_SIDE;
 
 impl Seen {
-    fn new(origin: Place) -> Self {
+    const fn new() -> Self {
         Self {
-            origin,
-            slots: [0; SEEN_SLOTS],
+            origin: Place {
+                east: 0,
+                north: 0,
+                level: 0,
+            },
+            slots: heapless::Vec::new(),
         }
     }
 
-    fn clear(&mut self) {
-        self.slots = [0; SEEN_SLOTS];
+    /// Nothing seen yet, around `origin`.
+    fn clear(&mut self, origin: Place) {
+        self.origin = origin;
+        self.slots.clear();
+        // As many as the capacity: never refused.
+        let _ = self.slots.resize(SEEN_SLOTS, 0);
     }
 
     /// The slot of `place`; `None` beyond [`PLAN_DEPTH`] steps.
@@ -178,60 +187,64 @@ impl Seen {
 }
 
 /// The places of every depth, each depth's slice after the one before.
+#[derive(Clone, Debug)]
 struct Lattice {
     nodes: heapless::Vec<Node, MAX_PLAN_NODES>,
     /// `depth_start[d]` is where depth `d + 1` begins; the last entry is
-    /// the end.
-    depth_start: [usize; PLAN_DEPTH + 1],
+    /// the end. (A vector, like every buffer of [`PlanScratch`]: an empty
+    /// one is made without writing its buffer, so a fresh scratch is
+    /// written in place, not built on the stack and copied.)
+    depth_start: heapless::Vec<usize, { PLAN_DEPTH + 1 }>,
 }
 
 impl Lattice {
     /// No places yet.
-    fn new() -> Self {
+    const fn new() -> Self {
         Self {
             nodes: heapless::Vec::new(),
-            depth_start: [0; PLAN_DEPTH + 1],
+            depth_start: heapless::Vec::new(),
         }
     }
 
     /// Fills in every place the six actions reach from `start` in 1 to
     /// [`PLAN_DEPTH`] steps (in place: the lattice is the planner's largest
-    /// buffer); returns the indices of the first step's six.
+    /// buffer), `seen` holding each depth's places as it is built; returns
+    /// the indices of the first step's six.
     fn build(
         &mut self,
         motion: &Motion,
         start: &UavState,
+        seen: &mut Seen,
     ) -> Result<[u8; ACTION_COUNT], PlanError> {
         let lattice = self;
         lattice.nodes.clear();
+        lattice.depth_start.clear();
+        // PLAN_DEPTH + 1 entries in all: never full.
+        let _ = lattice.depth_start.push(0);
         let origin = Place {
             east: 0,
             north: 0,
             level: start.level(),
         };
-        let mut seen = Seen::new(origin);
-        let first = lattice.add_children(origin, 0, motion, &mut seen)?;
+        seen.clear(origin);
+        let first = lattice.add_children(origin, 0, motion, seen)?;
         let mut parents = 0..lattice.nodes.len();
-        for d in 1..PLAN_DEPTH {
+        for _ in 1..PLAN_DEPTH {
             let begin = lattice.nodes.len();
-            if let Some(slot) = lattice.depth_start.get_mut(d) {
-                *slot = begin;
-            }
-            seen.clear();
+            let _ = lattice.depth_start.push(begin);
+            seen.clear(origin);
             for parent in parents {
                 let Some(place) = lattice.nodes.get(parent).map(|n| n.place) else {
                     continue;
                 };
-                let children = lattice.add_children(place, begin, motion, &mut seen)?;
+                let children = lattice.add_children(place, begin, motion, seen)?;
                 if let Some(node) = lattice.nodes.get_mut(parent) {
                     node.children = children;
                 }
             }
             parents = begin..lattice.nodes.len();
         }
-        if let Some(slot) = lattice.depth_start.get_mut(PLAN_DEPTH) {
-            *slot = lattice.nodes.len();
-        }
+        let _ = lattice.depth_start.push(lattice.nodes.len());
         Ok(first)
     }
 
@@ -281,10 +294,41 @@ impl Lattice {
     }
 }
 
+/// The planner's working memory: the lattice, its table of places, the
+/// belief it predicts and that belief placed on the map (about 7 KB, which
+/// a device shares with the network's arena:
+/// [`crate::workspace::Workspace`]).
+#[derive(Clone, Debug)]
+pub struct PlanScratch {
+    lattice: Lattice,
+    seen: Seen,
+    predicted: RoadBelief,
+    placed: PlacedBelief,
+}
+
+impl PlanScratch {
+    /// Empty.
+    pub const fn new() -> Self {
+        Self {
+            lattice: Lattice::new(),
+            seen: Seen::new(),
+            predicted: RoadBelief::new(),
+            placed: PlacedBelief::new(),
+        }
+    }
+}
+
+impl Default for PlanScratch {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
 /// The six actions' scores from `uav` (higher is better; see the module
 /// note), for the target `belief` holds now, driving at `target`'s speed
 /// (its spread is the belief's to carry: the look-ahead predicts the mean,
-/// which keeps the plan's cost that of one speed).
+/// which keeps the plan's cost that of one speed), worked out in
+/// `scratch`.
 pub fn scores(
     config: &ValidConfig,
     roads: &TargetRoads,
@@ -292,21 +336,27 @@ pub fn scores(
     belief: &RoadBelief,
     uav: &UavState,
     obstacles: &ObstacleMap,
+    scratch: &mut PlanScratch,
 ) -> Result<[f32; ACTION_COUNT], PlanError> {
+    let PlanScratch {
+        lattice,
+        seen,
+        predicted,
+        placed,
+    } = scratch;
     let motion = config.motion();
-    let mut lattice = Lattice::new();
-    let first = lattice.build(motion, uav)?;
+    let first = lattice.build(motion, uav, seen)?;
     let fov = config.fov();
     let inset = config.safety().drift_m();
     // Forward: the sighting terms, one predicted belief at a time.
     let mean = target.mean();
-    let mut predicted = belief.clone();
+    predicted.copy_from(belief);
     predicted.coarsen(PLAN_RESOLUTION_M);
     predicted.keep_most_probable(PLAN_STATES);
     predicted.predict(roads, &mean);
     predicted.keep_most_probable(PLAN_STATES);
     for d in 1..=PLAN_DEPTH {
-        let placed = predicted.placed(roads);
+        predicted.place_into(roads, placed);
         for index in lattice.depth(d) {
             let Some(node) = lattice.nodes.get_mut(index) else {
                 continue;
@@ -384,9 +434,22 @@ mod tests {
         let belief =
             RoadBelief::seen_at(&roads, &TargetPosition::new(75.0, 50.0).unwrap()).unwrap();
         let obstacles = ObstacleMap::new();
-        let s = scores(&config, &roads, &motion, &belief, &uav, &obstacles).unwrap();
+        let s = plan(&config, &roads, &motion, &belief, &uav, &obstacles);
         let best = ActionMaskAll::best(&s);
         assert_eq!(best, Action::East, "{s:?}");
+    }
+
+    /// [`scores`] in a scratch of its own.
+    fn plan(
+        config: &ValidConfig,
+        roads: &TargetRoads,
+        motion: &TargetMotion,
+        belief: &RoadBelief,
+        uav: &UavState,
+        obstacles: &ObstacleMap,
+    ) -> [f32; ACTION_COUNT] {
+        let mut scratch = PlanScratch::new();
+        scores(config, roads, motion, belief, uav, obstacles, &mut scratch).unwrap()
     }
 
     /// The highest score, lowest index on ties.
@@ -450,7 +513,7 @@ mod tests {
                 .fold(f32::NEG_INFINITY, f32::max);
             seen + DISCOUNT * best
         }
-        let s = scores(&config, &roads, &motion, &belief, &uav, &obstacles).unwrap();
+        let s = plan(&config, &roads, &motion, &belief, &uav, &obstacles);
         for a in Action::ALL {
             let end = config.motion().apply(&uav, a);
             let expected = value(&config, &roads, &end, &horizon, &obstacles)
@@ -473,7 +536,7 @@ mod tests {
             let config = raw.validate().unwrap();
             let uav = UavState::new(x, y, level, config.levels()).unwrap();
             let mut lattice = Lattice::new();
-            lattice.build(config.motion(), &uav).unwrap();
+            lattice.build(config.motion(), &uav, &mut Seen::new()).unwrap();
             for (d, bound) in [(1, 7), (2, 25), (3, 63), (4, 129)] {
                 prop_assert!(lattice.depth(d).len() <= bound);
             }

@@ -148,7 +148,7 @@ impl RoadTracker {
             _ => 0,
         };
         if let Some(report) = seen.filter(|_| self.unexplained >= START_OVER_AFTER_UNEXPLAINED) {
-            self.belief = RoadBelief::seen_at(roads, report).unwrap_or_default();
+            self.belief.start_seen_at(roads, report);
             self.speed = SpeedEstimate::default();
             self.unexplained = 0;
             fit = ReportFit::StartedOver;

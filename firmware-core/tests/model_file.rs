@@ -119,6 +119,7 @@ fn with_roads_a_lost_target_is_looked_for_by_the_recovery_plan() {
         &expected_belief,
         &state,
         &obstacles,
+        &mut recovery::PlanScratch::new(),
     )
     .unwrap();
     let mask = config.safety().mask(&state, &obstacles);

@@ -91,8 +91,8 @@ pub fn observation(w: &ObservationWords) -> Observation {
 
 /// Replays the trace on `controller` (roads unknown until
 /// [`ROADS_FROM_STEP`]), calling `check` with each decision's words.
-pub fn replay<A: core::borrow::BorrowMut<firmware_core::qnet::Arena>>(
-    controller: &mut Controller<'_, A>,
+pub fn replay<W: core::borrow::BorrowMut<firmware_core::workspace::Workspace>>(
+    controller: &mut Controller<'_, W>,
     observations: &[ObservationWords],
     mut check: impl FnMut(usize, [u32; DECISION_WORDS]),
 ) {

@@ -18,7 +18,7 @@ pub mod kernels;
 
 use crate::action::ACTION_COUNT;
 use crate::model::{Model, MAX_HIDDEN};
-use crate::observe::{NetworkInput, GRID_CHANNELS, GRID_LEN, GRID_SIZE, SCALARS};
+use crate::observe::{NetworkInput, GRID_CHANNELS, GRID_LEN, GRID_SIZE, OBSERVATION_LEN, SCALARS};
 use kernels::{
     conv3x3, fully_connected, fully_connected_partial, fully_connected_requantized, pack,
     tensor_words, BLOCK_WORDS, COLUMN_WORDS,
@@ -27,11 +27,20 @@ use kernels::{
 /// Words (two int16 lanes each) of the "ping" activation buffer: the
 /// bordered grid and conv1's output (this network: 392 and 512).
 pub const PING_WORDS: usize = 512;
-/// Words of the "pong" buffer: conv0's and conv2's outputs (this network:
-/// 784 and 72). The parser checks every tensor against its buffer.
+/// Words of the "pong" buffer: the f32 input until it is quantized, then
+/// conv0's and conv2's outputs (this network: 584, 784 and 72). The parser
+/// checks every tensor against its buffer.
 pub const PONG_WORDS: usize = 800;
 
-/// The activation memory of one forward pass, fixed at compile time.
+const _: () = assert!(
+    OBSERVATION_LEN <= PONG_WORDS,
+    "the input is written into the pong buffer"
+);
+
+/// The activation memory of one forward pass, fixed at compile time. The
+/// input is written into it too ([`Arena::input_mut`]): conv0 is the first
+/// to write where it lies, after both of its parts were quantized, so a
+/// decision needs no second copy of it on the stack.
 #[derive(Clone, Debug)]
 pub struct Arena {
     a: [u32; PING_WORDS],
@@ -58,6 +67,29 @@ impl Arena {
             q: [0; ACTION_COUNT],
         }
     }
+}
+
+impl Arena {
+    /// The input of the next [`QNet::run`] (all [`OBSERVATION_LEN`]
+    /// values, in [`NetworkInput`]'s order).
+    pub fn input_mut(&mut self) -> &mut [f32] {
+        input_words(&mut self.b)
+    }
+
+    /// Writes `input` as the input of the next [`QNet::run`].
+    pub fn set_input(&mut self, input: &NetworkInput) {
+        for (slot, value) in self.input_mut().iter_mut().zip(input) {
+            *slot = *value;
+        }
+    }
+}
+
+/// The input's place in the pong buffer, as f32.
+fn input_words(pong: &mut [u32]) -> &mut [f32] {
+    bytemuck::try_cast_slice_mut(pong)
+        .ok()
+        .and_then(|words: &mut [f32]| words.get_mut(..OBSERVATION_LEN))
+        .unwrap_or(&mut [])
 }
 
 impl Default for Arena {
@@ -108,9 +140,15 @@ impl<'a> QNet<'a> {
         &self.model
     }
 
-    /// Q-values of `input`.
+    /// Q-values of `input` (copied into `arena`, then [`QNet::run`]).
     pub fn forward(&self, input: &NetworkInput, arena: &mut Arena) -> [f32; ACTION_COUNT] {
-        self.forward_probed(input, arena, &mut Silent)
+        arena.set_input(input);
+        self.run(arena)
+    }
+
+    /// Q-values of the input `arena` holds ([`Arena::input_mut`]).
+    pub fn run(&self, arena: &mut Arena) -> [f32; ACTION_COUNT] {
+        self.run_probed(arena, &mut Silent)
     }
 
     /// Q-values of `input` and the digest of every tensor the pass wrote,
@@ -122,9 +160,26 @@ impl<'a> QNet<'a> {
         input: &NetworkInput,
         arena: &mut Arena,
     ) -> ([f32; ACTION_COUNT], u32) {
+        arena.set_input(input);
+        self.run_digest(arena)
+    }
+
+    /// [`QNet::forward_digest`] of the input `arena` holds.
+    pub fn run_digest(&self, arena: &mut Arena) -> ([f32; ACTION_COUNT], u32) {
         let mut d = Digest(DIGEST_BASIS);
-        let q = self.forward_probed(input, arena, &mut d);
+        let q = self.run_probed(arena, &mut d);
         (q, d.0)
+    }
+
+    /// [`QNet::run_probed`] of `input`.
+    pub fn forward_probed(
+        &self,
+        input: &NetworkInput,
+        arena: &mut Arena,
+        probe: &mut dyn Probe,
+    ) -> [f32; ACTION_COUNT] {
+        arena.set_input(input);
+        self.run_probed(arena, probe)
     }
 
     /// Each layer's weight and record words digested, in file order: the
@@ -145,19 +200,14 @@ impl<'a> QNet<'a> {
         layers.map(|(weights, records)| digest(digest(DIGEST_BASIS, weights), records))
     }
 
-    /// The forward pass, showing `probe` each [`Stage`]'s tensor once
-    /// written (the self-tests digest them; the Cortex-M4 report times the
-    /// stages). One compiled copy serves every probe: it is called six
-    /// times a pass, so its dynamic dispatch costs nothing measurable,
-    /// while a generic probe gave one copy of the kernels per probe (5 KB
-    /// of flash on the M4).
+    /// The forward pass of the input `arena` holds, showing `probe` each
+    /// [`Stage`]'s tensor once written (the self-tests digest them; the
+    /// Cortex-M4 report times the stages). One compiled copy serves every
+    /// probe: it is called six times a pass, so its dynamic dispatch costs
+    /// nothing measurable, while a generic probe gave one copy of the
+    /// kernels per probe (5 KB of flash on the M4).
     #[inline(never)]
-    pub fn forward_probed(
-        &self,
-        input: &NetworkInput,
-        arena: &mut Arena,
-        probe: &mut dyn Probe,
-    ) -> [f32; ACTION_COUNT] {
+    pub fn run_probed(&self, arena: &mut Arena, probe: &mut dyn Probe) -> [f32; ACTION_COUNT] {
         let m = &self.model;
         let Arena {
             a,
@@ -169,6 +219,19 @@ impl<'a> QNet<'a> {
             hidden,
             q,
         } = arena;
+
+        // The input lies in `b`, which conv0 overwrites: both of its parts
+        // are quantized first (the scalars' stage is still reported after
+        // conv2, where fc1 reads them: the digests keep their order).
+        let input: &[f32] = input_words(b);
+        let values = input.get(GRID_LEN..).unwrap_or(&[]);
+        for ((word, pair), quant) in scalars
+            .iter_mut()
+            .zip(values.as_chunks::<2>().0)
+            .zip(m.scalar_quant.as_chunks::<2>().0)
+        {
+            *word = pack(quant[0].offset(pair[0]), quant[1].offset(pair[1]));
+        }
 
         // The grid, CHW f32 → bordered HWC offsets in `a`.
         let grid_words = tensor_words(GRID_SIZE, GRID_CHANNELS, true);
@@ -236,15 +299,7 @@ impl<'a> QNet<'a> {
         }
         let flat = b.get(..flat_words).unwrap_or(&[]);
 
-        // The scalars, each with its own scale.
-        let values = input.get(GRID_LEN..).unwrap_or(&[]);
-        for ((word, pair), quant) in scalars
-            .iter_mut()
-            .zip(values.as_chunks::<2>().0)
-            .zip(m.scalar_quant.as_chunks::<2>().0)
-        {
-            *word = pack(quant[0].offset(pair[0]), quant[1].offset(pair[1]));
-        }
+        // The scalars, each with its own scale (quantized above).
         probe.stage(Stage::Scalars, scalars);
 
         // fc1: the scalar part in fc1's output units, then the conv part

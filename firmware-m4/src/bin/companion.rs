@@ -58,7 +58,7 @@ mod target {
     use cortex_m_semihosting::{debug, hio};
     use firmware_core::controller::Controller;
     use firmware_core::mission::Mission;
-    use firmware_core::qnet::Arena;
+    use firmware_core::workspace::Workspace;
     use heapless::spsc::{Consumer, Producer, Queue};
     use mavlink::MavHeader;
     use mavlink_bridge::behaviour::companion::{
@@ -114,8 +114,8 @@ mod target {
     struct VectorTable([u32; VECTORS]);
     static mut RAM_VECTORS: VectorTable = VectorTable([0; VECTORS]);
 
-    static mut ARENA: Arena = Arena::new();
-    static mut CONTROLLER: MaybeUninit<Controller<'static, &'static mut Arena>> =
+    static mut WORKSPACE: Workspace = Workspace::new();
+    static mut CONTROLLER: MaybeUninit<Controller<'static, &'static mut Workspace>> =
         MaybeUninit::uninit();
     static mut RX: Queue<u8, RX_CAPACITY> = Queue::new();
     static mut RX_PRODUCER: Option<Producer<'static, u8>> = None;
@@ -272,18 +272,18 @@ mod target {
             }
         };
         // SAFETY: `run` is called once; these are the statics' only references.
-        let (arena, slot) = (&raw mut ARENA, &raw mut CONTROLLER);
+        let (workspace, slot) = (&raw mut WORKSPACE, &raw mut CONTROLLER);
         // SAFETY: as above.
-        let (arena, slot) = unsafe { (&mut *arena, &mut *slot) };
+        let (workspace, slot) = unsafe { (&mut *workspace, &mut *slot) };
         if model_file::check_signature().is_err() {
             text("error", "the model is not signed by this image's model key");
             return false;
         }
-        let controller = match Controller::with_arena(
+        let controller = match Controller::with_workspace(
             MODEL,
             &mission.config,
             mission.obstacles.clone(),
-            arena,
+            workspace,
         ) {
             Ok(c) => slot.write(c),
             Err(e) => {

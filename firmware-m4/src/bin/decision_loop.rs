@@ -5,7 +5,7 @@
 //! model (with its self-tests), and of a Q-network forward, whole and stage
 //! by stage, and the peak stack by painting it; it prints one `key: value`
 //! line per figure for `sim-host device-report`. The `Controller` and its
-//! arena are statics, as in a firmware.
+//! workspace are statics, as in a firmware.
 //!
 //! These are instructions, not cycles: QEMU models no pipeline, no flash wait
 //! states.
@@ -37,8 +37,8 @@ use model_file::MODEL;
 
 /// One pass of the decision loop over the trace; returns a checksum of the
 /// decisions so none is optimised away.
-fn decision_loop<A: core::borrow::BorrowMut<firmware_core::qnet::Arena>>(
-    controller: &mut Controller<'_, A>,
+fn decision_loop<W: core::borrow::BorrowMut<firmware_core::workspace::Workspace>>(
+    controller: &mut Controller<'_, W>,
 ) -> u32 {
     controller.reset(0);
     let mut sum = 0u32;
@@ -58,7 +58,8 @@ mod target {
     use cortex_m_rt::{entry, exception};
     use cortex_m_semihosting::debug;
     use firmware_core::controller::Controller;
-    use firmware_core::qnet::{Arena, Probe, Stage};
+    use firmware_core::qnet::{Probe, Stage};
+    use firmware_core::workspace::Workspace;
 
     /// One `key: value` line on the semihosting console; nothing in the
     /// panic-proof build, which must not link the formatting machinery
@@ -83,9 +84,9 @@ mod target {
     /// Iterations of the calibration loop (two instructions each).
     const CALIBRATION_ITERATIONS: u32 = 1_000_000;
 
-    /// The controller and its arena live in statics, as in a firmware.
-    static mut ARENA: Arena = Arena::new();
-    static mut CONTROLLER: MaybeUninit<Controller<'static, &'static mut Arena>> =
+    /// The controller and its workspace live in statics, as in a firmware.
+    static mut WORKSPACE: Workspace = Workspace::new();
+    static mut CONTROLLER: MaybeUninit<Controller<'static, &'static mut Workspace>> =
         MaybeUninit::uninit();
 
     /// Ticks `f` takes (it must take fewer than 2^24).
@@ -176,16 +177,14 @@ mod target {
         };
         // SAFETY: `run` is called once, before anything else could reach the
         // statics (no interrupt uses them): these are their only references.
-        let (arena, slot) = (&raw mut ARENA, &raw mut CONTROLLER);
-        let (arena, slot) = unsafe { (&mut *arena, &mut *slot) };
+        let (workspace, slot) = (&raw mut WORKSPACE, &raw mut CONTROLLER);
+        let (workspace, slot) = unsafe { (&mut *workspace, &mut *slot) };
         let mut load = 0;
         let painted = stack::paint();
         let loaded = ticks(|| {
-            load = match Controller::with_arena(MODEL, &config, trace::obstacles(), arena) {
-                Ok(c) => {
-                    slot.write(c);
-                    1
-                }
+            let obstacles = trace::obstacles();
+            load = match Controller::init_in(slot, MODEL, &config, obstacles, workspace) {
+                Ok(_) => 1,
                 Err(_) => 0,
             }
         });
@@ -243,7 +242,7 @@ mod target {
         checksum ^= time_forwards(controller);
         let forward_peak = painted.peak_bytes();
         let painted = stack::paint();
-        checksum ^= time_full_plan(trace_plan);
+        checksum ^= time_full_plan(controller.net_and_workspace().1, trace_plan);
         let plan_peak = painted.peak_bytes();
         report!("stack_peak_verify_bytes: {}", verify_peak);
         report!("stack_peak_load_bytes: {}", load_peak);
@@ -258,9 +257,9 @@ mod target {
         report!("checksum: {:#010x}", checksum);
         report!(
             "controller_bytes: {}",
-            core::mem::size_of::<Controller<'static, &'static mut Arena>>()
+            core::mem::size_of::<Controller<'static, &'static mut Workspace>>()
         );
-        report!("arena_bytes: {}", core::mem::size_of::<Arena>());
+        report!("workspace_bytes: {}", core::mem::size_of::<Workspace>());
         true
     }
 
@@ -310,11 +309,11 @@ mod target {
     /// UAV's place at that step.
     #[inline(never)]
     fn time_trace_plan(
-        controller: &Controller<'static, &'static mut Arena>,
+        controller: &mut Controller<'static, &'static mut Workspace>,
         observation: &firmware_core::controller::Observation,
     ) -> u32 {
         use firmware_core::action::UavState;
-        let (Some(config), Some(roads)) = (trace::config(), trace::roads()) else {
+        let Some(config) = trace::config() else {
             return 0;
         };
         let [x, y, z] = observation.uav;
@@ -322,54 +321,54 @@ mod target {
         let Ok(uav) = UavState::new(x, y, level, config.levels()) else {
             return 0;
         };
-        let obstacles = trace::obstacles();
-        let motion = controller.tracker().motion(&roads);
         ticks(|| {
-            let _ = firmware_core::recovery::scores(
-                &config,
-                &roads,
-                &motion,
-                controller.belief(),
-                &uav,
-                &obstacles,
-            );
+            let _ = controller.plan_scores(&uav);
         })
     }
 
     /// Also counts `trace`, the costliest of the trace's own plans (ticks,
     /// states).
     #[inline(never)]
-    fn time_full_plan(trace: (u32, usize)) -> u32 {
+    fn time_full_plan(workspace: &mut Workspace, trace: (u32, usize)) -> u32 {
         use firmware_core::action::UavState;
         use firmware_core::belief::RoadBelief;
         use firmware_core::geometry::{TargetPosition, UavPosition};
         let (Some(config), Some(roads)) = (trace::config(), trace::roads()) else {
             return 0;
         };
+        let Some(scratch) = workspace.plan() else {
+            return 0;
+        };
         let levels = config.levels();
         let obstacles = trace::obstacles();
-        let fullest = RoadBelief::anywhere(&roads);
-        let mut gathered = TargetPosition::new(50.0, 50.0)
-            .ok()
-            .and_then(|p| RoadBelief::seen_at(&roads, &p))
-            .unwrap_or_default();
         let unknown = roads.motion(None);
         let far = UavPosition::saturating(firmware_core::geometry::Vec2::new(0.0, 0.0), 1.0);
-        for _ in 0..4 {
-            gathered.predict(&roads, &unknown);
-            let _ = gathered.correct(&roads, None, &far, &obstacles, config.fov());
-        }
         let mut checksum = 0;
         let mut worst = trace;
-        let fullest_motion = roads.motion(Some(4.0));
-        for level in 0..=levels.top() {
-            let Ok(uav) = UavState::new(50.0, 50.0, level, levels) else {
-                continue;
+        // One belief at a time, in place: the harness's stack stays the
+        // controller's.
+        let mut belief = RoadBelief::new();
+        for gathered in [false, true] {
+            let motion = if gathered {
+                if let Ok(p) = TargetPosition::new(50.0, 50.0) {
+                    belief.start_seen_at(&roads, &p);
+                }
+                for _ in 0..4 {
+                    belief.predict(&roads, &unknown);
+                    let _ = belief.correct(&roads, None, &far, &obstacles, config.fov());
+                }
+                unknown
+            } else {
+                belief.start_anywhere(&roads);
+                roads.motion(Some(4.0))
             };
-            for (belief, motion) in [(&fullest, &fullest_motion), (&gathered, &unknown)] {
+            for level in 0..=levels.top() {
+                let Ok(uav) = UavState::new(50.0, 50.0, level, levels) else {
+                    continue;
+                };
                 let t = ticks(|| {
                     if let Ok(scores) = firmware_core::recovery::scores(
-                        &config, &roads, motion, belief, &uav, &obstacles,
+                        &config, &roads, &motion, &belief, &uav, &obstacles, scratch,
                     ) {
                         checksum ^= scores.iter().fold(0, |c, s| c ^ s.to_bits());
                     }
@@ -387,17 +386,22 @@ mod target {
     /// Times Q-network forwards in the controller's own arena, whole and
     /// stage by stage, on a recorded observation.
     #[inline(never)]
-    fn time_forwards(controller: &mut Controller<'static, &'static mut Arena>) -> u32 {
-        let (net, arena) = controller.net_and_arena();
-        let mut input = [0.0f32; firmware_core::observe::OBSERVATION_LEN];
-        if net.model().self_test(0, &mut input).is_none() {
+    fn time_forwards(controller: &mut Controller<'static, &'static mut Workspace>) -> u32 {
+        let (net, workspace) = controller.net_and_workspace();
+        let Some(arena) = workspace.network() else {
             return 0;
-        }
+        };
+        // The input is written into the arena before each pass, outside
+        // the timing, as the controller's encoding writes it there.
+        let model = net.model();
         let mut checksum = 0;
         let mut forward_ticks = 0u64;
         for _ in 0..FORWARDS {
+            if model.self_test(0, arena.input_mut()).is_none() {
+                return 0;
+            }
             forward_ticks += u64::from(ticks(|| {
-                let q = net.forward(&input, arena);
+                let q = net.run(arena);
                 checksum ^= q[0].to_bits();
             }));
         }
@@ -406,8 +410,11 @@ mod target {
             ticks: [0; STAGES],
         };
         for _ in 0..FORWARDS {
+            if model.self_test(0, arena.input_mut()).is_none() {
+                return 0;
+            }
             timer.last = SYST::get_current();
-            let q = net.forward_probed(&input, arena, &mut timer);
+            let q = net.run_probed(arena, &mut timer);
             checksum ^= q[1].to_bits();
         }
         report!("forwards: {}", FORWARDS);

@@ -20,7 +20,7 @@ use crate::world::settings::ValidSettings;
 use anyhow::{Context, Result};
 use firmware_core::belief::TargetRoads;
 use firmware_core::config::ValidConfig;
-use firmware_core::recovery;
+use firmware_core::recovery::{self, PlanScratch};
 use firmware_core::safety::Command;
 use firmware_core::tracker::RoadTracker;
 
@@ -30,6 +30,7 @@ pub struct BeliefTracker {
     config: ValidConfig,
     roads: TargetRoads,
     tracker: RoadTracker,
+    scratch: Box<PlanScratch>,
 }
 
 impl BeliefTracker {
@@ -44,6 +45,7 @@ impl BeliefTracker {
             config: *world.core(),
             roads,
             tracker: RoadTracker::new(),
+            scratch: Box::default(),
         })
     }
 }
@@ -80,6 +82,7 @@ impl Policy for BeliefTracker {
             self.tracker.belief(),
             &percept.uav,
             percept.obstacles,
+            &mut self.scratch,
         );
         self.config
             .safety()

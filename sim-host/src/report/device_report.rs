@@ -19,14 +19,17 @@ pub const ELF: &str = "target/thumbv7em-none-eabihf/firmware/decision-loop";
 pub struct SizeReport {
     /// Bytes per section (`.vector_table`, `.text`, `.rodata`, `.data`, `.bss`, `.uninit`).
     pub sections: BTreeMap<String, u64>,
-    /// `.text` of firmware-core's controller (everything not harness or runtime).
+    /// `.text` of firmware-core's controller (everything not harness or
+    /// runtime), and the runtime routines its functions call and nothing
+    /// else does (followed through direct calls).
     pub controller_code: u64,
     /// The controller code by group of functions (after LTO: what was
     /// inlined counts where it landed).
     pub controller_code_by_group: BTreeMap<String, u64>,
     /// `.text` of the measuring harness (SysTick, stack paint, printing).
     pub harness_code: u64,
-    /// `.text` of startup, semihosting, formatting, panics, compiler builtins.
+    /// `.text` of startup, semihosting, formatting, panics, compiler
+    /// builtins (those the controller alone calls are its code).
     pub runtime_code: u64,
     /// `.text` not covered by a sized symbol (alignment).
     pub unattributed_code: u64,
@@ -36,12 +39,12 @@ pub struct SizeReport {
     pub trace_bytes: u64,
     /// Flash: vector table, text, rodata, data.
     pub flash_bytes: u64,
-    /// Static RAM: data, bss, uninit (the `Controller` and its arena are statics).
+    /// Static RAM: data, bss, uninit (the `Controller` and its workspace are statics).
     pub static_ram_bytes: u64,
-    /// `size_of::<Controller>()` on the M4, arena borrowed.
+    /// `size_of::<Controller>()` on the M4, workspace borrowed.
     pub controller_struct_bytes: u64,
-    /// `size_of::<Arena>()`.
-    pub arena_bytes: u64,
+    /// `size_of::<Workspace>()`.
+    pub workspace_bytes: u64,
     /// Peak stack of the whole run (model load with its self-tests, the
     /// decision loop, the timing), measured by painting.
     pub stack_peak_bytes: u64,
@@ -189,6 +192,68 @@ fn is_harness(name: &str) -> bool {
     name.contains("decision_loop::")
 }
 
+/// Whose code a function is.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Part {
+    Controller,
+    /// A runtime routine that only the controller's code calls.
+    ControllerRuntime,
+    Harness,
+    Runtime,
+}
+
+/// Marks as the controller's the runtime routines reached by direct calls
+/// from its functions and from no harness or other runtime function
+/// (`functions`: size, part and name by first address, in `.text` at
+/// `text_address`).
+fn claim_runtime_callees(
+    functions: &mut BTreeMap<u64, (u64, Part, String)>,
+    text: &[u8],
+    text_address: u64,
+) {
+    let callees = |start: u64, size: u64| {
+        let from = (start - text_address) as usize;
+        text.get(from..from + size as usize)
+            .map(|code| crate::report::thumb_calls::branch_targets(code, start))
+            .unwrap_or_default()
+    };
+    let mut callers: BTreeMap<u64, Vec<u64>> = BTreeMap::new();
+    for (start, (size, _, _)) in functions.iter() {
+        for target in callees(*start, *size) {
+            if target != *start && functions.contains_key(&target) {
+                callers.entry(target).or_default().push(*start);
+            }
+        }
+    }
+    let is_controllers = |functions: &BTreeMap<u64, (u64, Part, String)>, f: &u64| {
+        functions
+            .get(f)
+            .is_some_and(|(_, part, _)| matches!(part, Part::Controller | Part::ControllerRuntime))
+    };
+    // The routines the controller calls, then those only they call, and so
+    // on (each pass claims at least one, or ends).
+    loop {
+        let claimed: Vec<u64> = functions
+            .iter()
+            .filter(|(start, (_, part, _))| {
+                *part == Part::Runtime
+                    && callers.get(start).is_some_and(|from| {
+                        from.iter().all(|caller| is_controllers(functions, caller))
+                    })
+            })
+            .map(|(start, _)| *start)
+            .collect();
+        if claimed.is_empty() {
+            break;
+        }
+        for start in claimed {
+            if let Some(f) = functions.get_mut(&start) {
+                f.1 = Part::ControllerRuntime;
+            }
+        }
+    }
+}
+
 /// The sizes of an image's flash and RAM sections, by name.
 pub fn section_sizes(file: &object::File) -> BTreeMap<String, u64> {
     let mut sections = BTreeMap::new();
@@ -230,24 +295,46 @@ pub fn size_report(
 ) -> Result<SizeReport> {
     let file = object::File::parse(elf).context("not an ELF file")?;
     let sections = section_sizes(&file);
-    let text_index = file.section_by_name(".text").map(|s| s.index());
-    let (mut controller, mut harness, mut runtime, mut trace) = (0, 0, 0, 0);
-    let mut groups = BTreeMap::new();
+    let text = file.section_by_name(".text").context("no .text")?;
+    let text_data = text.data().context("cannot read .text")?;
+    let mut trace = 0;
+    // Each function once, by its first address (aliases share one).
+    let mut functions: BTreeMap<u64, (u64, Part, String)> = BTreeMap::new();
     for sym in file.symbols() {
         let name = format!("{:#}", rustc_demangle::demangle(sym.name().unwrap_or("")));
         if sym.kind() == SymbolKind::Data && name.contains("TRACE_OBSERVATIONS") {
             trace += sym.size();
         }
-        if sym.kind() != SymbolKind::Text || sym.section_index() != text_index {
+        if sym.kind() != SymbolKind::Text || sym.section_index() != Some(text.index()) {
             continue;
         }
-        if is_harness(&name) {
-            harness += sym.size();
+        let part = if is_harness(&name) {
+            Part::Harness
         } else if is_runtime(&name) {
-            runtime += sym.size();
+            Part::Runtime
         } else {
-            controller += sym.size();
-            *groups.entry(group(&name).to_string()).or_insert(0) += sym.size();
+            Part::Controller
+        };
+        functions
+            .entry(sym.address() & !1)
+            .or_insert((sym.size(), part, name));
+    }
+    claim_runtime_callees(&mut functions, text_data, text.address());
+    let (mut controller, mut harness, mut runtime) = (0, 0, 0);
+    let mut groups = BTreeMap::new();
+    for (size, part, name) in functions.values() {
+        match part {
+            Part::Harness => harness += size,
+            Part::Runtime => runtime += size,
+            Part::Controller | Part::ControllerRuntime => {
+                controller += size;
+                let g = if *part == Part::Controller {
+                    group(name)
+                } else {
+                    "runtime routines only it calls (memory, division, float helpers)"
+                };
+                *groups.entry(g.to_string()).or_insert(0) += size;
+            }
         }
     }
     let get = |k: &str| sections.get(k).copied().unwrap_or(0);
@@ -266,7 +353,7 @@ pub fn size_report(
         flash_bytes: get(".vector_table") + text + get(".rodata") + get(".data"),
         static_ram_bytes: static_ram,
         controller_struct_bytes: num("controller_bytes")?,
-        arena_bytes: num("arena_bytes")?,
+        workspace_bytes: num("workspace_bytes")?,
         stack_peak_bytes: stack,
         stack_peak_by_phase: kv
             .iter()

@@ -30,7 +30,7 @@ pub fn markdown(
     let mut s = String::from(
         "# Cortex-M4 image: flash and RAM\n\n\
          The decision-loop image (`firmware-m4`, bin `decision-loop`): \
-         firmware-core's controller and its arena in statics, the shipped model and the recorded trace, \
+         firmware-core's controller and its workspace in statics, the shipped model and the recorded trace, \
          linked with cortex-m-rt and rust-lld for an STM32F405 (QEMU `netduinoplus2`), \
          profile `firmware` (release, LTO, `-Os`). Regenerate: `cargo run --release -p sim-host -- device-report`.\n\n\
          | section | bytes |\n|---|---|\n",
@@ -58,8 +58,8 @@ pub fn markdown(
          | code not covered by a sized symbol | {} | {:.1} |\n\
          | **flash in all** | {} | {:.1} |\n\
          | static RAM (`.data` + `.bss` + `.uninit`) | {} | {:.1} |\n\
-         | &nbsp;&nbsp;of which the arena (`size_of::<Arena>()`) | {} | {:.1} |\n\
-         | &nbsp;&nbsp;of which the `Controller` (`size_of`, arena borrowed) | {} | {:.1} |\n\
+         | &nbsp;&nbsp;of which the workspace: the network's arena or the plan's scratch (`size_of::<Workspace>()`) | {} | {:.1} |\n\
+         | &nbsp;&nbsp;of which the `Controller` (`size_of`, workspace borrowed) | {} | {:.1} |\n\
          | peak stack of the whole run (painted: load and self-tests, decisions, timing) | {} | {:.1} |\n\
          | **RAM in all** (static + peak stack) | {} | {:.1} |\n",
         size.model_bytes, kib(size.model_bytes),
@@ -69,7 +69,7 @@ pub fn markdown(
         size.unattributed_code, kib(size.unattributed_code),
         size.flash_bytes, kib(size.flash_bytes),
         size.static_ram_bytes, kib(size.static_ram_bytes),
-        size.arena_bytes, kib(size.arena_bytes),
+        size.workspace_bytes, kib(size.workspace_bytes),
         size.controller_struct_bytes, kib(size.controller_struct_bytes),
         size.stack_peak_bytes, kib(size.stack_peak_bytes),
         size.ram_bytes, kib(size.ram_bytes),
@@ -166,7 +166,7 @@ pub fn summary(size: &SizeReport, latency: &LatencyReport, signature: &Signature
          | host time per `Controller::step` (x86_64, same run, fastest of {HOST_RUNS}) | {:.1} µs | |\n\
          | controller code (flash) | {} B | ≤ 16 KiB: {} |\n\
          | model in flash / whole image | {} B / {} B | |\n\
-         | RAM: static (arena {} B, `Controller` {} B) + peak stack | {} B + {} B = {} B | ≤ 16 KiB: {} |\n\n\
+         | RAM: static (workspace {} B, `Controller` {} B) + peak stack | {} B + {} B = {} B | ≤ 16 KiB: {} |\n\n\
          | layer | instructions per MAC | CMSIS-NN |\n|---|---|---|\n",
         latency.instructions_per_network_step,
         latency
@@ -196,7 +196,7 @@ pub fn summary(size: &SizeReport, latency: &LatencyReport, signature: &Signature
         met(size.controller_code <= 16 * 1024),
         size.model_bytes,
         size.flash_bytes,
-        size.arena_bytes,
+        size.workspace_bytes,
         size.controller_struct_bytes,
         size.static_ram_bytes,
         size.stack_peak_bytes,

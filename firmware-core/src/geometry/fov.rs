@@ -6,6 +6,7 @@
 //! paper tests a square of that half-side; a round lens sees a circle, which
 //! is our default.
 
+use super::tangent::tan_first_octants;
 use super::world::{TargetPosition, UavPosition};
 
 /// Largest accepted half-angle, degrees: beyond it the footprint grows without
@@ -86,69 +87,10 @@ impl FieldOfView {
     }
 }
 
-/// Smallest `x` whose tangent is not `x` itself in f32 (`2^−12`).
-const TAN_IS_X_BELOW: u32 = 0x3980_0000;
-/// Largest `x` of the first branch, about `π/4`.
-const TAN_FIRST_OCTANT_END: u32 = 0x3F49_0FDA;
-
-/// `tan x` for `x` in `[0, 3π/4]`, bit for bit `libm::tanf` there.
-///
-/// libm's `tanf` (FreeBSD's `s_tanf.c` and `k_tan.c`, Sun Microsystems,
-/// freely redistributable) reduces any argument modulo `π/2`; that code is
-/// 2.5 KB of the M4 image, for a value the device computes once per
-/// configuration from a half-angle under 90°. This is its first two
-/// branches and its kernel, the same operations in the same order; the
-/// test below checks the bits against libm over the accepted range.
-fn tan_first_octants(x: f32) -> f32 {
-    const T: [f64; 6] = [
-        0.333_331_395_030_791_4,
-        0.133_392_002_712_976_74,
-        0.053_381_237_844_567_04,
-        0.024_528_318_116_654_728,
-        0.002_974_357_433_599_673,
-        0.009_465_647_849_436_732,
-    ];
-    let bits = x.to_bits();
-    if bits < TAN_IS_X_BELOW {
-        return x;
-    }
-    let (x, odd) = if bits <= TAN_FIRST_OCTANT_END {
-        (f64::from(x), false)
-    } else {
-        (f64::from(x) - core::f64::consts::FRAC_PI_2, true)
-    };
-    let [t0, t1, t2, t3, t4, t5] = T;
-    let z = x * x;
-    let mut r = t4 + z * t5;
-    let t = t2 + z * t3;
-    let w = z * z;
-    let s = z * x;
-    let u = t0 + z * t1;
-    r = (x + s * u) + (s * w) * (t + w * r);
-    (if odd { -1. / r } else { r }) as f32
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    #[test]
-    fn the_tangent_is_libms_bit_for_bit_over_the_accepted_range() {
-        let end = MAX_FOV_HALF_ANGLE_DEG.to_radians().to_bits();
-        // Every 61st f32 from 0 to 80° (about 1.7·10⁷), and the ends.
-        for bits in
-            (0..=end)
-                .step_by(61)
-                .chain([end, TAN_FIRST_OCTANT_END, TAN_FIRST_OCTANT_END + 1])
-        {
-            let x = f32::from_bits(bits);
-            assert_eq!(
-                tan_first_octants(x).to_bits(),
-                libm::tanf(x).to_bits(),
-                "x = {x}"
-            );
-        }
-    }
     use proptest::prelude::*;
 
     #[test]

@@ -3,13 +3,14 @@
 //! Every function here is total: inputs are validated types, so no call can
 //! panic, and the results are the same bit for bit on the host and on the
 //! Cortex-M4 (plain IEEE-754 `f32` arithmetic in a fixed order; `libm` for
-//! `tan`, `sqrt` and `round`).
+//! `sqrt` and `round`; `tan` in pairs of `f32`, see [`tangent`]).
 
 pub mod altitude;
 pub mod collision;
 pub mod fov;
 pub mod geofence;
 pub mod line_of_sight;
+pub mod tangent;
 pub mod visibility;
 pub mod world;
 

@@ -22,6 +22,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::collections::HashMap;
 use std::path::PathBuf;
+use std::sync::OnceLock;
 
 /// candle's outputs on the cases below (safetensors, f32).
 pub const RECORDING: &str = "tests/data/candle-reference.safetensors";
@@ -131,15 +132,18 @@ fn batch(samples: usize, rng: &mut ChaCha8Rng) -> Batch {
 pub struct Recording(HashMap<String, Tensor>);
 
 impl Recording {
-    /// The committed recording.
-    pub fn committed() -> Self {
-        let path = recording_path();
-        Self(tensor_file::load(&path).unwrap_or_else(|e| {
-            panic!(
-                "{e:#}: record it with `TF_RECORD_CANDLE=1 cargo test -p sim-host \
-                 --features reference --lib reference_cases`"
-            )
-        }))
+    /// The committed recording, read once for every test of the binary.
+    pub fn committed() -> &'static Self {
+        static RECORDING_READ: OnceLock<Recording> = OnceLock::new();
+        RECORDING_READ.get_or_init(|| {
+            let path = recording_path();
+            Self(tensor_file::load(&path).unwrap_or_else(|e| {
+                panic!(
+                    "{e:#}: record it with `TF_RECORD_CANDLE=1 cargo test -p sim-host \
+                     --features reference --lib reference_cases`"
+                )
+            }))
+        })
     }
 
     /// The values recorded as `name`.
@@ -242,6 +246,7 @@ mod recording {
     use crate::learn::reference_net::{initialize, read_weights, write_weights, QNet};
     use candle_core::{DType, Device, Tensor as CandleTensor};
     use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarMap};
+    use std::collections::BTreeSet;
 
     fn tensor(values: Vec<f32>) -> Tensor {
         Tensor {
@@ -376,16 +381,8 @@ mod recording {
         );
         let recorded = Recording::committed();
         assert_eq!(
-            {
-                let mut names: Vec<_> = recorded.0.keys().collect();
-                names.sort();
-                names
-            },
-            {
-                let mut names: Vec<_> = live.keys().collect();
-                names.sort();
-                names
-            }
+            recorded.0.keys().collect::<BTreeSet<_>>(),
+            live.keys().collect::<BTreeSet<_>>()
         );
         for (name, t) in &live {
             let theirs = recorded.get(name);

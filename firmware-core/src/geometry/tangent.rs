@@ -44,6 +44,7 @@ impl Pair {
     }
 
     /// `a + b` exactly, for `|a| ≥ |b|` (Dekker's fast two-sum).
+    #[inline(never)]
     fn quick_sum(a: f32, b: f32) -> Self {
         let hi = a + b;
         Self {
@@ -53,6 +54,7 @@ impl Pair {
     }
 
     /// `a + b` exactly (Knuth's two-sum).
+    #[inline(never)]
     fn sum(a: f32, b: f32) -> Self {
         let hi = a + b;
         let b_part = hi - a;
@@ -63,6 +65,7 @@ impl Pair {
     }
 
     /// `a · b` exactly (Dekker's product on Veltkamp's 12-bit halves).
+    #[inline(never)]
     fn product(a: f32, b: f32) -> Self {
         let hi = a * b;
         let (ah, al) = halves(a);
@@ -73,17 +76,20 @@ impl Pair {
         }
     }
 
+    #[inline(never)]
     fn add(self, other: Self) -> Self {
         let s = Self::sum(self.hi, other.hi);
         Self::quick_sum(s.hi, s.lo + (self.lo + other.lo))
     }
 
+    #[inline(never)]
     fn mul(self, other: Self) -> Self {
         let p = Self::product(self.hi, other.hi);
         Self::quick_sum(p.hi, p.lo + (self.hi * other.lo + self.lo * other.hi))
     }
 
     /// `−1 / self`.
+    #[inline(never)]
     fn negated_reciprocal(self) -> Self {
         let q = 1.0 / self.hi;
         // 1 − q·self, with q·self.hi exact.
@@ -127,6 +133,7 @@ const HALF_PI: Pair = Pair::of(core::f64::consts::FRAC_PI_2);
 
 /// `tan x` for `x` in `[0, 3π/4]`: libm's first two branches (`x` itself
 /// below `2^−12`, the kernel to `π/4`, `−1 / kernel(x − π/2)` beyond).
+#[inline(never)]
 pub fn tan_first_octants(x: f32) -> f32 {
     let bits = x.to_bits();
     if bits < TAN_IS_X_BELOW {

@@ -2,7 +2,7 @@
 //! either the Q-network (its activation [`Arena`]) or, while the target is
 //! out of view, the recovery plan ([`PlanScratch`]), never both in one
 //! step, so the two share the region and a device keeps the larger of the
-//! two (about 7.5 KB) instead of their sum (about 14.5 KB).
+//! two (7.6 KB on the M4) instead of their sum (15 KB).
 //!
 //! ## Guarantees
 //!

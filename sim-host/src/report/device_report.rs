@@ -187,9 +187,10 @@ fn is_runtime(name: &str) -> bool {
     .any(|k| name.contains(k))
 }
 
-/// The image's own code: its `main`, the timing probe, the trace reader.
+/// The image's own code: its `main` (and cortex-m-rt's entry to it), the
+/// timing probe and its SysTick handler, the trace reader.
 fn is_harness(name: &str) -> bool {
-    name.contains("decision_loop::")
+    name.contains("decision_loop::") || name == "main" || name == "SysTick"
 }
 
 /// Whose code a function is.
@@ -305,19 +306,30 @@ pub fn size_report(
         if sym.kind() == SymbolKind::Data && name.contains("TRACE_OBSERVATIONS") {
             trace += sym.size();
         }
-        if sym.kind() != SymbolKind::Text || sym.section_index() != Some(text.index()) {
+        // `$t` and `$d` are ARM mapping symbols (where code and literal
+        // pools begin), not functions.
+        if sym.kind() != SymbolKind::Text
+            || sym.section_index() != Some(text.index())
+            || name.starts_with('$')
+        {
             continue;
         }
+        // A function of no controller crate (core's generic code, a C-named
+        // builtin) is the runtime's unless only the controller calls it.
         let part = if is_harness(&name) {
             Part::Harness
-        } else if is_runtime(&name) {
+        } else if is_runtime(&name) || group(&name) == "other" {
             Part::Runtime
         } else {
             Part::Controller
         };
-        functions
+        // Of aliases (`__aeabi_memcpy4` and its body), the one with a size.
+        let entry = functions
             .entry(sym.address() & !1)
-            .or_insert((sym.size(), part, name));
+            .or_insert((sym.size(), part, name.clone()));
+        if sym.size() > entry.0 {
+            *entry = (sym.size(), part, name);
+        }
     }
     claim_runtime_callees(&mut functions, text_data, text.address());
     let (mut controller, mut harness, mut runtime) = (0, 0, 0);
@@ -331,7 +343,7 @@ pub fn size_report(
                 let g = if *part == Part::Controller {
                     group(name)
                 } else {
-                    "runtime routines only it calls (memory, division, float helpers)"
+                    "runtime routines only it calls (memory fills and compares, float conversions, core's generic code)"
                 };
                 *groups.entry(g.to_string()).or_insert(0) += size;
             }
@@ -633,4 +645,46 @@ fn one_host_run(model: &[u8]) -> Result<f64> {
         }
     }
     Ok(start.elapsed().as_secs_f64() * 1e6 / f64::from(HOST_STEPS))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::report::thumb_calls::encode;
+
+    #[test]
+    fn a_runtime_routine_is_the_controllers_only_when_nothing_else_calls_it() {
+        // Eight bytes a function, two call slots each (a `nop` pair where
+        // there is no call): the controller's A calls R1 and R4, the
+        // harness's H calls R2 and R4, R1 calls R3, R2 calls R5.
+        const NOPS: [u8; 4] = [0x00, 0xBF, 0x00, 0xBF];
+        let base = 0x0800_0000u64;
+        let at = |i: u64| base + 8 * i;
+        let layout: [(&str, Part, [Option<u64>; 2]); 7] = [
+            ("A", Part::Controller, [Some(2), Some(5)]),
+            ("H", Part::Harness, [Some(3), Some(5)]),
+            ("R1", Part::Runtime, [Some(4), None]),
+            ("R2", Part::Runtime, [Some(6), None]),
+            ("R3", Part::Runtime, [None, None]),
+            ("R4", Part::Runtime, [None, None]),
+            ("R5", Part::Runtime, [None, None]),
+        ];
+        let mut text = Vec::new();
+        let mut functions = BTreeMap::new();
+        for (i, (name, part, calls)) in layout.iter().enumerate() {
+            let start = at(i as u64);
+            for (slot, call) in calls.iter().enumerate() {
+                let from = start + 4 * slot as u64;
+                text.extend(call.map_or(NOPS, |to| encode(from, at(to), true)));
+            }
+            functions.insert(start, (8, *part, name.to_string()));
+        }
+        claim_runtime_callees(&mut functions, &text, base);
+        let claimed: Vec<&str> = functions
+            .values()
+            .filter(|(_, part, _)| *part == Part::ControllerRuntime)
+            .map(|(_, _, name)| name.as_str())
+            .collect();
+        assert_eq!(claimed, ["R1", "R3"]);
+    }
 }

@@ -52,25 +52,27 @@ fn branch(first: u16, second: u16, at: u64) -> Option<u64> {
     Some((at as i64 + 4 + i64::from(offset)) as u64)
 }
 
+/// The BL or B.W from `at` to `target` (the encoder of the same manual),
+/// for tests that lay out code.
+#[cfg(test)]
+pub fn encode(at: u64, target: u64, link: bool) -> [u8; 4] {
+    let offset = (target as i64 - (at as i64 + 4)) as u32;
+    let s = (offset >> 24) & 1;
+    let i1 = (offset >> 23) & 1;
+    let i2 = (offset >> 22) & 1;
+    let j1 = (!(i1 ^ s)) & 1;
+    let j2 = (!(i2 ^ s)) & 1;
+    let first = 0xF000 | (s << 10) | ((offset >> 12) & 0x3FF);
+    let kind = if link { 0xD000 } else { 0x9000 };
+    let second = kind | (j1 << 13) | (j2 << 11) | ((offset >> 1) & 0x7FF);
+    let [a, b] = (first as u16).to_le_bytes();
+    let [c, d] = (second as u16).to_le_bytes();
+    [a, b, c, d]
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    /// The BL or B.W from `at` to `target` (the encoder of the same manual).
-    fn encode(at: u64, target: u64, link: bool) -> [u8; 4] {
-        let offset = (target as i64 - (at as i64 + 4)) as u32;
-        let s = (offset >> 24) & 1;
-        let i1 = (offset >> 23) & 1;
-        let i2 = (offset >> 22) & 1;
-        let j1 = (!(i1 ^ s)) & 1;
-        let j2 = (!(i2 ^ s)) & 1;
-        let first = 0xF000 | (s << 10) | ((offset >> 12) & 0x3FF);
-        let kind = if link { 0xD000 } else { 0x9000 };
-        let second = kind | (j1 << 13) | (j2 << 11) | ((offset >> 1) & 0x7FF);
-        let [a, b] = (first as u16).to_le_bytes();
-        let [c, d] = (second as u16).to_le_bytes();
-        [a, b, c, d]
-    }
 
     #[test]
     fn calls_and_tail_calls_are_found_forwards_and_backwards() {

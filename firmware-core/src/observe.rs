@@ -126,11 +126,16 @@ fn cell_of(offset: Vec2) -> (usize, usize) {
     (row as usize, col as usize)
 }
 
-fn clamp_unit(v: f32, bound: f32) -> f32 {
+/// Largest magnitude of an offset or velocity scalar (in its own units).
+const SCALAR_BOUND: f32 = 2.0;
+
+/// `v` within ±[`SCALAR_BOUND`] (constant bounds: `clamp` cannot panic);
+/// NaN is 0.
+fn clamp_unit(v: f32) -> f32 {
     if v.is_nan() {
         0.0
     } else {
-        v.clamp(-bound, bound)
+        v.clamp(-SCALAR_BOUND, SCALAR_BOUND)
     }
 }
 
@@ -209,10 +214,10 @@ pub fn encode_into(
             libm::expf(-(age as f32) / TARGET_FADE_STEPS),
         );
         scalars[1] = if age == 0 { 1.0 } else { 0.0 };
-        scalars[2] = clamp_unit(offset.x / OFFSET_SCALE_M, 2.0);
-        scalars[3] = clamp_unit(offset.y / OFFSET_SCALE_M, 2.0);
-        scalars[4] = clamp_unit(track.velocity().x / step_m, 2.0);
-        scalars[5] = clamp_unit(track.velocity().y / step_m, 2.0);
+        scalars[2] = clamp_unit(offset.x / OFFSET_SCALE_M);
+        scalars[3] = clamp_unit(offset.y / OFFSET_SCALE_M);
+        scalars[4] = clamp_unit(track.velocity().x / step_m);
+        scalars[5] = clamp_unit(track.velocity().y / step_m);
         scalars[6] = (age as f32 / MAX_AGE_STEPS).min(1.0);
     }
     for (slot, value) in obs.iter_mut().skip(GRID_LEN).zip(scalars) {

@@ -67,9 +67,7 @@ impl Arena {
             q: [0; ACTION_COUNT],
         }
     }
-}
 
-impl Arena {
     /// The input of the next [`QNet::run`] (all [`OBSERVATION_LEN`]
     /// values, in [`NetworkInput`]'s order).
     pub fn input_mut(&mut self) -> &mut [f32] {

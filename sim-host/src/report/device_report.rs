@@ -212,15 +212,15 @@ fn claim_runtime_callees(
     text: &[u8],
     text_address: u64,
 ) {
+    // A function whose bytes are not all in `.text` calls nothing we read.
     let callees = |start: u64, size: u64| {
-        let from = (start - text_address) as usize;
-        text.get(from..from + size as usize)
-            .map(|code| crate::report::thumb_calls::branch_targets(code, start))
-            .unwrap_or_default()
+        let from = usize::try_from(start.checked_sub(text_address)?).ok()?;
+        let code = text.get(from..from.checked_add(usize::try_from(size).ok()?)?)?;
+        Some(crate::report::thumb_calls::branch_targets(code, start))
     };
     let mut callers: BTreeMap<u64, Vec<u64>> = BTreeMap::new();
     for (start, (size, _, _)) in functions.iter() {
-        for target in callees(*start, *size) {
+        for target in callees(*start, *size).unwrap_or_default() {
             if target != *start && functions.contains_key(&target) {
                 callers.entry(target).or_default().push(*start);
             }

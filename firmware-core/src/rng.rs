@@ -35,56 +35,54 @@ pub struct ChaCha8 {
     used: usize,
 }
 
-/// One quarter round (RFC 8439 §2.1) on four words.
-#[inline(always)]
-fn quarter_round(mut a: u32, mut b: u32, mut c: u32, mut d: u32) -> (u32, u32, u32, u32) {
-    a = a.wrapping_add(b);
-    d = (d ^ a).rotate_left(16);
-    c = c.wrapping_add(d);
-    b = (b ^ c).rotate_left(12);
-    a = a.wrapping_add(b);
-    d = (d ^ a).rotate_left(8);
-    c = c.wrapping_add(d);
-    b = (b ^ c).rotate_left(7);
-    (a, b, c, d)
+/// The eight quarter rounds of a double round (RFC 8439 §2.2): the four
+/// columns, then the four diagonals, as the state's word indices.
+static DOUBLE_ROUND: [[u8; 4]; 8] = [
+    [0, 4, 8, 12],
+    [1, 5, 9, 13],
+    [2, 6, 10, 14],
+    [3, 7, 11, 15],
+    [0, 5, 10, 15],
+    [1, 6, 11, 12],
+    [2, 7, 8, 13],
+    [3, 4, 9, 14],
+];
+
+/// One quarter round (RFC 8439 §2.1) on the words `[a, b, c, d]` of `x`.
+/// The indices are taken modulo 16, so the function is total; the loop
+/// over [`DOUBLE_ROUND`] is kept rolled: the controller draws a block every
+/// sixteen words, and the eight rounds written out cost 500 bytes of flash.
+#[inline(never)]
+fn quarter_round(x: &mut [u32; BLOCK_WORDS], &[a, b, c, d]: &[u8; 4]) {
+    let at = |i: u8| usize::from(i) % BLOCK_WORDS;
+    let (a, b, c, d) = (at(a), at(b), at(c), at(d));
+    x[a] = x[a].wrapping_add(x[b]);
+    x[d] = (x[d] ^ x[a]).rotate_left(16);
+    x[c] = x[c].wrapping_add(x[d]);
+    x[b] = (x[b] ^ x[c]).rotate_left(12);
+    x[a] = x[a].wrapping_add(x[b]);
+    x[d] = (x[d] ^ x[a]).rotate_left(8);
+    x[c] = x[c].wrapping_add(x[d]);
+    x[b] = (x[b] ^ x[c]).rotate_left(7);
 }
 
 impl ChaCha8 {
     /// The block of number `counter` under `key`: four double rounds, then
     /// the input added word by word.
     fn block(key: &[u32; 8], counter: u64) -> [u32; BLOCK_WORDS] {
-        let [k0, k1, k2, k3, k4, k5, k6, k7] = *key;
-        let [c0, c1, c2, c3] = CONSTANTS;
-        let input = [
-            c0,
-            c1,
-            c2,
-            c3,
-            k0,
-            k1,
-            k2,
-            k3,
-            k4,
-            k5,
-            k6,
-            k7,
-            counter as u32,
-            (counter >> 32) as u32,
-            0,
-            0,
-        ];
+        let mut input = [0; BLOCK_WORDS];
+        let (constants, rest) = input.split_at_mut(CONSTANTS.len());
+        constants.copy_from_slice(&CONSTANTS);
+        for (word, k) in rest.iter_mut().zip(key) {
+            *word = *k;
+        }
+        input[12] = counter as u32;
+        input[13] = (counter >> 32) as u32;
         let mut x = input;
         for _ in 0..DOUBLE_ROUNDS {
-            // Columns.
-            (x[0], x[4], x[8], x[12]) = quarter_round(x[0], x[4], x[8], x[12]);
-            (x[1], x[5], x[9], x[13]) = quarter_round(x[1], x[5], x[9], x[13]);
-            (x[2], x[6], x[10], x[14]) = quarter_round(x[2], x[6], x[10], x[14]);
-            (x[3], x[7], x[11], x[15]) = quarter_round(x[3], x[7], x[11], x[15]);
-            // Diagonals.
-            (x[0], x[5], x[10], x[15]) = quarter_round(x[0], x[5], x[10], x[15]);
-            (x[1], x[6], x[11], x[12]) = quarter_round(x[1], x[6], x[11], x[12]);
-            (x[2], x[7], x[8], x[13]) = quarter_round(x[2], x[7], x[8], x[13]);
-            (x[3], x[4], x[9], x[14]) = quarter_round(x[3], x[4], x[9], x[14]);
+            for indices in &DOUBLE_ROUND {
+                quarter_round(&mut x, indices);
+            }
         }
         for (out, word) in x.iter_mut().zip(input) {
             *out = out.wrapping_add(word);

@@ -13,11 +13,18 @@ static ALIGNED_MODEL: &Aligned<[u8]> = &Aligned(*include_bytes!(env!("TFDQ_MODEL
 
 /// `Ok` if the model may be loaded, `Ok(true)` if its signature was
 /// verified: an image built without a key loads any model, one with a key
-/// only a model signed by it.
-#[inline(never)]
+/// only a model signed by it. Inlined, so an image without a key holds
+/// no refusal to report (nor the error texts a report of it would link).
+#[inline(always)]
 pub fn check_signature() -> Result<bool, ModelError> {
-    let Some(key) = MODEL_KEY else {
-        return Ok(false);
-    };
-    model_signature::verify(MODEL, &ModelKey::from_bytes(&key)?).map(|()| true)
+    match MODEL_KEY {
+        None => Ok(false),
+        Some(key) => verify_signature(&key).map(|()| true),
+    }
+}
+
+/// The model's signature checked against `key`.
+#[inline(never)]
+fn verify_signature(key: &[u8; 32]) -> Result<(), ModelError> {
+    model_signature::verify(MODEL, &ModelKey::from_bytes(key)?)
 }

@@ -384,6 +384,17 @@ impl SegmentIndex {
         }
     }
 
+    /// `states` (a belief's, in its order) indexed, on `grid`.
+    fn of(grid: &RoadGrid, states: &[(RoadState, f32)]) -> Self {
+        let mut index = Self::new(grid);
+        for (at, (state, _)) in states.iter().enumerate() {
+            if let Some(key) = index.key(state) {
+                index.link(key, at);
+            }
+        }
+        index
+    }
+
     /// `state`'s segment key; `None` off the grid.
     fn key(&self, state: &RoadState) -> Option<usize> {
         let Junction { i, j } = state.from();
@@ -481,11 +492,13 @@ impl RoadBelief {
     pub fn start_anywhere(&mut self, roads: &TargetRoads) {
         let grid = roads.grid();
         self.states.clear();
+        let (mut index, mut least) = (SegmentIndex::new(grid), None);
         for from in grid.junctions() {
             let ways = grid.leaving(from);
             let share = 1.0 / ways.len().max(1) as f32;
             for heading in ways {
-                self.insert(RoadState::leaving(from, heading), share, MIN_MERGE_M);
+                let state = RoadState::leaving(from, heading);
+                self.insert(state, share, MIN_MERGE_M, &mut index, &mut least);
             }
         }
         self.normalise();
@@ -503,8 +516,9 @@ impl RoadBelief {
     /// passes within the gate.
     pub fn start_seen_at(&mut self, roads: &TargetRoads, p: &TargetPosition) {
         self.states.clear();
+        let (mut index, mut least) = (SegmentIndex::new(roads.grid()), None);
         for state in RoadState::placements(roads.grid(), p.horizontal(), roads.gate_m()) {
-            self.insert(state, 1.0, MIN_MERGE_M);
+            self.insert(state, 1.0, MIN_MERGE_M, &mut index, &mut least);
         }
         self.normalise();
     }
@@ -573,10 +587,10 @@ impl RoadBelief {
                 match state.branches(roads.grid(), *speed, assumed.turn_weight) {
                     Ok(branches) => {
                         for (branch, q) in branches {
-                            next.insert_indexed(branch, p * w * q, merge_m, &mut index, &mut least);
+                            next.insert(branch, p * w * q, merge_m, &mut index, &mut least);
                         }
                     }
-                    Err(_) => next.insert_indexed(*state, p * w, merge_m, &mut index, &mut least),
+                    Err(_) => next.insert(*state, p * w, merge_m, &mut index, &mut least),
                 }
             }
         }
@@ -651,8 +665,9 @@ impl RoadBelief {
             / (grid.road_length_m() * SQRT_2PI * sigma);
         let places = RoadState::placements(grid, seen.horizontal(), gate);
         let share = elsewhere / places.len().max(1) as f32;
+        let (mut index, mut least) = (SegmentIndex::of(grid, &self.states), None);
         for state in places {
-            self.insert(state, share, MIN_MERGE_M);
+            self.insert(state, share, MIN_MERGE_M, &mut index, &mut least);
         }
         ReportFit::Unexplained
     }
@@ -769,44 +784,20 @@ impl RoadBelief {
         let _ = self.states.extend_from_slice(&other.states);
     }
 
-    /// Adds `p` to a state on `state`'s segment within `merge_m` (moved to
-    /// their weighted mean), or appends it; a full belief drops its least
-    /// probable state (the first of equals) for a more probable newcomer.
-    fn insert(&mut self, state: RoadState, p: f32, merge_m: f32) {
-        if p.is_nan() || p <= 0.0 {
-            return;
-        }
-        let same = self
-            .states
-            .iter_mut()
-            .find(|(s, _)| s.merges_with(&state, merge_m));
-        if let Some((kept, mass)) = same {
-            merge(kept, mass, &state, p);
-            return;
-        }
-        if self.states.push((state, p)).is_ok() {
-            return;
-        }
-        let least = self
-            .states
-            .iter_mut()
-            .min_by(|(_, a), (_, b)| a.total_cmp(b));
-        if let Some(slot) = least.filter(|(_, q)| *q < p) {
-            *slot = (state, p);
-        }
-    }
-
-    /// As [`insert`](Self::insert), finding a state of the same segment
-    /// through `index` (which holds this belief's states by segment), and
-    /// keeping the index of the least probable state of a full belief in
-    /// `least` between calls: a prediction inserts hundreds of states into
-    /// a belief of up to [`MAX_BELIEF_STATES`], and a search of all of them
-    /// for each would cost more than the rest of a step. The state found,
-    /// the state replaced and the result are those of `insert`, bit for
-    /// bit: a segment's chain holds its states in the belief's order, and
-    /// merges other than into the least only add mass, so it stays the
-    /// first least.
-    fn insert_indexed(
+    /// Adds `p` to the first state on `state`'s segment within `merge_m`
+    /// (moved to their weighted mean), or appends it; a full belief drops
+    /// its least probable state (the first of equals) for a more probable
+    /// newcomer. The state of the same segment is found through `index`
+    /// (which holds this belief's states by segment), and the least
+    /// probable state of a full belief is kept in `least` between calls: a
+    /// prediction inserts hundreds of states into a belief of up to
+    /// [`MAX_BELIEF_STATES`], and a search of all of them for each would
+    /// cost more than the rest of a step. The state found, the state
+    /// replaced and the result are those of a search of every state in
+    /// order, bit for bit (a property test holds it to one): a segment's
+    /// chain holds its states in the belief's order, and merges other than
+    /// into the least only add mass, so it stays the first least.
+    fn insert(
         &mut self,
         state: RoadState,
         p: f32,
@@ -817,10 +808,10 @@ impl RoadBelief {
         if p.is_nan() || p <= 0.0 {
             return;
         }
+        // Every state lies on the grid, and `TargetRoads::new` takes no
+        // grid with more keys than the index holds: none is dropped here.
         let Some(key) = index.key(&state) else {
-            // Off the indexed grid (which `TargetRoads::new` rules out).
-            *least = None;
-            return self.insert(state, p, merge_m);
+            return;
         };
         let same = index.chain(key).find(|i| {
             self.states
@@ -976,6 +967,38 @@ mod tests {
         }
     }
 
+    /// The plain insertion [`RoadBelief::insert`] must match: a search of
+    /// every state in order for one to merge with.
+    fn insert_searching(belief: &mut RoadBelief, state: RoadState, p: f32, merge_m: f32) {
+        if p.is_nan() || p <= 0.0 {
+            return;
+        }
+        let same = belief
+            .states
+            .iter_mut()
+            .find(|(s, _)| s.merges_with(&state, merge_m));
+        if let Some((kept, mass)) = same {
+            merge(kept, mass, &state, p);
+            return;
+        }
+        if belief.states.push((state, p)).is_ok() {
+            return;
+        }
+        let least = belief
+            .states
+            .iter_mut()
+            .min_by(|(_, a), (_, b)| a.total_cmp(b));
+        if let Some(slot) = least.filter(|(_, q)| *q < p) {
+            *slot = (state, p);
+        }
+    }
+
+    /// [`RoadBelief::insert`] of one state into `belief`, indexed afresh.
+    fn insert_one(belief: &mut RoadBelief, roads: &TargetRoads, state: RoadState, p: f32) {
+        let mut index = SegmentIndex::of(roads.grid(), &belief.states);
+        belief.insert(state, p, MIN_MERGE_M, &mut index, &mut None);
+    }
+
     /// [`RoadBelief::predict`] with the plain search of every state.
     fn predict_searching_every_state(
         belief: &RoadBelief,
@@ -989,10 +1012,10 @@ mod tests {
                 match state.branches(roads.grid(), *speed, a.turn_weight) {
                     Ok(branches) => {
                         for (branch, q) in branches {
-                            next.insert(branch, p * w * q, motion.merge_m());
+                            insert_searching(&mut next, branch, p * w * q, motion.merge_m());
                         }
                     }
-                    Err(_) => next.insert(*state, p * w, motion.merge_m()),
+                    Err(_) => insert_searching(&mut next, *state, p * w, motion.merge_m()),
                 }
             }
         }
@@ -1030,7 +1053,7 @@ mod tests {
                 coarse.coarsen(2.0);
                 let mut afresh = RoadBelief::default();
                 for (state, p) in belief.states() {
-                    afresh.insert(*state, *p, 2.0);
+                    insert_searching(&mut afresh, *state, *p, 2.0);
                 }
                 proptest::prop_assert_eq!(&coarse, &afresh);
             }
@@ -1183,7 +1206,7 @@ mod tests {
                 for k in 0..4 {
                     let mut s = RoadState::leaving(from, heading);
                     s.advance(grid, k as f32 * 5.0, |e| e[0]);
-                    belief.insert(s, 1.0, MIN_MERGE_M);
+                    insert_one(&mut belief, &roads, s, 1.0);
                     n += 1;
                     if n > MAX_BELIEF_STATES + 10 {
                         break 'fill;
@@ -1198,9 +1221,9 @@ mod tests {
         let mut turned_away =
             RoadState::leaving(crate::roads::Junction { i: 4, j: 4 }, Heading::South);
         turned_away.advance(grid, 1.0, |e| e[0]);
-        belief.insert(turned_away, 0.5, MIN_MERGE_M);
+        insert_one(&mut belief, &roads, turned_away, 0.5);
         assert!(!belief.states().iter().any(|(s, _)| *s == turned_away));
-        belief.insert(newcomer, 5.0, MIN_MERGE_M);
+        insert_one(&mut belief, &roads, newcomer, 5.0);
         assert!(belief
             .states()
             .iter()

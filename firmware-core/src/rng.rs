@@ -48,22 +48,28 @@ static DOUBLE_ROUND: [[u8; 4]; 8] = [
     [3, 4, 9, 14],
 ];
 
-/// One quarter round (RFC 8439 §2.1) on the words `[a, b, c, d]` of `x`.
-/// The indices are taken modulo 16, so the function is total; the loop
-/// over [`DOUBLE_ROUND`] is kept rolled: the controller draws a block every
-/// sixteen words, and the eight rounds written out cost 500 bytes of flash.
+/// One quarter round (RFC 8439 §2.1) on the words `[a, b, c, d]` of `x`
+/// (every index of [`DOUBLE_ROUND`] is in the block, so no word is
+/// missed). Out of line, and the loop over [`DOUBLE_ROUND`] kept rolled:
+/// the controller draws a block every sixteen words, and the eight rounds
+/// written out took 500 bytes of flash.
 #[inline(never)]
-fn quarter_round(x: &mut [u32; BLOCK_WORDS], &[a, b, c, d]: &[u8; 4]) {
-    let at = |i: u8| usize::from(i) % BLOCK_WORDS;
-    let (a, b, c, d) = (at(a), at(b), at(c), at(d));
-    x[a] = x[a].wrapping_add(x[b]);
-    x[d] = (x[d] ^ x[a]).rotate_left(16);
-    x[c] = x[c].wrapping_add(x[d]);
-    x[b] = (x[b] ^ x[c]).rotate_left(12);
-    x[a] = x[a].wrapping_add(x[b]);
-    x[d] = (x[d] ^ x[a]).rotate_left(8);
-    x[c] = x[c].wrapping_add(x[d]);
-    x[b] = (x[b] ^ x[c]).rotate_left(7);
+fn quarter_round(x: &mut [u32; BLOCK_WORDS], indices: &[u8; 4]) {
+    let word = |i: u8| x.get(usize::from(i)).copied().unwrap_or(0);
+    let [mut a, mut b, mut c, mut d] = indices.map(word);
+    a = a.wrapping_add(b);
+    d = (d ^ a).rotate_left(16);
+    c = c.wrapping_add(d);
+    b = (b ^ c).rotate_left(12);
+    a = a.wrapping_add(b);
+    d = (d ^ a).rotate_left(8);
+    c = c.wrapping_add(d);
+    b = (b ^ c).rotate_left(7);
+    for (i, value) in indices.iter().zip([a, b, c, d]) {
+        if let Some(slot) = x.get_mut(usize::from(*i)) {
+            *slot = value;
+        }
+    }
 }
 
 impl ChaCha8 {

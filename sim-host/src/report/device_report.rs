@@ -193,6 +193,9 @@ fn is_harness(name: &str) -> bool {
     name.contains("decision_loop::") || name == "main" || name == "SysTick"
 }
 
+/// How LLVM's machine outliner names the sequences it outlines.
+const OUTLINED: &str = "OUTLINED_FUNCTION_";
+
 /// Whose code a function is.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum Part {
@@ -204,9 +207,11 @@ enum Part {
 }
 
 /// Marks as the controller's the runtime routines reached by direct calls
-/// from its functions and from no harness or other runtime function
-/// (`functions`: size, part and name by first address, in `.text` at
-/// `text_address`).
+/// from its functions and from no harness or other runtime function, and
+/// every sequence LLVM's machine outliner took out of any of its functions
+/// (an `OUTLINED_FUNCTION_n` the harness shares counts too: the controller
+/// would need it alone) (`functions`: size, part and name by first address,
+/// in `.text` at `text_address`).
 fn claim_runtime_callees(
     functions: &mut BTreeMap<u64, (u64, Part, String)>,
     text: &[u8],
@@ -236,10 +241,15 @@ fn claim_runtime_callees(
     loop {
         let claimed: Vec<u64> = functions
             .iter()
-            .filter(|(start, (_, part, _))| {
+            .filter(|(start, (_, part, name))| {
+                let by_controller = |caller: &u64| is_controllers(functions, caller);
                 *part == Part::Runtime
                     && callers.get(start).is_some_and(|from| {
-                        from.iter().all(|caller| is_controllers(functions, caller))
+                        if name.starts_with(OUTLINED) {
+                            from.iter().any(by_controller)
+                        } else {
+                            from.iter().all(by_controller)
+                        }
                     })
             })
             .map(|(start, _)| *start)
@@ -343,7 +353,7 @@ pub fn size_report(
                 let g = if *part == Part::Controller {
                     group(name)
                 } else {
-                    "runtime routines only it calls (memory fills and compares, float conversions, core's generic code)"
+                    "runtime routines only it calls (memory fills and compares, float conversions, core's generic code) and sequences outlined from it"
                 };
                 *groups.entry(g.to_string()).or_insert(0) += size;
             }
@@ -656,18 +666,23 @@ mod tests {
     fn a_runtime_routine_is_the_controllers_only_when_nothing_else_calls_it() {
         // Eight bytes a function, two call slots each (a `nop` pair where
         // there is no call): the controller's A calls R1 and R4, the
-        // harness's H calls R2 and R4, R1 calls R3, R2 calls R5.
+        // harness's H calls R2 and R4, R1 calls R3, R2 calls R5; an outlined
+        // sequence O is called by R1 and by the harness's H2, another, P, by
+        // H2 alone.
         const NOPS: [u8; 4] = [0x00, 0xBF, 0x00, 0xBF];
         let base = 0x0800_0000u64;
         let at = |i: u64| base + 8 * i;
-        let layout: [(&str, Part, [Option<u64>; 2]); 7] = [
+        let layout: [(&str, Part, [Option<u64>; 2]); 10] = [
             ("A", Part::Controller, [Some(2), Some(5)]),
             ("H", Part::Harness, [Some(3), Some(5)]),
-            ("R1", Part::Runtime, [Some(4), None]),
+            ("R1", Part::Runtime, [Some(4), Some(7)]),
             ("R2", Part::Runtime, [Some(6), None]),
             ("R3", Part::Runtime, [None, None]),
             ("R4", Part::Runtime, [None, None]),
             ("R5", Part::Runtime, [None, None]),
+            ("OUTLINED_FUNCTION_0", Part::Runtime, [None, None]),
+            ("OUTLINED_FUNCTION_1", Part::Runtime, [None, None]),
+            ("H2", Part::Harness, [Some(7), Some(8)]),
         ];
         let mut text = Vec::new();
         let mut functions = BTreeMap::new();
@@ -685,6 +700,6 @@ mod tests {
             .filter(|(_, part, _)| *part == Part::ControllerRuntime)
             .map(|(_, _, name)| name.as_str())
             .collect();
-        assert_eq!(claimed, ["R1", "R3"]);
+        assert_eq!(claimed, ["R1", "R3", "OUTLINED_FUNCTION_0"]);
     }
 }

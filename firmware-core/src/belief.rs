@@ -617,7 +617,7 @@ impl RoadBelief {
                 ReportFit::NoReport
             }
         };
-        self.drop_impossible();
+        self.states.retain(|(_, p)| *p > 0.0);
         self.normalise();
         (!self.is_empty()).then_some(fit)
     }
@@ -852,24 +852,6 @@ impl RoadBelief {
         *slot = (state, p);
         index.link(key, i);
         *least = None;
-    }
-
-    /// Drops the states of probability 0 (or NaN), the rest in their order:
-    /// `retain`, in 68 fewer bytes of flash than heapless's.
-    fn drop_impossible(&mut self) {
-        let mut kept = 0;
-        for k in 0..self.states.len() {
-            let Some(&(state, p)) = self.states.get(k) else {
-                break;
-            };
-            if p > 0.0 {
-                if let Some(slot) = self.states.get_mut(kept) {
-                    *slot = (state, p);
-                }
-                kept += 1;
-            }
-        }
-        self.states.truncate(kept);
     }
 
     /// Scales the probabilities to sum to 1 (drops every state when they

@@ -67,7 +67,7 @@ fn checked_coordinate(value: f32, quantity: Quantity) -> Result<f32, WorldError>
 
 /// Clamps a coordinate into `±MAX_ABS_COORDINATE_M`; NaN becomes 0. For
 /// results of arithmetic on already valid coordinates. Out of line: a
-/// clamp copied into each of its callers took a kilobyte of flash.
+/// clamp copied into each of its callers took 550 bytes of flash.
 #[inline(never)]
 fn saturated_coordinate(value: f32) -> f32 {
     if value.is_nan() {

@@ -535,7 +535,9 @@ pub struct SignatureReport {
     /// Instructions of `model_signature::verify` on the signed model.
     pub verify_instructions: f64,
     /// Flash the keyed image takes beyond the image without a key, less
-    /// the signature trailer's bytes: the verifier's code and constants.
+    /// the signature trailer's bytes: the verifier's code and constants,
+    /// and the report of a refused model with `ModelError`'s texts (an
+    /// image without a key refuses nothing, so it links neither).
     pub verify_flash_bytes: i64,
     /// Peak stack of the keyed image while it verifies (before the
     /// controller exists; from the top of RAM, the run's frames included).

@@ -79,7 +79,8 @@ pub fn markdown(
         s += &format!("| {phase} | {bytes} |\n");
     }
     s += &format!(
-        "\nAn image built with a model public key (`TFDQ_MODEL_KEY`) adds the Ed25519 verifier: \
+        "\nAn image built with a model public key (`TFDQ_MODEL_KEY`) adds the Ed25519 verifier \
+         and the texts of a refused model's report (an image without a key refuses nothing): \
          {} bytes of flash beyond this image (less the signature trailer), and a peak stack of {} B \
          while it verifies.\n",
         signature.verify_flash_bytes, signature.verify_stack_peak_bytes
@@ -162,7 +163,7 @@ pub fn summary(size: &SizeReport, latency: &LatencyReport, signature: &Signature
          | instructions per Q-network forward / per MAC | {:.0} / {:.2} | ≤ 1.5 per MAC: {} (CMSIS-NN on these shapes: {CMSIS_NN_FORWARD}) |\n\
          | most instructions per MAC in one layer | {} {:.2} | ≤ 2.0: {} |\n\
          | instructions to load the model and run its self-tests | {:.0} | |\n\
-         | a signed model (image built with `TFDQ_MODEL_KEY`): instructions to verify / flash of the verifier / the unsigned model | {:.0} / {} B / \"{}\" | |\n\
+         | a signed model (image built with `TFDQ_MODEL_KEY`): instructions to verify / flash the key adds (the verifier, the refusal's texts) / the unsigned model | {:.0} / {} B / \"{}\" | |\n\
          | host time per `Controller::step` (x86_64, same run, fastest of {HOST_RUNS}) | {:.1} µs | |\n\
          | controller code (flash) | {} B | ≤ 16 KiB: {} |\n\
          | model in flash / whole image | {} B / {} B | |\n\

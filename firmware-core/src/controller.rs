@@ -105,7 +105,9 @@ pub struct Decision {
 
 impl Decision {
     /// A decision no network took (a hold, or a test pattern flown through
-    /// the bridge): Q-values NaN, nothing allowed or seen.
+    /// the bridge): Q-values NaN, nothing allowed or seen. Out of line:
+    /// each of the step's holds built its own copy (68 bytes of flash).
+    #[inline(never)]
     pub const fn without_inference(
         command: Command,
         hold_reason: Option<HoldReason>,

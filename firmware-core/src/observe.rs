@@ -116,12 +116,15 @@ fn cell_offset(row: usize, col: usize) -> Vec2 {
     Vec2::new((col as f32 - half) * CELL_M, (half - row as f32) * CELL_M)
 }
 
-/// The cell holding horizontal offset `offset`, clamped to the border.
+/// Index of the grid's last row and column.
+const LAST_CELL: f32 = (GRID_SIZE - 1) as f32;
+
+/// The cell holding horizontal offset `offset`, clamped to the border
+/// (constant bounds: `clamp` cannot panic).
 fn cell_of(offset: Vec2) -> (usize, usize) {
     let half = (GRID_SIZE as f32 - 1.0) / 2.0;
-    let last = (GRID_SIZE - 1) as f32;
-    let col = libm::roundf(offset.x / CELL_M + half).clamp(0.0, last);
-    let row = libm::roundf(half - offset.y / CELL_M).clamp(0.0, last);
+    let col = libm::roundf(offset.x / CELL_M + half).clamp(0.0, LAST_CELL);
+    let row = libm::roundf(half - offset.y / CELL_M).clamp(0.0, LAST_CELL);
     // Both are integers in [0, GRID_SIZE − 1]; NaN clamps to NaN and casts to 0.
     (row as usize, col as usize)
 }

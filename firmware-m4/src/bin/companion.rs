@@ -279,13 +279,15 @@ mod target {
             text("error", "the model is not signed by this image's model key");
             return false;
         }
-        let controller = match Controller::with_workspace(
+        // Built where it lives, not on the stack and copied.
+        let controller = match Controller::init_in(
+            slot,
             MODEL,
             &mission.config,
             mission.obstacles.clone(),
             workspace,
         ) {
-            Ok(c) => slot.write(c),
+            Ok(c) => c,
             Err(e) => {
                 let _ = e;
                 text("error", "the model does not load");
